@@ -1,0 +1,56 @@
+//! # dynibl — dynamic image-based lighting for HDR video streams
+//!
+//! dynibl renders scenes lit by an environment that changes over time: an HDR video from a
+//! multi-sensor camera, an EXR sequence, or a synthetic moving-light source. The data flows one
+//! way:
+//!
+//! ```text
+//! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──Frame──▶ encode
+//! ```
+//!
+//! * [`source`] yields [`EnvFrame`]s: EXR sequences, a single HDR image animated over time, and
+//!   the [`source::synthetic`] sky with a moving sun.
+//! * [`filter`] sanitises frames (non-finite and negative texels are clamped and counted),
+//!   smooths them over time and downsamples them to a sampling resolution.
+//! * [`sampling`] builds the importance-sampling distributions over the lat-long map and holds
+//!   the counter-based random numbers shared by every estimator.
+//!
+//! ## Conventions
+//! World space is right-handed with +Y up. Environment maps are equirectangular with rows top to
+//! bottom; direction `d = (x, y, z)` maps to `u = atan2(x, -z) / 2π`, `v = acos(y) / π` (the
+//! convention of Mitsuba 3's `envmap` emitter). Radiance is piecewise constant over a texel, for
+//! lookup and for sampling alike, so a sampled pdf and the radiance looked up for the same
+//! direction always agree. See [`sampling::latlong`].
+//!
+//! ## Example
+//! ```ignore
+//! use dynibl::prelude::*;
+//!
+//! let mut sky = SyntheticSource::new(SyntheticConfig { width: 64, height: 32, ..Default::default() }).unwrap();
+//! let frame = sky.next_frame().unwrap().unwrap();
+//! let dist = EnvDistribution::new(&frame);
+//! let s = dist.sample(glam::Vec2::new(0.3, 0.7));
+//! assert!((dist.pdf(s.direction) - s.pdf).abs() <= 1e-4 * s.pdf);
+//! ```
+
+pub mod brdf;
+pub mod error;
+pub mod filter;
+pub mod frame;
+pub mod sampling;
+pub mod scene;
+pub mod source;
+
+pub use error::{Error, Result};
+pub use frame::EnvFrame;
+
+/// The types most programs need, in one import.
+pub mod prelude {
+    pub use crate::error::{Error, Result};
+    // (pending) pub use crate::filter::{FilterConfig, FrameFilter};
+    pub use crate::frame::EnvFrame;
+    // (pending) pub use crate::sampling::env::{EnvDistribution, EnvSample};
+    pub use crate::sampling::rng::SampleStream;
+    // (pending) pub use crate::source::EnvSource;
+    // (pending) pub use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+}

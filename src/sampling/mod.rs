@@ -1,0 +1,17 @@
+//! Importance sampling over the sphere of directions.
+//!
+//! * [`latlong`]: the fixed mapping between directions, lat-long coordinates and texels.
+//! * [`rng`]: counter-based random numbers keyed by (seed, frame, pixel, particle, dimension).
+//! * [`distribution`]: piecewise-constant 1-D and 2-D distributions in pbrt's triad form
+//!   (sample, pdf, invert) with binary-search sampling.
+//! * [`alias`]: O(1) alias-table samplers over the same piecewise-constant functions.
+//! * [`env`]: the luminance-weighted environment distribution with its pdf in solid angle,
+//!   and the MIS-compensated variant.
+//!
+//! This module does no I/O.
+
+pub mod alias;
+pub mod distribution;
+pub mod env;
+pub mod latlong;
+pub mod rng;
