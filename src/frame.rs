@@ -101,3 +101,38 @@ impl EnvFrame {
         self.texels
     }
 }
+
+/// One rendered image: W×H linear RGB radiance, rows top to bottom, with the number of the
+/// environment frame it was lit by.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// The environment frame's number.
+    pub index: i64,
+    /// Seconds since the start of the stream.
+    pub time: f64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major pixels, rows top to bottom.
+    pub pixels: Vec<Vec3>,
+}
+
+impl Frame {
+    /// A black image.
+    pub fn black(index: i64, time: f64, width: u32, height: u32) -> Self {
+        Frame {
+            index,
+            time,
+            width,
+            height,
+            pixels: vec![Vec3::ZERO; width as usize * height as usize],
+        }
+    }
+
+    /// The pixel at column `x`, row `y`.
+    #[inline]
+    pub fn pixel(&self, x: u32, y: u32) -> Vec3 {
+        self.pixels[y as usize * self.width as usize + x as usize]
+    }
+}

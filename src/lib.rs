@@ -37,6 +37,8 @@ pub mod brdf;
 pub mod error;
 pub mod filter;
 pub mod frame;
+pub mod metrics;
+pub mod output;
 pub mod sampling;
 pub mod scene;
 pub mod source;
