@@ -136,3 +136,95 @@ impl Frame {
         self.pixels[y as usize * self.width as usize + x as usize]
     }
 }
+
+/// Summary statistics of an environment frame's raw texels, as `dynibl info` reports them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameStatistics {
+    /// Smallest finite luminance (may be negative).
+    pub min_luminance: f32,
+    /// Largest finite luminance.
+    pub max_luminance: f32,
+    /// Mean finite luminance over texels (not weighted by solid angle).
+    pub mean_luminance: f64,
+    /// Mean luminance weighted by each texel's solid angle: `(1/4π) ∫ L̄ dω`.
+    pub mean_luminance_sphere: f64,
+    /// Smallest positive finite luminance, the floor of the dynamic range.
+    pub min_positive_luminance: f32,
+    /// Texels with a NaN or infinite channel.
+    pub non_finite: usize,
+    /// Finite texels with a negative channel.
+    pub negative: usize,
+}
+
+impl FrameStatistics {
+    /// Statistics of `frame`.
+    pub fn of(frame: &EnvFrame) -> Self {
+        let mut s = FrameStatistics {
+            min_luminance: f32::INFINITY,
+            max_luminance: f32::NEG_INFINITY,
+            mean_luminance: 0.0,
+            mean_luminance_sphere: 0.0,
+            min_positive_luminance: f32::INFINITY,
+            non_finite: 0,
+            negative: 0,
+        };
+        let mut finite = 0usize;
+        for j in 0..frame.height() {
+            let row_weight = crate::sampling::latlong::row_solid_angle(j, frame.height()) as f64
+                / frame.width() as f64;
+            for &c in frame.row(j) {
+                if !c.is_finite() {
+                    s.non_finite += 1;
+                    continue;
+                }
+                if c.min_element() < 0.0 {
+                    s.negative += 1;
+                }
+                let y = luminance(c);
+                finite += 1;
+                s.min_luminance = s.min_luminance.min(y);
+                s.max_luminance = s.max_luminance.max(y);
+                if y > 0.0 {
+                    s.min_positive_luminance = s.min_positive_luminance.min(y);
+                }
+                s.mean_luminance += y as f64;
+                s.mean_luminance_sphere += y as f64 * row_weight;
+            }
+        }
+        if finite > 0 {
+            s.mean_luminance /= finite as f64;
+        }
+        s.mean_luminance_sphere /= 4.0 * std::f64::consts::PI;
+        s
+    }
+
+    /// Dynamic range in stops, `log2(max / min positive)`; 0 when no texel is positive.
+    pub fn dynamic_range_stops(&self) -> f64 {
+        if self.max_luminance > 0.0 && self.min_positive_luminance.is_finite() {
+            (self.max_luminance as f64 / self.min_positive_luminance as f64).log2()
+        } else {
+            0.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_of_a_known_frame() {
+        let mut f = EnvFrame::constant(4, 2, Vec3::splat(2.0));
+        f.texels_mut()[0] = Vec3::new(f32::NAN, 0.0, 0.0);
+        f.texels_mut()[1] = Vec3::new(-1.0, -1.0, -1.0);
+        f.texels_mut()[2] = Vec3::splat(0.25);
+        let s = FrameStatistics::of(&f);
+        assert_eq!((s.non_finite, s.negative), (1, 1));
+        assert!((s.max_luminance - 2.0).abs() < 1e-6 && (s.min_luminance + 1.0).abs() < 1e-6);
+        assert!((s.dynamic_range_stops() - 3.0).abs() < 1e-5);
+        assert!((s.mean_luminance - (-1.0 + 0.25 + 4.0 * 2.0) / 6.0).abs() < 1e-6);
+        // A constant map's sphere average is the constant.
+        let c = FrameStatistics::of(&EnvFrame::constant(8, 4, Vec3::ONE));
+        assert!((c.mean_luminance_sphere - 1.0).abs() < 1e-5);
+    }
+}

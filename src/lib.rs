@@ -35,6 +35,7 @@
 
 pub mod brdf;
 pub mod error;
+pub mod estimator;
 pub mod filter;
 pub mod frame;
 pub mod metrics;

@@ -1,1 +1,596 @@
-//! (being written)
+//! Piecewise-constant 1-D and 2-D distributions sampled by inverting their tabulated CDF with a
+//! binary search, in pbrt's triad form: `sample`, `pdf`, `invert`, plus `integral`.
+//!
+//! A [`Distribution1D`] is the density `p(x) = f(x) / ∫₀¹ f` of a non-negative step function `f`
+//! with `n` equal bins over `[0, 1)`. A [`Distribution2D`] is the density over `[0, 1)²` of a
+//! step function on a `width × height` grid (row-major, rows along `v`), sampled as the marginal
+//! over rows followed by the conditional over the columns of the chosen row. Negative and
+//! non-finite function values count as zero; a function that is zero everywhere falls back to the
+//! uniform density instead of producing NaN.
+//!
+//! ## References
+//! Pharr, Jakob, Humphreys, *Physically Based Rendering: From Theory to Implementation*, 4th ed.,
+//! MIT Press 2023, §A.4.2 (piecewise-constant 1-D distributions) and §A.5.2 (2-D distributions);
+//! pbrt-v4's `PiecewiseConstant1D` / `PiecewiseConstant2D` are the model of this interface.
+
+use glam::Vec2;
+use rayon::prelude::*;
+
+/// The largest `f32` below 1, the upper end of every sampled coordinate in `[0, 1)`.
+pub const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
+
+/// The importance of one function value: the value itself when it is a positive normal float,
+/// else 0 (negative, NaN, infinite and subnormal values carry no importance).
+#[inline]
+pub(crate) fn sanitize(x: f32) -> f32 {
+    if x.is_finite() && x >= f32::MIN_POSITIVE {
+        x
+    } else {
+        0.0
+    }
+}
+
+/// Fills `cdf` (length `n + 1`) with the normalised running sum of `func` (length `n`, already
+/// sanitised) and returns `∫₀¹ f = Σ fᵢ / n`; a zero function gets the uniform CDF `i / n`.
+///
+/// The row is split into four lanes whose running sums are independent chains
+/// (instruction-level parallelism); lane `s` is then offset by the total of the lanes before it,
+/// `o_s = o_{s−1} + t_{s−1}`, while normalising. The last sum of lane `s` plus `o_s` is the same
+/// `f32` operation as `o_{s+1}`, so the CDF stays monotone across lane boundaries.
+///
+/// The sums are `f32`, as is the stored CDF: each bin's width `cdf[i+1] − cdf[i]` then carries
+/// one rounding of the running sum, the same error as rounding an exact CDF to `f32`.
+fn build_cdf(func: &[f32], cdf: &mut [f32]) -> f64 {
+    let n = func.len();
+    debug_assert_eq!(cdf.len(), n + 1);
+    cdf[0] = 0.0;
+    let seg = n / 4;
+    let mut totals = [0.0f32; 4];
+    {
+        // Lanes 0..3 hold `seg` values each, the last lane the rest.
+        let out = &mut cdf[1..];
+        let (f_head, f_tail) = func.split_at(3 * seg);
+        let (o_head, o_tail) = out.split_at_mut(3 * seg);
+        if seg > 0 {
+            let (f0, f12) = f_head.split_at(seg);
+            let (f1, f2) = f12.split_at(seg);
+            let (o0, o12) = o_head.split_at_mut(seg);
+            let (o1, o2) = o12.split_at_mut(seg);
+            let [a0, a1, a2, a3] = &mut totals;
+            for t in 0..seg {
+                *a0 += f0[t];
+                o0[t] = *a0;
+                *a1 += f1[t];
+                o1[t] = *a1;
+                *a2 += f2[t];
+                o2[t] = *a2;
+                *a3 += f_tail[t];
+                o_tail[t] = *a3;
+            }
+        }
+        let a3 = &mut totals[3];
+        for (o, &f) in o_tail[seg..].iter_mut().zip(&f_tail[seg..]) {
+            *a3 += f;
+            *o = *a3;
+        }
+    }
+    let mut offsets = [0.0f32; 4];
+    for l in 1..4 {
+        offsets[l] = offsets[l - 1] + totals[l - 1];
+    }
+    let sum = offsets[3] + totals[3];
+    if sum > 0.0 && sum.is_finite() {
+        // cdf[i+1] = (Σ_{k≤i} f_k) / Σ_k f_k, clamped so that rounding never passes cdf[n] = 1.
+        let inv = 1.0 / sum;
+        for (l, &o) in offsets.iter().enumerate() {
+            let start = 1 + l * seg;
+            let end = if l == 3 { n + 1 } else { start + seg };
+            for c in &mut cdf[start..end] {
+                *c = ((*c + o) * inv).min(1.0);
+            }
+        }
+    } else {
+        fill_uniform_cdf(cdf);
+    }
+    cdf[n] = 1.0;
+    if sum.is_finite() {
+        sum as f64 / n as f64
+    } else {
+        0.0
+    }
+}
+
+/// `cdf[i] = i / n`, the CDF of the uniform density.
+fn fill_uniform_cdf(cdf: &mut [f32]) {
+    let n = (cdf.len() - 1) as f32;
+    for (i, c) in cdf.iter_mut().enumerate() {
+        *c = i as f32 / n;
+    }
+}
+
+/// Inverts a tabulated CDF: the bin `o` with `cdf[o] ≤ u < cdf[o + 1]` (the largest such `o`, so
+/// zero-width bins are never chosen) and the position `(u − cdf[o]) / (cdf[o+1] − cdf[o])` of `u`
+/// inside it, in `[0, 1)`. Branch-free binary search over `cdf[0..n]`.
+#[inline]
+pub(crate) fn sample_cdf(cdf: &[f32], u: f32) -> (usize, f32) {
+    let n = cdf.len() - 1;
+    // Invariant: cdf[lo] <= u (cdf[0] = 0); the answer lies in lo..lo + len.
+    let mut lo = 0usize;
+    let mut len = n;
+    while len > 1 {
+        let half = len / 2;
+        let mid = lo + half;
+        lo = if cdf[mid] <= u { mid } else { lo };
+        len -= half;
+    }
+    let c0 = cdf[lo];
+    let width = cdf[lo + 1] - c0;
+    let du = if width > 0.0 { (u - c0) / width } else { 0.0 };
+    (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
+}
+
+/// The `u` that [`sample_cdf`] maps to bin `o`, position `frac`: `cdf[o] + frac·(cdf[o+1] − cdf[o])`.
+#[inline]
+fn invert_cdf(cdf: &[f32], o: usize, frac: f32) -> f32 {
+    let c0 = cdf[o];
+    (c0 + frac * (cdf[o + 1] - c0)).clamp(0.0, ONE_MINUS_EPSILON)
+}
+
+/// The continuous coordinate `(i + frac) / n` of position `frac` inside cell `i` of `n`, nudged by
+/// an ulp where rounding would carry it into a neighbouring cell, so that `⌊x·n⌋ = i` (the rule
+/// every `pdf(x)` lookup uses) holds for the returned `x`.
+#[inline]
+pub(crate) fn cell_to_coord(i: usize, frac: f32, n: usize) -> f32 {
+    let n_f = n as f32;
+    let mut x = ((i as f32 + frac) / n_f).min(ONE_MINUS_EPSILON);
+    for _ in 0..8 {
+        let cell = (x * n_f) as usize;
+        if cell > i {
+            x = x.next_down();
+        } else if cell < i {
+            x = x.next_up();
+        } else {
+            break;
+        }
+    }
+    x
+}
+
+/// The cell `⌊x·n⌋` (clamped to `n − 1`) holding coordinate `x ∈ [0, 1]` and the position
+/// `x·n − cell ∈ [0, 1)` inside it.
+#[inline]
+pub(crate) fn coord_to_cell(x: f32, n: usize) -> (usize, f32) {
+    let xn = x * n as f32;
+    let cell = (xn as usize).min(n - 1);
+    (cell, (xn - cell as f32).clamp(0.0, ONE_MINUS_EPSILON))
+}
+
+/// Whether `uv` lies in the closed unit square (false for NaN).
+#[inline]
+pub(crate) fn in_unit_square(uv: Vec2) -> bool {
+    (0.0..=1.0).contains(&uv.x) && (0.0..=1.0).contains(&uv.y)
+}
+
+/// `1 / integral` as an `f32`, or `None` when the integral is zero or so small that its inverse
+/// overflows (such a function is treated as zero everywhere).
+fn checked_inverse(integral: f64) -> Option<f32> {
+    let inv = (1.0 / integral) as f32;
+    (integral > 0.0 && inv.is_finite()).then_some(inv)
+}
+
+/// A piecewise-constant density over `[0, 1)` with `n` equal bins,
+/// `p(x) = f(⌊x n⌋) / ∫₀¹ f`, sampled by binary search in its CDF.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Distribution1D {
+    func: Vec<f32>,
+    cdf: Vec<f32>,
+    integral: f32,
+    /// `1 / integral`, or `None` for the uniform fallback of an all-zero function.
+    inv_integral: Option<f32>,
+}
+
+impl Distribution1D {
+    /// The distribution proportional to `func` (one value per bin). Negative and non-finite values
+    /// count as zero; an all-zero `func` gives the uniform density.
+    ///
+    /// # Panics
+    /// If `func` is empty.
+    pub fn new(func: &[f32]) -> Self {
+        assert!(!func.is_empty(), "Distribution1D needs at least one bin");
+        Self::from_sanitized(func.iter().map(|&f| sanitize(f)).collect())
+    }
+
+    /// Builds from values already passed through [`sanitize`].
+    pub(crate) fn from_sanitized(func: Vec<f32>) -> Self {
+        let mut d = Distribution1D {
+            func,
+            cdf: Vec::new(),
+            integral: 0.0,
+            inv_integral: None,
+        };
+        d.rebuild();
+        d
+    }
+
+    /// Recomputes the CDF and integral from `self.func` (already sanitised).
+    fn rebuild(&mut self) {
+        self.cdf.resize(self.func.len() + 1, 0.0);
+        let integral = build_cdf(&self.func, &mut self.cdf);
+        self.inv_integral = checked_inverse(integral);
+        if self.inv_integral.is_none() {
+            fill_uniform_cdf(&mut self.cdf);
+        }
+        self.integral = if self.inv_integral.is_some() {
+            integral as f32
+        } else {
+            0.0
+        };
+    }
+
+    /// Samples `x ∈ [0, 1)` from `u ∈ [0, 1)`: returns `(x, pdf(x), bin index)`. The map from `u`
+    /// to `x` is monotone and piecewise linear (the inverse CDF).
+    #[inline]
+    pub fn sample(&self, u: f32) -> (f32, f32, usize) {
+        let (o, du) = sample_cdf(&self.cdf, u);
+        let x = cell_to_coord(o, du, self.func.len());
+        (x, self.bin_pdf(o), o)
+    }
+
+    /// Samples a bin: returns `(index, probability of that bin, u remapped to [0, 1))`, the
+    /// remapped `u` being uniform and independent of the chosen bin.
+    #[inline]
+    pub fn sample_discrete(&self, u: f32) -> (usize, f32, f32) {
+        let (o, du) = sample_cdf(&self.cdf, u);
+        (o, self.bin_pdf(o) / self.func.len() as f32, du)
+    }
+
+    /// The density at `x` (0 outside `[0, 1]`).
+    #[inline]
+    pub fn pdf(&self, x: f32) -> f32 {
+        if !(0.0..=1.0).contains(&x) {
+            return 0.0;
+        }
+        self.bin_pdf(coord_to_cell(x, self.func.len()).0)
+    }
+
+    /// The `u` that [`Self::sample`] maps to `x`: the CDF at `x`.
+    #[inline]
+    pub fn invert(&self, x: f32) -> f32 {
+        let (o, frac) = coord_to_cell(x.clamp(0.0, 1.0), self.func.len());
+        invert_cdf(&self.cdf, o, frac)
+    }
+
+    /// `∫₀¹ f(x) dx`, the mean of the (sanitised) function; 0 for an all-zero function.
+    pub fn integral(&self) -> f32 {
+        self.integral
+    }
+
+    /// The number of bins.
+    pub fn len(&self) -> usize {
+        self.func.len()
+    }
+
+    /// Always false: a distribution has at least one bin.
+    pub fn is_empty(&self) -> bool {
+        self.func.is_empty()
+    }
+
+    /// The sanitised function values, one per bin.
+    pub fn func(&self) -> &[f32] {
+        &self.func
+    }
+
+    /// The CDF at the `n + 1` bin edges: `cdf[0] = 0`, `cdf[n] = 1`.
+    pub fn cdf(&self) -> &[f32] {
+        &self.cdf
+    }
+
+    /// The density over bin `o`: `f_o / ∫f`, or 1 for the uniform fallback.
+    #[inline]
+    fn bin_pdf(&self, o: usize) -> f32 {
+        match self.inv_integral {
+            Some(inv) => self.func[o] * inv,
+            None => 1.0,
+        }
+    }
+}
+
+/// One sample of a 2-D distribution over `[0, 1)²`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample2D {
+    /// The continuous sample position in `[0, 1)²`.
+    pub uv: Vec2,
+    /// The density over `[0, 1)²` at `uv`.
+    pub pdf_uv: f32,
+    /// The grid cell `(column, row)` that holds `uv`.
+    pub texel: (u32, u32),
+    /// The position inside that cell, in `[0, 1)²`, uniform within the cell.
+    pub frac: Vec2,
+}
+
+/// A piecewise-constant density over `[0, 1)²` on a `width × height` grid (row-major, row `j`
+/// covers `v ∈ [j/H, (j+1)/H)`): `p(u, v) = f(i, j) / ∫∫f`. Sampling draws the row from the
+/// marginal `p(v) = ∫f(u, v) du / ∫∫f` with `u.y`, then the column from the conditional
+/// `p(u | v) = f(u, v) / ∫f(u, v) du` with `u.x`, each by binary search.
+///
+/// ## References
+/// Pharr, Jakob, Humphreys, *Physically Based Rendering*, 4th ed., §A.5.2 (`PiecewiseConstant2D`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Distribution2D {
+    width: u32,
+    height: u32,
+    /// The sanitised function, row-major.
+    func: Vec<f32>,
+    /// One CDF of `width + 1` entries per row, rows concatenated.
+    conditional_cdf: Vec<f32>,
+    /// The distribution over rows, whose function is the mean of each row.
+    marginal: Distribution1D,
+}
+
+impl Distribution2D {
+    /// The distribution proportional to `func` (row-major, `width × height`, rows along `v`).
+    /// Negative and non-finite values count as zero; all-zero gives the uniform density.
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0 or `func.len() != width·height`.
+    pub fn new(func: &[f32], width: u32, height: u32) -> Self {
+        assert_eq!(
+            func.len(),
+            width as usize * height as usize,
+            "func must hold width·height values"
+        );
+        let w = width as usize;
+        Self::from_row_fn(width, height, |j, row| {
+            row.copy_from_slice(&func[j as usize * w..(j as usize + 1) * w]);
+        })
+    }
+
+    /// Builds the distribution from a function that fills row `j` (`width` values) in place;
+    /// rows are filled and their conditional CDFs built in parallel (rayon), so the function
+    /// is computed and tabulated in one pass over memory. Values are sanitised afterwards.
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0.
+    pub fn from_row_fn<F>(width: u32, height: u32, fill: F) -> Self
+    where
+        F: Fn(u32, &mut [f32]) + Sync,
+    {
+        let mut d = Self::empty();
+        d.rebuild_from_row_fn(width, height, fill);
+        d
+    }
+
+    /// A 0×0 placeholder holding no memory, only to be rebuilt.
+    pub(crate) fn empty() -> Self {
+        Distribution2D {
+            width: 0,
+            height: 0,
+            func: Vec::new(),
+            conditional_cdf: Vec::new(),
+            marginal: Distribution1D {
+                func: Vec::new(),
+                cdf: Vec::new(),
+                integral: 0.0,
+                inv_integral: None,
+            },
+        }
+    }
+
+    /// Rebuilds the distribution in place, like [`Self::from_row_fn`], reusing its memory: the
+    /// per-frame path of a stream, which saves the allocation and first-touch page faults of
+    /// the frame-sized tables.
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0.
+    pub fn rebuild_from_row_fn<F>(&mut self, width: u32, height: u32, fill: F)
+    where
+        F: Fn(u32, &mut [f32]) + Sync,
+    {
+        let mut none = vec![(); width as usize * height as usize];
+        self.rebuild_rows(width, height, &mut none, |j, row, _| fill(j, row));
+    }
+
+    /// [`Self::rebuild_from_row_fn`] whose row function also gets row `j` of `extra`
+    /// (`width · height` items, row-major) to write, so that a caller can fill a table of its
+    /// own in the same pass.
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0 or `extra.len() != width·height`.
+    pub(crate) fn rebuild_rows<T, F>(&mut self, width: u32, height: u32, extra: &mut [T], fill: F)
+    where
+        T: Send,
+        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
+    {
+        assert!(
+            width > 0 && height > 0,
+            "Distribution2D needs a non-empty grid"
+        );
+        let (w, h) = (width as usize, height as usize);
+        assert_eq!(extra.len(), w * h);
+        self.width = width;
+        self.height = height;
+        self.func.resize(w * h, 0.0);
+        self.conditional_cdf.resize(h * (w + 1), 0.0);
+        self.marginal.func.resize(h, 0.0);
+        self.func
+            .par_chunks_mut(w)
+            .zip(self.conditional_cdf.par_chunks_mut(w + 1))
+            .zip(self.marginal.func.par_iter_mut())
+            .zip(extra.par_chunks_mut(w))
+            .enumerate()
+            .with_min_len(4)
+            .for_each(|(j, (((f, cdf), integral), x))| {
+                fill(j as u32, f, x);
+                for v in f.iter_mut() {
+                    *v = sanitize(*v);
+                }
+                // ∫f(u, v_j) du = mean of row j; the marginal's function.
+                *integral = sanitize(build_cdf(f, cdf) as f32);
+            });
+        self.marginal.rebuild();
+        if self.marginal.inv_integral.is_none() {
+            // Uniform fallback: every conditional must be uniform too (rows whose tiny integral
+            // the marginal could not normalise included).
+            self.conditional_cdf
+                .par_chunks_mut(w + 1)
+                .for_each(fill_uniform_cdf);
+        }
+    }
+
+    /// Samples a position from `u ∈ [0, 1)²` (`u.y` picks the row, `u.x` the column).
+    #[inline]
+    pub fn sample(&self, u: Vec2) -> Sample2D {
+        let (i, j, frac, pdf_uv) = self.sample_texel(u);
+        Sample2D {
+            uv: Vec2::new(
+                cell_to_coord(i, frac.x, self.width as usize),
+                cell_to_coord(j, frac.y, self.height as usize),
+            ),
+            pdf_uv,
+            texel: (i as u32, j as u32),
+            frac,
+        }
+    }
+
+    /// The sampled cell `(i, j)`, the position inside it and the density `pdf_uv` there.
+    #[inline]
+    pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2, f32) {
+        let w = self.width as usize;
+        let (j, fy) = sample_cdf(&self.marginal.cdf, u.y);
+        let (i, fx) = sample_cdf(&self.conditional_cdf[j * (w + 1)..(j + 1) * (w + 1)], u.x);
+        (i, j, Vec2::new(fx, fy), self.texel_pdf_uv(j * w + i))
+    }
+
+    /// The density at `uv` (0 outside `[0, 1]²`).
+    #[inline]
+    pub fn pdf(&self, uv: Vec2) -> f32 {
+        if !in_unit_square(uv) {
+            return 0.0;
+        }
+        let i = coord_to_cell(uv.x, self.width as usize).0;
+        let j = coord_to_cell(uv.y, self.height as usize).0;
+        self.texel_pdf_uv(j * self.width as usize + i)
+    }
+
+    /// The `u` that [`Self::sample`] maps to `uv`.
+    #[inline]
+    pub fn invert(&self, uv: Vec2) -> Vec2 {
+        let uv = uv.clamp(Vec2::ZERO, Vec2::ONE);
+        let (i, fx) = coord_to_cell(uv.x, self.width as usize);
+        let (j, fy) = coord_to_cell(uv.y, self.height as usize);
+        self.invert_texel(i, j, Vec2::new(fx, fy))
+    }
+
+    /// The `u` that samples cell `(i, j)` at position `frac` inside it.
+    #[inline]
+    pub(crate) fn invert_texel(&self, i: usize, j: usize, frac: Vec2) -> Vec2 {
+        let w = self.width as usize;
+        Vec2::new(
+            invert_cdf(
+                &self.conditional_cdf[j * (w + 1)..(j + 1) * (w + 1)],
+                i,
+                frac.x,
+            ),
+            invert_cdf(&self.marginal.cdf, j, frac.y),
+        )
+    }
+
+    /// `∫∫ f(u, v) du dv` over `[0, 1)²`, the mean of the sanitised function.
+    pub fn integral(&self) -> f32 {
+        self.marginal.integral
+    }
+
+    /// Grid width (columns, along `u`).
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Grid height (rows, along `v`).
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// The sanitised function, row-major.
+    pub fn func(&self) -> &[f32] {
+        &self.func
+    }
+
+    /// The marginal distribution over rows.
+    pub fn marginal(&self) -> &Distribution1D {
+        &self.marginal
+    }
+
+    /// The conditional CDF of row `j` (`width + 1` entries).
+    ///
+    /// # Panics
+    /// If `j >= height`.
+    pub fn conditional_cdf(&self, j: u32) -> &[f32] {
+        let w = self.width as usize + 1;
+        &self.conditional_cdf[j as usize * w..(j as usize + 1) * w]
+    }
+
+    /// The density over `[0, 1)²` inside the cell with linear index `k`: `f_k / ∫∫f`
+    /// (1 for the uniform fallback).
+    #[inline]
+    pub(crate) fn texel_pdf_uv(&self, k: usize) -> f32 {
+        match self.marginal.inv_integral {
+            Some(inv) => self.func[k] * inv,
+            None => 1.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_d_exact_case() {
+        // f = [1, 3]: ∫f = 2, p = [0.5, 1.5], cdf = [0, 0.25, 1].
+        let d = Distribution1D::new(&[1.0, 3.0]);
+        assert_eq!(d.cdf(), &[0.0, 0.25, 1.0]);
+        assert_eq!(d.integral(), 2.0);
+        let (x, pdf, o) = d.sample(0.125);
+        assert!((x - 0.25).abs() < 1e-6 && pdf == 0.5 && o == 0);
+        let (x, pdf, o) = d.sample(0.625);
+        assert!((x - 0.75).abs() < 1e-6 && pdf == 1.5 && o == 1);
+        assert_eq!(d.sample_discrete(0.625), (1, 0.75, 0.5));
+        assert!((d.invert(0.75) - 0.625).abs() < 1e-6);
+        assert_eq!(d.pdf(0.3), 0.5);
+        assert_eq!(d.pdf(1.5), 0.0);
+    }
+
+    #[test]
+    fn zero_width_bins_are_skipped() {
+        let d = Distribution1D::new(&[0.0, 2.0, 0.0, 0.0, 2.0, 0.0]);
+        for k in 0..1000 {
+            let u = k as f32 / 1000.0;
+            let (x, pdf, o) = d.sample(u);
+            assert!(o == 1 || o == 4, "u {u} gave bin {o}");
+            assert_eq!(pdf, 3.0);
+            assert_eq!(d.pdf(x), pdf);
+        }
+    }
+
+    #[test]
+    fn cell_coordinates_stay_in_their_cell() {
+        for n in [1usize, 3, 7, 1000, 2048, 4095] {
+            for i in [0, n / 3, n / 2, n - 1] {
+                for f in [0.0, 1e-7, 0.5, 1.0 - 1e-6, ONE_MINUS_EPSILON] {
+                    let x = cell_to_coord(i, f, n);
+                    assert!((0.0..1.0).contains(&x));
+                    assert_eq!(coord_to_cell(x, n).0, i, "n {n} i {i} f {f}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn two_d_uniform_fallback_on_zero() {
+        let d = Distribution2D::new(&[0.0; 12], 4, 3);
+        let s = d.sample(Vec2::new(0.3, 0.8));
+        assert_eq!(s.pdf_uv, 1.0);
+        assert!((s.uv - Vec2::new(0.3, 0.8)).abs().max_element() < 1e-6);
+        assert_eq!(d.integral(), 0.0);
+    }
+}

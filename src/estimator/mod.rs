@@ -1,0 +1,233 @@
+//! Estimators of direct environment lighting at the shading points, one frame at a time.
+//!
+//! For a shading point x with normal n, viewed from wo, under environment frame t:
+//!
+//! ```text
+//! L(x, wo) = ∫ f_r(x, wi, wo) · L_env,t(wi) · cos θi · V(x, wi) dwi
+//! ```
+//!
+//! Every estimator spends a budget of `spp` light samples — shadow rays — per shading point and
+//! frame, and carries each colour channel; importance uses luminance. The per-frame methods
+//! ([`per_frame`], [`bir`]) start afresh every frame; later methods keep state between frames
+//! behind the same [`Estimator`] contract.
+//!
+//! Random numbers come from [`SampleStream`] keyed by (seed, frame, shading point, sample), so
+//! an image does not depend on thread count or scheduling.
+
+pub mod bir;
+pub mod per_frame;
+pub mod shading;
+
+pub use shading::{ShadingPoint, ShadingPoints, SurfacePoint};
+
+use crate::frame::{EnvFrame, Frame};
+use crate::sampling::env::EnvDistribution;
+use crate::sampling::rng::SampleStream;
+use crate::scene::bvh::Bvh;
+use glam::Vec3;
+use rayon::prelude::*;
+
+/// Which estimator renders the frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// Environment-CDF sampling.
+    Env,
+    /// BRDF sampling.
+    Brdf,
+    /// Environment and BRDF sampling combined with the balance heuristic.
+    Mis,
+    /// Bidirectional importance resampling with candidates from the given source.
+    Bir(bir::CandidateSource),
+}
+
+impl Method {
+    /// The method's name as the command line spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Env => "env",
+            Method::Brdf => "brdf",
+            Method::Mis => "mis",
+            Method::Bir(bir::CandidateSource::Env) => "bir-env",
+            Method::Bir(bir::CandidateSource::Brdf) => "bir-brdf",
+            Method::Bir(bir::CandidateSource::Both) => "bir",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "env" => Method::Env,
+            "brdf" => Method::Brdf,
+            "mis" => Method::Mis,
+            "bir" | "bir-both" => Method::Bir(bir::CandidateSource::Both),
+            "bir-env" => Method::Bir(bir::CandidateSource::Env),
+            "bir-brdf" => Method::Bir(bir::CandidateSource::Brdf),
+            _ => {
+                return Err(format!(
+                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env or bir-brdf)"
+                ));
+            }
+        })
+    }
+}
+
+/// One environment frame as the estimators see it: the radiance map, its importance-sampling
+/// distribution, and the frame's position in the rendered sequence (a key of the random
+/// numbers).
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInput<'a> {
+    /// The environment's radiance.
+    pub env: &'a EnvFrame,
+    /// The luminance distribution of `env`.
+    pub distribution: &'a EnvDistribution,
+    /// The frame's position in the sequence being rendered (0 for the first).
+    pub sequence_index: u32,
+}
+
+/// Work counters of one rendered frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RenderStats {
+    /// Shadow rays traced.
+    pub shadow_rays: u64,
+    /// Directions at which the integrand (BRDF × radiance × cosine) was evaluated, candidates
+    /// included.
+    pub shading_samples: u64,
+    /// Shading points that are surfaces.
+    pub surface_points: u64,
+}
+
+impl std::ops::AddAssign for RenderStats {
+    fn add_assign(&mut self, o: Self) {
+        self.shadow_rays += o.shadow_rays;
+        self.shading_samples += o.shading_samples;
+        self.surface_points += o.surface_points;
+    }
+}
+
+/// The parameters every estimator shares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EstimatorConfig {
+    /// Light samples (shadow rays) per shading point per frame.
+    pub spp: u32,
+    /// Candidates per shading point for resampling methods (`M` of BIR).
+    pub candidates: u32,
+    /// The seed of every random number.
+    pub seed: u32,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            spp: 4,
+            candidates: 32,
+            seed: 0,
+        }
+    }
+}
+
+/// A renderer of environment frames at fixed shading points. Implementations may keep state
+/// from one frame to the next; frames must then be given in sequence order.
+pub trait Estimator: Send {
+    /// The method's name.
+    fn name(&self) -> &'static str;
+
+    /// Renders one frame.
+    fn render(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> (Frame, RenderStats);
+}
+
+/// The estimator for `method`.
+pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> {
+    match method {
+        Method::Env | Method::Brdf | Method::Mis => {
+            Box::new(per_frame::PerFrame::new(method, config))
+        }
+        Method::Bir(source) => Box::new(bir::Bir::new(source, config)),
+    }
+}
+
+/// What lighting one shading point cost and gave.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PointEstimate {
+    /// The estimate of reflected radiance.
+    pub radiance: Vec3,
+    /// Shadow rays traced.
+    pub shadow_rays: u32,
+    /// Integrand evaluations.
+    pub shading_samples: u32,
+}
+
+/// Scratch space a point estimator may reuse between points of one worker.
+pub trait Scratch: Default + Send {}
+impl<T: Default + Send> Scratch for T {}
+
+/// Renders a frame by estimating every surface point independently with `estimate(point,
+/// point_index, scratch)` and averaging each pixel's points; background points show the
+/// environment. Rows run in parallel; `S` is per-worker scratch space.
+pub fn render_points<S: Scratch>(
+    points: &ShadingPoints,
+    input: &FrameInput<'_>,
+    estimate: impl Fn(&SurfacePoint, u32, &mut S) -> PointEstimate + Sync,
+) -> (Frame, RenderStats) {
+    let (w, h, spp) = (
+        points.width() as usize,
+        points.height() as usize,
+        points.per_pixel() as usize,
+    );
+    let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
+    let stats = frame
+        .pixels
+        .par_chunks_mut(w)
+        .enumerate()
+        .map_init(S::default, |scratch, (y, row)| {
+            let mut stats = RenderStats::default();
+            for (x, out) in row.iter_mut().enumerate() {
+                let first = (y * w + x) * spp;
+                let mut sum = Vec3::ZERO;
+                for (k, p) in points.points()[first..first + spp].iter().enumerate() {
+                    sum += match p {
+                        ShadingPoint::Background(dir) => input.env.radiance(*dir),
+                        ShadingPoint::Surface(s) => {
+                            let e = estimate(s, (first + k) as u32, scratch);
+                            stats.shadow_rays += e.shadow_rays as u64;
+                            stats.shading_samples += e.shading_samples as u64;
+                            stats.surface_points += 1;
+                            e.radiance
+                        }
+                    };
+                }
+                *out = sum / spp as f32;
+            }
+            stats
+        })
+        .reduce(RenderStats::default, |mut a, b| {
+            a += b;
+            a
+        });
+    debug_assert!(h == 0 || frame.pixels.len() == w * h);
+    (frame, stats)
+}
+
+/// The random-number stream of sample `sample` at shading point `point` in this frame.
+#[inline]
+pub fn stream(
+    config: &EstimatorConfig,
+    input: &FrameInput<'_>,
+    point: u32,
+    sample: u32,
+) -> SampleStream {
+    SampleStream::new(config.seed, input.sequence_index, point, sample)
+}
+
+/// Whether the environment is visible from `p` in world direction `wi`: blocked by the surface
+/// itself below the geometric horizon, else by whatever the shadow ray hits.
+#[inline]
+pub fn visible(p: &SurfacePoint, bvh: &Bvh, wi: Vec3) -> bool {
+    wi.dot(p.geometric_normal) > 0.0 && !bvh.occluded(p.origin, wi, f32::INFINITY)
+}

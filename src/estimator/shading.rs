@@ -1,0 +1,135 @@
+//! Shading points: the fixed surface points whose direct lighting the estimators compute.
+//!
+//! Each pixel holds `S` shading points at fixed sub-pixel positions
+//! ([`crate::scene::camera::pixel_offsets`]); the pixel's value is their mean. Primary rays are
+//! traced once, when the points are built: while the camera and scene are static the points do
+//! not move between frames, which is what lets the particle filter keep particles per point.
+
+use crate::brdf::{Material, ShadingFrame};
+use crate::scene::bvh::offset_ray_origin;
+use crate::scene::camera::pixel_offsets;
+use crate::scene::{Hit, Scene};
+use glam::Vec3;
+use rayon::prelude::*;
+
+/// A visible surface point, ready to shade.
+#[derive(Clone, Copy, Debug)]
+pub struct SurfacePoint {
+    /// The origin of shadow rays: the hit point, offset off the surface on the viewer's side.
+    pub origin: Vec3,
+    /// The geometric normal, facing the viewer. Directions below its horizon are blocked by the
+    /// surface itself.
+    pub geometric_normal: Vec3,
+    /// The shading frame (normal = +Z in local coordinates).
+    pub frame: ShadingFrame,
+    /// Direction towards the viewer in the local shading frame.
+    pub wo: Vec3,
+    /// The BRDF at this point (textures already applied).
+    pub material: Material,
+}
+
+/// What a primary ray found.
+#[derive(Clone, Copy, Debug)]
+pub enum ShadingPoint {
+    /// A surface to light.
+    Surface(SurfacePoint),
+    /// The ray escaped: the pixel shows the environment in direction `.0`.
+    Background(Vec3),
+}
+
+/// All shading points of an image, `per_pixel` consecutive ones per pixel, pixels row-major.
+#[derive(Clone, Debug)]
+pub struct ShadingPoints {
+    width: u32,
+    height: u32,
+    per_pixel: u32,
+    points: Vec<ShadingPoint>,
+}
+
+impl ShadingPoints {
+    /// Traces the primary rays of `scene`'s camera, `per_pixel` fixed rays per pixel (at least 1).
+    pub fn build(scene: &Scene, per_pixel: u32) -> Self {
+        let camera = scene.camera();
+        let (width, height) = (camera.width(), camera.height());
+        let per_pixel = per_pixel.max(1);
+        let offsets = pixel_offsets(per_pixel);
+        let points: Vec<ShadingPoint> = (0..width * height)
+            .into_par_iter()
+            .flat_map_iter(|p| {
+                let (x, y) = (p % width, p / width);
+                offsets.iter().map(move |&sub| {
+                    let (origin, dir) = camera.ray(x, y, sub);
+                    shade_primary(scene, origin, dir)
+                })
+            })
+            .collect();
+        ShadingPoints {
+            width,
+            height,
+            per_pixel,
+            points,
+        }
+    }
+
+    /// Image width in pixels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Image height in pixels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Shading points per pixel.
+    pub fn per_pixel(&self) -> u32 {
+        self.per_pixel
+    }
+
+    /// All points: pixel `p`'s are `points()[p * per_pixel .. (p + 1) * per_pixel]`.
+    pub fn points(&self) -> &[ShadingPoint] {
+        &self.points
+    }
+
+    /// How many points are surfaces (the ones that cost shadow rays).
+    pub fn surface_count(&self) -> usize {
+        self.points
+            .iter()
+            .filter(|p| matches!(p, ShadingPoint::Surface(_)))
+            .count()
+    }
+}
+
+fn shade_primary(scene: &Scene, origin: Vec3, dir: Vec3) -> ShadingPoint {
+    let Some(hit) = scene.bvh().closest_hit(origin, dir, f32::INFINITY) else {
+        return ShadingPoint::Background(dir);
+    };
+    let wo_world = -dir;
+    // An interpolated normal may face away from the viewer near silhouettes; shade with the
+    // geometric normal there rather than produce a black fringe.
+    let n = if hit.shading_normal.dot(wo_world) > 0.0 {
+        hit.shading_normal
+    } else {
+        hit.geometric_normal
+    };
+    let frame = ShadingFrame::new(n);
+    ShadingPoint::Surface(SurfacePoint {
+        origin: offset_ray_origin(hit.position, hit.geometric_normal),
+        geometric_normal: hit.geometric_normal,
+        frame,
+        wo: frame.to_local(wo_world),
+        material: material_at(scene, &hit),
+    })
+}
+
+/// The BRDF of the glTF metallic-roughness material at a hit, its base-colour texture applied.
+pub fn material_at(scene: &Scene, hit: &Hit) -> Material {
+    let m = &scene.materials()[hit.material as usize];
+    Material {
+        base_color: m.base_color_at(hit.uv, scene.textures()),
+        metallic: m.metallic,
+        roughness: m.roughness,
+        specular_factor: m.specular_factor,
+        specular_color: m.specular_color,
+    }
+}

@@ -1,0 +1,297 @@
+//! Estimator tests against analytic answers: white furnace, GGX energy, an analytic occlusion,
+//! agreement between estimators on a map with a small bright sun, and unbiasedness over seeds.
+
+use dynibl::brdf::{Brdf, Material, ShadingFrame};
+use dynibl::estimator::bir::{self, CandidateSource};
+use dynibl::estimator::{EstimatorConfig, FrameInput, PointEstimate, SurfacePoint, per_frame};
+use dynibl::frame::EnvFrame;
+use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::latlong;
+use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::mesh::TriangleMesh;
+use glam::{Vec2, Vec3};
+
+/// Every estimator, as (name, closure estimating one point with a given seed).
+#[derive(Clone, Copy, Debug)]
+enum Which {
+    Env,
+    Brdf,
+    Mis,
+    Bir(CandidateSource),
+}
+
+const ALL: [Which; 6] = [
+    Which::Env,
+    Which::Brdf,
+    Which::Mis,
+    Which::Bir(CandidateSource::Env),
+    Which::Bir(CandidateSource::Brdf),
+    Which::Bir(CandidateSource::Both),
+];
+
+fn estimate(
+    which: Which,
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    input: &FrameInput<'_>,
+    spp: u32,
+    seed: u32,
+) -> PointEstimate {
+    let config = EstimatorConfig {
+        spp,
+        candidates: 4 * spp,
+        seed,
+    };
+    match which {
+        Which::Env => per_frame::estimate_point(p, bvh, input, &config, 0, (spp, 0)),
+        Which::Brdf => per_frame::estimate_point(p, bvh, input, &config, 0, (0, spp)),
+        Which::Mis => {
+            per_frame::estimate_point(p, bvh, input, &config, 0, (spp.div_ceil(2), spp / 2))
+        }
+        Which::Bir(source) => {
+            bir::estimate_point(source, p, bvh, input, &config, 0, &mut Vec::new())
+        }
+    }
+}
+
+/// Mean and standard error of the luminance-free green channel over `runs` seeds.
+fn mean_and_error(
+    which: Which,
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    input: &FrameInput<'_>,
+    spp: u32,
+    runs: u32,
+) -> (Vec3, Vec3) {
+    let mut sum = Vec3::ZERO;
+    let mut sum2 = Vec3::ZERO;
+    for seed in 0..runs {
+        let v = estimate(which, p, bvh, input, spp, seed).radiance;
+        sum += v;
+        sum2 += v * v;
+    }
+    let n = runs as f32;
+    let mean = sum / n;
+    let var = (sum2 / n - mean * mean).max(Vec3::ZERO) * (n / (n - 1.0));
+    (mean, (var / n).powf(0.5))
+}
+
+fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
+    let frame = ShadingFrame::new(normal);
+    SurfacePoint {
+        origin: offset_ray_origin(position, normal),
+        geometric_normal: normal,
+        frame,
+        wo: frame.to_local(wo_world.normalize()),
+        material,
+    }
+}
+
+fn empty_bvh() -> Bvh {
+    Bvh::new(TriangleMesh::new())
+}
+
+fn assert_within(label: &str, mean: Vec3, err: Vec3, expected: Vec3, k: f32) {
+    for c in 0..3 {
+        let tol = k * err[c] + 1e-4 * expected[c].abs().max(1e-3);
+        assert!(
+            (mean[c] - expected[c]).abs() <= tol,
+            "{label}: channel {c}: mean {} vs expected {} (±{tol}, σ = {})",
+            mean[c],
+            expected[c],
+            err[c]
+        );
+    }
+}
+
+#[test]
+fn white_furnace_lambert_gives_the_albedo() {
+    let env = EnvFrame::constant(64, 32, Vec3::ONE);
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    let albedo = Vec3::new(0.8, 0.5, 0.2);
+    let bvh = empty_bvh();
+    for normal in [Vec3::Y, Vec3::new(0.3, 0.2, -0.9).normalize()] {
+        let p = point(
+            Vec3::ZERO,
+            normal,
+            normal + Vec3::X * 0.5,
+            Material::lambert(albedo),
+        );
+        for which in ALL {
+            let (mean, err) = mean_and_error(which, &p, &bvh, &input, 8, 4000);
+            assert_within(&format!("{which:?} n={normal}"), mean, err, albedo, 4.5);
+        }
+    }
+}
+
+#[test]
+fn ggx_with_unit_fresnel_conserves_energy_up_to_single_scattering_loss() {
+    // Under L = 1 the estimate is the directional albedo ∫ f cos dω, which for F0 = 1 is the
+    // fraction of light the microfacets reflect in one bounce: 1 at α → 0, falling with
+    // roughness. Compare every estimator with a fine quadrature of the BRDF itself.
+    let env = EnvFrame::constant(64, 32, Vec3::ONE);
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    let bvh = empty_bvh();
+    // Single-scattering albedos of GGX with separable Smith G1·G1 at cos θo = 0.8, from an
+    // independent 400×400 midpoint quadrature of D·G/(4 cos θo) (α = roughness²).
+    let known = [(0.2f32, 0.99778f32), (0.5, 0.89703), (1.0, 0.34095)];
+    for (roughness, known_albedo) in known {
+        let m = Material::metal(Vec3::ONE, roughness);
+        let wo_local = Vec3::new(0.6, 0.0, 0.8);
+        let albedo = quadrature_albedo(&m, wo_local);
+        assert!(
+            albedo <= 1.0 + 1e-3,
+            "roughness {roughness}: albedo {albedo} gains energy"
+        );
+        assert!(
+            (albedo - known_albedo).abs() < 0.005,
+            "roughness {roughness}: albedo {albedo}, expected {known_albedo}"
+        );
+        let p = SurfacePoint {
+            origin: Vec3::ZERO,
+            geometric_normal: Vec3::Z,
+            frame: ShadingFrame::new(Vec3::Z),
+            wo: wo_local,
+            material: m,
+        };
+        for which in ALL {
+            let (mean, err) = mean_and_error(which, &p, &bvh, &input, 8, 3000);
+            assert_within(
+                &format!("{which:?} roughness {roughness}"),
+                mean,
+                err,
+                Vec3::splat(albedo),
+                4.5,
+            );
+        }
+    }
+}
+
+/// ∫ f(wo, wi) cos θi dωi by the midpoint rule in (φ, cos θ), green channel.
+fn quadrature_albedo(m: &Material, wo: Vec3) -> f32 {
+    let (nphi, nmu) = (720, 720);
+    let mut sum = 0.0f64;
+    for a in 0..nphi {
+        let phi = (a as f32 + 0.5) / nphi as f32 * std::f32::consts::TAU;
+        for b in 0..nmu {
+            let mu = (b as f32 + 0.5) / nmu as f32;
+            let s = (1.0 - mu * mu).sqrt();
+            let wi = Vec3::new(s * phi.cos(), s * phi.sin(), mu);
+            sum += (m.eval(wo, wi).y * mu) as f64;
+        }
+    }
+    (sum * std::f64::consts::TAU / (nphi * nmu) as f64) as f32
+}
+
+/// A UV sphere of `radius` about `centre`, finely tessellated so its silhouette is round.
+fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
+    let mut mesh = TriangleMesh::new();
+    let (nu, nv) = (256, 128);
+    let at = |i: u32, j: u32| {
+        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
+        centre + radius * d
+    };
+    for j in 0..nv {
+        for i in 0..nu {
+            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
+            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
+        }
+    }
+    mesh
+}
+
+#[test]
+fn analytic_occlusion_by_a_sphere_above_a_plane() {
+    // A point on a plane (normal +Y) under a sphere of radius r centred at height h: the sphere
+    // hides the cone of half-angle α = asin(r/h) about the normal, whose cosine-weighted solid
+    // angle is π sin²α. Under L = 1 a Lambertian point of albedo a then reflects a (1 − r²/h²).
+    let (r, h) = (1.0f32, 2.0f32);
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(0.0, h, 0.0), r));
+    let env = EnvFrame::constant(64, 32, Vec3::ONE);
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    let a = 0.7;
+    // The tessellated sphere is slightly smaller than the true one: its silhouette radius
+    // lies between r·cos(π/nv) and r, so the expected value has that much slack.
+    let expected = a * (1.0 - r * r / (h * h));
+    let p = point(
+        Vec3::ZERO,
+        Vec3::Y,
+        Vec3::new(1.0, 1.0, 0.0),
+        Material::lambert(Vec3::splat(a)),
+    );
+    for which in ALL {
+        let (mean, err) = mean_and_error(which, &p, &bvh, &input, 8, 3000);
+        assert_within(&format!("{which:?}"), mean, err, Vec3::splat(expected), 4.5);
+    }
+}
+
+/// A map with a sky of 1 and a sun of about 3·10⁴ in a 2×2-texel patch at `sun_uv`.
+fn sun_map(sun_uv: Vec2) -> EnvFrame {
+    let (w, h) = (256u32, 128u32);
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
+    for j in 0..h {
+        for i in 0..w {
+            let sky = Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7);
+            let sun = (i == si || i == si + 1) && (j == sj || j == sj + 1);
+            texels.push(if sun {
+                Vec3::new(3.0e4, 2.8e4, 2.5e4)
+            } else {
+                sky
+            });
+        }
+    }
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+#[test]
+fn estimators_agree_and_are_unbiased_under_a_small_bright_sun() {
+    let env = sun_map(Vec2::new(0.3, 0.3));
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    // A glossy dielectric and a diffuse point, each under a sphere that shadows part of the sky.
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
+    let points = [
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(-0.5, 1.0, 0.3),
+            Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
+        ),
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(0.2, 1.0, -0.4),
+            Material::lambert(Vec3::splat(0.6)),
+        ),
+    ];
+    for p in &points {
+        // Reference: MIS at a high budget over many seeds.
+        let (reference, ref_err) = mean_and_error(Which::Mis, p, &bvh, &input, 256, 400);
+        for which in ALL {
+            let (mean, err) = mean_and_error(which, p, &bvh, &input, 16, 4000);
+            let combined = (err * err + ref_err * ref_err).powf(0.5);
+            assert_within(&format!("{which:?}"), mean, combined, reference, 5.0);
+        }
+    }
+}
