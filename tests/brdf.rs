@@ -761,7 +761,7 @@ fn ggx_energy_conservation_table() {
             let mut row = format!("{smith:?} r={r:.1} α={:.2}:", r * r);
             for (ai, &theta) in angles.iter().enumerate() {
                 let wo = wo_deg(theta);
-                let q = albedo_quadrature(&ggx, wo)[0];
+                let q = integrate(&|wi| (ggx.eval(wo, wi).x * wi.z) as f64, HEMISPHERE, 1e-6);
                 row += &format!("  {theta}°: {q:.4}");
                 assert!(q <= 1.0 + 1e-4, "{row}: albedo above 1");
                 if [0.1, 0.3, 0.6, 1.0].contains(&r) {

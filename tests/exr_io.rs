@@ -386,3 +386,24 @@ fn radiance_hdr_round_trip_and_dispatch() {
     let e = read_image(&png).unwrap_err();
     assert!(matches!(e, Error::NotSupported { .. }) && e.to_string().contains("image.png"), "{e}");
 }
+#[test]
+fn tmp_speed() {
+    use dynibl::source::synthetic::*;
+    let dir = tempfile::tempdir().unwrap();
+    let frame = SyntheticSource::new(SyntheticConfig { width: 2048, height: 1024, ..Default::default() }).unwrap().frame_at(30);
+    for c in [Compression::None, Compression::Zip, Compression::Piz, Compression::Dwab] {
+        let path = dir.path().join(format!("{c}.exr"));
+        write_exr(&path, &frame, &options(c, Precision::Half)).unwrap();
+        let _ = read_exr(&path).unwrap();
+        let t0 = std::time::Instant::now();
+        for _ in 0..5 { std::hint::black_box(read_exr(&path).unwrap()); }
+        let ours = t0.elapsed().as_secs_f64() / 5.0 * 1e3;
+        let t0 = std::time::Instant::now();
+        for _ in 0..5 {
+            let img = exr::prelude::read_first_rgba_layer_from_file(&path, |res, _| vec![Vec3::ZERO; res.width() * res.height()], |buf: &mut Vec<Vec3>, pos: Vec2<usize>, (r, g, b, _a): (f32, f32, f32, f32)| { buf[pos.y() * 2048 + pos.x()] = Vec3::new(r, g, b); }).unwrap();
+            std::hint::black_box(img);
+        }
+        let theirs = t0.elapsed().as_secs_f64() / 5.0 * 1e3;
+        println!("{c}: ours {ours:.1} ms, exr high-level {theirs:.1} ms");
+    }
+}

@@ -656,3 +656,99 @@ fn uv_direction_helpers_agree_with_bins() {
     );
     assert_eq!(sphere_bin(Vec3::NEG_Y) / BINS_PHI, BINS_Z - 1);
 }
+
+#[test]
+#[ignore]
+fn zz_timing_probe() {
+    use std::time::Instant;
+    fn frame(w: u32, h: u32) -> EnvFrame {
+        let sun = Vec3::new(0.3, 0.8, -0.5).normalize();
+        let mut t = Vec::new();
+        for j in 0..h {
+            for i in 0..w {
+                let d = uv_to_direction(Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32));
+                let n = SampleStream::new(42, 0, j * w + i, 0).next_f32();
+                let sky = Vec3::new(0.35, 0.55, 0.95) * (0.3 + 0.7 * d.y.max(0.0)) * (0.9 + 0.2 * n);
+                t.push(if d.dot(sun) > 0.9995 { sky + Vec3::splat(2e4) } else { sky });
+            }
+        }
+        EnvFrame::new(0, 0.0, w, h, t)
+    }
+    fn min_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+        let mut best = f64::MAX;
+        for _ in 0..reps {
+            let t = Instant::now();
+            f();
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        }
+        best
+    }
+    for (w, h) in [(1024u32, 512u32), (2048, 1024)] {
+        let fr = frame(w, h);
+        let read = min_ms(200, || {
+            let mut acc = [0.0f32; 8];
+            for c in fr.texels().chunks_exact(8) {
+                for (a, &x) in acc.iter_mut().zip(c) {
+                    *a += luminance(x);
+                }
+            }
+            std::hint::black_box(acc);
+        });
+        println!("{w}x{h} read {read:.3} ms");
+        for opts in all_options() {
+            let mut d = EnvDistribution::with_options(&fr, opts);
+            let new = min_ms(20, || { std::hint::black_box(EnvDistribution::with_options(&fr, opts)); });
+            let re = min_ms(40, || d.rebuild(&fr));
+            println!("  {opts:?}: new {new:.3} ms ({:.1}x), rebuild {re:.3} ms ({:.1}x)", new / read, re / read);
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn zz_rebuild_loop() {
+    let kind = if std::env::var("ALIAS").is_ok() { SamplerKind::Alias } else { SamplerKind::BinarySearch };
+    let (w, h) = (1024u32, 512u32);
+    let fr = smooth_map(w, h);
+    let mut d = EnvDistribution::with_options(&fr, EnvDistributionOptions { sampler: kind, compensated: false });
+    let t = std::time::Instant::now();
+    let mut n = 0;
+    while t.elapsed().as_secs_f64() < 3.0 {
+        d.rebuild(&fr);
+        n += 1;
+    }
+    println!("{} ms per rebuild", 3000.0 / n as f64);
+}
+
+#[test]
+#[ignore]
+fn zz_copy_probe() {
+    use std::time::Instant;
+    let fr = smooth_map(1024, 512);
+    let src = fr.texels();
+    let mut dst = src.to_vec();
+    let mut flat = vec![0.0f32; src.len()];
+    let mut best = [f64::MAX; 4];
+    for _ in 0..200 {
+        let t = Instant::now();
+        dst.copy_from_slice(src);
+        best[0] = best[0].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        for (d, s) in dst.chunks_exact_mut(1024).zip(src.chunks_exact(1024)) {
+            d.copy_from_slice(s);
+        }
+        best[1] = best[1].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = *s;
+        }
+        best[2] = best[2].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        for (d, s) in flat.iter_mut().zip(src) {
+            *d = luminance(*s);
+        }
+        best[3] = best[3].min(t.elapsed().as_secs_f64() * 1e3);
+        std::hint::black_box((&dst, &flat));
+    }
+    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}", best[0], best[1], best[2], best[3]);
+}

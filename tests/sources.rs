@@ -562,28 +562,3 @@ fn the_moving_average_blends_frames() {
     }
     assert!(FrameFilter::new(FilterConfig { ema: None, sampling_size: Some((0, 8)) }).is_err());
 }
-#[test]
-fn tmp_fuzz() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("corrupt.exr");
-    let mut stats = std::collections::BTreeMap::new();
-    for (c, compression) in Compression::ALL.into_iter().enumerate() {
-        let valid = exr_bytes(dir.path(), compression);
-        for k in 0..1500u32 {
-            let mut bytes = valid.clone();
-            let mut rng = SampleStream::new(7, c as u32, k, 0);
-            for _ in 0..1 + k % 6 {
-                let at = if k % 2 == 0 { (rng.next_u32() as usize) % bytes.len().min(400) } else { (rng.next_u32() as usize) % bytes.len() };
-                bytes[at] = rng.next_u32() as u8;
-            }
-            std::fs::write(&path, &bytes).unwrap();
-            let t0 = std::time::Instant::now();
-            let r = read_exr(&path);
-            let dt = t0.elapsed().as_secs_f64();
-            let key = match &r { Ok(_) => "ok".to_string(), Err(e) => { let s = e.to_string(); if s.contains("malformed data") { format!("PANIC {}", &s[s.find("(").unwrap()..]) } else { "err".into() } } };
-            if dt > 0.5 { println!("slow {compression} {k} {dt}"); }
-            *stats.entry(key).or_insert(0) += 1;
-        }
-    }
-    for (k, v) in stats { println!("{v:6} {k}"); }
-}

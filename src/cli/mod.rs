@@ -1,8 +1,11 @@
 //! The command line in two layers: what the user typed (clap derive types, validated by clap
 //! and by `resolve` functions), then one resolution into the library's configuration.
 
+mod args;
+mod compare;
 mod info;
 mod progress;
+mod render;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -33,6 +36,8 @@ pub struct Cli {
 enum Command {
     Synth(synth::SynthArgs),
     Info(info::InfoArgs),
+    Render(render::RenderArgs),
+    Compare(compare::CompareArgs),
 }
 
 /// Runs the parsed command.
@@ -40,6 +45,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Synth(a) => synth::run(a),
         Command::Info(a) => info::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Compare(a) => compare::run(a),
     }
 }
 

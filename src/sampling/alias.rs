@@ -305,12 +305,17 @@ impl AliasTable2D {
         F: Fn(u32, &mut [f32]) + Sync,
     {
         let mut none = vec![(); width as usize * height as usize];
-        self.rebuild_rows(width, height, &mut none, |j, row, _| fill(j, row));
+        self.rebuild_rows(width, height, &mut none, |j, row, _| {
+            fill(j, row);
+            for v in row.iter_mut() {
+                *v = sanitize(*v);
+            }
+        });
     }
 
     /// [`Self::rebuild_from_row_fn`] whose row function also gets row `j` of `extra`
     /// (`width · height` items, row-major) to write, so that a caller can fill a table of its
-    /// own in the same pass.
+    /// own in the same pass. `fill` must write finite non-negative values (not sanitised here).
     ///
     /// # Panics
     /// If `width` or `height` is 0 or `extra.len() != width·height`.
@@ -339,9 +344,6 @@ impl AliasTable2D {
             .with_min_len(4)
             .for_each_init(Scratch::default, |scratch, (j, (((f, b), mean), x))| {
                 fill(j as u32, f, x);
-                for v in f.iter_mut() {
-                    *v = sanitize(*v);
-                }
                 *mean = sanitize((build_bins(f, b, scratch) / w as f64) as f32);
             });
         self.marginal

@@ -387,12 +387,17 @@ impl Distribution2D {
         F: Fn(u32, &mut [f32]) + Sync,
     {
         let mut none = vec![(); width as usize * height as usize];
-        self.rebuild_rows(width, height, &mut none, |j, row, _| fill(j, row));
+        self.rebuild_rows(width, height, &mut none, |j, row, _| {
+            fill(j, row);
+            for v in row.iter_mut() {
+                *v = sanitize(*v);
+            }
+        });
     }
 
     /// [`Self::rebuild_from_row_fn`] whose row function also gets row `j` of `extra`
     /// (`width · height` items, row-major) to write, so that a caller can fill a table of its
-    /// own in the same pass.
+    /// own in the same pass. `fill` must write finite non-negative values (not sanitised here).
     ///
     /// # Panics
     /// If `width` or `height` is 0 or `extra.len() != width·height`.
@@ -421,9 +426,6 @@ impl Distribution2D {
             .with_min_len(4)
             .for_each(|(j, (((f, cdf), integral), x))| {
                 fill(j as u32, f, x);
-                for v in f.iter_mut() {
-                    *v = sanitize(*v);
-                }
                 // ∫f(u, v_j) du = mean of row j; the marginal's function.
                 *integral = sanitize(build_cdf(f, cdf) as f32);
             });

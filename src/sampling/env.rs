@@ -154,6 +154,23 @@ impl RowGeometry {
     }
 }
 
+/// `dst[i] = f(L̄(src[i]))`, the luminance computed four texels at a time from the flat
+/// `f32` view of the row (a layout the vectoriser handles better than `Vec3` by `Vec3`).
+#[inline]
+fn luminance_map(src: &[Vec3], dst: &mut [f32], f: impl Fn(f32) -> f32) {
+    let flat: &[f32] = bytemuck::cast_slice(src);
+    let mut out = dst.chunks_exact_mut(4);
+    let mut texels = flat.chunks_exact(12);
+    for (o, t) in (&mut out).zip(&mut texels) {
+        for k in 0..4 {
+            o[k] = f(luminance(Vec3::new(t[3 * k], t[3 * k + 1], t[3 * k + 2])));
+        }
+    }
+    for (o, t) in out.into_remainder().iter_mut().zip(texels.remainder().chunks_exact(3)) {
+        *o = f(luminance(Vec3::new(t[0], t[1], t[2])));
+    }
+}
+
 /// Largest error, in `u`, of the round trip `u → φ → direction → atan2 → u` in `f32` (a few
 /// ulps of each step, with a safety factor); samples closer than this to a column edge are
 /// checked against [`direction_to_texel`].
@@ -263,9 +280,7 @@ impl EnvDistribution {
                     let s = rows.weight_scale[j as usize];
                     let src = frame.row(j);
                     rad.copy_from_slice(src);
-                    for (o, &c) in row.iter_mut().zip(src) {
-                        *o = (sanitize(luminance(c)) - mean).max(0.0) * s;
-                    }
+                    luminance_map(src, row, |l| (sanitize(l) - mean).max(0.0) * s);
                 });
                 // Rounding noise of a (near-)constant map is not a distribution: require the
                 // compensated weights to keep a meaningful share of the total.
@@ -279,9 +294,7 @@ impl EnvDistribution {
             let s = rows.weight_scale[j as usize];
             let src = frame.row(j);
             rad.copy_from_slice(src);
-            for (o, &c) in row.iter_mut().zip(src) {
-                *o = sanitize(luminance(c)) * s;
-            }
+            luminance_map(src, row, |l| sanitize(l) * s);
         });
         let sum = sampler.weight_sum(w, h);
         if sum > 0.0 {

@@ -437,12 +437,25 @@ struct DecodedBlock {
     texels: Vec<Vec3>,
 }
 
+/// Scratch buffers for converting half lines with `half`'s batched (F16C-accelerated where
+/// the CPU has it) slice conversion.
+#[derive(Default)]
+struct LineScratch {
+    halves: Vec<f16>,
+    floats: Vec<f32>,
+}
+
 /// Reads one line of samples into component `k` of `out`.
-fn read_line(bytes: &[u8], sample: SampleType, out: &mut [Vec3], k: usize) {
+fn read_line(bytes: &[u8], sample: SampleType, out: &mut [Vec3], k: usize, scratch: &mut LineScratch) {
     match sample {
         SampleType::F16 => {
-            for (t, b) in out.iter_mut().zip(bytes.chunks_exact(2)) {
-                t[k] = f16::from_ne_bytes([b[0], b[1]]).to_f32();
+            use half::slice::HalfFloatSliceExt;
+            scratch.halves.clear();
+            scratch.halves.extend(bytes.chunks_exact(2).map(|b| f16::from_bits(u16::from_ne_bytes([b[0], b[1]]))));
+            scratch.floats.resize(scratch.halves.len(), 0.0);
+            scratch.halves.convert_to_f32_slice(&mut scratch.floats);
+            for (t, &v) in out.iter_mut().zip(&scratch.floats) {
+                t[k] = v;
             }
         }
         SampleType::F32 => {
@@ -465,6 +478,7 @@ fn decode_block(path: &Path, chunk: Chunk, meta: &MetaData, sel: &Selection) -> 
     let (bw, bh) = (block.index.pixel_size.width(), block.index.pixel_size.height());
     let mut texels = vec![Vec3::ZERO; bw * bh];
     let grey = sel.rgb[0] == sel.rgb[1];
+    let mut scratch = LineScratch::default();
     for line in block.lines(&header.channels) {
         let channel = line.location.channel;
         let row = line.location.position.y() - by;
@@ -475,19 +489,20 @@ fn decode_block(path: &Path, chunk: Chunk, meta: &MetaData, sel: &Selection) -> 
         let sample = header.channels.list[channel].sample_type;
         if grey {
             if channel == sel.rgb[0] {
-                read_line(line.value, sample, out, 0);
+                read_line(line.value, sample, out, 0, &mut scratch);
                 for t in out.iter_mut() {
                     *t = Vec3::splat(t.x);
                 }
             }
         } else if let Some(k) = sel.rgb.iter().position(|&c| c == channel) {
-            read_line(line.value, sample, out, k);
+            read_line(line.value, sample, out, k, &mut scratch);
         }
     }
     Ok(DecodedBlock { x: bx, y: by, width: bw, height: bh, texels })
 }
 
 fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
+    let t0 = std::time::Instant::now();
     let reader = exr::block::read(reader, false).map_err(|e| from_exr_error(path, e))?;
     let sel = select(reader.meta_data(), path)?;
     let header = &reader.meta_data().headers[sel.part];
@@ -505,9 +520,11 @@ fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
         .map_err(|e| from_exr_error(path, e))?;
     let meta = chunks.meta_data().clone();
     let chunks: Vec<Chunk> = chunks.collect::<std::result::Result<_, _>>().map_err(|e| from_exr_error(path, e))?;
+    let t1 = t0.elapsed();
     let blocks: Vec<DecodedBlock> =
         chunks.into_par_iter().map(|chunk| decode_block(path, chunk, &meta, &sel)).collect::<Result<_>>()?;
 
+    let t2 = t0.elapsed();
     let (w, h) = (width as usize, height as usize);
     let mut texels = vec![Vec3::ZERO; w * h];
     // Texels written per row, to tell a complete image from one with missing blocks.
@@ -525,6 +542,7 @@ fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
     if let Some(row) = covered.iter().position(|&c| c != w) {
         return Err(Error::invalid(path, format!("pixel blocks are missing or repeated (row {row} of {h})")));
     }
+    eprintln!("read {t1:?} decode {t2:?} total {:?}", t0.elapsed());
     Ok(EnvFrame::new(0, 0.0, width, height, texels))
 }
 

@@ -1,0 +1,96 @@
+//! `dynibl compare`: error of one image or sequence against a reference.
+
+use super::{CliError, parse_frames};
+use dynibl::Error;
+use dynibl::metrics::{FlickerAccumulator, image_error};
+use dynibl::source::exr_io::read_image;
+use dynibl::source::pattern::{FrameRange, SequencePattern};
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Compare an image or sequence with a reference: RMSE, relMSE and PSNR per frame and overall,
+/// and the flicker metric tRMSE over a sequence.
+///
+/// relMSE = mean((a − b)² / (b² + 0.01²)); PSNR uses the reference's largest value as the peak;
+/// tRMSE = sqrt(mean over frames t ≥ 1 of ((A_t − A_{t−1}) − (B_t − B_{t−1}))²), the temporal
+/// noise that the reference does not have. Means run over pixels and colour channels; the
+/// overall row averages the per-frame MSE and relMSE. A and B are EXR/.hdr files or sequence
+/// patterns; for patterns the frames are those of --frames, else those of A found on disk.
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// The image or sequence being judged.
+    a: String,
+    /// The reference image or sequence.
+    b: String,
+    /// Frames to compare (oiiotool syntax).
+    #[arg(long, value_parser = parse_frames)]
+    frames: Option<FrameRange>,
+}
+
+fn files(spec: &str, numbers: &[i64]) -> Result<Vec<PathBuf>, CliError> {
+    if SequencePattern::looks_like_pattern(spec) {
+        let p = SequencePattern::parse(spec)?;
+        Ok(numbers.iter().map(|&n| p.path(n)).collect())
+    } else {
+        Ok(vec![PathBuf::from(spec)])
+    }
+}
+
+pub fn run(a: CompareArgs) -> Result<(), CliError> {
+    let numbers = match (&a.frames, SequencePattern::looks_like_pattern(&a.a)) {
+        (Some(r), _) => r.to_vec(),
+        (None, true) => SequencePattern::parse(&a.a)?.discover()?,
+        (None, false) => vec![0],
+    };
+    let (fa, fb) = (files(&a.a, &numbers)?, files(&a.b, &numbers)?);
+    if fa.len() != fb.len() {
+        return Err(
+            Error::config("compare", "give two single images or two sequence patterns").into(),
+        );
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "{:>8}  {:>12}  {:>12}  {:>9}",
+        "frame", "RMSE", "relMSE", "PSNR dB"
+    )?;
+    let mut flicker = FlickerAccumulator::default();
+    let (mut mse, mut rel) = (0.0, 0.0);
+    for ((pa, pb), &n) in fa.iter().zip(&fb).zip(&numbers) {
+        let in_frame = |e: Error| if fa.len() > 1 { e.in_frame(n) } else { e };
+        let ia = read_image(pa).map_err(in_frame)?;
+        let ib = read_image(pb).map_err(in_frame)?;
+        if (ia.width(), ia.height()) != (ib.width(), ib.height()) {
+            return Err(Error::SizeMismatch {
+                path: pa.clone(),
+                frame: n,
+                expected: (ib.width(), ib.height()),
+                actual: (ia.width(), ia.height()),
+            }
+            .into());
+        }
+        let e = image_error(ia.texels(), ib.texels());
+        flicker.push(ia.texels(), ib.texels());
+        mse += e.mse;
+        rel += e.rel_mse;
+        writeln!(
+            out,
+            "{n:>8}  {:>12.6e}  {:>12.6e}  {:>9.3}",
+            e.rmse(),
+            e.rel_mse,
+            e.psnr()
+        )?;
+    }
+    let k = fa.len() as f64;
+    writeln!(
+        out,
+        "{:>8}  {:>12.6e}  {:>12.6e}",
+        "overall",
+        (mse / k).sqrt(),
+        rel / k
+    )?;
+    if let Some(t) = flicker.trmse() {
+        writeln!(out, "tRMSE {t:.6e}")?;
+    }
+    Ok(())
+}

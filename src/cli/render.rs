@@ -1,0 +1,191 @@
+//! `dynibl render`: renders a scene under an environment stream, frame by frame.
+
+use super::args::EnvArgs;
+use super::{CliError, parse_size, progress};
+use dynibl::Error;
+use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
+use dynibl::filter::FrameFilter;
+use dynibl::frame::{EnvFrame, Frame};
+use dynibl::output::png::write_png;
+use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
+use dynibl::sampling::env::EnvDistribution;
+use dynibl::scene::{LoadOptions, Scene};
+use dynibl::source::animated::rotate_about_y;
+use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
+use dynibl::source::pattern::SequencePattern;
+use std::time::{Duration, Instant};
+
+/// Render a scene lit by an environment stream.
+///
+/// Every shading point gets --spp light samples (shadow rays) per frame from the chosen
+/// estimator: `env` samples the environment's luminance, `brdf` the BRDF, `mis` both with the
+/// balance heuristic, `bir` resamples --spp of --candidates candidates drawn from both
+/// (`bir-env`, `bir-brdf`: from one). Frames are written as EXR (linear radiance, with the
+/// method, budget and seed as header attributes) and optionally as tonemapped PNG.
+///
+/// Example: dynibl render --scene builtin:sphere-plane --env synthetic --method mis --spp 8
+///          -o 'out/render.%04d.exr' --png 'out/render.%04d.png'
+#[derive(Debug, clap::Args)]
+pub struct RenderArgs {
+    /// The scene: `builtin:sphere-plane`, `builtin:furnace-sphere`, `builtin:roughness-row`, or a
+    /// .gltf/.glb file.
+    #[arg(long, default_value = "builtin:sphere-plane")]
+    scene: String,
+    /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf.
+    #[arg(long, default_value = "mis")]
+    method: Method,
+    /// Light samples (shadow rays) per shading point per frame.
+    #[arg(long, default_value_t = 4)]
+    spp: u32,
+    /// Candidates per shading point for `bir` (default: 8 × --spp).
+    #[arg(long)]
+    candidates: Option<u32>,
+    /// Seed of every random number.
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide).
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    /// Fixed shading points per pixel (stratified; 1 = the pixel centre).
+    #[arg(long, default_value_t = 1)]
+    pixel_samples: u32,
+    /// Output EXR sequence pattern.
+    #[arg(short, long, value_name = "PATTERN")]
+    output: Option<String>,
+    /// Tonemapped PNG sequence pattern.
+    #[arg(long, value_name = "PATTERN")]
+    png: Option<String>,
+    /// Exposure of the PNGs in stops.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    exposure: f32,
+    /// Tone curve of the PNGs: aces, reinhard or clamp.
+    #[arg(long, default_value = "aces")]
+    tonemap: ToneCurve,
+    /// EXR compression: none, rle, zip, zips, piz, pxr24, b44, b44a, dwaa, dwab.
+    #[arg(long, default_value = "zip")]
+    compression: Compression,
+    /// Write 16-bit half-float EXRs.
+    #[arg(long)]
+    half: bool,
+    #[command(flatten)]
+    env: EnvArgs,
+}
+
+pub fn run(a: RenderArgs) -> Result<(), CliError> {
+    if a.spp == 0 {
+        return Err(Error::config("--spp", "must be at least 1").into());
+    }
+    if a.output.is_none() && a.png.is_none() {
+        return Err(Error::config("output", "give -o PATTERN (EXR) and/or --png PATTERN").into());
+    }
+    let exr_pattern = a
+        .output
+        .as_deref()
+        .map(SequencePattern::parse)
+        .transpose()?;
+    let png_pattern = a.png.as_deref().map(SequencePattern::parse).transpose()?;
+    let config = EstimatorConfig {
+        spp: a.spp,
+        candidates: a.candidates.unwrap_or(8 * a.spp).max(1),
+        seed: a.seed,
+    };
+
+    let t0 = Instant::now();
+    let scene = Scene::load(
+        &a.scene,
+        &LoadOptions {
+            size: a.size,
+            ..Default::default()
+        },
+    )?;
+    let points = ShadingPoints::build(&scene, a.pixel_samples);
+    tracing::info!(
+        "scene {}: {}x{}, {} triangles, {} surface points, ready in {:.2?}",
+        a.scene,
+        points.width(),
+        points.height(),
+        scene.mesh().len(),
+        points.surface_count(),
+        t0.elapsed()
+    );
+    let mut source = a.env.open()?;
+    let mut filter = FrameFilter::new(a.env.filter())?;
+    let mut estimator = estimator::estimator(a.method, config);
+    let exr_options = ExrWriteOptions {
+        compression: a.compression,
+        precision: if a.half {
+            Precision::Half
+        } else {
+            Precision::Float
+        },
+        attributes: vec![
+            ("dynibl.method".into(), estimator.name().into()),
+            ("dynibl.spp".into(), a.spp.to_string()),
+            ("dynibl.candidates".into(), config.candidates.to_string()),
+            ("dynibl.pixelSamples".into(), points.per_pixel().to_string()),
+            ("dynibl.seed".into(), a.seed.to_string()),
+            ("dynibl.scene".into(), a.scene.clone()),
+            ("dynibl.environment".into(), source.describe()),
+        ],
+    };
+    let display = DisplayTransform {
+        exposure: a.exposure,
+        curve: a.tonemap,
+    };
+
+    let bar = progress::frames(source.len_hint(), "render");
+    let mut totals = RenderStats::default();
+    let mut render_time = Duration::ZERO;
+    let mut sequence_index = 0u32;
+    while let Some(frame) = source.next_frame()? {
+        let frame = if a.env.env_rotation != 0.0 {
+            rotate_about_y(&frame, a.env.env_rotation.to_radians())
+        } else {
+            frame
+        };
+        let (env, _) = filter.process(frame);
+        let distribution = EnvDistribution::new(&*filter.sampling_frame(&env)?);
+        let input = FrameInput {
+            env: &env,
+            distribution: &distribution,
+            sequence_index,
+        };
+        let start = Instant::now();
+        let (image, stats) = estimator.render(&points, scene.bvh(), &input);
+        render_time += start.elapsed();
+        totals += stats;
+        if let Some(p) = &exr_pattern {
+            write_exr(p.path(image.index), &as_env_frame(&image), &exr_options)?;
+        }
+        if let Some(p) = &png_pattern {
+            write_png(&p.path(image.index), &image, &display)?;
+        }
+        sequence_index += 1;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let frames = sequence_index.max(1) as f64;
+    let secs = render_time.as_secs_f64().max(1e-9);
+    eprintln!(
+        "{} frames with {} at {} spp: {:.1} ms/frame rendering, {:.2} M shadow rays/s, {:.2} M shading samples/s, {:.2?} in all",
+        sequence_index,
+        estimator.name(),
+        a.spp,
+        1e3 * secs / frames,
+        totals.shadow_rays as f64 / secs / 1e6,
+        totals.shading_samples as f64 / secs / 1e6,
+        t0.elapsed()
+    );
+    Ok(())
+}
+
+/// A rendered frame in the layout the EXR writer takes.
+fn as_env_frame(image: &Frame) -> EnvFrame {
+    EnvFrame::new(
+        image.index,
+        image.time,
+        image.width,
+        image.height,
+        image.pixels.clone(),
+    )
+}
