@@ -728,8 +728,16 @@ fn zz_copy_probe() {
     let src = fr.texels();
     let mut dst = src.to_vec();
     let mut flat = vec![0.0f32; src.len()];
-    let mut best = [f64::MAX; 4];
+    let mut best = [f64::MAX; 6];
+    let mut dist = EnvDistribution::new(&fr);
+    let mut dist_a = EnvDistribution::with_options(&fr, EnvDistributionOptions { sampler: SamplerKind::Alias, compensated: false });
     for _ in 0..200 {
+        let t = Instant::now();
+        dist.rebuild(&fr);
+        best[4] = best[4].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        dist_a.rebuild(&fr);
+        best[5] = best[5].min(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
         dst.copy_from_slice(src);
         best[0] = best[0].min(t.elapsed().as_secs_f64() * 1e3);
@@ -750,5 +758,5 @@ fn zz_copy_probe() {
         best[3] = best[3].min(t.elapsed().as_secs_f64() * 1e3);
         std::hint::black_box((&dst, &flat));
     }
-    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}", best[0], best[1], best[2], best[3]);
+    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}, rebuild {:.3} alias {:.3}", best[0], best[1], best[2], best[3], best[4], best[5]);
 }

@@ -428,15 +428,6 @@ pub fn read_exr(path: impl AsRef<Path>) -> Result<EnvFrame> {
     guard(path, "OpenEXR decoder", || decode_exr(path, reader))
 }
 
-/// A decoded block: its rectangle in the data window and its RGB texels, row-major.
-struct DecodedBlock {
-    x: usize,
-    y: usize,
-    width: usize,
-    height: usize,
-    texels: Vec<Vec3>,
-}
-
 /// Scratch buffers for converting half lines with `half`'s batched (F16C-accelerated where
 /// the CPU has it) slice conversion.
 #[derive(Default)]
@@ -471,38 +462,42 @@ fn read_line(bytes: &[u8], sample: SampleType, out: &mut [Vec3], k: usize, scrat
     }
 }
 
-fn decode_block(path: &Path, chunk: Chunk, meta: &MetaData, sel: &Selection) -> Result<DecodedBlock> {
-    let block = UncompressedBlock::decompress_chunk(chunk, meta, false).map_err(|e| from_exr_error(path, e))?;
-    let header = &meta.headers[sel.part];
-    let (bx, by) = (block.index.pixel_position.x(), block.index.pixel_position.y());
-    let (bw, bh) = (block.index.pixel_size.width(), block.index.pixel_size.height());
-    let mut texels = vec![Vec3::ZERO; bw * bh];
-    let grey = sel.rgb[0] == sel.rgb[1];
-    let mut scratch = LineScratch::default();
-    for line in block.lines(&header.channels) {
-        let channel = line.location.channel;
-        let row = line.location.position.y() - by;
-        if row >= bh || line.location.sample_count != bw {
-            return Err(Error::invalid(path, "malformed pixel block"));
-        }
-        let out = &mut texels[row * bw..(row + 1) * bw];
-        let sample = header.channels.list[channel].sample_type;
-        if grey {
-            if channel == sel.rgb[0] {
-                read_line(line.value, sample, out, 0, &mut scratch);
-                for t in out.iter_mut() {
-                    *t = Vec3::splat(t.x);
-                }
-            }
-        } else if let Some(k) = sel.rgb.iter().position(|&c| c == channel) {
-            read_line(line.value, sample, out, k, &mut scratch);
-        }
-    }
-    Ok(DecodedBlock { x: bx, y: by, width: bw, height: bh, texels })
+/// Where the selected channels' samples lie in a decompressed block, which stores, for each
+/// of its rows, every channel's `width` samples one channel after another.
+struct BlockLayout {
+    /// Bytes of one block row (all channels).
+    row_bytes: usize,
+    /// For R, G, B (or Y three times): the channel's byte offset within a block row, and its
+    /// sample type.
+    channels: [(usize, SampleType); 3],
 }
 
+impl BlockLayout {
+    fn new(header: &Header, sel: &Selection, block_width: usize) -> Self {
+        let mut offsets = Vec::with_capacity(header.channels.list.len());
+        let mut offset = 0;
+        for c in &header.channels.list {
+            offsets.push((offset, c.sample_type));
+            offset += c.sample_type.bytes_per_sample() * block_width;
+        }
+        BlockLayout { row_bytes: offset, channels: sel.rgb.map(|c| offsets[c]) }
+    }
+}
+
+/// Decompresses one chunk, checking that its bytes match its rectangle.
+fn decompress(path: &Path, chunk: Chunk, meta: &MetaData) -> Result<UncompressedBlock> {
+    let block = UncompressedBlock::decompress_chunk(chunk, meta, false).map_err(|e| from_exr_error(path, e))?;
+    let header = &meta.headers[block.index.layer];
+    let expected = block.index.pixel_size.area() * header.channels.bytes_per_pixel;
+    if block.data.len() != expected || block.index.level != exr::math::Vec2(0, 0) {
+        return Err(Error::invalid(path, "malformed pixel block"));
+    }
+    Ok(block)
+}
+
+/// Decodes the selected part: its chunks are read in file order, decompressed in parallel,
+/// then converted row by row (in parallel) straight into the frame.
 fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
-    let t0 = std::time::Instant::now();
     let reader = exr::block::read(reader, false).map_err(|e| from_exr_error(path, e))?;
     let sel = select(reader.meta_data(), path)?;
     let header = &reader.meta_data().headers[sel.part];
@@ -520,29 +515,49 @@ fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
         .map_err(|e| from_exr_error(path, e))?;
     let meta = chunks.meta_data().clone();
     let chunks: Vec<Chunk> = chunks.collect::<std::result::Result<_, _>>().map_err(|e| from_exr_error(path, e))?;
-    let t1 = t0.elapsed();
-    let blocks: Vec<DecodedBlock> =
-        chunks.into_par_iter().map(|chunk| decode_block(path, chunk, &meta, &sel)).collect::<Result<_>>()?;
+    let blocks: Vec<UncompressedBlock> =
+        chunks.into_par_iter().map(|chunk| decompress(path, chunk, &meta)).collect::<Result<_>>()?;
 
-    let t2 = t0.elapsed();
+    // For every row of the image, the blocks (and their rows) that hold a part of it; the
+    // widths must add up to the image width, else blocks are missing or repeated.
     let (w, h) = (width as usize, height as usize);
-    let mut texels = vec![Vec3::ZERO; w * h];
-    // Texels written per row, to tell a complete image from one with missing blocks.
+    let mut row_parts: Vec<Vec<(usize, usize)>> = vec![Vec::new(); h];
     let mut covered = vec![0usize; h];
-    for b in &blocks {
-        if b.x + b.width > w || b.y + b.height > h {
+    for (b, block) in blocks.iter().enumerate() {
+        let (x, y) = (block.index.pixel_position.x(), block.index.pixel_position.y());
+        let (bw, bh) = (block.index.pixel_size.width(), block.index.pixel_size.height());
+        if x + bw > w || y + bh > h {
             return Err(Error::invalid(path, "a pixel block lies outside the data window"));
         }
-        for r in 0..b.height {
-            let dst = (b.y + r) * w + b.x;
-            texels[dst..dst + b.width].copy_from_slice(&b.texels[r * b.width..(r + 1) * b.width]);
-            covered[b.y + r] += b.width;
+        for r in 0..bh {
+            row_parts[y + r].push((b, r));
+            covered[y + r] += bw;
         }
     }
     if let Some(row) = covered.iter().position(|&c| c != w) {
         return Err(Error::invalid(path, format!("pixel blocks are missing or repeated (row {row} of {h})")));
     }
-    eprintln!("read {t1:?} decode {t2:?} total {:?}", t0.elapsed());
+    let header = &meta.headers[part];
+    let grey = sel.rgb[0] == sel.rgb[1];
+    let components = if grey { 1 } else { 3 };
+    let mut texels = vec![Vec3::ZERO; w * h];
+    texels.par_chunks_mut(w).zip(row_parts.par_iter()).for_each_init(LineScratch::default, |scratch, (row, parts)| {
+        for &(b, r) in parts {
+            let block = &blocks[b];
+            let (x, bw) = (block.index.pixel_position.x(), block.index.pixel_size.width());
+            let layout = BlockLayout::new(header, &sel, bw);
+            let out = &mut row[x..x + bw];
+            let line = &block.data[r * layout.row_bytes..(r + 1) * layout.row_bytes];
+            for (k, &(offset, sample)) in layout.channels.iter().enumerate().take(components) {
+                read_line(&line[offset..offset + bw * sample.bytes_per_sample()], sample, out, k, scratch);
+            }
+            if grey {
+                for t in out.iter_mut() {
+                    *t = Vec3::splat(t.x);
+                }
+            }
+        }
+    });
     Ok(EnvFrame::new(0, 0.0, width, height, texels))
 }
 
