@@ -84,12 +84,18 @@ impl FrameFilter {
         if let Some(a) = cfg.ema
             && !(a > 0.0 && a <= 1.0)
         {
-            return Err(Error::config("ema weight", format!("{a} must be in (0, 1]")));
+            return Err(Error::config(
+                "ema weight",
+                format!("{a} must be in (0, 1]"),
+            ));
         }
         if let Some((w, h)) = cfg.sampling_size
             && (w == 0 || h == 0 || w as u64 * h as u64 > crate::source::exr_io::MAX_TEXELS)
         {
-            return Err(Error::config("sampling size", format!("{w}x{h} must be at least 1x1 and not huge")));
+            return Err(Error::config(
+                "sampling size",
+                format!("{w}x{h} must be at least 1x1 and not huge"),
+            ));
         }
         Ok(FrameFilter { cfg, average: None })
     }
@@ -136,7 +142,10 @@ impl FrameFilter {
             }
             other => {
                 if other.is_some() {
-                    tracing::warn!(frame = frame.index, "frame size changed: the moving average restarts");
+                    tracing::warn!(
+                        frame = frame.index,
+                        "frame size changed: the moving average restarts"
+                    );
                 }
                 *other = Some(frame.clone());
             }
@@ -151,7 +160,9 @@ impl FrameFilter {
     /// Never for a filter built by [`FrameFilter::new`]; see [`downsample_area`].
     pub fn sampling_frame<'a>(&self, frame: &'a EnvFrame) -> Result<Cow<'a, EnvFrame>> {
         match self.cfg.sampling_size {
-            Some((w, h)) if (w, h) != (frame.width(), frame.height()) => downsample_area(frame, w, h).map(Cow::Owned),
+            Some((w, h)) if (w, h) != (frame.width(), frame.height()) => {
+                downsample_area(frame, w, h).map(Cow::Owned)
+            }
             _ => Ok(Cow::Borrowed(frame)),
         }
     }
@@ -209,7 +220,10 @@ fn row_overlaps(src: usize, dst: usize) -> Overlaps {
 /// [`Error::Config`] when `width` or `height` is zero.
 pub fn downsample_area(frame: &EnvFrame, width: u32, height: u32) -> Result<EnvFrame> {
     if width == 0 || height == 0 {
-        return Err(Error::config("sampling size", format!("{width}x{height} must be at least 1x1")));
+        return Err(Error::config(
+            "sampling size",
+            format!("{width}x{height} must be at least 1x1"),
+        ));
     }
     let (sw, sh) = (frame.width() as usize, frame.height() as usize);
     let (dw, dh) = (width as usize, height as usize);
@@ -220,18 +234,37 @@ pub fn downsample_area(frame: &EnvFrame, width: u32, height: u32) -> Result<EnvF
     reduced.par_chunks_mut(dw).enumerate().for_each(|(j, out)| {
         let src = frame.row(j as u32);
         for (o, overlaps) in out.iter_mut().zip(&columns) {
-            let sum: DVec3 = overlaps.iter().map(|&(i, wgt)| src[i].as_dvec3() * wgt).sum();
+            let sum: DVec3 = overlaps
+                .iter()
+                .map(|&(i, wgt)| src[i].as_dvec3() * wgt)
+                .sum();
             *o = sum / sw as f64;
         }
     });
     // Vertical pass: target rows as solid-angle-weighted means of the reduced rows.
     let mut texels = vec![Vec3::ZERO; dw * dh];
-    texels.par_chunks_mut(dw).zip(rows.par_iter()).for_each(|(out, overlaps)| {
-        let total: f64 = overlaps.iter().map(|&(_, wgt)| wgt).sum();
-        for (big, o) in out.iter_mut().enumerate() {
-            let sum: DVec3 = overlaps.iter().map(|&(j, wgt)| reduced[j * dw + big] * wgt).sum();
-            *o = if total > 0.0 { (sum / total).as_vec3() } else { Vec3::ZERO };
-        }
-    });
-    Ok(EnvFrame::new(frame.index, frame.time, width, height, texels))
+    texels
+        .par_chunks_mut(dw)
+        .zip(rows.par_iter())
+        .for_each(|(out, overlaps)| {
+            let total: f64 = overlaps.iter().map(|&(_, wgt)| wgt).sum();
+            for (big, o) in out.iter_mut().enumerate() {
+                let sum: DVec3 = overlaps
+                    .iter()
+                    .map(|&(j, wgt)| reduced[j * dw + big] * wgt)
+                    .sum();
+                *o = if total > 0.0 {
+                    (sum / total).as_vec3()
+                } else {
+                    Vec3::ZERO
+                };
+            }
+        });
+    Ok(EnvFrame::new(
+        frame.index,
+        frame.time,
+        width,
+        height,
+        texels,
+    ))
 }

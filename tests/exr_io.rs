@@ -8,12 +8,12 @@ use std::path::Path;
 use dynibl::EnvFrame;
 use dynibl::Error;
 use dynibl::source::exr_io::{
-    Compression, ExrWriteOptions, Precision, SampleKind, exr_info, image_size, read_exr, read_hdr, read_image,
-    write_exr, write_hdr,
+    Compression, ExrWriteOptions, Precision, SampleKind, exr_info, image_size, read_exr, read_hdr,
+    read_image, write_exr, write_hdr,
 };
 use exr::prelude::{
-    AnyChannel, AnyChannels, Blocks, Encoding, FlatSamples, Image, ImageAttributes, IntegerBounds, Layer,
-    LayerAttributes, LineOrder, SmallVec, SpecificChannels, Vec2, WritableImage, f16,
+    AnyChannel, AnyChannels, Blocks, Encoding, FlatSamples, Image, ImageAttributes, IntegerBounds,
+    Layer, LayerAttributes, LineOrder, SmallVec, SpecificChannels, Vec2, WritableImage, f16,
 };
 use glam::Vec3;
 
@@ -26,21 +26,37 @@ fn test_frame(w: u32, h: u32) -> EnvFrame {
             let (x, y) = (i as f32 / w as f32, j as f32 / h as f32);
             let base = (3.0 * (6.0 * x).sin() * (4.0 * y).cos()).exp();
             let grain = ((i * 7919 + j * 104_729) % 1000) as f32 / 1000.0;
-            texels.push(Vec3::new(base * (0.9 + 0.2 * grain), base * 0.8 + 0.1, base * (1.2 - 0.3 * y)));
+            texels.push(Vec3::new(
+                base * (0.9 + 0.2 * grain),
+                base * 0.8 + 0.1,
+                base * (1.2 - 0.3 * y),
+            ));
         }
     }
     EnvFrame::new(0, 0.0, w, h, texels)
 }
 
 fn options(compression: Compression, precision: Precision) -> ExrWriteOptions {
-    ExrWriteOptions { compression, precision, attributes: Vec::new() }
+    ExrWriteOptions {
+        compression,
+        precision,
+        attributes: Vec::new(),
+    }
 }
 
-fn round_trip(dir: &Path, frame: &EnvFrame, compression: Compression, precision: Precision) -> EnvFrame {
+fn round_trip(
+    dir: &Path,
+    frame: &EnvFrame,
+    compression: Compression,
+    precision: Precision,
+) -> EnvFrame {
     let path = dir.join(format!("{compression}-{precision:?}.exr"));
     write_exr(&path, frame, &options(compression, precision)).unwrap();
     let back = read_exr(&path).unwrap();
-    assert_eq!((back.width(), back.height()), (frame.width(), frame.height()));
+    assert_eq!(
+        (back.width(), back.height()),
+        (frame.width(), frame.height())
+    );
     back
 }
 
@@ -62,7 +78,9 @@ fn relative_errors(expected: &[Vec3], actual: &[Vec3]) -> (f32, f64) {
 }
 
 fn bits(t: &[Vec3]) -> Vec<u32> {
-    t.iter().flat_map(|v| v.to_array().map(f32::to_bits)).collect()
+    t.iter()
+        .flat_map(|v| v.to_array().map(f32::to_bits))
+        .collect()
 }
 
 #[test]
@@ -92,8 +110,14 @@ fn half_round_trips_are_exact_to_half_precision() {
     let dir = tempfile::tempdir().unwrap();
     let frame = test_frame(97, 61);
     let expected: Vec<Vec3> = frame.texels().iter().map(|&t| to_half(t)).collect();
-    let lossless =
-        [Compression::None, Compression::Rle, Compression::Zips, Compression::Zip, Compression::Piz, Compression::Pxr24];
+    let lossless = [
+        Compression::None,
+        Compression::Rle,
+        Compression::Zips,
+        Compression::Zip,
+        Compression::Piz,
+        Compression::Pxr24,
+    ];
     for c in lossless {
         assert!(c.is_lossless_for(Precision::Half), "{c}");
         let back = round_trip(dir.path(), &frame, c, Precision::Half);
@@ -124,15 +148,24 @@ fn lossy_compressions_stay_within_tolerance() {
         let expected: Vec<Vec3> = frame.texels().iter().map(|&t| to_half(t)).collect();
         let back = round_trip(dir.path(), &frame, c, Precision::Half);
         let (max, avg) = relative_errors(&expected, back.texels());
-        assert!(max > 0.0 && max <= 0.01 && avg <= 0.002, "{c}: max {max:e}, mean {avg:e}");
+        assert!(
+            max > 0.0 && max <= 0.01 && avg <= 0.002,
+            "{c}: max {max:e}, mean {avg:e}"
+        );
     }
     for c in [Compression::Dwaa, Compression::Dwab] {
         for p in [Precision::Half, Precision::Float] {
             let back = round_trip(dir.path(), &frame, c, p);
             let (max, avg) = relative_errors(frame.texels(), back.texels());
-            assert!(max > 0.0 && max <= 0.15 && avg <= 0.01, "{c} {p:?}: max {max:e}, mean {avg:e}");
+            assert!(
+                max > 0.0 && max <= 0.15 && avg <= 0.01,
+                "{c} {p:?}: max {max:e}, mean {avg:e}"
+            );
             let (m0, m1) = (mean(frame.texels()), mean(back.texels()));
-            assert!(((m1 - m0) / m0).abs().max_element() < 0.005, "{c} {p:?}: mean {m0} -> {m1}");
+            assert!(
+                ((m1 - m0) / m0).abs().max_element() < 0.005,
+                "{c} {p:?}: mean {m0} -> {m1}"
+            );
         }
     }
 }
@@ -147,7 +180,10 @@ fn info_reports_compression_channels_and_attributes() {
             let opts = ExrWriteOptions {
                 compression: c,
                 precision: p,
-                attributes: vec![("dynibl:frame".into(), "17".into()), ("note".into(), "sky".into())],
+                attributes: vec![
+                    ("dynibl:frame".into(), "17".into()),
+                    ("note".into(), "sky".into()),
+                ],
             };
             write_exr(&path, &frame, &opts).unwrap();
             let info = exr_info(&path).unwrap();
@@ -155,29 +191,52 @@ fn info_reports_compression_channels_and_attributes() {
             assert_eq!(info.compression_name, c.name());
             assert_eq!((info.width, info.height), (40, 20));
             assert_eq!(image_size(&path).unwrap(), (40, 20));
-            let sample = if p == Precision::Half { SampleKind::Half } else { SampleKind::Float };
+            let sample = if p == Precision::Half {
+                SampleKind::Half
+            } else {
+                SampleKind::Float
+            };
             let names: Vec<&str> = info.channels.iter().map(|ch| ch.name.as_str()).collect();
             assert_eq!(names, ["B", "G", "R"]);
             assert!(info.channels.iter().all(|ch| ch.sample == sample));
             assert_eq!(info.colour_channels, ["R", "G", "B"]);
             assert_eq!((info.part, info.part_count, info.tiled), (0, 1, false));
-            assert!(info.attributes.contains(&("dynibl:frame".into(), "17".into())), "{:?}", info.attributes);
+            assert!(
+                info.attributes
+                    .contains(&("dynibl:frame".into(), "17".into())),
+                "{:?}",
+                info.attributes
+            );
             assert!(info.attributes.contains(&("note".into(), "sky".into())));
         }
     }
-    for name in ["none", "RLE", "zip", "zips", "piz", "pxr24", "b44", "b44a", "dwaa", "DWAB"] {
+    for name in [
+        "none", "RLE", "zip", "zips", "piz", "pxr24", "b44", "b44a", "dwaa", "DWAB",
+    ] {
         let c: Compression = name.parse().unwrap();
         assert!(c.name().eq_ignore_ascii_case(name));
     }
-    assert!(matches!("zstd".parse::<Compression>(), Err(Error::Config { .. })));
+    assert!(matches!(
+        "zstd".parse::<Compression>(),
+        Err(Error::Config { .. })
+    ));
 }
 
 /// Writes one part with the given channels through the exr crate.
-fn write_channels(path: &Path, size: (usize, usize), channels: Vec<AnyChannel<FlatSamples>>, blocks: Blocks) {
+fn write_channels(
+    path: &Path,
+    size: (usize, usize),
+    channels: Vec<AnyChannel<FlatSamples>>,
+    blocks: Blocks,
+) {
     let layer = Layer::new(
         size,
         LayerAttributes::named("test"),
-        Encoding { compression: exr::compression::Compression::ZIP16, blocks, line_order: LineOrder::Increasing },
+        Encoding {
+            compression: exr::compression::Compression::ZIP16,
+            blocks,
+            line_order: LineOrder::Increasing,
+        },
         AnyChannels::sort(SmallVec::from_vec(channels)),
     );
     Image::from_layer(layer).write().to_file(path).unwrap();
@@ -217,7 +276,12 @@ fn luminance_only_reads_as_grey() {
     let path = dir.path().join("y.exr");
     let frame = test_frame(30, 15);
     let y: Vec<f16> = plane(&frame, 1).into_iter().map(f16::from_f32).collect();
-    write_channels(&path, (30, 15), vec![AnyChannel::new("Y", FlatSamples::F16(y.clone()))], Blocks::ScanLines);
+    write_channels(
+        &path,
+        (30, 15),
+        vec![AnyChannel::new("Y", FlatSamples::F16(y.clone()))],
+        Blocks::ScanLines,
+    );
     let back = read_exr(&path).unwrap();
     for (t, v) in back.texels().iter().zip(&y) {
         assert_eq!(*t, Vec3::splat(v.to_f32()));
@@ -231,20 +295,36 @@ fn luminance_chroma_is_not_supported_and_named() {
     let path = dir.path().join("ryby.exr");
     let n = 8 * 4;
     let ch = |name: &str| AnyChannel::new(name, FlatSamples::F32(vec![0.5; n]));
-    write_channels(&path, (8, 4), vec![ch("Y"), ch("RY"), ch("BY")], Blocks::ScanLines);
+    write_channels(
+        &path,
+        (8, 4),
+        vec![ch("Y"), ch("RY"), ch("BY")],
+        Blocks::ScanLines,
+    );
     let e = read_exr(&path).unwrap_err();
     assert!(matches!(e, Error::NotSupported { .. }), "{e}");
-    assert!(e.to_string().contains("ryby.exr") && e.to_string().contains("chroma"), "{e}");
+    assert!(
+        e.to_string().contains("ryby.exr") && e.to_string().contains("chroma"),
+        "{e}"
+    );
 }
 
 #[test]
 fn no_colour_channels_is_not_supported() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("depth.exr");
-    write_channels(&path, (8, 4), vec![AnyChannel::new("Z", FlatSamples::F32(vec![1.0; 32]))], Blocks::ScanLines);
+    write_channels(
+        &path,
+        (8, 4),
+        vec![AnyChannel::new("Z", FlatSamples::F32(vec![1.0; 32]))],
+        Blocks::ScanLines,
+    );
     let e = read_exr(&path).unwrap_err();
     assert!(matches!(e, Error::NotSupported { .. }), "{e}");
-    assert!(e.to_string().contains("depth.exr") && e.to_string().contains("Z"), "{e}");
+    assert!(
+        e.to_string().contains("depth.exr") && e.to_string().contains("Z"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -268,8 +348,15 @@ fn prefixed_uint_channels_and_unprefixed_preference() {
         assert_eq!(*t, Vec3::new(b, b + 1.0, b + 2.0));
     }
     let info = exr_info(&path).unwrap();
-    assert_eq!(info.colour_channels, ["diffuse.R", "diffuse.G", "diffuse.B"]);
-    assert!(info.channels.iter().any(|c| c.name == "diffuse.R" && c.sample == SampleKind::Uint));
+    assert_eq!(
+        info.colour_channels,
+        ["diffuse.R", "diffuse.G", "diffuse.B"]
+    );
+    assert!(
+        info.channels
+            .iter()
+            .any(|c| c.name == "diffuse.R" && c.sample == SampleKind::Uint)
+    );
     // Unprefixed RGB wins over a prefixed layer that sorts before it.
     let path = dir.path().join("both.exr");
     let f = |v: f32| FlatSamples::F32(vec![v; n]);
@@ -296,7 +383,10 @@ fn first_part_with_colour_is_read_and_tiles_are_assembled() {
         (w, h),
         LayerAttributes::named("depth"),
         Encoding::FAST_LOSSLESS,
-        AnyChannels::sort(SmallVec::from_vec(vec![AnyChannel::new("Z", FlatSamples::F32(vec![5.0; w * h]))])),
+        AnyChannels::sort(SmallVec::from_vec(vec![AnyChannel::new(
+            "Z",
+            FlatSamples::F32(vec![5.0; w * h]),
+        )])),
     );
     let t = frame.texels().to_vec();
     let colour = Layer::new(
@@ -343,7 +433,10 @@ fn writes_are_atomic() {
     let first = EnvFrame::constant(8, 4, Vec3::splat(1.0));
     write_exr(&path, &first, &ExrWriteOptions::default()).unwrap();
     // A rejected write (reserved attribute name) leaves the old file as it was.
-    let bad = ExrWriteOptions { attributes: vec![("compression".into(), "x".into())], ..Default::default() };
+    let bad = ExrWriteOptions {
+        attributes: vec![("compression".into(), "x".into())],
+        ..Default::default()
+    };
     let e = write_exr(&path, &EnvFrame::constant(8, 4, Vec3::splat(2.0)), &bad).unwrap_err();
     assert!(matches!(e, Error::Config { .. }), "{e}");
     assert_eq!(read_exr(&path).unwrap().texel(0, 0), Vec3::splat(1.0));
@@ -352,10 +445,17 @@ fn writes_are_atomic() {
     let e = write_exr(&nowhere, &first, &ExrWriteOptions::default()).unwrap_err();
     assert!(matches!(e, Error::Io { .. }), "{e}");
     // A successful overwrite replaces the file; no temporary file remains in the folder.
-    write_exr(&path, &EnvFrame::constant(8, 4, Vec3::splat(3.0)), &ExrWriteOptions::default()).unwrap();
+    write_exr(
+        &path,
+        &EnvFrame::constant(8, 4, Vec3::splat(3.0)),
+        &ExrWriteOptions::default(),
+    )
+    .unwrap();
     assert_eq!(read_exr(&path).unwrap().texel(0, 0), Vec3::splat(3.0));
-    let names: Vec<String> =
-        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     assert_eq!(names, ["out.exr"]);
 }
 
@@ -370,40 +470,31 @@ fn radiance_hdr_round_trip_and_dispatch() {
     for back in [read_hdr(&path).unwrap(), read_image(&path).unwrap()] {
         assert_eq!((back.width(), back.height()), (48, 24));
         for (a, b) in frame.texels().iter().zip(back.texels()) {
-            assert!((*a - *b).abs().max_element() <= a.max_element() * 2f32.powi(-7), "{a} vs {b}");
+            assert!(
+                (*a - *b).abs().max_element() <= a.max_element() * 2f32.powi(-7),
+                "{a} vs {b}"
+            );
         }
     }
     assert_eq!(image_size(&path).unwrap(), (48, 24));
     // Dispatch goes by magic bytes, not by extension.
     let exr_named_hdr = dir.path().join("actually-exr.hdr");
     write_exr(&exr_named_hdr, &frame, &ExrWriteOptions::default()).unwrap();
-    assert_eq!(bits(read_image(&exr_named_hdr).unwrap().texels()), bits(frame.texels()));
+    assert_eq!(
+        bits(read_image(&exr_named_hdr).unwrap().texels()),
+        bits(frame.texels())
+    );
     let e = read_hdr(&exr_named_hdr).unwrap_err();
-    assert!(matches!(e, Error::InvalidFile { .. }) && e.to_string().contains("actually-exr.hdr"), "{e}");
+    assert!(
+        matches!(e, Error::InvalidFile { .. }) && e.to_string().contains("actually-exr.hdr"),
+        "{e}"
+    );
     // Neither EXR nor HDR, by contents or by name.
     let png = dir.path().join("image.png");
     std::fs::write(&png, b"\x89PNG\r\n\x1a\n0000").unwrap();
     let e = read_image(&png).unwrap_err();
-    assert!(matches!(e, Error::NotSupported { .. }) && e.to_string().contains("image.png"), "{e}");
-}
-#[test]
-fn tmp_speed() {
-    use dynibl::source::synthetic::*;
-    let dir = tempfile::tempdir().unwrap();
-    let frame = SyntheticSource::new(SyntheticConfig { width: 2048, height: 1024, ..Default::default() }).unwrap().frame_at(30);
-    for c in [Compression::None, Compression::Zip, Compression::Piz, Compression::Dwab] {
-        let path = dir.path().join(format!("{c}.exr"));
-        write_exr(&path, &frame, &options(c, Precision::Half)).unwrap();
-        let _ = read_exr(&path).unwrap();
-        let t0 = std::time::Instant::now();
-        for _ in 0..5 { std::hint::black_box(read_exr(&path).unwrap()); }
-        let ours = t0.elapsed().as_secs_f64() / 5.0 * 1e3;
-        let t0 = std::time::Instant::now();
-        for _ in 0..5 {
-            let img = exr::prelude::read_first_rgba_layer_from_file(&path, |res, _| vec![Vec3::ZERO; res.width() * res.height()], |buf: &mut Vec<Vec3>, pos: Vec2<usize>, (r, g, b, _a): (f32, f32, f32, f32)| { buf[pos.y() * 2048 + pos.x()] = Vec3::new(r, g, b); }).unwrap();
-            std::hint::black_box(img);
-        }
-        let theirs = t0.elapsed().as_secs_f64() / 5.0 * 1e3;
-        println!("{c}: ours {ours:.1} ms, exr high-level {theirs:.1} ms");
-    }
+    assert!(
+        matches!(e, Error::NotSupported { .. }) && e.to_string().contains("image.png"),
+        "{e}"
+    );
 }

@@ -728,7 +728,10 @@ fn zz_copy_probe() {
     let src = fr.texels();
     let mut dst = src.to_vec();
     let mut flat = vec![0.0f32; src.len()];
-    let mut best = [f64::MAX; 6];
+    let mut best = [f64::MAX; 10];
+    let func: Vec<f32> = src.iter().map(|&c| luminance(c)).collect();
+    let mut d2 = Distribution2D::new(&func, 1024, 512);
+    let mut spare = fr.clone();
     let mut dist = EnvDistribution::new(&fr);
     let mut dist_a = EnvDistribution::with_options(&fr, EnvDistributionOptions { sampler: SamplerKind::Alias, compensated: false });
     for _ in 0..200 {
@@ -738,6 +741,21 @@ fn zz_copy_probe() {
         let t = Instant::now();
         dist_a.rebuild(&fr);
         best[5] = best[5].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        spare = dist.replace_frame(spare);
+        best[6] = best[6].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let mut acc = [0.0f32; 8];
+        for c in src.chunks_exact(8) {
+            for (a, &x) in acc.iter_mut().zip(c) {
+                *a += luminance(x);
+            }
+        }
+        std::hint::black_box(acc);
+        best[7] = best[7].min(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        d2.rebuild_from_row_fn(1024, 512, |j, row| row.copy_from_slice(&func[j as usize * 1024..(j as usize + 1) * 1024]));
+        best[8] = best[8].min(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
         dst.copy_from_slice(src);
         best[0] = best[0].min(t.elapsed().as_secs_f64() * 1e3);
@@ -758,5 +776,5 @@ fn zz_copy_probe() {
         best[3] = best[3].min(t.elapsed().as_secs_f64() * 1e3);
         std::hint::black_box((&dst, &flat));
     }
-    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}, rebuild {:.3} alias {:.3}", best[0], best[1], best[2], best[3], best[4], best[5]);
+    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}, rebuild {:.3} alias {:.3} replace {:.3} read {:.3} d2 {:.3}", best[0], best[1], best[2], best[3], best[4], best[5], best[6], best[7], best[8]);
 }

@@ -8,10 +8,12 @@ use std::path::{Path, PathBuf};
 use dynibl::Error;
 use dynibl::filter::{FilterConfig, FrameFilter, downsample_area};
 use dynibl::frame::{EnvFrame, luminance};
-use dynibl::sampling::latlong::{row_solid_angle, rotate_y, uv_to_direction};
+use dynibl::sampling::latlong::{rotate_y, row_solid_angle, uv_to_direction};
 use dynibl::sampling::rng::SampleStream;
 use dynibl::source::animated::{AnimatedImage, AnimationConfig, rotate_about_y};
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, read_exr, read_image, write_exr, write_hdr};
+use dynibl::source::exr_io::{
+    Compression, ExrWriteOptions, Precision, read_exr, read_image, write_exr, write_hdr,
+};
 use dynibl::source::exr_sequence::ExrSequence;
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -35,7 +37,12 @@ fn power(frame: &EnvFrame) -> f64 {
 }
 
 fn small_sky(seed: u32) -> SyntheticConfig {
-    SyntheticConfig { width: 128, height: 64, seed, ..Default::default() }
+    SyntheticConfig {
+        width: 128,
+        height: 64,
+        seed,
+        ..Default::default()
+    }
 }
 
 fn write_frame(path: &Path, frame: &EnvFrame) {
@@ -75,7 +82,14 @@ fn patterns_parse_format_and_match() {
     assert!(!SequencePattern::looks_like_pattern("sky.exr"));
     assert!(!SequencePattern::looks_like_pattern("100%.exr"));
 
-    for bad in ["env.exr", "env.%04d.%04d.exr", "env.####.%d.exr", "env.%4d.exr", "env.%x.exr", "shot%02d/env.exr"] {
+    for bad in [
+        "env.exr",
+        "env.%04d.%04d.exr",
+        "env.####.%d.exr",
+        "env.%4d.exr",
+        "env.%x.exr",
+        "shot%02d/env.exr",
+    ] {
         let e = SequencePattern::parse(bad).unwrap_err();
         assert!(matches!(e, Error::Pattern { .. }), "{bad}: {e}");
         assert!(e.to_string().contains(bad), "{e}");
@@ -102,18 +116,39 @@ fn frame_ranges_parse_in_oiiotool_syntax() {
         assert_eq!(r.first(), frames[0]);
         assert_eq!(r.as_str(), spec);
     }
-    assert_eq!(FrameRange::first_n(1001, 3).unwrap().to_vec(), vec![1001, 1002, 1003]);
+    assert_eq!(
+        FrameRange::first_n(1001, 3).unwrap().to_vec(),
+        vec![1001, 1002, 1003]
+    );
     assert_eq!(FrameRange::new(0, 8, 4).unwrap().to_vec(), vec![0, 4, 8]);
 
     for bad in [
-        "", " ", "1,,2", "1,", "5-1", "1-10x0", "abc", "1-", "-3", "1-10x", "1.5", "1-10x-1", "10-1x2", "7x2",
-        "99999999999999999999", "0-100000000000", "1-2-3",
+        "",
+        " ",
+        "1,,2",
+        "1,",
+        "5-1",
+        "1-10x0",
+        "abc",
+        "1-",
+        "-3",
+        "1-10x",
+        "1.5",
+        "1-10x-1",
+        "10-1x2",
+        "7x2",
+        "99999999999999999999",
+        "0-100000000000",
+        "1-2-3",
     ] {
         let e = bad.parse::<FrameRange>().unwrap_err();
         assert!(matches!(e, Error::FrameRange { .. }), "`{bad}`: {e}");
         assert!(e.to_string().contains(&format!("`{bad}`")), "{e}");
     }
-    assert!(matches!(FrameRange::first_n(0, 0), Err(Error::FrameRange { .. })));
+    assert!(matches!(
+        FrameRange::first_n(0, 0),
+        Err(Error::FrameRange { .. })
+    ));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -123,17 +158,35 @@ fn frame_ranges_parse_in_oiiotool_syntax() {
 fn discovers_a_sequence_starting_at_1001() {
     let dir = tempfile::tempdir().unwrap();
     for n in 1001..=1005 {
-        write_frame(&dir.path().join(format!("env.{n:04}.exr")), &EnvFrame::constant(8, 4, Vec3::splat(n as f32)));
+        write_frame(
+            &dir.path().join(format!("env.{n:04}.exr")),
+            &EnvFrame::constant(8, 4, Vec3::splat(n as f32)),
+        );
     }
     // Distractors that must not be taken for frames.
-    for name in ["env.0999.tmp", "env.1001.exr.bak", "env.01002.exr", "other.1001.exr", "env.abcd.exr"] {
+    for name in [
+        "env.0999.tmp",
+        "env.1001.exr.bak",
+        "env.01002.exr",
+        "other.1001.exr",
+        "env.abcd.exr",
+    ] {
         std::fs::write(dir.path().join(name), b"x").unwrap();
     }
     std::fs::create_dir(dir.path().join("env.1006.exr")).unwrap();
     let pattern = format!("{}/env.%04d.exr", dir.path().display());
-    assert_eq!(SequencePattern::parse(&pattern).unwrap().discover().unwrap(), vec![1001, 1002, 1003, 1004, 1005]);
+    assert_eq!(
+        SequencePattern::parse(&pattern)
+            .unwrap()
+            .discover()
+            .unwrap(),
+        vec![1001, 1002, 1003, 1004, 1005]
+    );
 
-    let opts = SourceOptions { frame_rate: 24.0, ..Default::default() };
+    let opts = SourceOptions {
+        frame_rate: 24.0,
+        ..Default::default()
+    };
     let mut source = open(&pattern, &opts).unwrap();
     assert_eq!(source.size(), Some((8, 4)));
     assert_eq!(source.len_hint(), Some(5));
@@ -154,7 +207,10 @@ fn discovers_a_sequence_starting_at_1001() {
     assert_eq!(frames, vec![1005, 1003, 1001]);
 
     // No matching file at all.
-    let e = SequencePattern::parse(&format!("{}/none.%04d.exr", dir.path().display())).unwrap().discover().unwrap_err();
+    let e = SequencePattern::parse(&format!("{}/none.%04d.exr", dir.path().display()))
+        .unwrap()
+        .discover()
+        .unwrap_err();
     assert!(matches!(e, Error::Pattern { .. }), "{e}");
 }
 
@@ -162,7 +218,10 @@ fn discovers_a_sequence_starting_at_1001() {
 fn a_missing_frame_in_the_range_is_reported_before_the_first_frame() {
     let dir = tempfile::tempdir().unwrap();
     for n in [1001, 1002, 1003, 1005, 1006] {
-        write_frame(&dir.path().join(format!("env.{n}.exr")), &EnvFrame::constant(8, 4, Vec3::ONE));
+        write_frame(
+            &dir.path().join(format!("env.{n}.exr")),
+            &EnvFrame::constant(8, 4, Vec3::ONE),
+        );
     }
     let pattern = format!("{}/env.%04d.exr", dir.path().display());
     let e = ExrSequence::open(&pattern, Some("1001-1006".parse().unwrap()), 30.0).unwrap_err();
@@ -176,7 +235,10 @@ fn a_missing_frame_in_the_range_is_reported_before_the_first_frame() {
     assert_names(&e, &dir.path().join("env.1004.exr"));
     assert!(e.to_string().contains("1004"));
     // Without a range the gap is simply not part of the sequence.
-    assert_eq!(ExrSequence::open(&pattern, None, 30.0).unwrap().frames(), [1001, 1002, 1003, 1005, 1006]);
+    assert_eq!(
+        ExrSequence::open(&pattern, None, 30.0).unwrap().frames(),
+        [1001, 1002, 1003, 1005, 1006]
+    );
 }
 
 #[test]
@@ -184,14 +246,23 @@ fn a_size_change_mid_sequence_is_a_size_mismatch() {
     let dir = tempfile::tempdir().unwrap();
     for n in 1..=3 {
         let size = if n == 3 { (16, 8) } else { (8, 4) };
-        write_frame(&dir.path().join(format!("f{n}.exr")), &EnvFrame::constant(size.0, size.1, Vec3::ONE));
+        write_frame(
+            &dir.path().join(format!("f{n}.exr")),
+            &EnvFrame::constant(size.0, size.1, Vec3::ONE),
+        );
     }
-    let mut seq = ExrSequence::open(&format!("{}/f%d.exr", dir.path().display()), None, 30.0).unwrap();
+    let mut seq =
+        ExrSequence::open(&format!("{}/f%d.exr", dir.path().display()), None, 30.0).unwrap();
     assert!(seq.next_frame().unwrap().is_some());
     assert!(seq.next_frame().unwrap().is_some());
     let e = seq.next_frame().unwrap_err();
     match &e {
-        Error::SizeMismatch { frame, expected, actual, .. } => {
+        Error::SizeMismatch {
+            frame,
+            expected,
+            actual,
+            ..
+        } => {
             assert_eq!((*frame, *expected, *actual), (3, (8, 4), (16, 8)));
         }
         other => panic!("expected SizeMismatch, got {other}"),
@@ -203,9 +274,23 @@ fn a_size_change_mid_sequence_is_a_size_mismatch() {
 /// A valid float EXR of a textured frame, as bytes.
 fn exr_bytes(dir: &Path, compression: Compression) -> Vec<u8> {
     let path = dir.join(format!("valid-{compression}.exr"));
-    let frame = SyntheticSource::new(SyntheticConfig { width: 64, height: 32, ..Default::default() }).unwrap().frame_at(3);
-    write_exr(&path, &frame, &ExrWriteOptions { compression, precision: Precision::Half, attributes: Vec::new() })
-        .unwrap();
+    let frame = SyntheticSource::new(SyntheticConfig {
+        width: 64,
+        height: 32,
+        ..Default::default()
+    })
+    .unwrap()
+    .frame_at(3);
+    write_exr(
+        &path,
+        &frame,
+        &ExrWriteOptions {
+            compression,
+            precision: Precision::Half,
+            attributes: Vec::new(),
+        },
+    )
+    .unwrap();
     std::fs::read(&path).unwrap()
 }
 
@@ -215,9 +300,17 @@ fn empty_truncated_and_foreign_files_are_invalid_and_named() {
     let valid = exr_bytes(dir.path(), Compression::Piz);
     let cases: [(&str, Vec<u8>, &str); 5] = [
         ("empty.exr", Vec::new(), "empty"),
-        ("truncated.exr", valid[..valid.len() / 2].to_vec(), "truncated"),
+        (
+            "truncated.exr",
+            valid[..valid.len() / 2].to_vec(),
+            "truncated",
+        ),
         ("header-only.exr", valid[..40].to_vec(), ""),
-        ("text.exr", b"this is not an image at all".to_vec(), "not an OpenEXR"),
+        (
+            "text.exr",
+            b"this is not an image at all".to_vec(),
+            "not an OpenEXR",
+        ),
         ("three.exr", valid[..3].to_vec(), ""),
     ];
     for (name, bytes, says) in cases {
@@ -232,10 +325,14 @@ fn empty_truncated_and_foreign_files_are_invalid_and_named() {
     // Inside a sequence the message also names the frame.
     std::fs::write(dir.path().join("seq.1.exr"), &valid).unwrap();
     std::fs::write(dir.path().join("seq.2.exr"), b"").unwrap();
-    let mut seq = ExrSequence::open(&format!("{}/seq.%d.exr", dir.path().display()), None, 30.0).unwrap();
+    let mut seq =
+        ExrSequence::open(&format!("{}/seq.%d.exr", dir.path().display()), None, 30.0).unwrap();
     assert!(seq.next_frame().unwrap().is_some());
     let e = seq.next_frame().unwrap_err();
-    assert!(matches!(e, Error::InvalidFile { frame: Some(2), .. }), "{e}");
+    assert!(
+        matches!(e, Error::InvalidFile { frame: Some(2), .. }),
+        "{e}"
+    );
     assert_names(&e, &dir.path().join("seq.2.exr"));
     assert!(e.to_string().contains("frame 2"), "{e}");
     // A file that does not exist is an Io error naming it.
@@ -252,12 +349,23 @@ fn corrupted_files_never_panic() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("corrupt.exr");
     let mut outcomes = (0usize, 0usize);
-    for (c, compression) in [Compression::Zip, Compression::Piz, Compression::B44, Compression::Dwaa].into_iter().enumerate() {
+    for (c, compression) in [
+        Compression::Zip,
+        Compression::Piz,
+        Compression::B44,
+        Compression::Dwaa,
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let valid = exr_bytes(dir.path(), compression);
         for cut in (0..valid.len()).step_by(valid.len() / 23 + 1) {
             std::fs::write(&path, &valid[..cut]).unwrap();
             let e = read_exr(&path).unwrap_err();
-            assert!(matches!(e, Error::InvalidFile { .. }), "{compression} cut at {cut}: {e}");
+            assert!(
+                matches!(e, Error::InvalidFile { .. }),
+                "{compression} cut at {cut}: {e}"
+            );
         }
         for k in 0..60u32 {
             let mut bytes = valid.clone();
@@ -279,7 +387,10 @@ fn corrupted_files_never_panic() {
             }
         }
     }
-    assert!(outcomes.1 > 0, "no corruption was detected at all: {outcomes:?}");
+    assert!(
+        outcomes.1 > 0,
+        "no corruption was detected at all: {outcomes:?}"
+    );
 }
 
 #[test]
@@ -296,19 +407,41 @@ fn non_finite_and_negative_texels_are_counted_and_clamped() {
         write_exr(
             dir.path().join(format!("nan.{n}.exr")),
             &frame,
-            &ExrWriteOptions { compression: Compression::Zip, precision: Precision::Float, attributes: Vec::new() },
+            &ExrWriteOptions {
+                compression: Compression::Zip,
+                precision: Precision::Float,
+                attributes: Vec::new(),
+            },
         )
         .unwrap();
     }
-    let seq = ExrSequence::open(&format!("{}/nan.%d.exr", dir.path().display()), None, 30.0).unwrap();
+    let seq =
+        ExrSequence::open(&format!("{}/nan.%d.exr", dir.path().display()), None, 30.0).unwrap();
     let mut filter = FrameFilter::new(FilterConfig::default()).unwrap();
     for read in seq.into_frames() {
         let read = read.unwrap();
-        assert!(read.texel(0, 0).x.is_nan(), "the reader keeps what the file holds");
+        assert!(
+            read.texel(0, 0).x.is_nan(),
+            "the reader keeps what the file holds"
+        );
         let (clean, stats) = filter.process(read);
         assert_eq!((stats.non_finite, stats.negative), (3, 2));
-        assert!(clean.texels().iter().all(|t| t.is_finite() && t.min_element() >= 0.0));
-        assert_eq!(&clean.texels()[..5], &[Vec3::ZERO, Vec3::ZERO, Vec3::ZERO, Vec3::new(0.0, 2.0, 3.0), Vec3::ZERO]);
+        assert!(
+            clean
+                .texels()
+                .iter()
+                .all(|t| t.is_finite() && t.min_element() >= 0.0)
+        );
+        assert_eq!(
+            &clean.texels()[..5],
+            &[
+                Vec3::ZERO,
+                Vec3::ZERO,
+                Vec3::ZERO,
+                Vec3::new(0.0, 2.0, 3.0),
+                Vec3::ZERO
+            ]
+        );
         assert!(clean.texels()[5..].iter().all(|&t| t == Vec3::splat(0.5)));
     }
 }
@@ -324,11 +457,23 @@ fn synthetic_is_deterministic_per_seed_and_differs_between_seeds() {
     for index in [0, 17, 119] {
         assert_eq!(a.frame_at(index), b.frame_at(index));
         let (fa, fc) = (a.frame_at(index), c.frame_at(index));
-        let differing = fa.texels().iter().zip(fc.texels()).filter(|(x, y)| x != y).count();
-        assert!(differing > fa.texels().len() / 10, "seeds 7 and 8 differ in only {differing} texels");
+        let differing = fa
+            .texels()
+            .iter()
+            .zip(fc.texels())
+            .filter(|(x, y)| x != y)
+            .count();
+        assert!(
+            differing > fa.texels().len() / 10,
+            "seeds 7 and 8 differ in only {differing} texels"
+        );
     }
     // Streaming yields exactly the random-access frames, with index/fps as time.
-    let mut stream = SyntheticSource::new(SyntheticConfig { frames: 5, ..small_sky(7) }).unwrap();
+    let mut stream = SyntheticSource::new(SyntheticConfig {
+        frames: 5,
+        ..small_sky(7)
+    })
+    .unwrap();
     assert_eq!(stream.len_hint(), Some(5));
     for index in 0..5 {
         let f = stream.next_frame().unwrap().unwrap();
@@ -338,26 +483,59 @@ fn synthetic_is_deterministic_per_seed_and_differs_between_seeds() {
     assert!(stream.next_frame().unwrap().is_none());
     // A frame range selects frames of the same clock.
     let ranged = SyntheticSource::with_frames(small_sky(7), "40-42".parse().unwrap()).unwrap();
-    assert_eq!(ranged.into_frames().next().unwrap().unwrap(), a.frame_at(40));
+    assert_eq!(
+        ranged.into_frames().next().unwrap().unwrap(),
+        a.frame_at(40)
+    );
 }
 
 #[test]
 fn synthetic_config_is_validated() {
     let bad = [
-        SyntheticConfig { width: 0, ..Default::default() },
-        SyntheticConfig { height: 0, ..Default::default() },
-        SyntheticConfig { frame_rate: 0.0, ..Default::default() },
-        SyntheticConfig { frames: 0, ..Default::default() },
-        SyntheticConfig { cloud_cover: 1.5, ..Default::default() },
-        SyntheticConfig { sun_intensity: -1.0, ..Default::default() },
-        SyntheticConfig { sun_radius_deg: f32::NAN, ..Default::default() },
-        SyntheticConfig { sun_speed: f32::INFINITY, ..Default::default() },
+        SyntheticConfig {
+            width: 0,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            height: 0,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            frame_rate: 0.0,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            frames: 0,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            cloud_cover: 1.5,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            sun_intensity: -1.0,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            sun_radius_deg: f32::NAN,
+            ..Default::default()
+        },
+        SyntheticConfig {
+            sun_speed: f32::INFINITY,
+            ..Default::default()
+        },
     ];
     for cfg in bad {
-        assert!(matches!(SyntheticSource::new(cfg.clone()), Err(Error::Config { .. })), "{cfg:?}");
+        assert!(
+            matches!(SyntheticSource::new(cfg.clone()), Err(Error::Config { .. })),
+            "{cfg:?}"
+        );
     }
     let d = SyntheticConfig::default();
-    assert_eq!((d.width, d.height, d.frames, d.frame_rate), (1024, 512, 120, 30.0));
+    assert_eq!(
+        (d.width, d.height, d.frames, d.frame_rate),
+        (1024, 512, 120, 30.0)
+    );
     assert!((1.0e4..=1.0e5).contains(&d.sun_intensity) && (0.5..=1.0).contains(&d.sun_radius_deg));
 }
 
@@ -365,22 +543,40 @@ fn synthetic_config_is_validated() {
 fn the_sun_is_over_ten_thousand_times_the_sky() {
     let source = SyntheticSource::new(SyntheticConfig::default()).unwrap();
     // The frames where no cloud covers the sun's centre.
-    let clear: Vec<i64> = (0..120).filter(|&k| source.sun_transmittance(k as f64 / 30.0) > 0.99).collect();
-    assert!(clear.len() > 10, "the sun is clear in only {} frames", clear.len());
+    let clear: Vec<i64> = (0..120)
+        .filter(|&k| source.sun_transmittance(k as f64 / 30.0) > 0.99)
+        .collect();
+    assert!(
+        clear.len() > 10,
+        "the sun is clear in only {} frames",
+        clear.len()
+    );
     for &k in clear.iter().step_by(8) {
         let f = source.frame_at(k);
         let h = f.height();
-        let mut sky: Vec<f32> = (0..h / 2).flat_map(|j| f.row(j).iter().map(|&t| luminance(t))).collect();
+        let mut sky: Vec<f32> = (0..h / 2)
+            .flat_map(|j| f.row(j).iter().map(|&t| luminance(t)))
+            .collect();
         sky.sort_by(f32::total_cmp);
         let median_sky = sky[sky.len() / 2];
         let brightest = sky[sky.len() - 1];
-        assert!(brightest >= 1.0e4 * median_sky, "frame {k}: sun {brightest} vs sky {median_sky}");
+        assert!(
+            brightest >= 1.0e4 * median_sky,
+            "frame {k}: sun {brightest} vs sky {median_sky}"
+        );
         // The brightest texel is in the sun's direction.
-        let i = f.texels().iter().position(|&t| luminance(t) == brightest).unwrap() as u32;
+        let i = f
+            .texels()
+            .iter()
+            .position(|&t| luminance(t) == brightest)
+            .unwrap() as u32;
         let centre = Vec2::new((i % f.width()) as f32 + 0.5, (i / f.width()) as f32 + 0.5)
             / Vec2::new(f.width() as f32, h as f32);
         let sun = source.sun_direction(f.time);
-        assert!(uv_to_direction(centre).dot(sun) > (1.0f32).to_radians().cos(), "frame {k}");
+        assert!(
+            uv_to_direction(centre).dot(sun) > (1.0f32).to_radians().cos(),
+            "frame {k}"
+        );
     }
     // In a cloudless sky the sun's power is its luminance times its solid angle 2π(1 − cos r)
     // (the disk's rim is supersampled; 1 % tolerance, measured 0.4 % at this size).
@@ -398,7 +594,10 @@ fn the_sun_is_over_ten_thousand_times_the_sky() {
         let bright = SyntheticSource::new(clear_sky(3.0e4)).unwrap().frame_at(k);
         let dim = SyntheticSource::new(clear_sky(1.0)).unwrap().frame_at(k);
         let sun_power = power(&bright) - power(&dim);
-        assert!((sun_power / expected - 1.0).abs() < 0.01, "frame {k}: {sun_power} vs {expected}");
+        assert!(
+            (sun_power / expected - 1.0).abs() < 0.01,
+            "frame {k}: {sun_power} vs {expected}"
+        );
     }
 }
 
@@ -406,7 +605,10 @@ fn the_sun_is_over_ten_thousand_times_the_sky() {
 fn power_changes(cfg: SyntheticConfig) -> Vec<f64> {
     let source = SyntheticSource::new(cfg).unwrap();
     let powers: Vec<f64> = (0..120).map(|k| power(&source.frame_at(k))).collect();
-    powers.windows(2).map(|p| (p[1] - p[0]).abs() / p[0]).collect()
+    powers
+        .windows(2)
+        .map(|p| (p[1] - p[0]).abs() / p[0])
+        .collect()
 }
 
 #[test]
@@ -417,20 +619,35 @@ fn clouds_and_lights_make_sudden_changes_in_the_default_clip() {
     let mut sorted = changes.clone();
     sorted.sort_by(f64::total_cmp);
     let (median, largest) = (sorted[sorted.len() / 2], sorted[sorted.len() - 1]);
-    assert!(largest > 0.10 && largest > 10.0 * median, "median {median}, largest {largest}");
+    assert!(
+        largest > 0.10 && largest > 10.0 * median,
+        "median {median}, largest {largest}"
+    );
     // Without the lights the jumps come from clouds crossing the sun: its transmittance goes
     // from clear to covered within the clip, and the power drops by over 10 % in one frame.
     let source = SyntheticSource::new(SyntheticConfig::default()).unwrap();
-    let transmittance: Vec<f32> = (0..120).map(|k| source.sun_transmittance(k as f64 / 30.0)).collect();
+    let transmittance: Vec<f32> = (0..120)
+        .map(|k| source.sun_transmittance(k as f64 / 30.0))
+        .collect();
     assert!(transmittance.iter().any(|&t| t > 0.9) && transmittance.iter().any(|&t| t < 0.1));
-    let no_lights = power_changes(SyntheticConfig { lights: false, width: 512, height: 256, ..Default::default() });
+    let no_lights = power_changes(SyntheticConfig {
+        lights: false,
+        width: 512,
+        height: 256,
+        ..Default::default()
+    });
     let largest = no_lights.iter().copied().fold(0.0, f64::max);
     assert!(largest > 0.10, "largest cloud-driven change {largest}");
     // Every light switches at least once in the clip.
-    let states: Vec<Vec<bool>> = (0..120).map(|k| source.lights_on(k as f64 / 30.0)).collect();
+    let states: Vec<Vec<bool>> = (0..120)
+        .map(|k| source.lights_on(k as f64 / 30.0))
+        .collect();
     assert_eq!(states[0].len(), 3);
     for light in 0..3 {
-        assert!(states.windows(2).any(|s| s[0][light] != s[1][light]), "light {light} never switches");
+        assert!(
+            states.windows(2).any(|s| s[0][light] != s[1][light]),
+            "light {light} never switches"
+        );
     }
 }
 
@@ -438,7 +655,13 @@ fn clouds_and_lights_make_sudden_changes_in_the_default_clip() {
 // The animated image
 
 fn textured(w: u32, h: u32) -> EnvFrame {
-    SyntheticSource::new(SyntheticConfig { width: w, height: h, ..Default::default() }).unwrap().frame_at(11)
+    SyntheticSource::new(SyntheticConfig {
+        width: w,
+        height: h,
+        ..Default::default()
+    })
+    .unwrap()
+    .frame_at(11)
 }
 
 #[test]
@@ -476,7 +699,10 @@ fn fractional_rotation_preserves_each_row_integral() {
     for j in 0..32 {
         let a: DVec3 = image.row(j).iter().map(|t| t.as_dvec3()).sum();
         let b: DVec3 = rotated.row(j).iter().map(|t| t.as_dvec3()).sum();
-        assert!((a - b).abs().max_element() <= 1e-5 * a.abs().max_element().max(1e-3), "row {j}: {a} vs {b}");
+        assert!(
+            (a - b).abs().max_element() <= 1e-5 * a.abs().max_element().max(1e-3),
+            "row {j}: {a} vs {b}"
+        );
     }
     assert_ne!(rotated.texels(), image.texels());
 }
@@ -490,10 +716,17 @@ fn exposure_ramp_scales_by_two_to_the_ev() {
         frames: "10-13".parse().unwrap(),
         frame_rate: 30.0,
     };
-    let frames: Vec<EnvFrame> = AnimatedImage::new(image, cfg, "ramp").unwrap().into_frames().map(Result::unwrap).collect();
+    let frames: Vec<EnvFrame> = AnimatedImage::new(image, cfg, "ramp")
+        .unwrap()
+        .into_frames()
+        .map(Result::unwrap)
+        .collect();
     let scales: Vec<f32> = frames.iter().map(|f| f.texel(3, 2).x).collect();
     assert_eq!(scales, vec![0.5, 1.0, 2.0, 4.0]);
-    assert_eq!(frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![10, 11, 12, 13]);
+    assert_eq!(
+        frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+        vec![10, 11, 12, 13]
+    );
 }
 
 #[test]
@@ -501,16 +734,40 @@ fn open_picks_the_source_from_the_spec() {
     let dir = tempfile::tempdir().unwrap();
     let hdr = dir.path().join("sky.hdr");
     write_hdr(&hdr, &textured(32, 16)).unwrap();
-    let opts = SourceOptions { frame_count: 6, rotation_deg_per_s: 10.0, ..Default::default() };
+    let opts = SourceOptions {
+        frame_count: 6,
+        rotation_deg_per_s: 10.0,
+        ..Default::default()
+    };
     let animated = open(hdr.to_str().unwrap(), &opts).unwrap();
-    assert_eq!((animated.len_hint(), animated.size()), (Some(6), Some((32, 16))));
-    assert!(animated.describe().contains("sky.hdr"), "{}", animated.describe());
+    assert_eq!(
+        (animated.len_hint(), animated.size()),
+        (Some(6), Some((32, 16)))
+    );
+    assert!(
+        animated.describe().contains("sky.hdr"),
+        "{}",
+        animated.describe()
+    );
 
-    let synthetic = open("synthetic", &SourceOptions { size: (64, 32), frame_count: 3, ..Default::default() }).unwrap();
-    assert_eq!((synthetic.len_hint(), synthetic.size()), (Some(3), Some((64, 32))));
+    let synthetic = open(
+        "synthetic",
+        &SourceOptions {
+            size: (64, 32),
+            frame_count: 3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        (synthetic.len_hint(), synthetic.size()),
+        (Some(3), Some((64, 32)))
+    );
     assert!(synthetic.describe().contains("synthetic"));
 
-    let e = open(dir.path().join("absent.exr").to_str().unwrap(), &opts).err().unwrap();
+    let e = open(dir.path().join("absent.exr").to_str().unwrap(), &opts)
+        .err()
+        .unwrap();
     assert!(matches!(e, Error::Io { .. }), "{e}");
     assert_names(&e, &dir.path().join("absent.exr"));
     let text = dir.path().join("notes.txt");
@@ -520,7 +777,15 @@ fn open_picks_the_source_from_the_spec() {
     assert_names(&e, &text);
     let e = open("env.%04d.%04d.exr", &opts).err().unwrap();
     assert!(matches!(e, Error::Pattern { .. }), "{e}");
-    let e = open("synthetic", &SourceOptions { frame_rate: 0.0, ..Default::default() }).err().unwrap();
+    let e = open(
+        "synthetic",
+        &SourceOptions {
+            frame_rate: 0.0,
+            ..Default::default()
+        },
+    )
+    .err()
+    .unwrap();
     assert!(matches!(e, Error::Config { .. }), "{e}");
 }
 
@@ -534,22 +799,41 @@ fn downsampling_preserves_the_integral() {
     for (w, h) in [(64, 32), (128, 64), (50, 27), (7, 3), (1, 1), (300, 150)] {
         let small = downsample_area(&frame, w, h).unwrap();
         let i = integral(&small);
-        assert!(((i - total) / total).abs().max_element() < 1e-5, "{w}x{h}: {i} vs {total}");
+        assert!(
+            ((i - total) / total).abs().max_element() < 1e-5,
+            "{w}x{h}: {i} vs {total}"
+        );
     }
     // A constant map stays constant, at any size.
-    let flat = downsample_area(&EnvFrame::constant(90, 45, Vec3::new(1.0, 2.0, 3.0)), 16, 7).unwrap();
-    assert!(flat.texels().iter().all(|t| (*t - Vec3::new(1.0, 2.0, 3.0)).abs().max_element() < 1e-5));
+    let flat =
+        downsample_area(&EnvFrame::constant(90, 45, Vec3::new(1.0, 2.0, 3.0)), 16, 7).unwrap();
+    assert!(
+        flat.texels()
+            .iter()
+            .all(|t| (*t - Vec3::new(1.0, 2.0, 3.0)).abs().max_element() < 1e-5)
+    );
     // Through the filter, with the sampling size configured.
-    let filter = FrameFilter::new(FilterConfig { ema: None, sampling_size: Some((64, 32)) }).unwrap();
+    let filter = FrameFilter::new(FilterConfig {
+        ema: None,
+        sampling_size: Some((64, 32)),
+    })
+    .unwrap();
     let sampled = filter.sampling_frame(&frame).unwrap();
     assert_eq!((sampled.width(), sampled.height()), (64, 32));
     assert!(((integral(&sampled) - total) / total).abs().max_element() < 1e-5);
-    assert!(matches!(downsample_area(&frame, 0, 4), Err(Error::Config { .. })));
+    assert!(matches!(
+        downsample_area(&frame, 0, 4),
+        Err(Error::Config { .. })
+    ));
 }
 
 #[test]
 fn the_moving_average_blends_frames() {
-    let mut filter = FrameFilter::new(FilterConfig { ema: Some(0.25), sampling_size: None }).unwrap();
+    let mut filter = FrameFilter::new(FilterConfig {
+        ema: Some(0.25),
+        sampling_size: None,
+    })
+    .unwrap();
     let (first, _) = filter.process(EnvFrame::constant(4, 2, Vec3::splat(4.0)));
     assert_eq!(first.texel(0, 0), Vec3::splat(4.0));
     let mut next = EnvFrame::constant(4, 2, Vec3::splat(8.0));
@@ -558,7 +842,19 @@ fn the_moving_average_blends_frames() {
     assert_eq!(second.texel(1, 1), Vec3::splat(0.25 * 8.0 + 0.75 * 4.0));
     assert_eq!(second.index, 1);
     for ema in [0.0, -0.5, 1.5, f32::NAN] {
-        assert!(matches!(FrameFilter::new(FilterConfig { ema: Some(ema), sampling_size: None }), Err(Error::Config { .. })));
+        assert!(matches!(
+            FrameFilter::new(FilterConfig {
+                ema: Some(ema),
+                sampling_size: None
+            }),
+            Err(Error::Config { .. })
+        ));
     }
-    assert!(FrameFilter::new(FilterConfig { ema: None, sampling_size: Some((0, 8)) }).is_err());
+    assert!(
+        FrameFilter::new(FilterConfig {
+            ema: None,
+            sampling_size: Some((0, 8))
+        })
+        .is_err()
+    );
 }

@@ -15,7 +15,9 @@
 //! an image does not depend on thread count or scheduling.
 
 pub mod bir;
+pub mod particle_filter;
 pub mod per_frame;
+pub mod restir;
 pub mod shading;
 
 pub use shading::{ShadingPoint, ShadingPoints, SurfacePoint};
@@ -38,6 +40,13 @@ pub enum Method {
     Mis,
     /// Bidirectional importance resampling with candidates from the given source.
     Bir(bir::CandidateSource),
+    /// The sequential Monte Carlo particle filter, particles carried across frames.
+    ParticleFilter,
+    /// Temporal weighted-reservoir resampling (ReSTIR-style), biased or unbiased.
+    Restir {
+        /// Whether the unbiased variant (extra visibility checks for reused samples) is used.
+        unbiased: bool,
+    },
 }
 
 impl Method {
@@ -50,6 +59,9 @@ impl Method {
             Method::Bir(bir::CandidateSource::Env) => "bir-env",
             Method::Bir(bir::CandidateSource::Brdf) => "bir-brdf",
             Method::Bir(bir::CandidateSource::Both) => "bir",
+            Method::ParticleFilter => "pf",
+            Method::Restir { unbiased: false } => "restir",
+            Method::Restir { unbiased: true } => "restir-unbiased",
         }
     }
 }
@@ -107,7 +119,7 @@ impl std::ops::AddAssign for RenderStats {
 }
 
 /// The parameters every estimator shares.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EstimatorConfig {
     /// Light samples (shadow rays) per shading point per frame.
     pub spp: u32,
@@ -149,6 +161,8 @@ pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> 
             Box::new(per_frame::PerFrame::new(method, config))
         }
         Method::Bir(source) => Box::new(bir::Bir::new(source, config)),
+        Method::ParticleFilter => Box::new(particle_filter::ParticleFilter::new(config)),
+        Method::Restir { unbiased } => Box::new(restir::Restir::new(unbiased, config)),
     }
 }
 

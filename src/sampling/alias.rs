@@ -222,6 +222,121 @@ impl AliasTable {
     }
 }
 
+/// The alias tables of a 2-D step function without the function itself: the O(1) sampling
+/// core shared by [`AliasTable2D`] and the environment distribution.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct AliasCore2D {
+    width: u32,
+    height: u32,
+    /// One row of `width` buckets per row of the grid.
+    bins: Vec<AliasBin>,
+    /// The mean of each row, the marginal's weights.
+    row_mean: Vec<f32>,
+    marginal: AliasTable,
+    integral: f32,
+    /// `1 / integral`, or `None` for the uniform fallback of an all-zero function.
+    inv_integral: Option<f32>,
+}
+
+impl AliasCore2D {
+    /// A 0×0 placeholder holding no memory, only to be rebuilt.
+    pub(crate) fn empty() -> Self {
+        AliasCore2D {
+            width: 0,
+            height: 0,
+            bins: Vec::new(),
+            row_mean: Vec::new(),
+            marginal: AliasTable {
+                bins: Vec::new(),
+                pmf: Vec::new(),
+                sum: 0.0,
+            },
+            integral: 0.0,
+            inv_integral: None,
+        }
+    }
+
+    /// Rebuilds the tables, rows in parallel (rayon): `fill(j, func_row, extra_row)` writes row
+    /// `j` of the function (finite, non-negative; not sanitised here) into a per-thread
+    /// scratch row, and may write row `j` of `extra` (`width · height` items, row-major).
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0 or `extra.len() != width·height`.
+    pub(crate) fn rebuild_rows<T, F>(&mut self, width: u32, height: u32, extra: &mut [T], fill: F)
+    where
+        T: Send,
+        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
+    {
+        assert!(
+            width > 0 && height > 0,
+            "a 2-D alias table needs a non-empty grid"
+        );
+        let (w, h) = (width as usize, height as usize);
+        assert_eq!(
+            extra.len(),
+            w * h,
+            "extra table must hold width·height items"
+        );
+        self.width = width;
+        self.height = height;
+        self.bins.resize(w * h, AliasBin::default());
+        self.row_mean.resize(h, 0.0);
+        self.bins
+            .par_chunks_mut(w)
+            .zip(self.row_mean.par_iter_mut())
+            .zip(extra.par_chunks_mut(w))
+            .enumerate()
+            .with_min_len(4)
+            .for_each_init(
+                || (vec![0.0f32; w], Scratch::default()),
+                |(row, scratch), (j, ((b, mean), x))| {
+                    fill(j as u32, row, x);
+                    *mean = sanitize((build_bins(row, b, scratch) / w as f64) as f32);
+                },
+            );
+        self.marginal
+            .rebuild_sanitized(&self.row_mean, &mut Scratch::default());
+        let integral = self.marginal.sum / h as f64;
+        let inv_integral = (1.0 / integral) as f32;
+        self.inv_integral = (integral > 0.0 && inv_integral.is_finite()).then_some(inv_integral);
+        if self.inv_integral.is_none() {
+            // Uniform fallback: every row table must be uniform as well.
+            let zeros = vec![0.0f32; w];
+            self.bins
+                .par_chunks_mut(w)
+                .for_each_init(Scratch::default, |s, b| {
+                    build_bins(&zeros, b, s);
+                });
+        }
+        self.integral = if self.inv_integral.is_some() {
+            integral as f32
+        } else {
+            0.0
+        };
+    }
+
+    /// Whether the function was zero everywhere (the tables are then uniform).
+    #[inline]
+    pub(crate) fn is_uniform(&self) -> bool {
+        self.inv_integral.is_none()
+    }
+
+    /// `∫∫ f` over `[0, 1)²`, the mean of the function (0 if it is zero everywhere).
+    pub(crate) fn integral(&self) -> f32 {
+        self.integral
+    }
+
+    /// The cell `(i, j)` drawn with `u` (`u.y` picks the row, `u.x` the column) and the
+    /// position inside it, from the leftover randomness of each draw.
+    #[inline]
+    pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2) {
+        let w = self.width as usize;
+        let (j, fy) = sample_bins(&self.marginal.bins, u.y);
+        let (i, fx) = sample_bins(&self.bins[j * w..(j + 1) * w], u.x);
+        (i, j, Vec2::new(fx, fy))
+    }
+}
+
 /// A piecewise-constant density over `[0, 1)²` on a `width × height` grid, sampled in O(1):
 /// an alias table over rows (weights: row means) picks the row with `u.y`, one alias table per
 /// row picks the column with `u.x`, and the two remapped numbers place the sample uniformly
@@ -232,18 +347,9 @@ impl AliasTable {
 /// Walker 1977; Vose 1991 (see the module documentation).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AliasTable2D {
-    width: u32,
-    height: u32,
+    core: AliasCore2D,
     /// The sanitised function, row-major.
     func: Vec<f32>,
-    /// One row of `width` buckets per row of the grid.
-    bins: Vec<AliasBin>,
-    /// The mean of each row, the marginal's weights.
-    row_mean: Vec<f32>,
-    marginal: AliasTable,
-    integral: f32,
-    /// `1 / integral`, or `None` for the uniform fallback of an all-zero function.
-    inv_integral: Option<f32>,
 }
 
 impl AliasTable2D {
@@ -273,27 +379,12 @@ impl AliasTable2D {
     where
         F: Fn(u32, &mut [f32]) + Sync,
     {
-        let mut t = Self::empty();
+        let mut t = AliasTable2D {
+            core: AliasCore2D::empty(),
+            func: Vec::new(),
+        };
         t.rebuild_from_row_fn(width, height, fill);
         t
-    }
-
-    /// A 0×0 placeholder holding no memory, only to be rebuilt.
-    pub(crate) fn empty() -> Self {
-        AliasTable2D {
-            width: 0,
-            height: 0,
-            func: Vec::new(),
-            bins: Vec::new(),
-            row_mean: Vec::new(),
-            marginal: AliasTable {
-                bins: Vec::new(),
-                pmf: Vec::new(),
-                sum: 0.0,
-            },
-            integral: 0.0,
-            inv_integral: None,
-        }
     }
 
     /// Rebuilds the sampler in place, like [`Self::from_row_fn`], reusing its memory.
@@ -304,92 +395,31 @@ impl AliasTable2D {
     where
         F: Fn(u32, &mut [f32]) + Sync,
     {
-        let mut none = vec![(); width as usize * height as usize];
-        self.rebuild_rows(width, height, &mut none, |j, row, _| {
-            fill(j, row);
-            for v in row.iter_mut() {
-                *v = sanitize(*v);
-            }
-        });
-    }
-
-    /// [`Self::rebuild_from_row_fn`] whose row function also gets row `j` of `extra`
-    /// (`width · height` items, row-major) to write, so that a caller can fill a table of its
-    /// own in the same pass. `fill` must write finite non-negative values (not sanitised here).
-    ///
-    /// # Panics
-    /// If `width` or `height` is 0 or `extra.len() != width·height`.
-    pub(crate) fn rebuild_rows<T, F>(&mut self, width: u32, height: u32, extra: &mut [T], fill: F)
-    where
-        T: Send,
-        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
-    {
-        assert!(
-            width > 0 && height > 0,
-            "AliasTable2D needs a non-empty grid"
-        );
-        let (w, h) = (width as usize, height as usize);
-        assert_eq!(extra.len(), w * h);
-        self.width = width;
-        self.height = height;
-        self.func.resize(w * h, 0.0);
-        self.bins.resize(w * h, AliasBin::default());
-        self.row_mean.resize(h, 0.0);
-        self.func
-            .par_chunks_mut(w)
-            .zip(self.bins.par_chunks_mut(w))
-            .zip(self.row_mean.par_iter_mut())
-            .zip(extra.par_chunks_mut(w))
-            .enumerate()
-            .with_min_len(4)
-            .for_each_init(Scratch::default, |scratch, (j, (((f, b), mean), x))| {
-                fill(j as u32, f, x);
-                *mean = sanitize((build_bins(f, b, scratch) / w as f64) as f32);
+        let mut func = std::mem::take(&mut self.func);
+        func.resize(width as usize * height as usize, 0.0);
+        self.core
+            .rebuild_rows(width, height, &mut func, |j, row, stored| {
+                fill(j, stored);
+                for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
+                    *s = sanitize(*s);
+                    *r = *s;
+                }
             });
-        self.marginal
-            .rebuild_sanitized(&self.row_mean, &mut Scratch::default());
-        let integral = self.marginal.sum / h as f64;
-        let inv_integral = (1.0 / integral) as f32;
-        self.inv_integral = (integral > 0.0 && inv_integral.is_finite()).then_some(inv_integral);
-        if self.inv_integral.is_none() {
-            // Uniform fallback: every row table must be uniform as well.
-            let zeros = vec![0.0f32; w];
-            self.bins
-                .par_chunks_mut(w)
-                .for_each_init(Scratch::default, |s, b| {
-                    build_bins(&zeros, b, s);
-                });
-        }
-        self.integral = if self.inv_integral.is_some() {
-            integral as f32
-        } else {
-            0.0
-        };
+        self.func = func;
     }
 
     /// Samples a position from `u ∈ [0, 1)²` (`u.y` picks the row, `u.x` the column; the
     /// leftover randomness of each places the sample inside the cell).
     #[inline]
     pub fn sample(&self, u: Vec2) -> Sample2D {
-        let (i, j, frac, pdf_uv) = self.sample_texel(u);
+        let (i, j, frac) = self.core.sample_texel(u);
+        let (w, h) = (self.core.width as usize, self.core.height as usize);
         Sample2D {
-            uv: Vec2::new(
-                cell_to_coord(i, frac.x, self.width as usize),
-                cell_to_coord(j, frac.y, self.height as usize),
-            ),
-            pdf_uv,
+            uv: Vec2::new(cell_to_coord(i, frac.x, w), cell_to_coord(j, frac.y, h)),
+            pdf_uv: self.texel_pdf_uv(j * w + i),
             texel: (i as u32, j as u32),
             frac,
         }
-    }
-
-    /// The sampled cell `(i, j)`, the position inside it and the density `pdf_uv` there.
-    #[inline]
-    pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2, f32) {
-        let w = self.width as usize;
-        let (j, fy) = sample_bins(&self.marginal.bins, u.y);
-        let (i, fx) = sample_bins(&self.bins[j * w..(j + 1) * w], u.x);
-        (i, j, Vec2::new(fx, fy), self.texel_pdf_uv(j * w + i))
     }
 
     /// The density at `uv` (0 outside `[0, 1]²`).
@@ -398,24 +428,24 @@ impl AliasTable2D {
         if !in_unit_square(uv) {
             return 0.0;
         }
-        let i = coord_to_cell(uv.x, self.width as usize).0;
-        let j = coord_to_cell(uv.y, self.height as usize).0;
-        self.texel_pdf_uv(j * self.width as usize + i)
+        let i = coord_to_cell(uv.x, self.core.width as usize).0;
+        let j = coord_to_cell(uv.y, self.core.height as usize).0;
+        self.texel_pdf_uv(j * self.core.width as usize + i)
     }
 
     /// `∫∫ f(u, v) du dv` over `[0, 1)²`, the mean of the sanitised function.
     pub fn integral(&self) -> f32 {
-        self.integral
+        self.core.integral
     }
 
     /// Grid width (columns, along `u`).
     pub fn width(&self) -> u32 {
-        self.width
+        self.core.width
     }
 
     /// Grid height (rows, along `v`).
     pub fn height(&self) -> u32 {
-        self.height
+        self.core.height
     }
 
     /// The sanitised function, row-major.
@@ -425,13 +455,13 @@ impl AliasTable2D {
 
     /// The alias table over rows.
     pub fn marginal(&self) -> &AliasTable {
-        &self.marginal
+        &self.core.marginal
     }
 
     /// The density over `[0, 1)²` inside the cell with linear index `k`.
     #[inline]
-    pub(crate) fn texel_pdf_uv(&self, k: usize) -> f32 {
-        match self.inv_integral {
+    fn texel_pdf_uv(&self, k: usize) -> f32 {
+        match self.core.inv_integral {
             Some(inv) => self.func[k] * inv,
             None => 1.0,
         }

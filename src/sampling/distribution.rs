@@ -30,48 +30,50 @@ pub(crate) fn sanitize(x: f32) -> f32 {
     }
 }
 
-/// Fills `cdf` (length `n + 1`) with the normalised running sum of `func` (length `n`, already
-/// sanitised) and returns `∫₀¹ f = Σ fᵢ / n`; a zero function gets the uniform CDF `i / n`.
+/// Fills `cdf` (length `n + 1`) with the normalised running sum of the sanitised function in
+/// `row` (length `n`, overwritten: it is the scratch space of the running sums) and returns
+/// `∫₀¹ f = Σ fᵢ / n`; a zero function gets the uniform CDF `i / n`.
 ///
 /// The row is split into four lanes whose running sums are independent chains
-/// (instruction-level parallelism); lane `s` is then offset by the total of the lanes before it,
-/// `o_s = o_{s−1} + t_{s−1}`, while normalising. The last sum of lane `s` plus `o_s` is the same
-/// `f32` operation as `o_{s+1}`, so the CDF stays monotone across lane boundaries.
+/// (instruction-level parallelism), computed in place in `row` (cache-resident); lane `s` is
+/// then offset by the total of the lanes before it, `o_s = o_{s−1} + t_{s−1}`, while
+/// normalising into `cdf` in one sequential pass. The last sum of lane `s` plus `o_s` is the
+/// same `f32` operation as `o_{s+1}`, so the CDF stays monotone across lane boundaries.
 ///
 /// The sums are `f32`, as is the stored CDF: each bin's width `cdf[i+1] − cdf[i]` then carries
 /// one rounding of the running sum, the same error as rounding an exact CDF to `f32`.
-fn build_cdf(func: &[f32], cdf: &mut [f32]) -> f64 {
-    let n = func.len();
+fn build_cdf(row: &mut [f32], cdf: &mut [f32]) -> f64 {
+    let n = row.len();
     debug_assert_eq!(cdf.len(), n + 1);
-    cdf[0] = 0.0;
     let seg = n / 4;
     let mut totals = [0.0f32; 4];
     {
         // Lanes 0..3 hold `seg` values each, the last lane the rest.
-        let out = &mut cdf[1..];
-        let (f_head, f_tail) = func.split_at(3 * seg);
-        let (o_head, o_tail) = out.split_at_mut(3 * seg);
+        let (head, tail) = row.split_at_mut(3 * seg);
         if seg > 0 {
-            let (f0, f12) = f_head.split_at(seg);
-            let (f1, f2) = f12.split_at(seg);
-            let (o0, o12) = o_head.split_at_mut(seg);
-            let (o1, o2) = o12.split_at_mut(seg);
+            let (r0, r12) = head.split_at_mut(seg);
+            let (r1, r2) = r12.split_at_mut(seg);
             let [a0, a1, a2, a3] = &mut totals;
-            for t in 0..seg {
-                *a0 += f0[t];
-                o0[t] = *a0;
-                *a1 += f1[t];
-                o1[t] = *a1;
-                *a2 += f2[t];
-                o2[t] = *a2;
-                *a3 += f_tail[t];
-                o_tail[t] = *a3;
+            for (((x0, x1), x2), x3) in r0
+                .iter_mut()
+                .zip(r1.iter_mut())
+                .zip(r2.iter_mut())
+                .zip(tail.iter_mut())
+            {
+                *a0 += *x0;
+                *x0 = *a0;
+                *a1 += *x1;
+                *x1 = *a1;
+                *a2 += *x2;
+                *x2 = *a2;
+                *a3 += *x3;
+                *x3 = *a3;
             }
         }
         let a3 = &mut totals[3];
-        for (o, &f) in o_tail[seg..].iter_mut().zip(&f_tail[seg..]) {
-            *a3 += f;
-            *o = *a3;
+        for x in &mut tail[seg..] {
+            *a3 += *x;
+            *x = *a3;
         }
     }
     let mut offsets = [0.0f32; 4];
@@ -79,14 +81,15 @@ fn build_cdf(func: &[f32], cdf: &mut [f32]) -> f64 {
         offsets[l] = offsets[l - 1] + totals[l - 1];
     }
     let sum = offsets[3] + totals[3];
+    cdf[0] = 0.0;
     if sum > 0.0 && sum.is_finite() {
         // cdf[i+1] = (Σ_{k≤i} f_k) / Σ_k f_k, clamped so that rounding never passes cdf[n] = 1.
         let inv = 1.0 / sum;
         for (l, &o) in offsets.iter().enumerate() {
-            let start = 1 + l * seg;
-            let end = if l == 3 { n + 1 } else { start + seg };
-            for c in &mut cdf[start..end] {
-                *c = ((*c + o) * inv).min(1.0);
+            let start = l * seg;
+            let end = if l == 3 { n } else { start + seg };
+            for (c, &x) in cdf[start + 1..end + 1].iter_mut().zip(&row[start..end]) {
+                *c = ((x + o) * inv).min(1.0);
             }
         }
     } else {
@@ -215,7 +218,7 @@ impl Distribution1D {
     /// Recomputes the CDF and integral from `self.func` (already sanitised).
     fn rebuild(&mut self) {
         self.cdf.resize(self.func.len() + 1, 0.0);
-        let integral = build_cdf(&self.func, &mut self.cdf);
+        let integral = build_cdf(&mut self.func.clone(), &mut self.cdf);
         self.inv_integral = checked_inverse(integral);
         if self.inv_integral.is_none() {
             fill_uniform_cdf(&mut self.cdf);
@@ -308,6 +311,128 @@ pub struct Sample2D {
     pub frac: Vec2,
 }
 
+/// The marginal and conditional CDFs of a 2-D step function, without the function itself: the
+/// sampling core shared by [`Distribution2D`] and the environment distribution (which evaluates
+/// its pdf from the radiance it keeps instead of a stored weight table).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct CdfTable2D {
+    width: u32,
+    height: u32,
+    /// One CDF of `width + 1` entries per row, rows concatenated.
+    conditional_cdf: Vec<f32>,
+    /// The distribution over rows, whose function is the mean of each row.
+    marginal: Distribution1D,
+}
+
+impl CdfTable2D {
+    /// A 0×0 placeholder holding no memory, only to be rebuilt.
+    pub(crate) fn empty() -> Self {
+        CdfTable2D {
+            width: 0,
+            height: 0,
+            conditional_cdf: Vec::new(),
+            marginal: Distribution1D {
+                func: Vec::new(),
+                cdf: Vec::new(),
+                integral: 0.0,
+                inv_integral: None,
+            },
+        }
+    }
+
+    /// Rebuilds the tables, rows in parallel (rayon): `fill(j, func_row, extra_row)` writes row
+    /// `j` of the function (finite, non-negative; not sanitised here) into a per-thread
+    /// scratch row, and may write row `j` of `extra` (`width · height` items, row-major), a
+    /// table of the caller's own filled in the same pass over memory.
+    ///
+    /// # Panics
+    /// If `width` or `height` is 0 or `extra.len() != width·height`.
+    pub(crate) fn rebuild_rows<T, F>(&mut self, width: u32, height: u32, extra: &mut [T], fill: F)
+    where
+        T: Send,
+        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
+    {
+        assert!(
+            width > 0 && height > 0,
+            "a 2-D distribution needs a non-empty grid"
+        );
+        let (w, h) = (width as usize, height as usize);
+        assert_eq!(
+            extra.len(),
+            w * h,
+            "extra table must hold width·height items"
+        );
+        self.width = width;
+        self.height = height;
+        self.conditional_cdf.resize(h * (w + 1), 0.0);
+        self.marginal.func.resize(h, 0.0);
+        self.conditional_cdf
+            .par_chunks_mut(w + 1)
+            .zip(self.marginal.func.par_iter_mut())
+            .zip(extra.par_chunks_mut(w))
+            .enumerate()
+            .with_min_len(4)
+            .for_each_init(
+                || vec![0.0f32; w],
+                |row, (j, ((cdf, integral), x))| {
+                    fill(j as u32, row, x);
+                    // ∫f(u, v_j) du = mean of row j; the marginal's function.
+                    *integral = sanitize(build_cdf(row, cdf) as f32);
+                },
+            );
+        self.marginal.rebuild();
+        if self.marginal.inv_integral.is_none() {
+            // Uniform fallback: every conditional must be uniform too (rows whose tiny integral
+            // the marginal could not normalise included).
+            self.conditional_cdf
+                .par_chunks_mut(w + 1)
+                .for_each(fill_uniform_cdf);
+        }
+    }
+
+    /// Whether the function was zero everywhere (the tables are then uniform).
+    #[inline]
+    pub(crate) fn is_uniform(&self) -> bool {
+        self.marginal.inv_integral.is_none()
+    }
+
+    /// `∫∫ f` over `[0, 1)²`, the mean of the function (0 if it is zero everywhere).
+    pub(crate) fn integral(&self) -> f32 {
+        self.marginal.integral
+    }
+
+    /// `1 / ∫∫ f`, or `None` for the uniform fallback.
+    #[inline]
+    pub(crate) fn inv_integral(&self) -> Option<f32> {
+        self.marginal.inv_integral
+    }
+
+    /// The conditional CDF of row `j` (`width + 1` entries).
+    #[inline]
+    fn row_cdf(&self, j: usize) -> &[f32] {
+        let w = self.width as usize + 1;
+        &self.conditional_cdf[j * w..(j + 1) * w]
+    }
+
+    /// The cell `(i, j)` drawn with `u` (`u.y` picks the row, `u.x` the column) and the
+    /// position inside it, uniform in `[0, 1)²`.
+    #[inline]
+    pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2) {
+        let (j, fy) = sample_cdf(&self.marginal.cdf, u.y);
+        let (i, fx) = sample_cdf(self.row_cdf(j), u.x);
+        (i, j, Vec2::new(fx, fy))
+    }
+
+    /// The `u` that samples cell `(i, j)` at position `frac` inside it.
+    #[inline]
+    pub(crate) fn invert_texel(&self, i: usize, j: usize, frac: Vec2) -> Vec2 {
+        Vec2::new(
+            invert_cdf(self.row_cdf(j), i, frac.x),
+            invert_cdf(&self.marginal.cdf, j, frac.y),
+        )
+    }
+}
+
 /// A piecewise-constant density over `[0, 1)²` on a `width × height` grid (row-major, row `j`
 /// covers `v ∈ [j/H, (j+1)/H)`): `p(u, v) = f(i, j) / ∫∫f`. Sampling draws the row from the
 /// marginal `p(v) = ∫f(u, v) du / ∫∫f` with `u.y`, then the column from the conditional
@@ -317,14 +442,9 @@ pub struct Sample2D {
 /// Pharr, Jakob, Humphreys, *Physically Based Rendering*, 4th ed., §A.5.2 (`PiecewiseConstant2D`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Distribution2D {
-    width: u32,
-    height: u32,
+    table: CdfTable2D,
     /// The sanitised function, row-major.
     func: Vec<f32>,
-    /// One CDF of `width + 1` entries per row, rows concatenated.
-    conditional_cdf: Vec<f32>,
-    /// The distribution over rows, whose function is the mean of each row.
-    marginal: Distribution1D,
 }
 
 impl Distribution2D {
@@ -355,25 +475,12 @@ impl Distribution2D {
     where
         F: Fn(u32, &mut [f32]) + Sync,
     {
-        let mut d = Self::empty();
+        let mut d = Distribution2D {
+            table: CdfTable2D::empty(),
+            func: Vec::new(),
+        };
         d.rebuild_from_row_fn(width, height, fill);
         d
-    }
-
-    /// A 0×0 placeholder holding no memory, only to be rebuilt.
-    pub(crate) fn empty() -> Self {
-        Distribution2D {
-            width: 0,
-            height: 0,
-            func: Vec::new(),
-            conditional_cdf: Vec::new(),
-            marginal: Distribution1D {
-                func: Vec::new(),
-                cdf: Vec::new(),
-                integral: 0.0,
-                inv_integral: None,
-            },
-        }
     }
 
     /// Rebuilds the distribution in place, like [`Self::from_row_fn`], reusing its memory: the
@@ -386,81 +493,32 @@ impl Distribution2D {
     where
         F: Fn(u32, &mut [f32]) + Sync,
     {
-        let mut none = vec![(); width as usize * height as usize];
-        self.rebuild_rows(width, height, &mut none, |j, row, _| {
-            fill(j, row);
-            for v in row.iter_mut() {
-                *v = sanitize(*v);
-            }
-        });
-    }
-
-    /// [`Self::rebuild_from_row_fn`] whose row function also gets row `j` of `extra`
-    /// (`width · height` items, row-major) to write, so that a caller can fill a table of its
-    /// own in the same pass. `fill` must write finite non-negative values (not sanitised here).
-    ///
-    /// # Panics
-    /// If `width` or `height` is 0 or `extra.len() != width·height`.
-    pub(crate) fn rebuild_rows<T, F>(&mut self, width: u32, height: u32, extra: &mut [T], fill: F)
-    where
-        T: Send,
-        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
-    {
-        assert!(
-            width > 0 && height > 0,
-            "Distribution2D needs a non-empty grid"
-        );
-        let (w, h) = (width as usize, height as usize);
-        assert_eq!(extra.len(), w * h);
-        self.width = width;
-        self.height = height;
-        self.func.resize(w * h, 0.0);
-        self.conditional_cdf.resize(h * (w + 1), 0.0);
-        self.marginal.func.resize(h, 0.0);
-        self.func
-            .par_chunks_mut(w)
-            .zip(self.conditional_cdf.par_chunks_mut(w + 1))
-            .zip(self.marginal.func.par_iter_mut())
-            .zip(extra.par_chunks_mut(w))
-            .enumerate()
-            .with_min_len(4)
-            .for_each(|(j, (((f, cdf), integral), x))| {
-                fill(j as u32, f, x);
-                // ∫f(u, v_j) du = mean of row j; the marginal's function.
-                *integral = sanitize(build_cdf(f, cdf) as f32);
+        let mut func = std::mem::take(&mut self.func);
+        func.resize(width as usize * height as usize, 0.0);
+        self.table
+            .rebuild_rows(width, height, &mut func, |j, row, stored| {
+                fill(j, stored);
+                for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
+                    *s = sanitize(*s);
+                    *r = *s;
+                }
             });
-        self.marginal.rebuild();
-        if self.marginal.inv_integral.is_none() {
-            // Uniform fallback: every conditional must be uniform too (rows whose tiny integral
-            // the marginal could not normalise included).
-            self.conditional_cdf
-                .par_chunks_mut(w + 1)
-                .for_each(fill_uniform_cdf);
-        }
+        self.func = func;
     }
 
     /// Samples a position from `u ∈ [0, 1)²` (`u.y` picks the row, `u.x` the column).
     #[inline]
     pub fn sample(&self, u: Vec2) -> Sample2D {
-        let (i, j, frac, pdf_uv) = self.sample_texel(u);
+        let (i, j, frac) = self.table.sample_texel(u);
         Sample2D {
             uv: Vec2::new(
-                cell_to_coord(i, frac.x, self.width as usize),
-                cell_to_coord(j, frac.y, self.height as usize),
+                cell_to_coord(i, frac.x, self.table.width as usize),
+                cell_to_coord(j, frac.y, self.table.height as usize),
             ),
-            pdf_uv,
+            pdf_uv: self.texel_pdf_uv(j * self.table.width as usize + i),
             texel: (i as u32, j as u32),
             frac,
         }
-    }
-
-    /// The sampled cell `(i, j)`, the position inside it and the density `pdf_uv` there.
-    #[inline]
-    pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2, f32) {
-        let w = self.width as usize;
-        let (j, fy) = sample_cdf(&self.marginal.cdf, u.y);
-        let (i, fx) = sample_cdf(&self.conditional_cdf[j * (w + 1)..(j + 1) * (w + 1)], u.x);
-        (i, j, Vec2::new(fx, fy), self.texel_pdf_uv(j * w + i))
     }
 
     /// The density at `uv` (0 outside `[0, 1]²`).
@@ -469,47 +527,33 @@ impl Distribution2D {
         if !in_unit_square(uv) {
             return 0.0;
         }
-        let i = coord_to_cell(uv.x, self.width as usize).0;
-        let j = coord_to_cell(uv.y, self.height as usize).0;
-        self.texel_pdf_uv(j * self.width as usize + i)
+        let i = coord_to_cell(uv.x, self.table.width as usize).0;
+        let j = coord_to_cell(uv.y, self.table.height as usize).0;
+        self.texel_pdf_uv(j * self.table.width as usize + i)
     }
 
     /// The `u` that [`Self::sample`] maps to `uv`.
     #[inline]
     pub fn invert(&self, uv: Vec2) -> Vec2 {
         let uv = uv.clamp(Vec2::ZERO, Vec2::ONE);
-        let (i, fx) = coord_to_cell(uv.x, self.width as usize);
-        let (j, fy) = coord_to_cell(uv.y, self.height as usize);
-        self.invert_texel(i, j, Vec2::new(fx, fy))
-    }
-
-    /// The `u` that samples cell `(i, j)` at position `frac` inside it.
-    #[inline]
-    pub(crate) fn invert_texel(&self, i: usize, j: usize, frac: Vec2) -> Vec2 {
-        let w = self.width as usize;
-        Vec2::new(
-            invert_cdf(
-                &self.conditional_cdf[j * (w + 1)..(j + 1) * (w + 1)],
-                i,
-                frac.x,
-            ),
-            invert_cdf(&self.marginal.cdf, j, frac.y),
-        )
+        let (i, fx) = coord_to_cell(uv.x, self.table.width as usize);
+        let (j, fy) = coord_to_cell(uv.y, self.table.height as usize);
+        self.table.invert_texel(i, j, Vec2::new(fx, fy))
     }
 
     /// `∫∫ f(u, v) du dv` over `[0, 1)²`, the mean of the sanitised function.
     pub fn integral(&self) -> f32 {
-        self.marginal.integral
+        self.table.integral()
     }
 
     /// Grid width (columns, along `u`).
     pub fn width(&self) -> u32 {
-        self.width
+        self.table.width
     }
 
     /// Grid height (rows, along `v`).
     pub fn height(&self) -> u32 {
-        self.height
+        self.table.height
     }
 
     /// The sanitised function, row-major.
@@ -519,7 +563,7 @@ impl Distribution2D {
 
     /// The marginal distribution over rows.
     pub fn marginal(&self) -> &Distribution1D {
-        &self.marginal
+        &self.table.marginal
     }
 
     /// The conditional CDF of row `j` (`width + 1` entries).
@@ -527,15 +571,14 @@ impl Distribution2D {
     /// # Panics
     /// If `j >= height`.
     pub fn conditional_cdf(&self, j: u32) -> &[f32] {
-        let w = self.width as usize + 1;
-        &self.conditional_cdf[j as usize * w..(j as usize + 1) * w]
+        self.table.row_cdf(j as usize)
     }
 
     /// The density over `[0, 1)²` inside the cell with linear index `k`: `f_k / ∫∫f`
     /// (1 for the uniform fallback).
     #[inline]
-    pub(crate) fn texel_pdf_uv(&self, k: usize) -> f32 {
-        match self.marginal.inv_integral {
+    fn texel_pdf_uv(&self, k: usize) -> f32 {
+        match self.table.inv_integral() {
             Some(inv) => self.func[k] * inv,
             None => 1.0,
         }

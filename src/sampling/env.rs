@@ -23,7 +23,8 @@
 //! The row solid angles are computed in `f64` from the `f32` row bounds `c_j` that the sampler
 //! uses, so they telescope to exactly `4π` and are exact for the set the sampler draws from
 //! (`latlong::row_solid_angle` in `f32` loses up to ~1 % to cancellation at the poles of a
-//! 1024-row map).
+//! 1024-row map). The pdf is evaluated from the radiance the distribution keeps (no weight
+//! table is stored), so a sample's pdf costs no memory access beyond its radiance.
 //!
 //! An all-zero (or all non-finite) map gives the uniform density `1/4π` over the sphere.
 //!
@@ -33,9 +34,9 @@
 //! - Karlík, Šik, Vévoda, Skřivan, Křivánek, "MIS compensation: optimizing sampling techniques
 //!   in multiple importance sampling", ACM TOG 38(6), 2019 (SIGGRAPH Asia).
 
-use super::alias::AliasTable2D;
-use super::distribution::{Distribution2D, ONE_MINUS_EPSILON, sanitize};
-use super::latlong::{direction_to_texel, direction_to_uv};
+use super::alias::AliasCore2D;
+use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitize};
+use super::latlong::{direction_to_texel, direction_to_uv, uv_to_texel};
 use crate::frame::{EnvFrame, luminance};
 use glam::{Vec2, Vec3};
 use std::f64::consts::PI as PI_F64;
@@ -77,45 +78,60 @@ pub struct EnvSample {
 /// The tabulated sampler of the texel weights.
 #[derive(Clone, Debug)]
 enum Sampler {
-    BinarySearch(Distribution2D),
-    Alias(AliasTable2D),
+    BinarySearch(CdfTable2D),
+    Alias(AliasCore2D),
 }
 
 impl Sampler {
     fn empty(kind: SamplerKind) -> Self {
         match kind {
-            SamplerKind::BinarySearch => Sampler::BinarySearch(Distribution2D::empty()),
-            SamplerKind::Alias => Sampler::Alias(AliasTable2D::empty()),
+            SamplerKind::BinarySearch => Sampler::BinarySearch(CdfTable2D::empty()),
+            SamplerKind::Alias => Sampler::Alias(AliasCore2D::empty()),
         }
     }
 
-    /// Rebuilds with row function `fill(j, weights_row, radiance_row)`.
-    fn rebuild<F>(&mut self, w: u32, h: u32, radiance: &mut [Vec3], fill: F)
+    /// Rebuilds with row function `fill(j, weights_row, extra_row)`.
+    fn rebuild<T, F>(&mut self, w: u32, h: u32, extra: &mut [T], fill: F)
     where
-        F: Fn(u32, &mut [f32], &mut [Vec3]) + Sync,
+        T: Send,
+        F: Fn(u32, &mut [f32], &mut [T]) + Sync,
     {
         match self {
-            Sampler::BinarySearch(d) => d.rebuild_rows(w, h, radiance, fill),
-            Sampler::Alias(a) => a.rebuild_rows(w, h, radiance, fill),
+            Sampler::BinarySearch(t) => t.rebuild_rows(w, h, extra, fill),
+            Sampler::Alias(a) => a.rebuild_rows(w, h, extra, fill),
         }
     }
 
-    /// Σ of the texel weights (the mean over the grid times its size).
+    /// Σ of the texel weights (the mean over the grid times its size); 0 if all are zero.
     fn weight_sum(&self, w: u32, h: u32) -> f64 {
-        let mean = match self {
-            Sampler::BinarySearch(d) => d.integral(),
-            Sampler::Alias(a) => a.integral(),
+        let (mean, uniform) = match self {
+            Sampler::BinarySearch(t) => (t.integral(), t.is_uniform()),
+            Sampler::Alias(a) => (a.integral(), a.is_uniform()),
         };
-        mean as f64 * w as f64 * h as f64
+        if uniform {
+            0.0
+        } else {
+            mean as f64 * w as f64 * h as f64
+        }
     }
 
     #[inline]
-    fn texel_pdf_uv(&self, k: usize) -> f32 {
+    fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2) {
         match self {
-            Sampler::BinarySearch(d) => d.texel_pdf_uv(k),
-            Sampler::Alias(a) => a.texel_pdf_uv(k),
+            Sampler::BinarySearch(t) => t.sample_texel(u),
+            Sampler::Alias(a) => a.sample_texel(u),
         }
     }
+}
+
+/// What a texel's weight is, as a function of its luminance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Weights {
+    /// `max(0, L̄ − offset)`: `offset = 0` for the plain distribution, the mean luminance over
+    /// the sphere for the compensated one.
+    Luminance { offset: f32 },
+    /// 1 everywhere (all-zero map): uniform in solid angle.
+    Uniform,
 }
 
 /// Per-row constants of a map's height and width.
@@ -127,8 +143,6 @@ struct RowGeometry {
     texel_solid_angle: Vec<f64>,
     /// `ΔΩ_j` as the `f32` factor of the texel weights.
     weight_scale: Vec<f32>,
-    /// `pdf_ω / pdf_uv` inside row `j`: `1 / (W H ΔΩ_j)`.
-    row_pdf_scale: Vec<f32>,
 }
 
 impl RowGeometry {
@@ -141,13 +155,8 @@ impl RowGeometry {
             .windows(2)
             .map(|c| 2.0 * PI_F64 * (c[0] as f64 - c[1] as f64) / w as f64)
             .collect();
-        let cells = w as f64 * h as f64;
         RowGeometry {
             weight_scale: texel_solid_angle.iter().map(|&a| a as f32).collect(),
-            row_pdf_scale: texel_solid_angle
-                .iter()
-                .map(|&a| (1.0 / (cells * a)) as f32)
-                .collect(),
             cos_theta,
             texel_solid_angle,
         }
@@ -166,7 +175,11 @@ fn luminance_map(src: &[Vec3], dst: &mut [f32], f: impl Fn(f32) -> f32) {
             o[k] = f(luminance(Vec3::new(t[3 * k], t[3 * k + 1], t[3 * k + 2])));
         }
     }
-    for (o, t) in out.into_remainder().iter_mut().zip(texels.remainder().chunks_exact(3)) {
+    for (o, t) in out
+        .into_remainder()
+        .iter_mut()
+        .zip(texels.remainder().chunks_exact(3))
+    {
         *o = f(luminance(Vec3::new(t[0], t[1], t[2])));
     }
 }
@@ -180,8 +193,10 @@ const EDGE_MARGIN_U: f32 = 1.0e-6;
 const EDGE_MARGIN_COS: f32 = 3.0e-6;
 
 /// The luminance-weighted distribution of directions of one environment frame (see the module
-/// documentation for the density). Holds a copy of the frame's radiance so that samples carry
-/// it.
+/// documentation for the density). It owns the frame it was built from (see [`Self::frame`]),
+/// whose radiance samples carry and whose luminance gives the pdf: [`Self::from_frame`] and
+/// [`Self::replace_frame`] take it without a copy, [`Self::new`], [`Self::with_options`] and
+/// [`Self::rebuild`] copy it.
 ///
 /// The MIS-compensated variant ([`EnvDistributionOptions::compensated`]) draws texels with
 /// weights `max(0, L̄ − L̄_mean) ΔΩ`, `L̄_mean = ∫L̄ dω / 4π`, as pbrt-v4 does after Karlík et al.
@@ -195,10 +210,13 @@ pub struct EnvDistribution {
     width: u32,
     height: u32,
     options: EnvDistributionOptions,
-    compensated: bool,
     sampler: Sampler,
-    radiance: Vec<Vec3>,
+    /// The frame the tables were built from.
+    frame: EnvFrame,
     rows: RowGeometry,
+    weights: Weights,
+    /// `1 / Σ_k w_k ΔΩ_k`: `pdf_ω = w(L̄) / Σ_k w_k ΔΩ_k` inside a texel of weight `w(L̄)`.
+    inv_weight_sum: f32,
     /// `∫ L̄(ω) dω` of the frame (sanitised luminance).
     luminance_integral: f32,
     /// [`EDGE_MARGIN_U`] as a fraction of a texel's width.
@@ -211,59 +229,123 @@ impl EnvDistribution {
         Self::with_options(frame, EnvDistributionOptions::default())
     }
 
-    /// The distribution of `frame` with the given sampler and compensation. Rows are built in
-    /// parallel (rayon). Negative and non-finite luminance counts as zero.
+    /// The distribution of `frame` (copied) with the given sampler and compensation. Rows are
+    /// built in parallel (rayon). Negative and non-finite luminance counts as zero.
     pub fn with_options(frame: &EnvFrame, options: EnvDistributionOptions) -> Self {
+        Self::from_frame(frame.clone(), options)
+    }
+
+    /// The distribution of `frame`, which it keeps without a copy (get it back with
+    /// [`Self::frame`] or [`Self::into_frame`]).
+    pub fn from_frame(frame: EnvFrame, options: EnvDistributionOptions) -> Self {
         let mut dist = EnvDistribution {
             width: 0,
             height: 0,
             options,
-            compensated: false,
             sampler: Sampler::empty(options.sampler),
-            radiance: Vec::new(),
+            frame: EnvFrame::constant(1, 1, Vec3::ZERO),
             rows: RowGeometry::default(),
+            weights: Weights::Uniform,
+            inv_weight_sum: 0.0,
             luminance_integral: 0.0,
             margin_frac_u: 0.0,
         };
-        dist.rebuild(frame);
+        dist.replace_frame(frame);
         dist
     }
 
-    /// Rebuilds the distribution for a new frame with the same options, reusing the memory of
-    /// its tables (the frame may have another size). This is the per-frame path of a stream:
-    /// it saves allocating, and first touching, several frame-sized buffers.
+    /// Rebuilds the distribution for `frame` (copied) with the same options, reusing the memory
+    /// of its tables and of its frame when the size is unchanged: the per-frame path of a
+    /// stream, which saves allocating and first touching the frame-sized buffers. The copy is
+    /// made row by row in the same parallel pass that builds the tables.
     pub fn rebuild(&mut self, frame: &EnvFrame) {
-        let (w, h) = (frame.width(), frame.height());
+        if (frame.width(), frame.height()) != (self.frame.width(), self.frame.height()) {
+            self.replace_frame(frame.clone());
+            return;
+        }
+        self.frame.index = frame.index;
+        self.frame.time = frame.time;
+        self.set_geometry(frame.width(), frame.height());
+        let texels = self.frame.texels_mut();
+        let built = Self::build_sampler(
+            &mut self.sampler,
+            texels,
+            frame,
+            self.options,
+            &self.rows,
+            |src, dst| dst.copy_from_slice(src),
+        );
+        self.finish(built);
+    }
+
+    /// Rebuilds the distribution for `frame`, taken without a copy, and returns the frame it
+    /// was built from before (whose buffer a stream can reuse for a later frame).
+    pub fn replace_frame(&mut self, frame: EnvFrame) -> EnvFrame {
+        let old = std::mem::replace(&mut self.frame, frame);
+        self.set_geometry(self.frame.width(), self.frame.height());
+        let mut none = vec![(); self.frame.texels().len()];
+        let built = Self::build_sampler(
+            &mut self.sampler,
+            &mut none,
+            &self.frame,
+            self.options,
+            &self.rows,
+            |_, _| {},
+        );
+        self.finish(built);
+        old
+    }
+
+    /// The frame the distribution was built from: its radiance is what samples carry.
+    pub fn frame(&self) -> &EnvFrame {
+        &self.frame
+    }
+
+    /// Consumes the distribution, returning its frame.
+    pub fn into_frame(self) -> EnvFrame {
+        self.frame
+    }
+
+    /// Updates the per-row constants for a `w × h` map.
+    fn set_geometry(&mut self, w: u32, h: u32) {
         if (w, h) != (self.width, self.height) {
             self.rows = RowGeometry::new(w, h);
             self.width = w;
             self.height = h;
             self.margin_frac_u = (EDGE_MARGIN_U * w as f32).min(0.25);
         }
-        self.radiance.resize(frame.texels().len(), Vec3::ZERO);
-        let (compensated, integral) = Self::build_sampler(
-            &mut self.sampler,
-            &mut self.radiance,
-            frame,
-            self.options,
-            &self.rows,
-        );
-        self.compensated = compensated;
+    }
+
+    /// Stores what [`Self::build_sampler`] returned.
+    fn finish(&mut self, (weights, weight_sum, integral): (Weights, f64, f32)) {
+        self.weights = weights;
+        self.inv_weight_sum = (1.0 / weight_sum) as f32;
         self.luminance_integral = integral;
     }
 
-    /// Rebuilds the texel sampler, copying the frame's radiance row by row in the same pass,
-    /// and falls back from compensated to plain to uniform on the sphere; returns whether
-    /// compensation is in effect and `∫L̄ dω`.
-    fn build_sampler(
+    /// Rebuilds the texel sampler from the rows of `frame`, handing each row with row `j` of
+    /// `extra` to `copy` in the same pass, and falls back from compensated to plain to uniform
+    /// on the sphere; returns the weights in use, `Σ_k w_k ΔΩ_k` and `∫L̄ dω`.
+    fn build_sampler<T: Send>(
         sampler: &mut Sampler,
-        radiance: &mut [Vec3],
+        extra: &mut [T],
         frame: &EnvFrame,
         options: EnvDistributionOptions,
         rows: &RowGeometry,
-    ) -> (bool, f32) {
+        copy: impl Fn(&[Vec3], &mut [T]) + Sync,
+    ) -> (Weights, f64, f32) {
         use rayon::prelude::*;
         let (w, h) = (frame.width(), frame.height());
+        // Weights max(0, L̄_ij − offset) ΔΩ_j.
+        let build = |sampler: &mut Sampler, extra: &mut [T], offset: f32| {
+            sampler.rebuild(w, h, extra, |j, row, x| {
+                let s = rows.weight_scale[j as usize];
+                let src = frame.row(j);
+                copy(src, x);
+                luminance_map(src, row, |l| (sanitize(l) - offset).max(0.0) * s);
+            });
+            sampler.weight_sum(w, h)
+        };
         if options.compensated {
             // ∫L̄ dω = Σ_j ΔΩ_j Σ_i L̄_ij, and the mean over the sphere L̄_mean = ∫L̄ dω / 4π.
             let integral: f64 = (0..h)
@@ -275,36 +357,34 @@ impl EnvDistribution {
                 .sum();
             if integral > 0.0 {
                 let mean = (integral / (4.0 * PI_F64)) as f32;
-                // Compensated weights: max(0, L̄_ij − L̄_mean) ΔΩ_j.
-                sampler.rebuild(w, h, radiance, |j, row, rad| {
-                    let s = rows.weight_scale[j as usize];
-                    let src = frame.row(j);
-                    rad.copy_from_slice(src);
-                    luminance_map(src, row, |l| (sanitize(l) - mean).max(0.0) * s);
-                });
+                let sum = build(sampler, extra, mean);
                 // Rounding noise of a (near-)constant map is not a distribution: require the
                 // compensated weights to keep a meaningful share of the total.
-                if sampler.weight_sum(w, h) > 1e-6 * integral {
-                    return (true, integral as f32);
+                if sum > 1e-6 * integral {
+                    return (Weights::Luminance { offset: mean }, sum, integral as f32);
                 }
             }
         }
-        // Plain weights: L̄_ij ΔΩ_j.
-        sampler.rebuild(w, h, radiance, |j, row, rad| {
-            let s = rows.weight_scale[j as usize];
-            let src = frame.row(j);
-            rad.copy_from_slice(src);
-            luminance_map(src, row, |l| sanitize(l) * s);
-        });
-        let sum = sampler.weight_sum(w, h);
+        let sum = build(sampler, extra, 0.0);
         if sum > 0.0 {
-            return (false, sum as f32);
+            return (Weights::Luminance { offset: 0.0 }, sum, sum as f32);
         }
         // All-zero map: weights ΔΩ_j, i.e. uniform in solid angle, pdf_ω = 1/4π.
-        sampler.rebuild(w, h, radiance, |j, row, _| {
+        sampler.rebuild(w, h, extra, |j, row, _| {
             row.fill(rows.weight_scale[j as usize])
         });
-        (false, 0.0)
+        (Weights::Uniform, 4.0 * PI_F64, 0.0)
+    }
+
+    /// The density in solid angle inside a texel of radiance `radiance`.
+    #[inline]
+    fn pdf_of_radiance(&self, radiance: Vec3) -> f32 {
+        match self.weights {
+            Weights::Luminance { offset } => {
+                (sanitize(luminance(radiance)) - offset).max(0.0) * self.inv_weight_sum
+            }
+            Weights::Uniform => self.inv_weight_sum,
+        }
     }
 
     /// Samples a direction from `u ∈ [0, 1)²`. The texel is drawn with `u.y` (row) and `u.x`
@@ -313,19 +393,16 @@ impl EnvDistribution {
     /// equal [`Self::pdf`] and [`EnvFrame::radiance`] of `direction` exactly.
     #[inline]
     pub fn sample(&self, u: Vec2) -> EnvSample {
-        let (i, j, frac, pdf_uv) = match &self.sampler {
-            Sampler::BinarySearch(d) => d.sample_texel(u),
-            Sampler::Alias(a) => a.sample_texel(u),
-        };
+        let (i, j, frac) = self.sampler.sample_texel(u);
         let (direction, safe) = self.direction_in_texel(i, j, frac);
         if !safe {
             return self.sample_near_edge(i, j, frac);
         }
-        let k = j * self.width as usize + i;
+        let radiance = self.frame.texel(i as u32, j as u32);
         EnvSample {
             direction,
-            pdf: pdf_uv * self.rows.row_pdf_scale[j],
-            radiance: self.radiance[k],
+            pdf: self.pdf_of_radiance(radiance),
+            radiance,
             texel: (i as u32, j as u32),
         }
     }
@@ -373,10 +450,11 @@ impl EnvDistribution {
             direction = self.direction_in_texel(i, j, frac).0;
             texel = direction_to_texel(direction, w, h);
         }
+        let radiance = self.frame.texel(texel.0, texel.1);
         EnvSample {
             direction,
-            pdf: self.texel_pdf(texel.0, texel.1),
-            radiance: self.radiance[texel.1 as usize * w as usize + texel.0 as usize],
+            pdf: self.pdf_of_radiance(radiance),
+            radiance,
             texel,
         }
     }
@@ -395,19 +473,18 @@ impl EnvDistribution {
     /// If the texel is outside the map.
     #[inline]
     pub fn texel_pdf(&self, i: u32, j: u32) -> f32 {
-        let k = j as usize * self.width as usize + i as usize;
-        self.sampler.texel_pdf_uv(k) * self.rows.row_pdf_scale[j as usize]
+        self.pdf_of_radiance(self.frame.texel(i, j))
     }
 
     /// The `u` that [`Self::sample`] maps to unit direction `wi`, for the binary-search sampler
     /// (`sample(invert(wi)).direction ≈ wi`, and `invert(sample(u).direction) ≈ u`); `None`
     /// for the alias sampler, whose map from `u` is not monotone and has no inverse.
     pub fn invert(&self, wi: Vec3) -> Option<Vec2> {
-        let Sampler::BinarySearch(dist) = &self.sampler else {
+        let Sampler::BinarySearch(table) = &self.sampler else {
             return None;
         };
         let uv = direction_to_uv(wi);
-        let (i, j) = super::latlong::uv_to_texel(uv, self.width, self.height);
+        let (i, j) = uv_to_texel(uv, self.width, self.height);
         let frac_u = (uv.x * self.width as f32 - i as f32).clamp(0.0, ONE_MINUS_EPSILON);
         // Position in cos θ between the row's bounds, the inverse of `direction_in_texel`.
         let (c0, c1) = (
@@ -415,7 +492,7 @@ impl EnvDistribution {
             self.rows.cos_theta[j as usize + 1],
         );
         let frac_v = ((c0 - wi.y.clamp(-1.0, 1.0)) / (c0 - c1)).clamp(0.0, ONE_MINUS_EPSILON);
-        Some(dist.invert_texel(i as usize, j as usize, Vec2::new(frac_u, frac_v)))
+        Some(table.invert_texel(i as usize, j as usize, Vec2::new(frac_u, frac_v)))
     }
 
     /// `∫ L̄(ω) dω` over the sphere: the frame's luminance integral (negative and non-finite
@@ -442,23 +519,7 @@ impl EnvDistribution {
     /// Whether the compensated weights are in use (false when they were not asked for, or
     /// when compensation left nothing and the plain distribution was used instead).
     pub fn is_compensated(&self) -> bool {
-        self.compensated
-    }
-
-    /// The binary-search texel distribution (weights `L̄ ΔΩ` per texel), if that is the sampler.
-    pub fn distribution_2d(&self) -> Option<&Distribution2D> {
-        match &self.sampler {
-            Sampler::BinarySearch(d) => Some(d),
-            Sampler::Alias(_) => None,
-        }
-    }
-
-    /// The alias-table texel sampler, if that is the sampler.
-    pub fn alias_table_2d(&self) -> Option<&AliasTable2D> {
-        match &self.sampler {
-            Sampler::Alias(a) => Some(a),
-            Sampler::BinarySearch(_) => None,
-        }
+        matches!(self.weights, Weights::Luminance { offset } if offset > 0.0)
     }
 
     /// The `cos θ` bounds `c_j = cos(πj/H)` of the rows, `j = 0..=H`, as the sampler uses them.

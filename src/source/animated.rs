@@ -58,20 +58,29 @@ pub fn rotate_about_y(frame: &EnvFrame, angle: f64) -> EnvFrame {
     let m = shift.floor() as usize % w;
     let f = (shift - shift.floor()) as f32;
     let mut texels = vec![Vec3::ZERO; frame.texels().len()];
-    texels.par_chunks_mut(w).zip(frame.texels().par_chunks(w)).for_each(|(out, src)| {
-        if f == 0.0 {
-            // out[i] = src[(i + m) mod W].
-            out[..w - m].copy_from_slice(&src[m..]);
-            out[w - m..].copy_from_slice(&src[..m]);
-        } else {
-            for (i, o) in out.iter_mut().enumerate() {
-                let a = src[(i + m) % w];
-                let b = src[(i + m + 1) % w];
-                *o = a * (1.0 - f) + b * f;
+    texels
+        .par_chunks_mut(w)
+        .zip(frame.texels().par_chunks(w))
+        .for_each(|(out, src)| {
+            if f == 0.0 {
+                // out[i] = src[(i + m) mod W].
+                out[..w - m].copy_from_slice(&src[m..]);
+                out[w - m..].copy_from_slice(&src[..m]);
+            } else {
+                for (i, o) in out.iter_mut().enumerate() {
+                    let a = src[(i + m) % w];
+                    let b = src[(i + m + 1) % w];
+                    *o = a * (1.0 - f) + b * f;
+                }
             }
-        }
-    });
-    EnvFrame::new(frame.index, frame.time, frame.width(), frame.height(), texels)
+        });
+    EnvFrame::new(
+        frame.index,
+        frame.time,
+        frame.width(),
+        frame.height(),
+        texels,
+    )
 }
 
 /// A single image turned into a stream by [`AnimationConfig`].
@@ -91,17 +100,32 @@ impl AnimatedImage {
     /// [`Error::Config`] for a non-positive frame rate or a non-finite rotation or exposure.
     pub fn new(image: EnvFrame, config: AnimationConfig, name: impl Into<String>) -> Result<Self> {
         if !(config.frame_rate.is_finite() && config.frame_rate > 0.0) {
-            return Err(Error::config("frame rate", format!("{} must be a positive number", config.frame_rate)));
+            return Err(Error::config(
+                "frame rate",
+                format!("{} must be a positive number", config.frame_rate),
+            ));
         }
         if !config.rotation_deg_per_s.is_finite() {
-            return Err(Error::config("rotation", format!("{} deg/s is not finite", config.rotation_deg_per_s)));
+            return Err(Error::config(
+                "rotation",
+                format!("{} deg/s is not finite", config.rotation_deg_per_s),
+            ));
         }
         let (a, b) = config.exposure_ev;
         if !(a.is_finite() && b.is_finite() && a.abs() <= 64.0 && b.abs() <= 64.0) {
-            return Err(Error::config("exposure ramp", format!("EV {a}..{b} must be finite and within ±64")));
+            return Err(Error::config(
+                "exposure ramp",
+                format!("EV {a}..{b} must be finite and within ±64"),
+            ));
         }
         let frames = config.frames.to_vec();
-        Ok(AnimatedImage { image, config, frames, next: 0, name: name.into() })
+        Ok(AnimatedImage {
+            image,
+            config,
+            frames,
+            next: 0,
+            name: name.into(),
+        })
     }
 
     /// Reads the image at `path` (EXR or Radiance `.hdr`) and animates it.
@@ -120,7 +144,11 @@ impl AnimatedImage {
         let time = (n - self.frames[0]).unsigned_abs() as f64 / self.config.frame_rate;
         let angle = self.config.rotation_deg_per_s.to_radians() * time;
         let (ev0, ev1) = self.config.exposure_ev;
-        let along = if self.frames.len() > 1 { position as f32 / (self.frames.len() - 1) as f32 } else { 0.0 };
+        let along = if self.frames.len() > 1 {
+            position as f32 / (self.frames.len() - 1) as f32
+        } else {
+            0.0
+        };
         let scale = (ev0 + (ev1 - ev0) * along).exp2();
         let mut frame = rotate_about_y(&self.image, angle);
         if scale != 1.0 {

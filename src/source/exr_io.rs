@@ -13,10 +13,14 @@
 //! [`std::panic::catch_unwind`]. Here every decoder call runs under `catch_unwind` (a panic in
 //! a rayon job resurfaces on the calling thread), so a malformed file becomes
 //! [`Error::InvalidFile`] naming the path. (The default panic hook still prints the panic
-//! message to stderr before it is caught.)
+//! message to stderr before it is caught.) It also spares the high-level reader's thread pool,
+//! built anew for every file. The chunks are read in file order, decompressed in parallel and
+//! converted row by row, in parallel, straight into the frame (half samples with `half`'s
+//! batched conversion, F16C-accelerated where the CPU has it).
 //!
 //! [`write_exr`] writes RGB, half or float, atomically: into a temporary file in the target's
-//! folder, renamed over the target only once complete.
+//! folder, renamed over the target only once complete. (Writing uses the `exr` crate's own
+//! parallel compressor; its input is a valid frame, never user bytes.)
 
 use std::fmt;
 use std::fs::File;
@@ -148,7 +152,7 @@ impl Compression {
 
 impl fmt::Display for Compression {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+        f.pad(self.name())
     }
 }
 
@@ -162,10 +166,16 @@ impl FromStr for Compression {
         if lower == "uncompressed" {
             return Ok(Compression::None);
         }
-        Compression::ALL.into_iter().find(|c| c.name() == lower).ok_or_else(|| {
-            let names: Vec<&str> = Compression::ALL.iter().map(|c| c.name()).collect();
-            Error::config("exr compression", format!("`{s}` is not one of {}", names.join(", ")))
-        })
+        Compression::ALL
+            .into_iter()
+            .find(|c| c.name() == lower)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Compression::ALL.iter().map(|c| c.name()).collect();
+                Error::config(
+                    "exr compression",
+                    format!("`{s}` is not one of {}", names.join(", ")),
+                )
+            })
     }
 }
 
@@ -187,7 +197,10 @@ impl FromStr for Precision {
         match s.trim().to_ascii_lowercase().as_str() {
             "half" | "f16" => Ok(Precision::Half),
             "float" | "f32" => Ok(Precision::Float),
-            _ => Err(Error::config("exr precision", format!("`{s}` is neither `half` nor `float`"))),
+            _ => Err(Error::config(
+                "exr precision",
+                format!("`{s}` is neither `half` nor `float`"),
+            )),
         }
     }
 }
@@ -206,7 +219,11 @@ pub struct ExrWriteOptions {
 
 impl Default for ExrWriteOptions {
     fn default() -> Self {
-        ExrWriteOptions { compression: Compression::Zip, precision: Precision::Float, attributes: Vec::new() }
+        ExrWriteOptions {
+            compression: Compression::Zip,
+            precision: Precision::Float,
+            attributes: Vec::new(),
+        }
     }
 }
 
@@ -233,7 +250,7 @@ impl SampleKind {
 
 impl fmt::Display for SampleKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
+        f.pad(match self {
             SampleKind::Half => "half",
             SampleKind::Float => "float",
             SampleKind::Uint => "uint",
@@ -299,7 +316,12 @@ fn select_in_header(header: &Header) -> Option<[usize; 3]> {
     if header.deep {
         return None;
     }
-    let names: Vec<String> = header.channels.list.iter().map(|c| c.name.to_string()).collect();
+    let names: Vec<String> = header
+        .channels
+        .list
+        .iter()
+        .map(|c| c.name.to_string())
+        .collect();
     let mut prefixes: Vec<&str> = names.iter().map(|n| split_channel_name(n).0).collect();
     prefixes.sort_unstable();
     prefixes.dedup();
@@ -335,8 +357,11 @@ fn select(meta: &MetaData, path: &Path) -> Result<Selection> {
             b.eq_ignore_ascii_case("RY") || b.eq_ignore_ascii_case("BY")
         })
     });
-    let found: Vec<String> =
-        meta.headers.iter().flat_map(|h| h.channels.list.iter().map(|c| c.name.to_string())).collect();
+    let found: Vec<String> = meta
+        .headers
+        .iter()
+        .flat_map(|h| h.channels.list.iter().map(|c| c.name.to_string()))
+        .collect();
     let reason = if meta.headers.iter().all(|h| h.deep) {
         "deep images are not supported".to_owned()
     } else if has_chroma {
@@ -344,14 +369,22 @@ fn select(meta: &MetaData, path: &Path) -> Result<Selection> {
     } else {
         format!("no R, G, B or Y channels (found: {})", found.join(", "))
     };
-    Err(Error::NotSupported { path: path.to_owned(), frame: None, reason })
+    Err(Error::NotSupported {
+        path: path.to_owned(),
+        frame: None,
+        reason,
+    })
 }
 
 /// Converts an `exr` crate error into ours, naming `path`.
 fn from_exr_error(path: &Path, e: exr::error::Error) -> Error {
     use exr::error::Error as X;
     match e {
-        X::NotSupported(what) => Error::NotSupported { path: path.to_owned(), frame: None, reason: what.into_owned() },
+        X::NotSupported(what) => Error::NotSupported {
+            path: path.to_owned(),
+            frame: None,
+            reason: what.into_owned(),
+        },
         X::Invalid(what) => Error::invalid(path, format!("invalid OpenEXR data: {what}")),
         X::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
             Error::invalid(path, "truncated: the file ends before its pixel data does")
@@ -371,7 +404,10 @@ fn guard<T>(path: &Path, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T>
                 .map(|s| (*s).to_owned())
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown panic".to_owned());
-            Err(Error::invalid(path, format!("the {what} failed on malformed data ({message})")))
+            Err(Error::invalid(
+                path,
+                format!("the {what} failed on malformed data ({message})"),
+            ))
         }
     }
 }
@@ -385,30 +421,49 @@ fn open_with_magic(path: &Path) -> Result<(BufReader<File>, Vec<u8>)> {
     }
     let mut reader = BufReader::new(file);
     let mut head = Vec::with_capacity(16);
-    (&mut reader).take(16).read_to_end(&mut head).map_err(|e| Error::io(path, e))?;
-    reader.seek(SeekFrom::Start(0)).map_err(|e| Error::io(path, e))?;
+    (&mut reader)
+        .take(16)
+        .read_to_end(&mut head)
+        .map_err(|e| Error::io(path, e))?;
+    reader
+        .seek(SeekFrom::Start(0))
+        .map_err(|e| Error::io(path, e))?;
     Ok((reader, head))
 }
 
 fn check_exr_magic(path: &Path, head: &[u8]) -> Result<()> {
     if head.len() < 4 {
-        return Err(Error::invalid(path, format!("truncated: only {} bytes, not an OpenEXR file", head.len())));
+        return Err(Error::invalid(
+            path,
+            format!("truncated: only {} bytes, not an OpenEXR file", head.len()),
+        ));
     }
     if head[..4] != EXR_MAGIC {
-        return Err(Error::invalid(path, "not an OpenEXR file (its magic number is missing)"));
+        return Err(Error::invalid(
+            path,
+            "not an OpenEXR file (its magic number is missing)",
+        ));
     }
     Ok(())
 }
 
 fn checked_size(path: &Path, width: usize, height: usize) -> Result<(u32, u32)> {
     if width == 0 || height == 0 {
-        return Err(Error::invalid(path, format!("image has no texels ({width}x{height})")));
+        return Err(Error::invalid(
+            path,
+            format!("image has no texels ({width}x{height})"),
+        ));
     }
-    if width as u64 * height as u64 > MAX_TEXELS || width > u32::MAX as usize || height > u32::MAX as usize {
+    if width as u64 * height as u64 > MAX_TEXELS
+        || width > u32::MAX as usize
+        || height > u32::MAX as usize
+    {
         return Err(Error::NotSupported {
             path: path.to_owned(),
             frame: None,
-            reason: format!("image of {width}x{height} texels is larger than the limit of {MAX_TEXELS} texels"),
+            reason: format!(
+                "image of {width}x{height} texels is larger than the limit of {MAX_TEXELS} texels"
+            ),
         });
     }
     Ok((width as u32, height as u32))
@@ -437,12 +492,22 @@ struct LineScratch {
 }
 
 /// Reads one line of samples into component `k` of `out`.
-fn read_line(bytes: &[u8], sample: SampleType, out: &mut [Vec3], k: usize, scratch: &mut LineScratch) {
+fn read_line(
+    bytes: &[u8],
+    sample: SampleType,
+    out: &mut [Vec3],
+    k: usize,
+    scratch: &mut LineScratch,
+) {
     match sample {
         SampleType::F16 => {
             use half::slice::HalfFloatSliceExt;
             scratch.halves.clear();
-            scratch.halves.extend(bytes.chunks_exact(2).map(|b| f16::from_bits(u16::from_ne_bytes([b[0], b[1]]))));
+            scratch.halves.extend(
+                bytes
+                    .chunks_exact(2)
+                    .map(|b| f16::from_bits(u16::from_ne_bytes([b[0], b[1]]))),
+            );
             scratch.floats.resize(scratch.halves.len(), 0.0);
             scratch.halves.convert_to_f32_slice(&mut scratch.floats);
             for (t, &v) in out.iter_mut().zip(&scratch.floats) {
@@ -480,13 +545,17 @@ impl BlockLayout {
             offsets.push((offset, c.sample_type));
             offset += c.sample_type.bytes_per_sample() * block_width;
         }
-        BlockLayout { row_bytes: offset, channels: sel.rgb.map(|c| offsets[c]) }
+        BlockLayout {
+            row_bytes: offset,
+            channels: sel.rgb.map(|c| offsets[c]),
+        }
     }
 }
 
 /// Decompresses one chunk, checking that its bytes match its rectangle.
 fn decompress(path: &Path, chunk: Chunk, meta: &MetaData) -> Result<UncompressedBlock> {
-    let block = UncompressedBlock::decompress_chunk(chunk, meta, false).map_err(|e| from_exr_error(path, e))?;
+    let block = UncompressedBlock::decompress_chunk(chunk, meta, false)
+        .map_err(|e| from_exr_error(path, e))?;
     let header = &meta.headers[block.index.layer];
     let expected = block.index.pixel_size.area() * header.channels.bytes_per_pixel;
     if block.data.len() != expected || block.index.level != exr::math::Vec2(0, 0) {
@@ -495,28 +564,39 @@ fn decompress(path: &Path, chunk: Chunk, meta: &MetaData) -> Result<Uncompressed
     Ok(block)
 }
 
-/// Decodes the selected part: its chunks are read in file order, decompressed in parallel,
-/// then converted row by row (in parallel) straight into the frame.
+/// Decodes the selected part (see the module docs).
 fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
     let reader = exr::block::read(reader, false).map_err(|e| from_exr_error(path, e))?;
     let sel = select(reader.meta_data(), path)?;
     let header = &reader.meta_data().headers[sel.part];
-    if let Some(c) = header.channels.list.iter().find(|c| c.sampling.x() != 1 || c.sampling.y() != 1) {
+    if let Some(c) = header
+        .channels
+        .list
+        .iter()
+        .find(|c| c.sampling.x() != 1 || c.sampling.y() != 1)
+    {
         return Err(Error::NotSupported {
             path: path.to_owned(),
             frame: None,
             reason: format!("channel `{}` is subsampled", c.name),
         });
     }
-    let (width, height) = checked_size(path, header.layer_size.width(), header.layer_size.height())?;
+    let (width, height) =
+        checked_size(path, header.layer_size.width(), header.layer_size.height())?;
     let part = sel.part;
     let chunks = reader
-        .filter_chunks(false, |_, tile, block| block.layer == part && tile.is_largest_resolution_level())
+        .filter_chunks(false, |_, tile, block| {
+            block.layer == part && tile.is_largest_resolution_level()
+        })
         .map_err(|e| from_exr_error(path, e))?;
     let meta = chunks.meta_data().clone();
-    let chunks: Vec<Chunk> = chunks.collect::<std::result::Result<_, _>>().map_err(|e| from_exr_error(path, e))?;
-    let blocks: Vec<UncompressedBlock> =
-        chunks.into_par_iter().map(|chunk| decompress(path, chunk, &meta)).collect::<Result<_>>()?;
+    let chunks: Vec<Chunk> = chunks
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| from_exr_error(path, e))?;
+    let blocks: Vec<UncompressedBlock> = chunks
+        .into_par_iter()
+        .map(|chunk| decompress(path, chunk, &meta))
+        .collect::<Result<_>>()?;
 
     // For every row of the image, the blocks (and their rows) that hold a part of it; the
     // widths must add up to the image width, else blocks are missing or repeated.
@@ -524,10 +604,19 @@ fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
     let mut row_parts: Vec<Vec<(usize, usize)>> = vec![Vec::new(); h];
     let mut covered = vec![0usize; h];
     for (b, block) in blocks.iter().enumerate() {
-        let (x, y) = (block.index.pixel_position.x(), block.index.pixel_position.y());
-        let (bw, bh) = (block.index.pixel_size.width(), block.index.pixel_size.height());
+        let (x, y) = (
+            block.index.pixel_position.x(),
+            block.index.pixel_position.y(),
+        );
+        let (bw, bh) = (
+            block.index.pixel_size.width(),
+            block.index.pixel_size.height(),
+        );
         if x + bw > w || y + bh > h {
-            return Err(Error::invalid(path, "a pixel block lies outside the data window"));
+            return Err(Error::invalid(
+                path,
+                "a pixel block lies outside the data window",
+            ));
         }
         for r in 0..bh {
             row_parts[y + r].push((b, r));
@@ -535,29 +624,44 @@ fn decode_exr(path: &Path, reader: BufReader<File>) -> Result<EnvFrame> {
         }
     }
     if let Some(row) = covered.iter().position(|&c| c != w) {
-        return Err(Error::invalid(path, format!("pixel blocks are missing or repeated (row {row} of {h})")));
+        return Err(Error::invalid(
+            path,
+            format!("pixel blocks are missing or repeated (row {row} of {h})"),
+        ));
     }
     let header = &meta.headers[part];
     let grey = sel.rgb[0] == sel.rgb[1];
     let components = if grey { 1 } else { 3 };
     let mut texels = vec![Vec3::ZERO; w * h];
-    texels.par_chunks_mut(w).zip(row_parts.par_iter()).for_each_init(LineScratch::default, |scratch, (row, parts)| {
-        for &(b, r) in parts {
-            let block = &blocks[b];
-            let (x, bw) = (block.index.pixel_position.x(), block.index.pixel_size.width());
-            let layout = BlockLayout::new(header, &sel, bw);
-            let out = &mut row[x..x + bw];
-            let line = &block.data[r * layout.row_bytes..(r + 1) * layout.row_bytes];
-            for (k, &(offset, sample)) in layout.channels.iter().enumerate().take(components) {
-                read_line(&line[offset..offset + bw * sample.bytes_per_sample()], sample, out, k, scratch);
-            }
-            if grey {
-                for t in out.iter_mut() {
-                    *t = Vec3::splat(t.x);
+    texels
+        .par_chunks_mut(w)
+        .zip(row_parts.par_iter())
+        .for_each_init(LineScratch::default, |scratch, (row, parts)| {
+            for &(b, r) in parts {
+                let block = &blocks[b];
+                let (x, bw) = (
+                    block.index.pixel_position.x(),
+                    block.index.pixel_size.width(),
+                );
+                let layout = BlockLayout::new(header, &sel, bw);
+                let out = &mut row[x..x + bw];
+                let line = &block.data[r * layout.row_bytes..(r + 1) * layout.row_bytes];
+                for (k, &(offset, sample)) in layout.channels.iter().enumerate().take(components) {
+                    read_line(
+                        &line[offset..offset + bw * sample.bytes_per_sample()],
+                        sample,
+                        out,
+                        k,
+                        scratch,
+                    );
+                }
+                if grey {
+                    for t in out.iter_mut() {
+                        *t = Vec3::splat(t.x);
+                    }
                 }
             }
-        }
-    });
+        });
     Ok(EnvFrame::new(0, 0.0, width, height, texels))
 }
 
@@ -570,7 +674,8 @@ pub fn exr_info(path: impl AsRef<Path>) -> Result<ExrInfo> {
     let (reader, head) = open_with_magic(path)?;
     check_exr_magic(path, &head)?;
     guard(path, "OpenEXR header reader", || {
-        let meta = MetaData::read_from_buffered(reader, false).map_err(|e| from_exr_error(path, e))?;
+        let meta =
+            MetaData::read_from_buffered(reader, false).map_err(|e| from_exr_error(path, e))?;
         if meta.headers.is_empty() {
             return Err(Error::invalid(path, "no parts in the file"));
         }
@@ -581,7 +686,10 @@ pub fn exr_info(path: impl AsRef<Path>) -> Result<ExrInfo> {
             .channels
             .list
             .iter()
-            .map(|c| ChannelInfo { name: c.name.to_string(), sample: SampleKind::from_exr(c.sample_type) })
+            .map(|c| ChannelInfo {
+                name: c.name.to_string(),
+                sample: SampleKind::from_exr(c.sample_type),
+            })
             .collect();
         let colour_channels = match &selection {
             Some(s) if s.rgb[0] == s.rgb[1] => vec![channels[s.rgb[0]].name.clone()],
@@ -594,16 +702,20 @@ pub fn exr_info(path: impl AsRef<Path>) -> Result<ExrInfo> {
             .iter()
             .chain(header.shared_attributes.other.iter())
             .filter_map(|(k, v)| match v {
-                exr::meta::attribute::AttributeValue::Text(t) => Some((k.to_string(), t.to_string())),
+                exr::meta::attribute::AttributeValue::Text(t) => {
+                    Some((k.to_string(), t.to_string()))
+                }
                 _ => None,
             })
             .collect();
         attributes.sort();
-        let (width, height) = checked_size(path, header.layer_size.width(), header.layer_size.height())?;
+        let (width, height) =
+            checked_size(path, header.layer_size.width(), header.layer_size.height())?;
         let compression_name = match header.compression {
             exr::compression::Compression::HTJ2K32 => "htj2k32".to_owned(),
             exr::compression::Compression::HTJ2K256 => "htj2k256".to_owned(),
-            other => Compression::from_exr(other).map_or_else(|| other.to_string(), |c| c.name().to_owned()),
+            other => Compression::from_exr(other)
+                .map_or_else(|| other.to_string(), |c| c.name().to_owned()),
         };
         Ok(ExrInfo {
             width,
@@ -614,7 +726,11 @@ pub fn exr_info(path: impl AsRef<Path>) -> Result<ExrInfo> {
             colour_channels,
             part,
             part_count: meta.headers.len(),
-            part_name: header.own_attributes.layer_name.as_ref().map(|t| t.to_string()),
+            part_name: header
+                .own_attributes
+                .layer_name
+                .as_ref()
+                .map(|t| t.to_string()),
             tiled: matches!(header.blocks, exr::meta::BlockDescription::Tiles(_)),
             attributes,
         })
@@ -634,7 +750,9 @@ pub fn image_size(path: impl AsRef<Path>) -> Result<(u32, u32)> {
             guard(path, "Radiance HDR header reader", || {
                 let (w, h) = image::ImageReader::with_format(reader, image::ImageFormat::Hdr)
                     .into_dimensions()
-                    .map_err(|e| Error::invalid(path, format!("invalid Radiance HDR header: {e}")))?;
+                    .map_err(|e| {
+                        Error::invalid(path, format!("invalid Radiance HDR header: {e}"))
+                    })?;
                 checked_size(path, w as usize, h as usize)
             })
         }
@@ -650,7 +768,10 @@ pub fn read_hdr(path: impl AsRef<Path>) -> Result<EnvFrame> {
     let path = path.as_ref();
     let (reader, head) = open_with_magic(path)?;
     if !head.starts_with(b"#?") {
-        return Err(Error::invalid(path, "not a Radiance HDR file (it does not start with `#?`)"));
+        return Err(Error::invalid(
+            path,
+            "not a Radiance HDR file (it does not start with `#?`)",
+        ));
     }
     guard(path, "Radiance HDR decoder", || {
         let mut decoder = image::ImageReader::with_format(reader, image::ImageFormat::Hdr);
@@ -662,10 +783,15 @@ pub fn read_hdr(path: impl AsRef<Path>) -> Result<EnvFrame> {
         let (reader, _) = open_with_magic(path)?;
         let mut decoder = image::ImageReader::with_format(reader, image::ImageFormat::Hdr);
         decoder.no_limits();
-        let image = decoder.decode().map_err(|e| Error::invalid(path, format!("invalid Radiance HDR data: {e}")))?;
+        let image = decoder
+            .decode()
+            .map_err(|e| Error::invalid(path, format!("invalid Radiance HDR data: {e}")))?;
         let rgb = image.into_rgb32f();
         let (w, h) = rgb.dimensions();
-        let texels: Vec<Vec3> = rgb.pixels().map(|p| Vec3::new(p.0[0], p.0[1], p.0[2])).collect();
+        let texels: Vec<Vec3> = rgb
+            .pixels()
+            .map(|p| Vec3::new(p.0[0], p.0[1], p.0[2]))
+            .collect();
         Ok(EnvFrame::new(0, 0.0, w, h, texels))
     })
 }
@@ -686,7 +812,10 @@ fn detect_format(path: &Path) -> Result<ImageFormat> {
     if head.starts_with(b"#?") {
         return Ok(ImageFormat::Hdr);
     }
-    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
     match ext.as_deref() {
         // The readers say what is wrong with the contents.
         Some("exr") => Ok(ImageFormat::Exr),
@@ -715,7 +844,10 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<EnvFrame> {
 /// A unique temporary path next to `path`, hidden, for an atomic write.
 fn temporary_path(path: &Path) -> PathBuf {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "frame".into());
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "frame".into());
     let unique = COUNTER.fetch_add(1, Ordering::Relaxed);
     path.with_file_name(format!(".{name}.{}.{unique}.tmp", std::process::id()))
 }
@@ -728,24 +860,39 @@ fn temporary_path(path: &Path) -> PathBuf {
 /// # Errors
 /// [`Error::Config`] for an attribute that is not Latin-1 or uses a reserved name;
 /// [`Error::Io`] when the file cannot be written (no file is left behind).
-pub fn write_exr(path: impl AsRef<Path>, frame: &EnvFrame, options: &ExrWriteOptions) -> Result<()> {
+pub fn write_exr(
+    path: impl AsRef<Path>,
+    frame: &EnvFrame,
+    options: &ExrWriteOptions,
+) -> Result<()> {
     use exr::meta::attribute::{AttributeValue, Text};
-    use exr::prelude::{Blocks, Encoding, Image, Layer, LayerAttributes, LineOrder, SpecificChannels, WritableImage};
+    use exr::prelude::{
+        Blocks, Encoding, Image, Layer, LayerAttributes, LineOrder, SpecificChannels, WritableImage,
+    };
 
     let path = path.as_ref();
     let mut attributes = LayerAttributes::default();
     for (name, value) in &options.attributes {
-        let reserved = exr::meta::header::standard_names::ALL.iter().any(|r| *r == name.as_bytes());
+        let reserved = exr::meta::header::standard_names::ALL.contains(&name.as_bytes());
         if name.is_empty() || reserved {
-            return Err(Error::config("exr attribute", format!("`{name}` is empty or reserved by OpenEXR")));
+            return Err(Error::config(
+                "exr attribute",
+                format!("`{name}` is empty or reserved by OpenEXR"),
+            ));
         }
         let (Some(key), Some(text)) = (Text::new_or_none(name), Text::new_or_none(value)) else {
-            return Err(Error::config("exr attribute", format!("`{name}` = `{value}` is not Latin-1 text")));
+            return Err(Error::config(
+                "exr attribute",
+                format!("`{name}` = `{value}` is not Latin-1 text"),
+            ));
         };
         attributes.other.insert(key, AttributeValue::Text(text));
     }
-    let encoding =
-        Encoding { compression: options.compression.to_exr(), blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
+    let encoding = Encoding {
+        compression: options.compression.to_exr(),
+        blocks: Blocks::ScanLines,
+        line_order: LineOrder::Increasing,
+    };
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     let texels = frame.texels();
 
@@ -754,23 +901,37 @@ pub fn write_exr(path: impl AsRef<Path>, frame: &EnvFrame, options: &ExrWriteOpt
     let mut writer = BufWriter::new(file);
     let written = match options.precision {
         Precision::Half => {
-            let clamped = texels.iter().flat_map(|t| t.to_array()).filter(|v| v.is_finite() && v.abs() > 65504.0).count();
+            let clamped = texels
+                .iter()
+                .flat_map(|t| t.to_array())
+                .filter(|v| v.is_finite() && v.abs() > 65504.0)
+                .count();
             if clamped > 0 {
                 tracing::warn!(path = %path.display(), frame = frame.index, clamped, "values beyond the half range were clamped to ±65504");
             }
-            let half = |v: f32| f16::from_f32(if v.is_finite() { v.clamp(-65504.0, 65504.0) } else { v });
+            let half = |v: f32| {
+                f16::from_f32(if v.is_finite() {
+                    v.clamp(-65504.0, 65504.0)
+                } else {
+                    v
+                })
+            };
             let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
                 let t = texels[p.y() * w + p.x()];
                 (half(t.x), half(t.y), half(t.z))
             });
-            Image::from_layer(Layer::new((w, h), attributes, encoding, channels)).write().to_buffered(&mut writer)
+            Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
+                .write()
+                .to_buffered(&mut writer)
         }
         Precision::Float => {
             let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
                 let t = texels[p.y() * w + p.x()];
                 (t.x, t.y, t.z)
             });
-            Image::from_layer(Layer::new((w, h), attributes, encoding, channels)).write().to_buffered(&mut writer)
+            Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
+                .write()
+                .to_buffered(&mut writer)
         }
     };
     let finish = || -> Result<()> {
@@ -778,7 +939,9 @@ pub fn write_exr(path: impl AsRef<Path>, frame: &EnvFrame, options: &ExrWriteOpt
             exr::error::Error::Io(io) => Error::io(path, io),
             other => Error::invalid(path, format!("the OpenEXR encoder failed: {other}")),
         })?;
-        let file = writer.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
+        let file = writer
+            .into_inner()
+            .map_err(|e| Error::io(&tmp, e.into_error()))?;
         file.sync_all().map_err(|e| Error::io(&tmp, e))?;
         drop(file);
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
@@ -801,13 +964,24 @@ pub fn write_hdr(path: impl AsRef<Path>, frame: &EnvFrame) -> Result<()> {
     let tmp = temporary_path(path);
     let file = File::create_new(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let mut writer = BufWriter::new(file);
-    let bytes: Vec<f32> = frame.texels().iter().flat_map(|t| t.max(Vec3::ZERO).to_array()).collect();
+    let bytes: Vec<f32> = frame
+        .texels()
+        .iter()
+        .flat_map(|t| t.max(Vec3::ZERO).to_array())
+        .collect();
     let result = (|| -> Result<()> {
         image::codecs::hdr::HdrEncoder::new(&mut writer)
-            .write_image(bytemuck::cast_slice(&bytes), frame.width(), frame.height(), image::ExtendedColorType::Rgb32F)
+            .write_image(
+                bytemuck::cast_slice(&bytes),
+                frame.width(),
+                frame.height(),
+                image::ExtendedColorType::Rgb32F,
+            )
             .map_err(|e| Error::invalid(path, format!("the Radiance HDR encoder failed: {e}")))?;
         writer.flush().map_err(|e| Error::io(&tmp, e))?;
-        let file = writer.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
+        let file = writer
+            .into_inner()
+            .map_err(|e| Error::io(&tmp, e.into_error()))?;
         file.sync_all().map_err(|e| Error::io(&tmp, e))?;
         drop(file);
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))

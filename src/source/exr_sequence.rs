@@ -32,9 +32,16 @@ impl ExrSequence {
     /// [`Error::Config`] for a non-positive frame rate; [`Error::Pattern`] when no file
     /// matches; [`Error::MissingFrame`] for the first frame of the range that has no file; the
     /// first frame's header errors (with its frame number).
-    pub fn new(pattern: SequencePattern, range: Option<FrameRange>, frame_rate: f64) -> Result<Self> {
+    pub fn new(
+        pattern: SequencePattern,
+        range: Option<FrameRange>,
+        frame_rate: f64,
+    ) -> Result<Self> {
         if !(frame_rate.is_finite() && frame_rate > 0.0) {
-            return Err(Error::config("frame rate", format!("{frame_rate} must be a positive number")));
+            return Err(Error::config(
+                "frame rate",
+                format!("{frame_rate} must be a positive number"),
+            ));
         }
         let frames = match range {
             Some(r) => r.to_vec(),
@@ -48,7 +55,13 @@ impl ExrSequence {
         }
         let first = frames[0];
         let size = image_size(pattern.path(first)).map_err(|e| e.in_frame(first))?;
-        Ok(ExrSequence { pattern, frames, next: 0, frame_rate, size })
+        Ok(ExrSequence {
+            pattern,
+            frames,
+            next: 0,
+            frame_rate,
+            size,
+        })
     }
 
     /// Parses `pattern` and opens the sequence; see [`ExrSequence::new`].
@@ -85,7 +98,12 @@ impl ExrSequence {
         };
         let actual = (image.width(), image.height());
         if actual != self.size {
-            return Err(Error::SizeMismatch { path, frame, expected: self.size, actual });
+            return Err(Error::SizeMismatch {
+                path,
+                frame,
+                expected: self.size,
+                actual,
+            });
         }
         image.index = frame;
         image.time = (frame - self.frames[0]).unsigned_abs() as f64 / self.frame_rate;
@@ -95,7 +113,9 @@ impl ExrSequence {
 
 impl EnvSource for ExrSequence {
     fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
-        let Some(&frame) = self.frames.get(self.next) else { return Ok(None) };
+        let Some(&frame) = self.frames.get(self.next) else {
+            return Ok(None);
+        };
         self.next += 1;
         self.read(frame).map(Some)
     }

@@ -143,8 +143,12 @@ impl SourceOptions {
     fn generated_frames(&self) -> Result<FrameRange> {
         match &self.frames {
             Some(r) => Ok(r.clone()),
-            None => FrameRange::first_n(0, self.frame_count)
-                .map_err(|_| Error::config("frame count", format!("{} must be at least 1", self.frame_count))),
+            None => FrameRange::first_n(0, self.frame_count).map_err(|_| {
+                Error::config(
+                    "frame count",
+                    format!("{} must be at least 1", self.frame_count),
+                )
+            }),
         }
     }
 }
@@ -156,6 +160,7 @@ pub const SYNTHETIC_SPEC: &str = "synthetic";
 ///
 /// * `synthetic` (any case): the built-in [`SyntheticSource`];
 /// * a sequence pattern (`env.%04d.exr`, `env.%d.hdr`, `env.####.exr`): an [`ExrSequence`];
+///   any spec containing `#`, `%d` or `%0Nd` is taken for a pattern;
 /// * any other path: a single EXR or Radiance `.hdr` image, animated by [`AnimatedImage`].
 ///
 /// # Errors
@@ -163,7 +168,10 @@ pub const SYNTHETIC_SPEC: &str = "synthetic";
 /// (a bad pattern, a missing frame, an unreadable image, …).
 pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn EnvSource>> {
     if !(opts.frame_rate.is_finite() && opts.frame_rate > 0.0) {
-        return Err(Error::config("frame rate", format!("{} must be a positive number", opts.frame_rate)));
+        return Err(Error::config(
+            "frame rate",
+            format!("{} must be a positive number", opts.frame_rate),
+        ));
     }
     let trimmed = spec.trim();
     if trimmed.eq_ignore_ascii_case(SYNTHETIC_SPEC) {
@@ -182,11 +190,18 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn EnvSource>> {
         return Ok(Box::new(source));
     }
     if trimmed.is_empty() {
-        return Err(Error::config("source", "empty; give `synthetic`, a sequence pattern or an image file"));
+        return Err(Error::config(
+            "source",
+            "empty; give `synthetic`, a sequence pattern or an image file",
+        ));
     }
     if SequencePattern::looks_like_pattern(spec) {
         let pattern = SequencePattern::parse(spec)?;
-        return Ok(Box::new(ExrSequence::new(pattern, opts.frames.clone(), opts.frame_rate)?));
+        return Ok(Box::new(ExrSequence::new(
+            pattern,
+            opts.frames.clone(),
+            opts.frame_rate,
+        )?));
     }
     let cfg = AnimationConfig {
         rotation_deg_per_s: opts.rotation_deg_per_s,

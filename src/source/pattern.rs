@@ -43,7 +43,10 @@ impl SequencePattern {
     /// [`Error::Pattern`] when the pattern has no placeholder, more than one, a placeholder
     /// outside the file name, space padding (`%4d`) or an unknown `%` directive.
     pub fn parse(pattern: &str) -> Result<Self> {
-        let bad = |reason: &str| Error::Pattern { pattern: pattern.to_owned(), reason: reason.to_owned() };
+        let bad = |reason: &str| Error::Pattern {
+            pattern: pattern.to_owned(),
+            reason: reason.to_owned(),
+        };
         let mut found: Option<Placeholder> = None;
         // The pattern without its placeholder (and with `%%` unescaped), and where the
         // placeholder stood in it.
@@ -70,17 +73,25 @@ impl SequencePattern {
                 let padding = if digits.is_empty() {
                     0
                 } else if digits.starts_with('0') {
-                    digits.parse::<usize>().map_err(|_| bad("padding is too large"))?
+                    digits
+                        .parse::<usize>()
+                        .map_err(|_| bad("padding is too large"))?
                 } else {
                     return Err(bad("space padding (`%Nd`) is not supported; use `%0Nd`"));
                 };
-                Placeholder { end: e + 1, padding }
+                Placeholder {
+                    end: e + 1,
+                    padding,
+                }
             } else if c == b'#' {
                 let mut e = k;
                 while e < bytes.len() && bytes[e] == b'#' {
                     e += 1;
                 }
-                Placeholder { end: e, padding: e - k }
+                Placeholder {
+                    end: e,
+                    padding: e - k,
+                }
             } else {
                 // Copy one whole UTF-8 character.
                 let ch = pattern[k..].chars().next().unwrap_or('\u{FFFD}');
@@ -103,11 +114,17 @@ impl SequencePattern {
         };
         let (before, after) = literal.split_at(split_at);
         if after.chars().any(std::path::is_separator) {
-            return Err(bad("the frame number must be in the file name, not in a folder name"));
+            return Err(bad(
+                "the frame number must be in the file name, not in a folder name",
+            ));
         }
         let (dir, prefix) = match before.rfind(std::path::is_separator) {
             Some(cut) => {
-                let dir = if cut == 0 { &before[..1] } else { &before[..cut] };
+                let dir = if cut == 0 {
+                    &before[..1]
+                } else {
+                    &before[..cut]
+                };
                 (Some(PathBuf::from(dir)), before[cut + 1..].to_owned())
             }
             None => (None, before.to_owned()),
@@ -157,7 +174,13 @@ impl SequencePattern {
 
     /// The file name of frame `frame` (no folder).
     pub fn file_name(&self, frame: i64) -> String {
-        format!("{}{:0width$}{}", self.prefix, frame, self.suffix, width = self.padding)
+        format!(
+            "{}{:0width$}{}",
+            self.prefix,
+            frame,
+            self.suffix,
+            width = self.padding
+        )
     }
 
     /// The path of frame `frame`.
@@ -173,14 +196,17 @@ impl SequencePattern {
     /// pattern accepts exactly `padding` digits, or more without a leading zero (frame numbers
     /// that outgrew the padding); `%d` accepts numbers without leading zeros.
     pub fn frame_of(&self, file_name: &str) -> Option<i64> {
-        let digits = file_name.strip_prefix(&self.prefix)?.strip_suffix(&self.suffix)?;
+        let digits = file_name
+            .strip_prefix(&self.prefix)?
+            .strip_suffix(&self.suffix)?;
         if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
             return None;
         }
         let canonical = if self.padding == 0 {
             digits == "0" || !digits.starts_with('0')
         } else {
-            digits.len() == self.padding || (digits.len() > self.padding && !digits.starts_with('0'))
+            digits.len() == self.padding
+                || (digits.len() > self.padding && !digits.starts_with('0'))
         };
         if !canonical {
             return None;
@@ -201,9 +227,14 @@ impl SequencePattern {
             let entry = entry.map_err(|e| Error::io(dir, e))?;
             let name = entry.file_name();
             let Some(name) = name.to_str() else { continue };
-            let Some(frame) = self.frame_of(name) else { continue };
+            let Some(frame) = self.frame_of(name) else {
+                continue;
+            };
             // Follow symbolic links: a link to a frame is a frame.
-            if std::fs::metadata(entry.path()).map(|m| m.is_file()).unwrap_or(false) {
+            if std::fs::metadata(entry.path())
+                .map(|m| m.is_file())
+                .unwrap_or(false)
+            {
                 frames.push(frame);
             }
         }
@@ -221,7 +252,7 @@ impl SequencePattern {
 
 impl fmt::Display for SequencePattern {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.pattern)
+        f.pad(&self.pattern)
     }
 }
 
@@ -256,8 +287,16 @@ impl RangePart {
 
     fn iter(self) -> impl Iterator<Item = i64> {
         let direction = if self.end >= self.start { 1 } else { -1 };
-        let stride = if self.complement { direction } else { self.step };
-        let count = if self.complement { (self.end - self.start).unsigned_abs() + 1 } else { self.stepped_len() };
+        let stride = if self.complement {
+            direction
+        } else {
+            self.step
+        };
+        let count = if self.complement {
+            (self.end - self.start).unsigned_abs() + 1
+        } else {
+            self.stepped_len()
+        };
         (0..count as i64)
             .map(move |k| self.start + k * stride)
             .filter(move |&f| !self.complement || !self.on_walk(f))
@@ -300,19 +339,28 @@ impl FrameRange {
     /// [`Error::FrameRange`] when `count` is zero or too large.
     pub fn first_n(first: i64, count: usize) -> Result<Self> {
         if count == 0 {
-            return Err(Error::FrameRange { spec: format!("{first}+0"), reason: "no frames".into() });
+            return Err(Error::FrameRange {
+                spec: format!("{first}+0"),
+                reason: "no frames".into(),
+            });
         }
         let end = i64::try_from(count - 1)
             .ok()
             .and_then(|c| first.checked_add(c))
-            .ok_or_else(|| Error::FrameRange { spec: format!("{first}+{count}"), reason: "too many frames".into() })?;
+            .ok_or_else(|| Error::FrameRange {
+                spec: format!("{first}+{count}"),
+                reason: "too many frames".into(),
+            })?;
         Self::new(first, end, 1)
     }
 
     fn from_parts(spec: &str, parts: Vec<RangePart>) -> Result<Self> {
         let total: u64 = parts.iter().map(RangePart::len).sum();
         if total == 0 {
-            return Err(Error::FrameRange { spec: spec.to_owned(), reason: "selects no frames".into() });
+            return Err(Error::FrameRange {
+                spec: spec.to_owned(),
+                reason: "selects no frames".into(),
+            });
         }
         if total > MAX_RANGE_FRAMES as u64 {
             return Err(Error::FrameRange {
@@ -320,7 +368,11 @@ impl FrameRange {
                 reason: format!("{total} frames is more than the limit of {MAX_RANGE_FRAMES}"),
             });
         }
-        Ok(FrameRange { spec: spec.to_owned(), parts, len: total as usize })
+        Ok(FrameRange {
+            spec: spec.to_owned(),
+            parts,
+            len: total as usize,
+        })
     }
 
     /// The number of frames (counting repeats).
@@ -356,12 +408,15 @@ impl FrameRange {
 
 impl fmt::Display for FrameRange {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.spec)
+        f.pad(&self.spec)
     }
 }
 
 fn range_error(spec: &str, reason: impl Into<String>) -> Error {
-    Error::FrameRange { spec: spec.to_owned(), reason: reason.into() }
+    Error::FrameRange {
+        spec: spec.to_owned(),
+        reason: reason.into(),
+    }
 }
 
 fn parse_frame_number(spec: &str, text: &str) -> Result<i64> {
@@ -370,24 +425,45 @@ fn parse_frame_number(spec: &str, text: &str) -> Result<i64> {
         return Err(range_error(spec, "a frame number is missing"));
     }
     if !t.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(range_error(spec, format!("`{t}` is not a frame number (non-negative integer)")));
+        return Err(range_error(
+            spec,
+            format!("`{t}` is not a frame number (non-negative integer)"),
+        ));
     }
-    t.parse::<i64>().map_err(|_| range_error(spec, format!("`{t}` is too large")))
+    t.parse::<i64>()
+        .map_err(|_| range_error(spec, format!("`{t}` is too large")))
 }
 
-fn checked_part(spec: &str, start: i64, end: i64, step: Option<i64>, complement: bool) -> Result<RangePart> {
+fn checked_part(
+    spec: &str,
+    start: i64,
+    end: i64,
+    step: Option<i64>,
+    complement: bool,
+) -> Result<RangePart> {
     let step = match step {
         Some(0) => return Err(range_error(spec, "the step must not be zero")),
         Some(s) => s,
         None if end < start => {
-            return Err(range_error(spec, format!("{start}-{end} runs backwards; give a negative step ({start}-{end}x-1)")));
+            return Err(range_error(
+                spec,
+                format!("{start}-{end} runs backwards; give a negative step ({start}-{end}x-1)"),
+            ));
         }
         None => 1,
     };
     if start != end && (end > start) != (step > 0) {
-        return Err(range_error(spec, format!("step {step} does not lead from {start} to {end}")));
+        return Err(range_error(
+            spec,
+            format!("step {step} does not lead from {start} to {end}"),
+        ));
     }
-    Ok(RangePart { start, end, step, complement })
+    Ok(RangePart {
+        start,
+        end,
+        step,
+        complement,
+    })
 }
 
 impl FromStr for FrameRange {
@@ -421,7 +497,10 @@ impl FromStr for FrameRange {
                 Some((a, b)) => (parse_frame_number(spec, a)?, parse_frame_number(spec, b)?),
                 None => {
                     if step.is_some() {
-                        return Err(range_error(spec, format!("`{part}`: a step needs a span `a-b`")));
+                        return Err(range_error(
+                            spec,
+                            format!("`{part}`: a step needs a span `a-b`"),
+                        ));
                     }
                     let f = parse_frame_number(spec, span)?;
                     (f, f)

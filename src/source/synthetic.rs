@@ -101,14 +101,23 @@ impl SyntheticConfig {
     /// # Errors
     /// [`Error::Config`] naming the first parameter out of range.
     pub fn validate(&self) -> Result<()> {
-        if self.width == 0 || self.height == 0 || self.width as u64 * self.height as u64 > MAX_TEXELS {
+        if self.width == 0
+            || self.height == 0
+            || self.width as u64 * self.height as u64 > MAX_TEXELS
+        {
             return Err(Error::config(
                 "synthetic size",
-                format!("{}x{} must be at least 1x1 and at most {MAX_TEXELS} texels", self.width, self.height),
+                format!(
+                    "{}x{} must be at least 1x1 and at most {MAX_TEXELS} texels",
+                    self.width, self.height
+                ),
             ));
         }
         if !(self.frame_rate.is_finite() && self.frame_rate > 0.0) {
-            return Err(Error::config("frame rate", format!("{} must be a positive number", self.frame_rate)));
+            return Err(Error::config(
+                "frame rate",
+                format!("{} must be a positive number", self.frame_rate),
+            ));
         }
         if self.frames == 0 {
             return Err(Error::config("frame count", "must be at least 1"));
@@ -125,8 +134,18 @@ impl SyntheticConfig {
             }
         }
         let ranges = [
-            ("sun maximum elevation", self.sun_max_elevation_deg, 0.0, 90.0),
-            ("sun intensity", self.sun_intensity, f32::MIN_POSITIVE, 1.0e9),
+            (
+                "sun maximum elevation",
+                self.sun_max_elevation_deg,
+                0.0,
+                90.0,
+            ),
+            (
+                "sun intensity",
+                self.sun_intensity,
+                f32::MIN_POSITIVE,
+                1.0e9,
+            ),
             ("sun radius", self.sun_radius_deg, 1.0e-3, 45.0),
             ("cloud cover", self.cloud_cover, 0.0, 1.0),
             ("cloud optical depth", self.cloud_optical_depth, 0.0, 1.0e3),
@@ -150,7 +169,10 @@ const CLOUD_TILE: usize = 16;
 const CLOUD_SAMPLES: usize = 64;
 /// Octaves of the cloud noise.
 const OCTAVES: usize = 5;
-const _: () = assert!(CLOUD_TILE << (OCTAVES - 1) <= NOISE_SIZE, "the finest octave must fit the lattice");
+const _: () = assert!(
+    CLOUD_TILE << (OCTAVES - 1) <= NOISE_SIZE,
+    "the finest octave must fit the lattice"
+);
 /// Cloud-plane units per unit of the plane coordinates `d.xz / (d.y + 0.15)`.
 const CLOUD_SCALE: f32 = 3.0;
 /// Luminance of the ground relative to the clear zenith.
@@ -215,7 +237,9 @@ fn value_noise(lattice: &[f32], x: f32, y: f32, period: usize, shift: (usize, us
     let mask = period as i64 - 1;
     let (ix, iy) = ((fx as i64 & mask) as usize, (fy as i64 & mask) as usize);
     let (jx, jy) = ((ix + 1) & mask as usize, (iy + 1) & mask as usize);
-    let at = |a: usize, b: usize| lattice[((b + shift.1) % NOISE_SIZE) * NOISE_SIZE + (a + shift.0) % NOISE_SIZE];
+    let at = |a: usize, b: usize| {
+        lattice[((b + shift.1) % NOISE_SIZE) * NOISE_SIZE + (a + shift.0) % NOISE_SIZE]
+    };
     let fade = |t: f32| t * t * t * (t * (t * 6.0 - 15.0) + 10.0);
     let (sx, sy) = (fade(tx), fade(ty));
     let top = at(ix, iy) + (at(jx, iy) - at(ix, iy)) * sx;
@@ -288,7 +312,11 @@ impl SyntheticSource {
     /// # Errors
     /// [`Error::Config`] for a parameter out of range.
     pub fn with_frames(cfg: SyntheticConfig, range: FrameRange) -> Result<Self> {
-        SyntheticConfig { frames: cfg.frames.max(1), ..cfg.clone() }.validate()?;
+        SyntheticConfig {
+            frames: cfg.frames.max(1),
+            ..cfg.clone()
+        }
+        .validate()?;
         let (w, h) = (cfg.width as usize, cfg.height as usize);
         let columns = (0..w)
             .map(|i| {
@@ -312,25 +340,37 @@ impl SyntheticSource {
         let noise: Vec<f32> = noise;
         let mut octave_offsets = [(0usize, 0usize); OCTAVES];
         for (o, off) in octave_offsets.iter_mut().enumerate() {
-            let hsh = pcg4d(UVec4::new(o as u32, 0, seed, 0x0FF5_E7));
+            let hsh = pcg4d(UVec4::new(o as u32, 0, seed, 0x000F_F5E7));
             *off = (hsh.x as usize % NOISE_SIZE, hsh.y as usize % NOISE_SIZE);
         }
         let side = CLOUD_TILE * CLOUD_SAMPLES;
         let mut cloud_tile = vec![0.0f32; side * side];
-        cloud_tile.par_chunks_mut(side).enumerate().for_each(|(b, row)| {
-            let y = b as f32 / CLOUD_SAMPLES as f32;
-            for (a, out) in row.iter_mut().enumerate() {
-                *out = fbm(&noise, &octave_offsets, a as f32 / CLOUD_SAMPLES as f32, y);
-            }
-        });
-        let lights = if cfg.lights { Self::make_lights(&cfg) } else { Vec::new() };
-        let ground_start = rows.iter().position(|&(_, cos_theta): &(f32, f32)| cos_theta < 0.0).unwrap_or(h);
+        cloud_tile
+            .par_chunks_mut(side)
+            .enumerate()
+            .for_each(|(b, row)| {
+                let y = b as f32 / CLOUD_SAMPLES as f32;
+                for (a, out) in row.iter_mut().enumerate() {
+                    *out = fbm(&noise, &octave_offsets, a as f32 / CLOUD_SAMPLES as f32, y);
+                }
+            });
+        let lights = if cfg.lights {
+            Self::make_lights(&cfg)
+        } else {
+            Vec::new()
+        };
+        let ground_start = rows
+            .iter()
+            .position(|&(_, cos_theta): &(f32, f32)| cos_theta < 0.0)
+            .unwrap_or(h);
         // Zenith luminance 1 (the unit of radiance), paler and brighter towards the horizon:
         // clear(y) = horizon + (zenith − horizon)·√y.
         let zenith = unit_luminance(Vec3::new(0.30, 0.50, 1.00));
         let horizon = unit_luminance(Vec3::new(0.80, 0.88, 1.00)) * 2.2;
-        let clear_rows =
-            rows[..ground_start].iter().map(|&(_, cos_theta)| horizon + (zenith - horizon) * cos_theta.sqrt()).collect();
+        let clear_rows = rows[..ground_start]
+            .iter()
+            .map(|&(_, cos_theta)| horizon + (zenith - horizon) * cos_theta.sqrt())
+            .collect();
         let mut source = SyntheticSource {
             cfg,
             frames: range.to_vec(),
@@ -349,7 +389,11 @@ impl SyntheticSource {
     }
 
     fn make_lights(cfg: &SyntheticConfig) -> Vec<AreaLight> {
-        let colours = [Vec3::new(1.0, 0.55, 0.25), Vec3::new(0.35, 0.55, 1.0), Vec3::new(0.9, 0.35, 0.9)];
+        let colours = [
+            Vec3::new(1.0, 0.55, 0.25),
+            Vec3::new(0.35, 0.55, 1.0),
+            Vec3::new(0.9, 0.35, 0.9),
+        ];
         let periods = [1.1f32, 1.7, 2.3];
         (0..3)
             .map(|k| {
@@ -460,7 +504,11 @@ impl SyntheticSource {
             sun: self.sun_direction(time),
             chord2_radius: chord2(r),
             chord2_rim: chord2((r + half_diagonal).min(PI)),
-            chord2_core: if r > half_diagonal { chord2(r - half_diagonal) } else { -1.0 },
+            chord2_core: if r > half_diagonal {
+                chord2(r - half_diagonal)
+            } else {
+                -1.0
+            },
             wind: (-0.8 * drift, -0.6 * drift),
             lights_on,
         }
@@ -517,8 +565,11 @@ impl SyntheticSource {
             let mut radiance = sky + (cloud - sky) * density;
             let sun_chord2 = (d - state.sun).length_squared();
             if sun_chord2 <= state.chord2_rim {
-                let coverage =
-                    if sun_chord2 <= state.chord2_core { 1.0 } else { self.sun_coverage(i, j, state) };
+                let coverage = if sun_chord2 <= state.chord2_core {
+                    1.0
+                } else {
+                    self.sun_coverage(i, j, state)
+                };
                 // A cloud in front of the sun attenuates it by exp(-τ·density).
                 let transmittance = (-self.cfg.cloud_optical_depth * density).exp();
                 radiance += sun_radiance * (coverage * transmittance);
@@ -531,7 +582,12 @@ impl SyntheticSource {
     fn light_row(&self, j: usize, row: &mut [Vec3], state: &FrameState) {
         let (w, h) = (self.cfg.width as usize, self.cfg.height as f32);
         let v = (j as f32 + 0.5) / h;
-        for (l, _) in self.lights.iter().zip(&state.lights_on).filter(|(l, on)| **on && v >= l.v0 && v < l.v1) {
+        for (l, _) in self
+            .lights
+            .iter()
+            .zip(&state.lights_on)
+            .filter(|(l, on)| **on && v >= l.v0 && v < l.v1)
+        {
             // Columns whose centres (i + 0.5)/W lie in [u0, u1), wrapping around u = 1.
             let first = (l.u0 * w as f32 - 0.5).ceil().max(0.0) as usize;
             let last = (l.u1 * w as f32 - 0.5).ceil() as usize;
@@ -553,7 +609,9 @@ impl SyntheticSource {
             for (i, out) in row.iter_mut().enumerate() {
                 let (sin_phi, cos_phi) = self.columns[i];
                 let (x, z) = (sin_phi * sin_theta, -cos_phi * sin_theta);
-                let texture = 0.75 + 0.5 * value_noise(&self.noise, x * k + 17.0, z * k + 41.0, NOISE_SIZE, (0, 0));
+                let texture = 0.75
+                    + 0.5
+                        * value_noise(&self.noise, x * k + 17.0, z * k + 41.0, NOISE_SIZE, (0, 0));
                 *out = base * texture * (0.7 + 0.3 * (1.0 + cos_theta));
             }
         });
@@ -566,24 +624,29 @@ impl SyntheticSource {
         let state = self.frame_state(time);
         let (w, h) = (self.cfg.width, self.cfg.height);
         let mut texels = vec![Vec3::ZERO; w as usize * h as usize];
-        texels.par_chunks_mut(w as usize).enumerate().for_each(|(j, row)| {
-            if j < self.ground_start {
-                self.sky_row(j, row, &state);
-            } else {
-                let at = (j - self.ground_start) * row.len();
-                row.copy_from_slice(&self.ground[at..at + row.len()]);
-            }
-            if !self.lights.is_empty() {
-                self.light_row(j, row, &state);
-            }
-        });
+        texels
+            .par_chunks_mut(w as usize)
+            .enumerate()
+            .for_each(|(j, row)| {
+                if j < self.ground_start {
+                    self.sky_row(j, row, &state);
+                } else {
+                    let at = (j - self.ground_start) * row.len();
+                    row.copy_from_slice(&self.ground[at..at + row.len()]);
+                }
+                if !self.lights.is_empty() {
+                    self.light_row(j, row, &state);
+                }
+            });
         EnvFrame::new(index, time, w, h, texels)
     }
 }
 
 impl EnvSource for SyntheticSource {
     fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
-        let Some(&index) = self.frames.get(self.next) else { return Ok(None) };
+        let Some(&index) = self.frames.get(self.next) else {
+            return Ok(None);
+        };
         self.next += 1;
         Ok(Some(self.frame_at(index)))
     }
