@@ -145,7 +145,7 @@ pub fn estimate_point(
             cumulative_weight: total,
         });
     }
-    if candidates.is_empty() || n == 0 || !(total > 0.0) {
+    if candidates.is_empty() || n == 0 || total.is_nan() || total <= 0.0 {
         return out;
     }
     // Systematic resampling: N evenly spaced points, one random offset, on the weights' CDF.
