@@ -14,7 +14,7 @@
 use dynibl::estimator::bir::CandidateSource;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints};
 use dynibl::metrics::{FlickerAccumulator, image_error};
-use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::rng::SampleStream;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -30,6 +30,12 @@ const METHODS: [Method; 6] = [
     Method::Bir(CandidateSource::Env),
     Method::Bir(CandidateSource::Brdf),
 ];
+
+/// The sampler `dynibl render` uses by default.
+const ALIAS: EnvDistributionOptions = EnvDistributionOptions {
+    sampler: SamplerKind::Alias,
+    compensated: false,
+};
 
 fn best_of<T>(runs: usize, mut f: impl FnMut() -> T) -> (Duration, T) {
     let mut best = Duration::MAX;
@@ -61,7 +67,7 @@ fn throughput(quick: bool) {
     })
     .expect("default sky");
     let env = sky.frame_at(0);
-    let distribution = EnvDistribution::new(&env);
+    let distribution = EnvDistribution::with_options(&env, ALIAS);
     let input = FrameInput {
         env: &env,
         distribution: &distribution,
@@ -164,7 +170,10 @@ fn quality(quick: bool) {
     })
     .expect("sky");
     let envs: Vec<_> = (0..frames as i64).map(|i| sky.frame_at(i)).collect();
-    let dists: Vec<_> = envs.iter().map(EnvDistribution::new).collect();
+    let dists: Vec<_> = envs
+        .iter()
+        .map(|e| EnvDistribution::with_options(e, ALIAS))
+        .collect();
     let render_all = |method: Method, spp: u32, seed: u32| -> (Vec<Vec<Vec3>>, Duration) {
         let mut est = estimator::estimator(
             method,

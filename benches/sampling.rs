@@ -1,10 +1,11 @@
 //! Benchmarks of environment-map importance sampling: building an [`EnvDistribution`] (binary
-//! search, alias, compensated; from scratch and rebuilt in place) against a plain streaming read of the same frame, and sampling
-//! throughput of the binary-search and alias samplers, at 1024×512 and 2048×1024.
+//! search, alias, compensated; from scratch, rebuilt in place, and from an owned frame) against
+//! a plain streaming read of the same frame, and sampling throughput of the binary-search and
+//! alias samplers, at 1024×512 and 2048×1024.
 //!
 //! Run with `cargo bench --bench sampling`; criterion prints the figures.
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::rng::SampleStream;
@@ -66,12 +67,14 @@ fn options(sampler: SamplerKind, compensated: bool) -> EnvDistributionOptions {
     }
 }
 
-/// Builds from scratch (`with_options`) and in place (`rebuild`, reusing the tables' memory as
-/// a stream does frame after frame).
+/// Builds from scratch (`with_options`: copies the frame into fresh memory), in place
+/// (`rebuild`: copies it into the distribution's own buffers, as a stream does frame after
+/// frame) and without a copy (`replace_frame`: takes the frame, returns the previous one).
 fn build(c: &mut Criterion) {
     for (w, h) in SIZES {
         let frame = synthetic_frame(w, h);
         let mut group = c.benchmark_group(format!("env_build/{w}x{h}"));
+        group.sampling_mode(SamplingMode::Flat);
         group.bench_function("streaming_read", |b| {
             b.iter(|| streaming_read(black_box(&frame)))
         });
@@ -86,6 +89,15 @@ fn build(c: &mut Criterion) {
             let mut dist = EnvDistribution::with_options(&frame, opts);
             group.bench_function(format!("{name}/rebuild"), |b| {
                 b.iter(|| dist.rebuild(black_box(&frame)))
+            });
+            let mut spare = Some(frame.clone());
+            group.bench_function(format!("{name}/replace_frame"), |b| {
+                b.iter(|| {
+                    let f = spare
+                        .take()
+                        .expect("the spare frame is put back every iteration");
+                    spare = Some(dist.replace_frame(black_box(f)));
+                })
             });
         }
         group.finish();
@@ -122,7 +134,7 @@ fn sample(c: &mut Criterion) {
 
 fn config() -> Criterion {
     Criterion::default()
-        .warm_up_time(Duration::from_millis(600))
+        .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_millis(1500))
         .sample_size(20)
 }

@@ -23,7 +23,7 @@
 //! direction always agree. See [`sampling::latlong`].
 //!
 //! ## Example
-//! ```ignore
+//! ```
 //! use dynibl::prelude::*;
 //!
 //! let mut sky = SyntheticSource::new(SyntheticConfig { width: 64, height: 32, ..Default::default() }).unwrap();
@@ -50,10 +50,10 @@ pub use frame::EnvFrame;
 /// The types most programs need, in one import.
 pub mod prelude {
     pub use crate::error::{Error, Result};
-    // (pending) pub use crate::filter::{FilterConfig, FrameFilter};
+    pub use crate::filter::{FilterConfig, FrameFilter};
     pub use crate::frame::EnvFrame;
-    // (pending) pub use crate::sampling::env::{EnvDistribution, EnvSample};
+    pub use crate::sampling::env::{EnvDistribution, EnvSample};
     pub use crate::sampling::rng::SampleStream;
-    // (pending) pub use crate::source::EnvSource;
-    // (pending) pub use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+    pub use crate::source::EnvSource;
+    pub use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
 }

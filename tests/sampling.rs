@@ -658,123 +658,63 @@ fn uv_direction_helpers_agree_with_bins() {
 }
 
 #[test]
-#[ignore]
-fn zz_timing_probe() {
-    use std::time::Instant;
-    fn frame(w: u32, h: u32) -> EnvFrame {
-        let sun = Vec3::new(0.3, 0.8, -0.5).normalize();
-        let mut t = Vec::new();
-        for j in 0..h {
-            for i in 0..w {
-                let d = uv_to_direction(Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32));
-                let n = SampleStream::new(42, 0, j * w + i, 0).next_f32();
-                let sky = Vec3::new(0.35, 0.55, 0.95) * (0.3 + 0.7 * d.y.max(0.0)) * (0.9 + 0.2 * n);
-                t.push(if d.dot(sun) > 0.9995 { sky + Vec3::splat(2e4) } else { sky });
+fn rebuild_and_replace_frame_match_a_fresh_build() {
+    let a = smooth_map(MAP_W, MAP_H);
+    let b = sun_map(MAP_W, MAP_H, SUN);
+    let c = smooth_map(64, 20);
+    for opts in all_options() {
+        let mut dist = EnvDistribution::with_options(&a, opts);
+        // Same size (in place, copying), another size, then without a copy.
+        for (frame, how) in [
+            (&b, "rebuild"),
+            (&c, "rebuild to a new size"),
+            (&a, "replace_frame"),
+        ] {
+            if how == "replace_frame" {
+                let old = dist.replace_frame(frame.clone());
+                assert_eq!(
+                    old.width(),
+                    c.width(),
+                    "{opts:?}: replace_frame returns the previous frame"
+                );
+            } else {
+                dist.rebuild(frame);
+            }
+            let fresh = EnvDistribution::with_options(frame, opts);
+            assert_eq!(dist.frame(), frame, "{opts:?} {how}");
+            assert_eq!(
+                (dist.width(), dist.height()),
+                (frame.width(), frame.height())
+            );
+            assert_eq!(dist.integral(), fresh.integral(), "{opts:?} {how}");
+            assert_eq!(
+                dist.is_compensated(),
+                fresh.is_compensated(),
+                "{opts:?} {how}"
+            );
+            for k in 0..2000 {
+                let u = SampleStream::new(12, 0, k, 0).next_vec2();
+                assert_eq!(dist.sample(u), fresh.sample(u), "{opts:?} {how}");
+                let d = uniform_sphere(u);
+                assert_eq!(dist.pdf(d), fresh.pdf(d), "{opts:?} {how}");
             }
         }
-        EnvFrame::new(0, 0.0, w, h, t)
-    }
-    fn min_ms(reps: usize, mut f: impl FnMut()) -> f64 {
-        let mut best = f64::MAX;
-        for _ in 0..reps {
-            let t = Instant::now();
-            f();
-            best = best.min(t.elapsed().as_secs_f64() * 1e3);
-        }
-        best
-    }
-    for (w, h) in [(1024u32, 512u32), (2048, 1024)] {
-        let fr = frame(w, h);
-        let read = min_ms(200, || {
-            let mut acc = [0.0f32; 8];
-            for c in fr.texels().chunks_exact(8) {
-                for (a, &x) in acc.iter_mut().zip(c) {
-                    *a += luminance(x);
-                }
-            }
-            std::hint::black_box(acc);
-        });
-        println!("{w}x{h} read {read:.3} ms");
-        for opts in all_options() {
-            let mut d = EnvDistribution::with_options(&fr, opts);
-            let new = min_ms(20, || { std::hint::black_box(EnvDistribution::with_options(&fr, opts)); });
-            let re = min_ms(40, || d.rebuild(&fr));
-            println!("  {opts:?}: new {new:.3} ms ({:.1}x), rebuild {re:.3} ms ({:.1}x)", new / read, re / read);
-        }
+        assert_eq!(dist.into_frame(), a);
     }
 }
 
 #[test]
-#[ignore]
-fn zz_rebuild_loop() {
-    let kind = if std::env::var("ALIAS").is_ok() { SamplerKind::Alias } else { SamplerKind::BinarySearch };
-    let (w, h) = (1024u32, 512u32);
-    let fr = smooth_map(w, h);
-    let mut d = EnvDistribution::with_options(&fr, EnvDistributionOptions { sampler: kind, compensated: false });
-    let t = std::time::Instant::now();
-    let mut n = 0;
-    while t.elapsed().as_secs_f64() < 3.0 {
-        d.rebuild(&fr);
-        n += 1;
-    }
-    println!("{} ms per rebuild", 3000.0 / n as f64);
-}
-
-#[test]
-#[ignore]
-fn zz_copy_probe() {
-    use std::time::Instant;
-    let fr = smooth_map(1024, 512);
-    let src = fr.texels();
-    let mut dst = src.to_vec();
-    let mut flat = vec![0.0f32; src.len()];
-    let mut best = [f64::MAX; 10];
-    let func: Vec<f32> = src.iter().map(|&c| luminance(c)).collect();
-    let mut d2 = Distribution2D::new(&func, 1024, 512);
-    let mut spare = fr.clone();
-    let mut dist = EnvDistribution::new(&fr);
-    let mut dist_a = EnvDistribution::with_options(&fr, EnvDistributionOptions { sampler: SamplerKind::Alias, compensated: false });
-    for _ in 0..200 {
-        let t = Instant::now();
-        dist.rebuild(&fr);
-        best[4] = best[4].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        dist_a.rebuild(&fr);
-        best[5] = best[5].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        spare = dist.replace_frame(spare);
-        best[6] = best[6].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        let mut acc = [0.0f32; 8];
-        for c in src.chunks_exact(8) {
-            for (a, &x) in acc.iter_mut().zip(c) {
-                *a += luminance(x);
-            }
-        }
-        std::hint::black_box(acc);
-        best[7] = best[7].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        d2.rebuild_from_row_fn(1024, 512, |j, row| row.copy_from_slice(&func[j as usize * 1024..(j as usize + 1) * 1024]));
-        best[8] = best[8].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        dst.copy_from_slice(src);
-        best[0] = best[0].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        for (d, s) in dst.chunks_exact_mut(1024).zip(src.chunks_exact(1024)) {
-            d.copy_from_slice(s);
-        }
-        best[1] = best[1].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        for (d, s) in dst.iter_mut().zip(src) {
-            *d = *s;
-        }
-        best[2] = best[2].min(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        for (d, s) in flat.iter_mut().zip(src) {
-            *d = luminance(*s);
-        }
-        best[3] = best[3].min(t.elapsed().as_secs_f64() * 1e3);
-        std::hint::black_box((&dst, &flat));
-    }
-    println!("whole copy {:.3} ms, row copies {:.3} ms, loop copy {:.3}, lum-only write {:.3}, rebuild {:.3} alias {:.3} replace {:.3} read {:.3} d2 {:.3}", best[0], best[1], best[2], best[3], best[4], best[5], best[6], best[7], best[8]);
+fn distribution_2d_rebuild_reuses_and_matches() {
+    let (f, w, h) = test_grid();
+    let mut d = Distribution2D::new(&[1.0; 6], 3, 2);
+    d.rebuild_from_row_fn(w, h, |j, row| {
+        row.copy_from_slice(&f[(j * w) as usize..((j + 1) * w) as usize])
+    });
+    let fresh = Distribution2D::new(&f, w, h);
+    assert_eq!(d, fresh);
+    let mut a = AliasTable2D::new(&[1.0; 6], 3, 2);
+    a.rebuild_from_row_fn(w, h, |j, row| {
+        row.copy_from_slice(&f[(j * w) as usize..((j + 1) * w) as usize])
+    });
+    assert_eq!(a, AliasTable2D::new(&f, w, h));
 }

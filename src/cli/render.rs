@@ -8,7 +8,7 @@ use dynibl::filter::FrameFilter;
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::output::png::write_png;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
-use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::animated::rotate_about_y;
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
@@ -67,8 +67,19 @@ pub struct RenderArgs {
     /// Write 16-bit half-float EXRs.
     #[arg(long)]
     half: bool,
+    /// Environment sampler: `alias` (O(1) per sample) or `binary` (binary search over CDFs).
+    /// Both draw from the same distribution.
+    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
+    env_sampler: EnvSampler,
     #[command(flatten)]
     env: EnvArgs,
+}
+
+/// The environment sampler, as the command line names it.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum EnvSampler {
+    Alias,
+    Binary,
 }
 
 pub fn run(a: RenderArgs) -> Result<(), CliError> {
@@ -137,6 +148,11 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
     let mut totals = RenderStats::default();
     let mut render_time = Duration::ZERO;
     let mut sequence_index = 0u32;
+    let sampler = match a.env_sampler {
+        EnvSampler::Alias => SamplerKind::Alias,
+        EnvSampler::Binary => SamplerKind::BinarySearch,
+    };
+    let mut distribution: Option<EnvDistribution> = None;
     while let Some(frame) = source.next_frame()? {
         let frame = if a.env.env_rotation != 0.0 {
             rotate_about_y(&frame, a.env.env_rotation.to_radians())
@@ -144,10 +160,24 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             frame
         };
         let (env, _) = filter.process(frame);
-        let distribution = EnvDistribution::new(&*filter.sampling_frame(&env)?);
+        let sampling = filter.sampling_frame(&env)?;
+        // Rebuilding in place reuses the distribution's buffers from frame to frame.
+        let distribution = match &mut distribution {
+            Some(d) => {
+                d.rebuild(&sampling);
+                d
+            }
+            None => distribution.insert(EnvDistribution::with_options(
+                &sampling,
+                EnvDistributionOptions {
+                    sampler,
+                    ..Default::default()
+                },
+            )),
+        };
         let input = FrameInput {
             env: &env,
-            distribution: &distribution,
+            distribution,
             sequence_index,
         };
         let start = Instant::now();

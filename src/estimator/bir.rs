@@ -68,15 +68,16 @@ impl Bir {
 }
 
 /// Draws one candidate from `source` with the stream for candidate `j`; returns its world
-/// direction and source density, or `None` if the draw produced no direction.
-fn draw(
+/// direction, its source density and the environment's radiance from it, or `None` if the
+/// draw produced no direction.
+pub(crate) fn draw(
     source: CandidateSource,
     p: &SurfacePoint,
     input: &FrameInput<'_>,
     config: &EstimatorConfig,
     point: u32,
     j: u32,
-) -> Option<(Vec3, f32)> {
+) -> Option<(Vec3, f32, Vec3)> {
     let mut rng = stream(config, input, point, j);
     let u = rng.next_vec2();
     let from_env = match source {
@@ -84,28 +85,27 @@ fn draw(
         CandidateSource::Brdf => false,
         CandidateSource::Both => rng.next_f32() < 0.5,
     };
-    let (wi_world, pdf_env, pdf_brdf) = if from_env {
-        let s = input.distribution.sample(u);
-        let pdf_brdf = match source {
-            CandidateSource::Both => p.material.pdf(p.wo, p.frame.to_local(s.direction)),
-            _ => 0.0,
+    let (wi_world, q, radiance) = if from_env {
+        let (wi_world, pdf_env, radiance) = input.sample_env(u);
+        let q = match source {
+            CandidateSource::Both => {
+                0.5 * (pdf_env + p.material.pdf(p.wo, p.frame.to_local(wi_world)))
+            }
+            _ => pdf_env,
         };
-        (s.direction, s.pdf, pdf_brdf)
+        (wi_world, q, radiance)
     } else {
         let s = p.material.sample(p.wo, u, rng.next_f32())?;
         let wi_world = p.frame.to_world(s.wi);
-        let pdf_env = match source {
-            CandidateSource::Both => input.distribution.pdf(wi_world),
-            _ => 0.0,
-        };
-        (wi_world, pdf_env, s.pdf)
+        match source {
+            CandidateSource::Both => {
+                let (radiance, pdf_env) = input.radiance_and_pdf(wi_world);
+                (wi_world, 0.5 * (pdf_env + s.pdf), radiance)
+            }
+            _ => (wi_world, s.pdf, input.env.radiance(wi_world)),
+        }
     };
-    let q = match source {
-        CandidateSource::Env => pdf_env,
-        CandidateSource::Brdf => pdf_brdf,
-        CandidateSource::Both => 0.5 * (pdf_env + pdf_brdf),
-    };
-    (q > 0.0).then_some((wi_world, q))
+    (q > 0.0).then_some((wi_world, q, radiance))
 }
 
 /// Estimates one point by BIR, reusing `candidates` as scratch space.
@@ -124,7 +124,7 @@ pub fn estimate_point(
     candidates.clear();
     let mut total = 0.0f32;
     for j in 0..m {
-        let Some((wi_world, q)) = draw(source, p, input, config, point, j) else {
+        let Some((wi_world, q, radiance)) = draw(source, p, input, config, point, j) else {
             continue;
         };
         out.shading_samples += 1;
@@ -132,7 +132,7 @@ pub fn estimate_point(
         if wi.z <= 0.0 {
             continue;
         }
-        let unshadowed = p.material.eval(p.wo, wi) * input.env.radiance(wi_world) * wi.z;
+        let unshadowed = p.material.eval(p.wo, wi) * radiance * wi.z;
         let target = luminance(unshadowed);
         if target <= 0.0 {
             continue;

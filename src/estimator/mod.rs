@@ -98,6 +98,47 @@ pub struct FrameInput<'a> {
     pub sequence_index: u32,
 }
 
+impl FrameInput<'_> {
+    /// Whether the distribution was built at the environment's own resolution, so that its
+    /// texels are the environment's texels.
+    #[inline]
+    fn same_resolution(&self) -> bool {
+        (self.distribution.width(), self.distribution.height())
+            == (self.env.width(), self.env.height())
+    }
+
+    /// A direction drawn from the environment distribution with its solid-angle pdf and the
+    /// environment's radiance from it (taken from the sample itself when the distribution and
+    /// the environment share their texels).
+    #[inline]
+    pub fn sample_env(&self, u: glam::Vec2) -> (Vec3, f32, Vec3) {
+        let s = self.distribution.sample(u);
+        let radiance = if self.same_resolution() {
+            s.radiance
+        } else {
+            self.env.radiance(s.direction)
+        };
+        (s.direction, s.pdf, radiance)
+    }
+
+    /// The environment's radiance from world direction `dir` and the environment
+    /// distribution's solid-angle pdf of it, mapping the direction to a texel once where the
+    /// two share their texels.
+    #[inline]
+    pub fn radiance_and_pdf(&self, dir: Vec3) -> (Vec3, f32) {
+        if self.same_resolution() {
+            let (i, j) = crate::sampling::latlong::direction_to_texel(
+                dir,
+                self.env.width(),
+                self.env.height(),
+            );
+            (self.env.texel(i, j), self.distribution.texel_pdf(i, j))
+        } else {
+            (self.env.radiance(dir), self.distribution.pdf(dir))
+        }
+    }
+}
+
 /// Work counters of one rendered frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RenderStats {

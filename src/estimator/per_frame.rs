@@ -67,14 +67,9 @@ pub fn estimate_point(
 ) -> PointEstimate {
     let (ne, nb) = (n_env as f32, n_brdf as f32);
     let mut out = PointEstimate::default();
-    let add = |wi_world: Vec3, f: Vec3, pdf_env: f32, pdf_brdf: f32, out: &mut PointEstimate| {
-        let cos = p.frame.to_local(wi_world).z;
-        let denom = ne * pdf_env + nb * pdf_brdf;
-        if cos <= 0.0 || denom <= 0.0 || f == Vec3::ZERO {
-            return;
-        }
-        let l = input.env.radiance(wi_world);
-        if l == Vec3::ZERO {
+    // One term f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum.
+    let add = |wi_world: Vec3, cos: f32, f: Vec3, l: Vec3, denom: f32, out: &mut PointEstimate| {
+        if cos <= 0.0 || denom <= 0.0 || f == Vec3::ZERO || l == Vec3::ZERO {
             return;
         }
         out.shadow_rays += 1;
@@ -84,16 +79,19 @@ pub fn estimate_point(
     };
     for k in 0..n_env {
         let mut rng = stream(config, input, point, k);
-        let s = input.distribution.sample(rng.next_vec2());
+        let (wi_world, pdf_env, l) = input.sample_env(rng.next_vec2());
         out.shading_samples += 1;
-        let wi = p.frame.to_local(s.direction);
+        let wi = p.frame.to_local(wi_world);
+        if wi.z <= 0.0 {
+            continue;
+        }
         let f = p.material.eval(p.wo, wi);
         let pdf_brdf = if nb > 0.0 {
             p.material.pdf(p.wo, wi)
         } else {
             0.0
         };
-        add(s.direction, f, s.pdf, pdf_brdf, &mut out);
+        add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
     }
     for k in 0..n_brdf {
         let mut rng = stream(config, input, point, n_env + k);
@@ -103,12 +101,19 @@ pub fn estimate_point(
         };
         out.shading_samples += 1;
         let wi_world = p.frame.to_world(s.wi);
-        let pdf_env = if ne > 0.0 {
-            input.distribution.pdf(wi_world)
+        let (l, pdf_env) = if ne > 0.0 {
+            input.radiance_and_pdf(wi_world)
         } else {
-            0.0
+            (input.env.radiance(wi_world), 0.0)
         };
-        add(wi_world, s.f, pdf_env, s.pdf, &mut out);
+        add(
+            wi_world,
+            s.wi.z,
+            s.f,
+            l,
+            ne * pdf_env + nb * s.pdf,
+            &mut out,
+        );
     }
     out
 }

@@ -1,29 +1,498 @@
-//! (being written: placeholder so the crate builds; replaced by its author)
+//! Temporal weighted-reservoir resampling (ReSTIR-style), the reservoir baseline of the
+//! particle filter: per shading point `spp` reservoirs, each fed every frame by fresh candidates
+//! from the environment and the BRDF and merged with its own reservoir of the previous frame,
+//! whose sample is re-weighted under the current frame's target.
+//!
+//! ## Notation
+//! Shading point `x` (static: the camera and scene do not move), frame `t`, direction `ω`:
+//!
+//! ```text
+//! f̃_t(ω) = f_r(ω → wo) · L_t(ω) · cos θ       (RGB, unshadowed integrand)
+//! p̂_t(ω) = lum(f̃_t(ω))                         (target, no visibility)
+//! I_t    = ∫ f̃_t(ω) V(ω) dω                     (what each channel estimates)
+//! ```
+//!
+//! ## One frame of one reservoir
+//! **1. Candidates (streaming RIS).** `M = config.candidates` candidates: the first
+//! `n_e = ⌈M/2⌉` from the environment distribution `p_e`, the other `n_b = ⌊M/2⌋` from the BRDF
+//! `p_b` (a deterministic split, as the per-frame MIS estimator uses). With the balance
+//! heuristic over the two techniques this is RIS with the mixture density
+//!
+//! ```text
+//! q(ω) = (n_e p_e(ω) + n_b p_b(ω)) / M
+//! w_j  = p̂_t(x_j) / (M q(x_j)) = p̂_t(x_j) / (n_e p_e(x_j) + n_b p_b(x_j))
+//! ```
+//!
+//! and `q > 0` wherever `p̂_t > 0` (the environment covers every lit direction, the BRDF every
+//! reflecting one). Weighted reservoir sampling keeps candidate `j` with probability
+//! `w_j / Σ_{i≤j} w_i` (one uniform per candidate), so the kept `y_c` is drawn `∝ w_j`, and
+//! `W_c = Σ_j w_j / p̂_t(y_c)` is its unbiased contribution weight: `E[g(y_c) W_c] = ∫ g` for
+//! every `g` vanishing where `p̂_t` does (Talbot et al. 2005; Bitterli et al. 2020, Sec. 3). The
+//! current reservoir's confidence is `M`.
+//!
+//! **2. Temporal merge.** The previous frame's reservoir holds `(y_p, W_p, H, p̂_{t−1}(y_p))`
+//! with its confidence `H ≤ cap · M` (`cap = history_cap`, default 20: the history clamp of
+//! Bitterli et al.). Both reservoirs are resampled once more (generalized RIS, Lin et al. 2022),
+//! the previous sample's weight RE-EVALUATED under the current target `p̂_t`:
+//!
+//! ```text
+//! w_c = m_c(y_c) · p̂_t(y_c) · W_c
+//! w_p = m_p(y_p) · p̂_t(y_p) · W_p
+//! y   = y_p with probability w_p / (w_c + w_p), else y_c
+//! W   = (w_c + w_p) / p̂_t(y),        stored confidence min(M + H, cap · M)
+//! ```
+//!
+//! This is unbiased (`E[g(y) W] = ∫ g`) when `m_c(ω) + m_p(ω) = 1` for every `ω` where the
+//! integrand is non-zero, with `m_i` vanishing where input `i` cannot produce `ω` (Lin et al.
+//! 2022, the GRIS unbiasedness condition). The two variants differ only in `m`:
+//!
+//! * **biased** (`restir`): the constant weights `m_c = M/(M+H)`, `m_p = H/(M+H)` — the paper's
+//!   `1/M` normalisation, `W = (Σ_j w_j + H p̂_t(y_p) W_p) / ((M+H) p̂_t(y))`. Its expectation is
+//!   right only where the previous reservoir can produce every direction lit now
+//!   (`supp p̂_t V ⊆ supp p̂_{t−1} V`); where the environment was black at `t − 1` and is lit at
+//!   `t` (a light switching on, a sun moving over a black sky) it is darkened by `M/(M+H)`, at
+//!   worst `1/(1 + cap)`. Over a dim but positive sky the condition holds formally, but the
+//!   previous reservoir reaches a newly lit texel only through the sky's tiny probability with
+//!   a huge weight: the mean converges through rare fireflies, and in practice a moving sun
+//!   renders too dark (measured in `tests/restir.rs`).
+//! * **unbiased** (`restir-unbiased`): the generalized balance heuristic with each input's
+//!   target as the proxy of its density and the confidences as counts,
+//!
+//!   ```text
+//!   m_c(ω) = M p̂_t(ω)     / (M p̂_t(ω) + H p̂_{t−1}(ω))
+//!   m_p(ω) = H p̂_{t−1}(ω) / (M p̂_t(ω) + H p̂_{t−1}(ω))
+//!   ```
+//!
+//!   (Bitterli et al. 2020, the unbiased combination with MIS weights; Lin et al. 2022, the
+//!   generalized balance heuristic). These sum to 1 wherever `p̂_t + p̂_{t−1} > 0`, and
+//!   `m_p = 0` where the previous reservoir cannot have a sample (`p̂_{t−1} = 0`), so no
+//!   direction lit now is under-counted. It needs `p̂_{t−1}(y_c)`: the estimator keeps a copy of
+//!   the previous environment frame, and `p̂_{t−1}(y_p)` is stored in the reservoir. For a
+//!   static environment `m` equals the biased weights. Visibility needs no extra rays: the
+//!   previous reservoir's domain is `supp p̂_{t−1} V` with the same `V` (the point is static),
+//!   and where `V(ω) = 0` the integrand vanishes anyway, so using `p̂` instead of `p̂ V` in `m`
+//!   changes nothing that is counted. The unbiased variant therefore traces exactly as many
+//!   shadow rays as the biased one (no Z counting with visibility checks is needed).
+//!
+//! **3. Shading.** One shadow ray for `y` (if the reservoir holds a sample); each channel's
+//! estimate is `f̃_t(y) V(y) W`, averaged over the `spp` reservoirs of the point. With
+//! visibility reuse (default, as in the paper) a reservoir whose sample is occluded keeps its
+//! confidence but `W = 0` for the next frame, so occluded samples are not carried forward:
+//! `W V(y)` is still an unbiased contribution weight for integrands that vanish where `V = 0`,
+//! which is all the merge of the next frame needs.
+//!
+//! ## Limits
+//! Reuse carries directions, not lights: when a small light moves by a texel, a reservoir
+//! whose sample sat on the part it left keeps a large confidence but no longer helps, and the
+//! balance heuristic cannot know that in advance. On a 2×2-texel sun moving a quarter texel
+//! per frame the unbiased variant's error is then above per-frame BIR's at equal budget; on a
+//! soft light it is well below (both measured in `tests/restir.rs`).
+//!
+//! ## Cost per point and frame
+//! `spp` shadow rays; `spp · M` candidate evaluations plus one re-evaluation of the previous
+//! sample per reservoir (plus one lookup of the previous environment in the unbiased
+//! variant). Randomness: candidate `j` of reservoir `k` uses the stream of sample
+//! `k (M + 1) + j` (its dimension 3 decides the reservoir update), the merge uses sample
+//! `k (M + 1) + M`.
+//!
+//! ## References
+//! B. Bitterli, C. Wyman, M. Pharr, P. Shirley, A. Lefohn, W. Jarosz, "Spatiotemporal
+//! reservoir resampling for real-time ray tracing with dynamic direct lighting", ACM Trans.
+//! Graph. 39(4) (SIGGRAPH 2020). D. Lin, M. Kettunen, B. Bitterli, J. Pantaleoni, C. Yuksel,
+//! C. Wyman, "Generalized Resampled Importance Sampling: Foundations of ReSTIR", ACM Trans.
+//! Graph. 41(4) (SIGGRAPH 2022). J. Talbot, D. Cline, P. Egbert, "Importance Resampling for
+//! Global Illumination", EGSR 2005.
 
-use super::{Estimator, EstimatorConfig, FrameInput, RenderStats, ShadingPoints};
-use crate::frame::Frame;
+use super::{
+    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
+    ShadingPoints, SurfacePoint, stream, visible,
+};
+use crate::brdf::Brdf;
+use crate::frame::{EnvFrame, Frame, luminance};
 use crate::scene::bvh::Bvh;
+use glam::Vec3;
+use rayon::prelude::*;
 
-/// Options (being written).
+/// Options of the reservoir estimator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RestirOptions {
+    /// The history clamp: a reservoir's confidence (the candidate count it stands for) never
+    /// exceeds `history_cap × candidates` (default 20, as Bitterli et al.). 0 disables temporal
+    /// reuse (per-frame RIS).
+    pub history_cap: u32,
+    /// Visibility reuse: a reservoir whose sample is found occluded carries no weight into the
+    /// next frame (default true, as the paper does).
+    pub visibility_reuse: bool,
+}
+
+impl Default for RestirOptions {
+    fn default() -> Self {
+        RestirOptions {
+            history_cap: 20,
+            visibility_reuse: true,
+        }
+    }
+}
+
+/// One weighted reservoir: the direction it holds and its weights, as kept between frames.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct RestirOptions {}
+pub struct Reservoir {
+    /// The selected direction `y` in world space (meaningful when `contribution_weight > 0`).
+    pub wi_world: Vec3,
+    /// The unbiased contribution weight `W = Σ w / p̂_t(y)`; 0 for an empty reservoir (or,
+    /// with visibility reuse, one whose sample is occluded).
+    pub contribution_weight: f32,
+    /// The target `p̂_t(y)` of the frame that last selected `y` (0 if empty).
+    pub target: f32,
+    /// The confidence: how many candidates the reservoir stands for, capped at
+    /// `history_cap × candidates`; 0 before the first frame.
+    pub confidence: u32,
+}
 
-/// (being written)
-#[derive(Debug)]
+/// A direction under the current target: what the reservoir needs to keep it.
+#[derive(Clone, Copy, Debug)]
+struct Selected {
+    wi_world: Vec3,
+    /// `f_r cos θ` (RGB), to re-evaluate the target under another environment.
+    reflectance: Vec3,
+    /// `f̃_t = f_r L_t cos θ` (RGB).
+    unshadowed: Vec3,
+    /// `p̂_t = lum(f̃_t)`.
+    target: f32,
+}
+
+/// The shading point a reservoir belongs to, and the frame.
+#[derive(Clone, Copy)]
+struct At<'a> {
+    p: &'a SurfacePoint,
+    bvh: &'a Bvh,
+    input: &'a FrameInput<'a>,
+    /// The point's index (a key of the random numbers).
+    point: u32,
+}
+
+/// `f_r cos θ` at world direction `wi_world`, or `None` below the shading horizon.
+#[inline]
+fn reflectance(p: &SurfacePoint, wi_world: Vec3) -> Option<Vec3> {
+    let wi = p.frame.to_local(wi_world);
+    (wi.z > 0.0).then(|| p.material.eval(p.wo, wi) * wi.z)
+}
+
+/// The temporal weighted-reservoir estimator, biased or unbiased (see the module docs). Its
+/// state is one flat array of `spp` reservoirs per shading point, kept across frames.
+#[derive(Clone, Debug)]
 pub struct Restir {
+    unbiased: bool,
     config: EstimatorConfig,
+    options: RestirOptions,
+    /// Reservoirs of all points, `spp` (at least 1) consecutive ones per point.
+    reservoirs: Vec<Reservoir>,
+    /// `(points, reservoirs per point)` the state was laid out for.
+    layout: (usize, usize),
+    /// The sequence index of the last frame rendered.
+    last_sequence_index: Option<u32>,
+    /// The last frame's environment (kept by the unbiased variant only).
+    previous_env: Option<EnvFrame>,
 }
 
 impl Restir {
-    /// (being written)
-    pub fn new(_unbiased: bool, config: EstimatorConfig) -> Self {
-        Restir { config }
+    /// The estimator with default [`RestirOptions`]: `config.spp` reservoirs (shadow rays) per
+    /// point, each fed `config.candidates` candidates per frame.
+    pub fn new(unbiased: bool, config: EstimatorConfig) -> Self {
+        Self::with_options(unbiased, config, RestirOptions::default())
+    }
+
+    /// The estimator with the given options.
+    pub fn with_options(unbiased: bool, config: EstimatorConfig, options: RestirOptions) -> Self {
+        Restir {
+            unbiased,
+            config,
+            options,
+            reservoirs: Vec::new(),
+            layout: (0, 0),
+            last_sequence_index: None,
+            previous_env: None,
+        }
+    }
+
+    /// Whether this is the unbiased variant.
+    pub fn unbiased(&self) -> bool {
+        self.unbiased
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> RestirOptions {
+        self.options
+    }
+
+    /// The reservoirs after the last frame: those of point `i` are
+    /// `reservoirs()[i * s .. (i + 1) * s]` with `s = max(spp, 1)`; background points' stay
+    /// empty.
+    pub fn reservoirs(&self) -> &[Reservoir] {
+        &self.reservoirs
+    }
+
+    /// Forgets all history: the next frame starts afresh.
+    pub fn reset(&mut self) {
+        self.reservoirs.clear();
+        self.layout = (0, 0);
+        self.last_sequence_index = None;
+        self.previous_env = None;
+    }
+
+    /// Renders one frame at free-standing surface points, point `i` keyed (for the random
+    /// numbers and the reservoirs) as shading point `i`; state is kept across calls as in
+    /// [`Estimator::render`]. For analyses and tests that need no camera.
+    pub fn render_surface_points(
+        &mut self,
+        points: &[SurfacePoint],
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> (Vec<PointEstimate>, RenderStats) {
+        let slots = self.slots_per_point();
+        let mut state = self.begin_frame(points.len(), input);
+        let this = &*self;
+        let estimates: Vec<PointEstimate> = points
+            .par_iter()
+            .zip(state.par_chunks_mut(slots))
+            .enumerate()
+            .map(|(i, (p, r))| this.estimate_point(p, bvh, input, i as u32, r))
+            .collect();
+        let mut stats = RenderStats::default();
+        for e in &estimates {
+            stats.shadow_rays += e.shadow_rays as u64;
+            stats.shading_samples += e.shading_samples as u64;
+            stats.surface_points += 1;
+        }
+        self.end_frame(state, input);
+        (estimates, stats)
+    }
+
+    fn slots_per_point(&self) -> usize {
+        self.config.spp.max(1) as usize
+    }
+
+    /// Takes the state out for one frame, reinitialised if the points or the budget changed or
+    /// the sequence index did not advance (a new sequence).
+    fn begin_frame(&mut self, n_points: usize, input: &FrameInput<'_>) -> Vec<Reservoir> {
+        let layout = (n_points, self.slots_per_point());
+        let advanced = self
+            .last_sequence_index
+            .is_some_and(|last| input.sequence_index > last);
+        if layout != self.layout || !advanced {
+            self.reset();
+            self.reservoirs
+                .resize(layout.0 * layout.1, Reservoir::default());
+            self.layout = layout;
+        }
+        std::mem::take(&mut self.reservoirs)
+    }
+
+    /// Puts the state back and remembers the frame (and, unbiased, its environment).
+    fn end_frame(&mut self, state: Vec<Reservoir>, input: &FrameInput<'_>) {
+        self.reservoirs = state;
+        self.last_sequence_index = Some(input.sequence_index);
+        if self.unbiased {
+            let env = input.env;
+            match &mut self.previous_env {
+                Some(prev) if prev.width() == env.width() && prev.height() == env.height() => {
+                    prev.texels_mut().copy_from_slice(env.texels());
+                    prev.index = env.index;
+                    prev.time = env.time;
+                }
+                slot => *slot = Some(env.clone()),
+            }
+        }
+    }
+
+    /// Advances the reservoirs of one point by one frame and estimates its radiance.
+    fn estimate_point(
+        &self,
+        p: &SurfacePoint,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+        point: u32,
+        reservoirs: &mut [Reservoir],
+    ) -> PointEstimate {
+        let mut out = PointEstimate::default();
+        if self.config.spp == 0 {
+            return out;
+        }
+        let at = At {
+            p,
+            bvh,
+            input,
+            point,
+        };
+        let mut sum = Vec3::ZERO;
+        for (k, r) in reservoirs.iter_mut().enumerate() {
+            sum += self.update_reservoir(&at, k as u32, r, &mut out);
+        }
+        out.radiance = sum / reservoirs.len() as f32;
+        out
+    }
+
+    /// Streaming RIS over this frame's candidates, temporal merge with `r`, shading; `r`
+    /// becomes this frame's reservoir. Returns `f̃_t(y) V(y) W`.
+    fn update_reservoir(
+        &self,
+        at: &At<'_>,
+        k: u32,
+        r: &mut Reservoir,
+        out: &mut PointEstimate,
+    ) -> Vec3 {
+        let At {
+            p,
+            bvh,
+            input,
+            point,
+        } = *at;
+        let m = self.config.candidates.max(1);
+        let (n_e, n_b) = (m.div_ceil(2), m / 2);
+        let base = k.wrapping_mul(m + 1);
+
+        // 1. Streaming RIS: w_j = p̂_t(x_j) / (n_e p_e(x_j) + n_b p_b(x_j)); keep x_j with
+        //    probability w_j / Σ_{i≤j} w_i.
+        let mut w_sum = 0.0f32;
+        let mut current: Option<Selected> = None;
+        for j in 0..m {
+            let mut rng = stream(&self.config, input, point, base.wrapping_add(j));
+            let u = rng.next_vec2();
+            let (wi_world, wi, f, radiance, pdf_env, pdf_brdf) = if j < n_e {
+                let s = input.distribution.sample(u);
+                let wi = p.frame.to_local(s.direction);
+                out.shading_samples += 1;
+                if wi.z <= 0.0 {
+                    continue;
+                }
+                let pdf_brdf = if n_b > 0 {
+                    p.material.pdf(p.wo, wi)
+                } else {
+                    0.0
+                };
+                let f = p.material.eval(p.wo, wi);
+                (s.direction, wi, f, s.radiance, s.pdf, pdf_brdf)
+            } else {
+                let Some(s) = p.material.sample(p.wo, u, rng.next_f32()) else {
+                    continue;
+                };
+                out.shading_samples += 1;
+                let wi_world = p.frame.to_world(s.wi);
+                let radiance = input.env.radiance(wi_world);
+                let pdf_env = input.distribution.pdf(wi_world);
+                (wi_world, s.wi, s.f, radiance, pdf_env, s.pdf)
+            };
+            let denominator = n_e as f32 * pdf_env + n_b as f32 * pdf_brdf;
+            let reflectance = f * wi.z;
+            let unshadowed = reflectance * radiance;
+            let target = luminance(unshadowed);
+            if !(target > 0.0 && denominator > 0.0) {
+                continue;
+            }
+            let w = target / denominator;
+            w_sum += w;
+            if rng.at_dimension(3).next_f32() * w_sum < w {
+                current = Some(Selected {
+                    wi_world,
+                    reflectance,
+                    unshadowed,
+                    target,
+                });
+            }
+        }
+        // Σ w over the resampled inputs so far: W = total / p̂_t(y).
+        let mut total = if current.is_some() { w_sum } else { 0.0 };
+        let mut chosen = current;
+
+        // 2. Temporal merge with the previous frame's reservoir.
+        let cap = self.options.history_cap.saturating_mul(m);
+        let previous_env = self.previous_env.as_ref().filter(|_| self.unbiased);
+        let history = if self.unbiased && previous_env.is_none() {
+            0
+        } else {
+            r.confidence.min(cap)
+        };
+        if history > 0 {
+            let (m_f, h_f) = (m as f32, history as f32);
+            // The previous sample under the CURRENT target p̂_t.
+            let previous = if r.contribution_weight > 0.0 {
+                out.shading_samples += 1;
+                reflectance(p, r.wi_world).and_then(|reflectance| {
+                    let unshadowed = reflectance * input.env.radiance(r.wi_world);
+                    let target = luminance(unshadowed);
+                    (target > 0.0).then_some(Selected {
+                        wi_world: r.wi_world,
+                        reflectance,
+                        unshadowed,
+                        target,
+                    })
+                })
+            } else {
+                None
+            };
+            let (w_c, w_p) = match previous_env {
+                // Biased: constant weights, m_c = M/(M+H), m_p = H/(M+H).
+                None => (
+                    total * (m_f / (m_f + h_f)),
+                    previous.map_or(0.0, |y| {
+                        y.target * r.contribution_weight * (h_f / (m_f + h_f))
+                    }),
+                ),
+                // Unbiased: m_c(ω) = M p̂_t / (M p̂_t + H p̂_{t−1}), m_p(ω) = H p̂_{t−1} / (same).
+                Some(prev_env) => {
+                    let w_c = current.map_or(0.0, |y| {
+                        out.shading_samples += 1;
+                        let target_prev = luminance(y.reflectance * prev_env.radiance(y.wi_world));
+                        let m_c = m_f * y.target / (m_f * y.target + h_f * target_prev.max(0.0));
+                        m_c * total
+                    });
+                    let w_p = previous.map_or(0.0, |y| {
+                        let target_prev = r.target.max(0.0);
+                        let m_p = h_f * target_prev / (m_f * y.target + h_f * target_prev);
+                        m_p * y.target * r.contribution_weight
+                    });
+                    (w_c, w_p)
+                }
+            };
+            total = w_c + w_p;
+            if total > 0.0 && previous.is_some() {
+                let u = stream(&self.config, input, point, base.wrapping_add(m)).next_f32();
+                if u * total < w_p {
+                    chosen = previous;
+                }
+            }
+        }
+        // Stored confidence min(M + H, cap·M): the next frame's H never exceeds the cap.
+        r.confidence = m.saturating_add(history).min(cap);
+
+        // 3. Shading: one shadow ray for y, estimate f̃_t(y) V(y) W.
+        let Some(y) = chosen.filter(|_| total > 0.0 && total.is_finite()) else {
+            r.contribution_weight = 0.0;
+            r.target = 0.0;
+            return Vec3::ZERO;
+        };
+        let weight = total / y.target;
+        r.wi_world = y.wi_world;
+        r.target = y.target;
+        r.contribution_weight = weight;
+        out.shadow_rays += 1;
+        if visible(p, bvh, y.wi_world) {
+            y.unshadowed * weight
+        } else {
+            if self.options.visibility_reuse {
+                r.contribution_weight = 0.0;
+            }
+            Vec3::ZERO
+        }
     }
 }
 
 impl Estimator for Restir {
     fn name(&self) -> &'static str {
-        "restir"
+        Method::Restir {
+            unbiased: self.unbiased,
+        }
+        .name()
     }
 
     fn render(
@@ -32,6 +501,59 @@ impl Estimator for Restir {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (Frame, RenderStats) {
-        super::per_frame::PerFrame::new(super::Method::Mis, self.config).render(points, bvh, input)
+        let (w, h, per_pixel) = (
+            points.width() as usize,
+            points.height() as usize,
+            points.per_pixel() as usize,
+        );
+        let slots = self.slots_per_point();
+        let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
+        let mut state = self.begin_frame(points.points().len(), input);
+        if w == 0 || h == 0 {
+            self.end_frame(state, input);
+            return (frame, RenderStats::default());
+        }
+        let this = &*self;
+        let row_points = w * per_pixel;
+        let stats = frame
+            .pixels
+            .par_chunks_mut(w)
+            .zip(state.par_chunks_mut(row_points * slots))
+            .enumerate()
+            .map(|(y, (row, row_state))| {
+                let mut stats = RenderStats::default();
+                for (x, out) in row.iter_mut().enumerate() {
+                    let first = (y * w + x) * per_pixel;
+                    let mut sum = Vec3::ZERO;
+                    for s in 0..per_pixel {
+                        let index = first + s;
+                        let local = (x * per_pixel + s) * slots;
+                        sum += match &points.points()[index] {
+                            ShadingPoint::Background(dir) => input.env.radiance(*dir),
+                            ShadingPoint::Surface(p) => {
+                                let e = this.estimate_point(
+                                    p,
+                                    bvh,
+                                    input,
+                                    index as u32,
+                                    &mut row_state[local..local + slots],
+                                );
+                                stats.shadow_rays += e.shadow_rays as u64;
+                                stats.shading_samples += e.shading_samples as u64;
+                                stats.surface_points += 1;
+                                e.radiance
+                            }
+                        };
+                    }
+                    *out = sum / per_pixel as f32;
+                }
+                stats
+            })
+            .reduce(RenderStats::default, |mut a, b| {
+                a += b;
+                a
+            });
+        self.end_frame(state, input);
+        (frame, stats)
     }
 }

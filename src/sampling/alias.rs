@@ -520,4 +520,60 @@ mod tests {
         let t2 = AliasTable2D::new(&[0.0; 6], 3, 2);
         assert_eq!(t2.sample(Vec2::new(0.2, 0.7)).pdf_uv, 1.0);
     }
+
+    #[test]
+    fn random_tables_encode_their_weights() {
+        let mut seed = 0x9e37_79b9u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        };
+        for n in [1usize, 2, 3, 5, 16, 100, 999, 2048] {
+            for pattern in 0..4 {
+                let w: Vec<f32> = (0..n)
+                    .map(|i| match pattern {
+                        0 => next(),
+                        1 => {
+                            if next() < 0.5 {
+                                0.0
+                            } else {
+                                next() * 10.0
+                            }
+                        }
+                        2 => {
+                            if i == n / 3 {
+                                1e6
+                            } else {
+                                next()
+                            }
+                        }
+                        _ => 1.0,
+                    })
+                    .collect();
+                let t = AliasTable::new(&w);
+                let sum: f64 = w.iter().map(|&x| x as f64).sum();
+                if sum == 0.0 {
+                    // All zero: the uniform table.
+                    assert!(
+                        encoded_pmf(&t.bins)
+                            .iter()
+                            .all(|&p| (p - 1.0 / n as f64).abs() < 1e-12)
+                    );
+                    continue;
+                }
+                for (i, p) in encoded_pmf(&t.bins).iter().enumerate() {
+                    let expected = w[i] as f64 / sum;
+                    assert!(
+                        (p - expected).abs() < 1e-6 * expected.max(1.0 / n as f64),
+                        "n {n} pattern {pattern} outcome {i}: {p} vs {expected}"
+                    );
+                    if w[i] == 0.0 {
+                        assert_eq!(*p, 0.0, "zero-weight outcome {i} can be drawn");
+                    }
+                }
+            }
+        }
+    }
 }

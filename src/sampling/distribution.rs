@@ -638,4 +638,42 @@ mod tests {
         assert!((s.uv - Vec2::new(0.3, 0.8)).abs().max_element() < 1e-6);
         assert_eq!(d.integral(), 0.0);
     }
+
+    #[test]
+    fn cdf_is_monotone_and_matches_a_f64_reference() {
+        // Lengths around the four-lane split, a spike and zeros included.
+        let mut seed = 0x2545_f491u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        };
+        for n in [1usize, 2, 3, 4, 5, 7, 8, 9, 63, 64, 65, 1000, 1027] {
+            let mut func: Vec<f32> = (0..n)
+                .map(|_| if next() < 0.2 { 0.0 } else { next() })
+                .collect();
+            func[n / 2] += 1e4;
+            let mut cdf = vec![0.0; n + 1];
+            let integral = build_cdf(&mut func.clone(), &mut cdf);
+            let total: f64 = func.iter().map(|&f| f as f64).sum();
+            assert!(
+                (integral - total / n as f64).abs() <= 1e-6 * integral,
+                "n {n}"
+            );
+            assert_eq!((cdf[0], cdf[n]), (0.0, 1.0));
+            let mut running = 0.0f64;
+            for i in 0..n {
+                running += func[i] as f64;
+                assert!(cdf[i + 1] >= cdf[i], "n {n}: not monotone at {i}");
+                assert!(
+                    (cdf[i + 1] as f64 - running / total).abs() < 1e-6,
+                    "n {n} at {i}"
+                );
+                if func[i] == 0.0 {
+                    assert_eq!(cdf[i + 1], cdf[i], "n {n}: zero bin {i} has width");
+                }
+            }
+        }
+    }
 }

@@ -184,6 +184,24 @@ fn luminance_map(src: &[Vec3], dst: &mut [f32], f: impl Fn(f32) -> f32) {
     }
 }
 
+/// `Σ sanitize(L̄)` over a row, with eight independent accumulators (the vectoriser cannot
+/// reorder a single floating-point sum).
+fn luminance_sum(row: &[Vec3]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = row.chunks_exact(8);
+    let rest: f32 = chunks
+        .remainder()
+        .iter()
+        .map(|&c| sanitize(luminance(c)))
+        .sum();
+    for chunk in chunks {
+        for (a, &c) in acc.iter_mut().zip(chunk) {
+            *a += sanitize(luminance(c));
+        }
+    }
+    acc.iter().sum::<f32>() + rest
+}
+
 /// Largest error, in `u`, of the round trip `u → φ → direction → atan2 → u` in `f32` (a few
 /// ulps of each step, with a safety factor); samples closer than this to a column edge are
 /// checked against [`direction_to_texel`].
@@ -351,7 +369,7 @@ impl EnvDistribution {
             let integral: f64 = (0..h)
                 .into_par_iter()
                 .map(|j| {
-                    let row: f32 = frame.row(j).iter().map(|&c| sanitize(luminance(c))).sum();
+                    let row = luminance_sum(frame.row(j));
                     row as f64 * rows.texel_solid_angle[j as usize]
                 })
                 .sum();

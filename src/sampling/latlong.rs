@@ -64,12 +64,14 @@ pub fn pdf_uv_to_solid_angle(pdf_uv: f32, sin_theta: f32) -> f32 {
 }
 
 /// Solid angle covered by row `j` of a map with `height` rows (every texel of the row covers
-/// this divided by the width): `2π (cos θ₀ − cos θ₁)`.
+/// this divided by the width): `2π (cos θ₀ − cos θ₁) = 4π sin(π (2j+1) / 2H) sin(π / 2H)`, the
+/// product form, which does not cancel near the poles.
 #[inline]
 pub fn row_solid_angle(j: u32, height: u32) -> f32 {
-    let t0 = PI * j as f32 / height as f32;
-    let t1 = PI * (j + 1) as f32 / height as f32;
-    2.0 * PI * (t0.cos() - t1.cos())
+    let h = height as f64;
+    let mid = std::f64::consts::PI * (2 * j + 1) as f64 / (2.0 * h);
+    let half = std::f64::consts::PI / (2.0 * h);
+    (4.0 * std::f64::consts::PI * mid.sin() * half.sin()) as f32
 }
 
 /// Rotates a direction about +Y by `angle` radians (counter-clockwise seen from above), which

@@ -5,7 +5,7 @@
 //! * [`distribution`]: piecewise-constant 1-D and 2-D distributions in pbrt's triad form
 //!   (sample, pdf, invert) with binary-search sampling.
 //! * [`alias`]: O(1) alias-table samplers over the same piecewise-constant functions.
-//! * [`env`]: the luminance-weighted environment distribution with its pdf in solid angle,
+//! * [`env`](mod@env): the luminance-weighted environment distribution with its pdf in solid angle,
 //!   and the MIS-compensated variant.
 //!
 //! This module does no I/O.

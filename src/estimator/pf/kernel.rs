@@ -1,0 +1,375 @@
+//! Particles and the Metropolis-Hastings moves that rejuvenate them: a random walk on the sphere
+//! and independent proposals from the environment distribution and from the BRDF.
+//!
+//! A particle is a world direction `ω` at one shading point with the values the filter keeps
+//! for it. The target of frame `t` is
+//!
+//! ```text
+//! γ_t(ω) = lum( f_r(ω → wo) cos θ · L_t(ω) ) · [V(ω)]        π_t = γ_t / Z_t
+//! ```
+//!
+//! where `f_r cos θ` includes the geometric horizon (0 below either the shading or the geometric
+//! normal) and the factor `V` (binary visibility) is present only in the visibility-aware mode.
+//!
+//! Each move kind is on its own a valid Metropolis-Hastings kernel for `π_t` (detailed balance
+//! with the acceptance `α = min(1, γ(y) q(x | y) / (γ(x) q(y | x)))`, densities in solid
+//! angle):
+//!
+//! * [`MoveKind::RandomWalk`]: `y` uniform in the spherical cap of half-angle `θ_max` about `x`;
+//!   `q(y | x) = 1 / (2π (1 − cos θ_max))` on the cap is symmetric, so `α = min(1, γ(y)/γ(x))`;
+//! * [`MoveKind::Environment`]: `y ~ p_env`, independent of `x`;
+//!   `α = min(1, γ(y) p_env(x) / (γ(x) p_env(y)))`;
+//! * [`MoveKind::Brdf`]: `y ~ p_brdf(· | wo)`; `α = min(1, γ(y) p_brdf(x) / (γ(x) p_brdf(y)))`
+//!   (a failed BRDF draw, the density's missing mass, keeps `x`).
+//!
+//! In the visibility-aware mode the current particle has `V(x) = 1` whenever `γ(x) > 0`, so
+//! `α = V(y) · min(1, a)` with `a` the unshadowed ratio: the shadow ray towards `y` is traced
+//! only when the uniform `u` falls below `min(1, a)` — delayed acceptance, which saves the rays
+//! of proposals that would be rejected anyway. For the independent proposals the ray is traced
+//! with probability `P = max(min(1, a), floor)` instead (the decision still accepts iff
+//! `u < min(1, a)` and `V(y) = 1`), so that the proposal's visibility, weighted by `1/P`, gives
+//! an unbiased (Russian-roulette) term of the frame's normalising constant.
+//!
+//! ## References
+//! A. Ghosh, A. Doucet, W. Heidrich, "Sequential Sampling for Dynamic Environment Map
+//! Illumination", EGSR 2006. N. Metropolis et al. 1953; W. K. Hastings, "Monte Carlo sampling
+//! methods using Markov chains and their applications", Biometrika 57, 1970. J. A. Christen,
+//! C. Fox, "Markov chain Monte Carlo using an approximation", JCGS 14(4), 2005 (delayed
+//! acceptance).
+
+use crate::brdf::{Brdf, ShadingFrame};
+use crate::estimator::{FrameInput, SurfacePoint, visible};
+use crate::frame::{EnvFrame, luminance};
+use crate::sampling::latlong::direction_to_texel;
+use crate::sampling::rng::SampleStream;
+use crate::scene::bvh::Bvh;
+use glam::{Vec2, Vec3};
+
+/// Which Metropolis-Hastings kernel moves a particle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MoveKind {
+    /// Symmetric uniform-cap perturbation about the current direction.
+    RandomWalk,
+    /// Independent proposal from the environment distribution of the frame.
+    Environment,
+    /// Independent proposal from the BRDF.
+    Brdf,
+}
+
+impl MoveKind {
+    /// The three kinds, in the order of [`super::KernelMix`]'s fields.
+    pub const ALL: [MoveKind; 3] = [MoveKind::RandomWalk, MoveKind::Environment, MoveKind::Brdf];
+
+    /// The position of this kind in [`Self::ALL`].
+    #[inline]
+    pub fn index(self) -> usize {
+        match self {
+            MoveKind::RandomWalk => 0,
+            MoveKind::Environment => 1,
+            MoveKind::Brdf => 2,
+        }
+    }
+}
+
+/// What is known of a particle's visibility `V(ω)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Visibility {
+    /// Not traced since the particle last moved.
+    #[default]
+    Unknown,
+    /// The environment is visible in the particle's direction.
+    Visible,
+    /// The direction is blocked.
+    Blocked,
+}
+
+impl Visibility {
+    /// From a traced result.
+    #[inline]
+    pub fn from_visible(v: bool) -> Self {
+        if v {
+            Visibility::Visible
+        } else {
+            Visibility::Blocked
+        }
+    }
+
+    /// `V` as a factor: 1 for visible, 0 otherwise (unknown counts as 0).
+    #[inline]
+    pub fn factor(self) -> f32 {
+        if self == Visibility::Visible { 1.0 } else { 0.0 }
+    }
+}
+
+/// One direction particle of a shading point, with the values of the current frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Particle {
+    /// The world direction `ω` towards the environment (unit length).
+    pub wi: Vec3,
+    /// `f_r(ω → wo) cos θ` (RGB), 0 below either horizon. Static while the point is.
+    pub f_cos: Vec3,
+    /// `f_r cos θ · L_t(ω)` (RGB) under the frame the particle was last evaluated in.
+    pub unshadowed: Vec3,
+    /// `γ_t(ω)` without visibility: the luminance of `unshadowed`.
+    pub target: f32,
+    /// The logarithm of the particle's (normalised) importance weight.
+    pub log_weight: f32,
+    /// The particle's cached visibility.
+    pub visibility: Visibility,
+}
+
+impl Particle {
+    /// The particle at `wi` evaluated under `input`'s environment, weight 1, visibility unknown.
+    pub fn at(point: &SurfacePoint, input: &FrameInput<'_>, wi: Vec3) -> Self {
+        let f_cos = f_cos(point, wi);
+        let unshadowed = if f_cos == Vec3::ZERO {
+            Vec3::ZERO
+        } else {
+            f_cos * input.env.radiance(wi)
+        };
+        Particle {
+            wi,
+            f_cos,
+            unshadowed,
+            target: luminance(unshadowed),
+            log_weight: 0.0,
+            visibility: Visibility::Unknown,
+        }
+    }
+
+    /// Re-evaluates the radiance part under `env`, returning the new unshadowed target.
+    #[inline]
+    pub fn reevaluate(&mut self, env: &EnvFrame) -> f32 {
+        self.unshadowed = if self.f_cos == Vec3::ZERO {
+            Vec3::ZERO
+        } else {
+            self.f_cos * env.radiance(self.wi)
+        };
+        self.target = luminance(self.unshadowed);
+        self.target
+    }
+
+    /// The target `γ(ω)` of the given mode: unshadowed, or times the cached `V` when
+    /// `visibility_aware`.
+    #[inline]
+    pub fn mode_target(&self, visibility_aware: bool) -> f32 {
+        if visibility_aware {
+            self.target * self.visibility.factor()
+        } else {
+            self.target
+        }
+    }
+}
+
+/// `f_r(wi → wo) cos θi` (RGB) at `point` for world direction `wi`, 0 below the shading or the
+/// geometric horizon (the surface itself blocks those directions).
+#[inline]
+pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
+    if wi.dot(point.geometric_normal) <= 0.0 {
+        return Vec3::ZERO;
+    }
+    let local = point.frame.to_local(wi);
+    if local.z <= 0.0 {
+        return Vec3::ZERO;
+    }
+    point.material.eval(point.wo, local) * local.z
+}
+
+/// The radiance and the environment pdf (solid angle) of world direction `wi`, sharing one
+/// texel lookup when the map and its distribution have the same size.
+#[inline]
+pub fn radiance_and_pdf(input: &FrameInput<'_>, wi: Vec3) -> (Vec3, f32) {
+    let (env, dist) = (input.env, input.distribution);
+    if (env.width(), env.height()) == (dist.width(), dist.height()) {
+        let (i, j) = direction_to_texel(wi, env.width(), env.height());
+        (env.texel(i, j), dist.texel_pdf(i, j))
+    } else {
+        (env.radiance(wi), dist.pdf(wi))
+    }
+}
+
+/// A direction uniform in solid angle in the spherical cap about unit `axis` whose half-angle
+/// `θ_max` has `1 − cos θ_max = one_minus_cos_max`, from `u ∈ [0,1)²`:
+/// `1 − cos α = u.x (1 − cos θ_max)`, `φ = 2π u.y`. The density, `1 / (2π (1 − cos θ_max))` on
+/// the cap, depends only on the angle between `axis` and the result, so it is symmetric.
+#[inline]
+pub fn sample_cone(axis: Vec3, one_minus_cos_max: f32, u: Vec2) -> Vec3 {
+    let d = u.x * one_minus_cos_max.clamp(0.0, 2.0);
+    // sin²α = (1 − cos α)(1 + cos α) = d (2 − d), exact for small angles.
+    let sin_a = (d * (2.0 - d)).max(0.0).sqrt();
+    let (sin_p, cos_p) = (std::f32::consts::TAU * u.y).sin_cos();
+    let frame = ShadingFrame::new(axis);
+    frame
+        .to_world(Vec3::new(sin_a * cos_p, sin_a * sin_p, 1.0 - d))
+        .normalize()
+}
+
+/// What a move needs besides the particle.
+#[derive(Clone, Copy, Debug)]
+pub struct MoveContext<'a> {
+    /// The shading point.
+    pub point: &'a SurfacePoint,
+    /// The frame's environment and its distribution.
+    pub input: &'a FrameInput<'a>,
+    /// The scene, for shadow rays.
+    pub bvh: &'a Bvh,
+    /// Whether the target includes visibility.
+    pub visibility_aware: bool,
+    /// `1 − cos θ_max` of the random walk's cap.
+    pub walk_one_minus_cos: f32,
+    /// The least probability with which an independent proposal's shadow ray is traced in the
+    /// visibility-aware mode (see the module documentation).
+    pub trace_floor: f32,
+}
+
+/// A shadow ray traced towards a proposal.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Trace {
+    /// Whether the environment was visible.
+    pub visible: bool,
+    /// The probability with which the ray was traced, given the current particle.
+    pub probability: f32,
+}
+
+/// What one move proposed and decided.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MoveRecord {
+    /// The kernel used.
+    pub kind: MoveKind,
+    /// Whether a direction was proposed at all (a BRDF draw can fail).
+    pub proposed: bool,
+    /// The proposed direction.
+    pub wi: Vec3,
+    /// `f_r cos θ` at the proposal.
+    pub f_cos: Vec3,
+    /// The unshadowed target `γ_t` at the proposal.
+    pub target: f32,
+    /// The environment pdf of the proposal (independent kinds only, else 0).
+    pub pdf_env: f32,
+    /// The BRDF pdf of the proposal (independent kinds only, else 0).
+    pub pdf_brdf: f32,
+    /// The shadow ray traced towards the proposal, if any.
+    pub trace: Option<Trace>,
+    /// Whether the particle moved to the proposal.
+    pub accepted: bool,
+}
+
+/// Applies one Metropolis-Hastings move of `kind` to `x` under the frame of `ctx`, drawing its
+/// uniforms from `rng`, and reports what happened. `x` must carry the current frame's values
+/// (its `target`, and in the visibility-aware mode a known visibility).
+pub fn mh_move(
+    kind: MoveKind,
+    ctx: &MoveContext<'_>,
+    x: &mut Particle,
+    rng: &mut SampleStream,
+) -> MoveRecord {
+    let p = ctx.point;
+    let input = ctx.input;
+    let mut record = MoveRecord {
+        kind,
+        proposed: false,
+        wi: Vec3::ZERO,
+        f_cos: Vec3::ZERO,
+        target: 0.0,
+        pdf_env: 0.0,
+        pdf_brdf: 0.0,
+        trace: None,
+        accepted: false,
+    };
+    // The proposal y, f cos at y, L(y), and the proposal ratio q(x | y) / q(y | x).
+    let (y, f_y, radiance_y, q_ratio) = match kind {
+        MoveKind::RandomWalk => {
+            let y = sample_cone(x.wi, ctx.walk_one_minus_cos, rng.next_vec2());
+            let f = f_cos(p, y);
+            let l = if f == Vec3::ZERO {
+                Vec3::ZERO
+            } else {
+                input.env.radiance(y)
+            };
+            (y, f, l, 1.0)
+        }
+        MoveKind::Environment => {
+            let s = input.distribution.sample(rng.next_vec2());
+            let f = f_cos(p, s.direction);
+            record.pdf_env = s.pdf;
+            record.pdf_brdf = if f == Vec3::ZERO {
+                0.0
+            } else {
+                p.material.pdf(p.wo, p.frame.to_local(s.direction))
+            };
+            let pdf_env_x = input.distribution.pdf(x.wi);
+            (s.direction, f, s.radiance, pdf_env_x / s.pdf)
+        }
+        MoveKind::Brdf => {
+            let u = rng.next_vec2();
+            let u_lobe = rng.next_f32();
+            let Some(s) = p.material.sample(p.wo, u, u_lobe) else {
+                // The draw fell into the density's missing mass: the chain stays at x.
+                rng.next_f32();
+                return record;
+            };
+            let y = p.frame.to_world(s.wi);
+            let f = if y.dot(p.geometric_normal) > 0.0 {
+                s.f * s.wi.z
+            } else {
+                Vec3::ZERO
+            };
+            let (l, pdf_env) = radiance_and_pdf(input, y);
+            record.pdf_env = pdf_env;
+            record.pdf_brdf = s.pdf;
+            let pdf_brdf_x = p.material.pdf(p.wo, p.frame.to_local(x.wi));
+            (y, f, l, pdf_brdf_x / s.pdf)
+        }
+    };
+    let unshadowed = f_y * radiance_y;
+    let target_y = luminance(unshadowed);
+    record.proposed = true;
+    record.wi = y;
+    record.f_cos = f_y;
+    record.target = target_y;
+    let u = rng.next_f32();
+    if !(target_y > 0.0) {
+        return record;
+    }
+    // The unshadowed acceptance ratio a = γ(y) q(x|y) / (γ(x) q(y|x)); +∞ from a dead state.
+    let current = x.mode_target(ctx.visibility_aware);
+    let ratio = if current > 0.0 {
+        target_y * q_ratio / current
+    } else {
+        f32::INFINITY
+    };
+    let accept_unshadowed = u < ratio;
+    let mut visibility = Visibility::Unknown;
+    let accepted = if ctx.visibility_aware {
+        let probability = match kind {
+            MoveKind::RandomWalk => ratio.min(1.0),
+            _ => ratio.min(1.0).max(ctx.trace_floor),
+        };
+        if u < probability {
+            let v = visible(p, ctx.bvh, y);
+            record.trace = Some(Trace {
+                visible: v,
+                probability,
+            });
+            visibility = Visibility::from_visible(v);
+            accept_unshadowed && v
+        } else {
+            false
+        }
+    } else {
+        accept_unshadowed
+    };
+    if accepted {
+        *x = Particle {
+            wi: y,
+            f_cos: f_y,
+            unshadowed,
+            target: target_y,
+            log_weight: x.log_weight,
+            visibility,
+        };
+        record.accepted = true;
+    }
+    record
+}

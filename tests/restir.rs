@@ -1,0 +1,610 @@
+//! Tests of the temporal reservoir estimator (`restir`, `restir-unbiased`): unbiasedness of the
+//! unbiased variant over many independent replicas (white furnace; a small sun moving behind
+//! an occluder; a sun moving over a black sky), the measured and predicted bias of the biased
+//! variant, the history clamp, the gain of temporal reuse over per-frame BIR at equal budget,
+//! and the `Estimator` contract (budget, determinism, reinitialisation).
+//!
+//! Independent replicas are copies of one surface point at different point indices: each has
+//! its own random streams and its own reservoirs, so at any frame their estimates are i.i.d.
+
+use dynibl::brdf::{Material, ShadingFrame};
+use dynibl::estimator::bir::{self, CandidateSource};
+use dynibl::estimator::restir::{Restir, RestirOptions};
+use dynibl::estimator::{
+    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, ShadingPoints, SurfacePoint,
+    per_frame,
+};
+use dynibl::frame::{EnvFrame, luminance};
+use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::latlong;
+use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::mesh::TriangleMesh;
+use dynibl::scene::{LoadOptions, Scene};
+use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
+use glam::{Vec2, Vec3};
+
+/// The estimator parameters; other fields (options of other methods) keep their defaults.
+#[allow(clippy::needless_update)] // EstimatorConfig is meant to grow per-method options.
+fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
+    EstimatorConfig {
+        spp,
+        candidates,
+        seed,
+        ..Default::default()
+    }
+}
+
+fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
+    let frame = ShadingFrame::new(normal);
+    SurfacePoint {
+        origin: offset_ray_origin(position, normal),
+        geometric_normal: normal,
+        frame,
+        wo: frame.to_local(wo_world.normalize()),
+        material,
+    }
+}
+
+/// A UV sphere of `radius` about `centre`.
+fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
+    let mut mesh = TriangleMesh::new();
+    let (nu, nv) = (128, 64);
+    let at = |i: u32, j: u32| {
+        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
+        centre + radius * d
+    };
+    for j in 0..nv {
+        for i in 0..nu {
+            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
+            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
+        }
+    }
+    mesh
+}
+
+/// A 256×128 map with a sun of about 3·10⁴ in a 2×2-texel patch at `sun_uv`, over a sky of
+/// 0.3–1 (or over black).
+fn sun_map(sun_uv: Vec2, sky: bool) -> EnvFrame {
+    let (w, h) = (256u32, 128u32);
+    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            let sun = (i == si || i == (si + 1) % w) && (j == sj || j == sj + 1);
+            texels.push(if sun {
+                Vec3::new(3.0e4, 2.8e4, 2.5e4)
+            } else if sky {
+                Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7)
+            } else {
+                Vec3::ZERO
+            });
+        }
+    }
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+/// The frames of a sequence with their distributions.
+fn sequence(frames: usize, env_at: impl Fn(usize) -> EnvFrame) -> Vec<(EnvFrame, EnvDistribution)> {
+    (0..frames)
+        .map(|t| {
+            let env = env_at(t);
+            let dist = EnvDistribution::new(&env);
+            (env, dist)
+        })
+        .collect()
+}
+
+fn input(frames: &[(EnvFrame, EnvDistribution)], t: usize) -> FrameInput<'_> {
+    FrameInput {
+        env: &frames[t].0,
+        distribution: &frames[t].1,
+        sequence_index: t as u32,
+    }
+}
+
+/// Mean and standard error of the mean, per channel.
+fn mean_and_error(values: impl Iterator<Item = Vec3>) -> (Vec3, Vec3) {
+    let (mut n, mut sum, mut sum2) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
+    for v in values {
+        n += 1.0;
+        for c in 0..3 {
+            sum[c] += v[c] as f64;
+            sum2[c] += (v[c] as f64) * (v[c] as f64);
+        }
+    }
+    let mut mean = Vec3::ZERO;
+    let mut err = Vec3::ZERO;
+    for c in 0..3 {
+        let m = sum[c] / n;
+        let var = (sum2[c] / n - m * m).max(0.0) * n / (n - 1.0);
+        mean[c] = m as f32;
+        err[c] = (var / n).sqrt() as f32;
+    }
+    (mean, err)
+}
+
+/// The balance-heuristic MIS value at a high budget over many seeds: (mean, standard error).
+fn mis_reference(p: &SurfacePoint, bvh: &Bvh, input: &FrameInput<'_>) -> (Vec3, Vec3) {
+    mean_and_error((0..400).map(|seed| {
+        per_frame::estimate_point(p, bvh, input, &config(256, 0, 1000 + seed), 0, (128, 128))
+            .radiance
+    }))
+}
+
+fn assert_within(label: &str, mean: Vec3, err: Vec3, expected: Vec3, k: f32) {
+    for c in 0..3 {
+        let tol = k * err[c] + 1e-4 * expected[c].abs().max(1e-3);
+        assert!(
+            (mean[c] - expected[c]).abs() <= tol,
+            "{label}: channel {c}: mean {} vs expected {} (±{tol}, σ = {})",
+            mean[c],
+            expected[c],
+            err[c]
+        );
+    }
+}
+
+/// Runs `restir` on `replicas` copies of `p` through every frame, handing `at` each frame's
+/// estimates.
+fn run(
+    restir: &mut Restir,
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    replicas: usize,
+    frames: &[(EnvFrame, EnvDistribution)],
+    mut at: impl FnMut(usize, &[PointEstimate], &Restir),
+) {
+    let points = vec![*p; replicas];
+    for t in 0..frames.len() {
+        let (estimates, stats) = restir.render_surface_points(&points, bvh, &input(frames, t));
+        assert_eq!(
+            stats.shadow_rays,
+            estimates.iter().map(|e| e.shadow_rays as u64).sum::<u64>()
+        );
+        at(t, &estimates, restir);
+    }
+}
+
+#[test]
+fn both_variants_are_unbiased_in_a_white_furnace() {
+    // A constant environment L = 1: a Lambertian point reflects its albedo at every frame.
+    let frames = sequence(51, |_| EnvFrame::constant(64, 32, Vec3::ONE));
+    let albedo = Vec3::new(0.8, 0.5, 0.2);
+    let bvh = Bvh::new(TriangleMesh::new());
+    for normal in [Vec3::Y, Vec3::new(0.3, 0.2, -0.9).normalize()] {
+        let p = point(
+            Vec3::ZERO,
+            normal,
+            normal + Vec3::X * 0.5,
+            Material::lambert(albedo),
+        );
+        for unbiased in [true, false] {
+            let mut restir = Restir::new(unbiased, config(2, 8, 7));
+            run(&mut restir, &p, &bvh, 2000, &frames, |t, e, _| {
+                if [1, 10, 50].contains(&t) {
+                    let (mean, err) = mean_and_error(e.iter().map(|e| e.radiance));
+                    let label = format!("unbiased={unbiased} n={normal} frame {t}");
+                    assert_within(&label, mean, err, albedo, 4.5);
+                }
+            });
+        }
+    }
+}
+
+#[test]
+fn unbiased_variant_matches_mis_under_a_sun_moving_behind_an_occluder() {
+    // The sun moves one texel (1.4°) per frame in azimuth at 60° from the zenith and passes
+    // behind a sphere (centred at u ≈ 0.375) around frame 25.
+    let sun_uv = |t: usize| Vec2::new(0.28 + t as f32 / 256.0, 0.33);
+    let frames = sequence(51, |t| sun_map(sun_uv(t), true));
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
+    let points = [
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(-0.5, 1.0, 0.3),
+            Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
+        ),
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(0.2, 1.0, -0.4),
+            Material::lambert(Vec3::splat(0.6)),
+        ),
+    ];
+    let checked = [1usize, 10, 25, 50];
+    for (pi, p) in points.iter().enumerate() {
+        let refs: Vec<(Vec3, Vec3)> = checked
+            .iter()
+            .map(|&t| mis_reference(p, &bvh, &input(&frames, t)))
+            .collect();
+        // The occluder must matter: the sun is hidden at frame 25 and not at frame 1.
+        assert!(
+            luminance(refs[2].0) < 0.2 * luminance(refs[0].0),
+            "{refs:?}"
+        );
+        for unbiased in [true, false] {
+            let mut restir = Restir::new(unbiased, config(2, 8, 11));
+            run(&mut restir, p, &bvh, 2000, &frames, |t, e, _| {
+                let Some(i) = checked.iter().position(|&c| c == t) else {
+                    return;
+                };
+                let (mean, err) = mean_and_error(e.iter().map(|e| e.radiance));
+                let (reference, ref_err) = refs[i];
+                let combined = (err * err + ref_err * ref_err).powf(0.5);
+                let rel_bias = (luminance(mean) - luminance(reference)) / luminance(reference);
+                println!(
+                    "sun over sky, point {pi}, unbiased={unbiased}, frame {t}: relative bias \
+                     {:+.4} (σ {:.4})",
+                    rel_bias,
+                    luminance(combined) / luminance(reference)
+                );
+                if unbiased {
+                    let label = format!("point {pi} frame {t}");
+                    assert_within(&label, mean, combined, reference, 5.0);
+                }
+            });
+        }
+    }
+}
+
+#[test]
+fn over_a_black_sky_only_the_biased_variant_darkens_and_by_the_predicted_factor() {
+    // The sun jumps 3 texels per frame over black: the previous reservoir's sample is never lit
+    // now. The unbiased weights give it m_p = 0 and the estimate stays unbiased; the constant
+    // weights of the biased variant scale the current candidates by M/(M+H), where the history
+    // H = min(t·M, cap·M) at frame t.
+    let sun_uv = |t: usize| Vec2::new(0.1 + 3.0 * t as f32 / 256.0, 0.3);
+    let frames = sequence(51, |t| sun_map(sun_uv(t), false));
+    let bvh = Bvh::new(TriangleMesh::new());
+    let p = point(
+        Vec3::ZERO,
+        Vec3::Y,
+        Vec3::new(0.2, 1.0, -0.4),
+        Material::dielectric(Vec3::new(0.7, 0.6, 0.5), 0.5),
+    );
+    let m = 8u32;
+    let cap = RestirOptions::default().history_cap;
+    let checked = [1usize, 10, 50];
+    let refs: Vec<(Vec3, Vec3)> = checked
+        .iter()
+        .map(|&t| mis_reference(&p, &bvh, &input(&frames, t)))
+        .collect();
+    for unbiased in [true, false] {
+        let mut restir = Restir::new(unbiased, config(2, m, 5));
+        run(&mut restir, &p, &bvh, 2000, &frames, |t, e, _| {
+            let Some(i) = checked.iter().position(|&c| c == t) else {
+                return;
+            };
+            let (mean, err) = mean_and_error(e.iter().map(|e| e.radiance));
+            let (reference, ref_err) = refs[i];
+            let history = (t as u32 * m).min(cap * m) as f32;
+            let factor = if unbiased {
+                1.0
+            } else {
+                m as f32 / (m as f32 + history)
+            };
+            println!(
+                "sun over black, unbiased={unbiased}, frame {t}: mean/reference {:.4} \
+                 (predicted {factor:.4})",
+                luminance(mean) / luminance(reference)
+            );
+            let expected = reference * factor;
+            let combined = (err * err + ref_err * ref_err * factor * factor).powf(0.5);
+            let label = format!("unbiased={unbiased} frame {t}");
+            assert_within(&label, mean, combined, expected, 5.0);
+        });
+    }
+}
+
+#[test]
+fn history_is_capped_and_grows_by_the_candidate_count() {
+    let frames = sequence(12, |t| {
+        sun_map(Vec2::new(0.3 + t as f32 * 0.002, 0.3), true)
+    });
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
+    let p = point(
+        Vec3::ZERO,
+        Vec3::Y,
+        Vec3::new(0.2, 1.0, -0.4),
+        Material::lambert(Vec3::splat(0.6)),
+    );
+    let (spp, m) = (3u32, 4u32);
+    for cap in [0u32, 3, 20] {
+        for unbiased in [false, true] {
+            let options = RestirOptions {
+                history_cap: cap,
+                ..Default::default()
+            };
+            let mut restir = Restir::with_options(unbiased, config(spp, m, 3), options);
+            run(&mut restir, &p, &bvh, 64, &frames, |t, e, r| {
+                assert_eq!(r.reservoirs().len(), 64 * spp as usize);
+                let expected = ((t as u32 + 1) * m).min(cap * m);
+                for res in r.reservoirs() {
+                    assert!(res.confidence <= cap * m);
+                    assert_eq!(res.confidence, expected, "cap {cap} frame {t}");
+                }
+                for est in e {
+                    assert!(est.shadow_rays <= spp);
+                    assert!(est.shading_samples >= spp);
+                }
+            });
+        }
+    }
+    // Without history every frame is the per-frame RIS estimate: identical to a fresh
+    // estimator that renders that frame alone.
+    let no_history = RestirOptions {
+        history_cap: 0,
+        ..Default::default()
+    };
+    let points = vec![p; 16];
+    let mut carried = Restir::with_options(true, config(spp, m, 3), no_history);
+    for t in 0..frames.len() {
+        let (a, _) = carried.render_surface_points(&points, &bvh, &input(&frames, t));
+        let mut fresh = Restir::with_options(true, config(spp, m, 3), no_history);
+        let (b, _) = fresh.render_surface_points(&points, &bvh, &input(&frames, t));
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.radiance, y.radiance, "frame {t}");
+        }
+    }
+}
+
+/// MSE (of luminance, against a high-budget MIS reference) over frames `first..` of `frames`
+/// of per-frame BIR with `spp` shadow rays and `spp·m` candidates, and of both ReSTIR variants
+/// with `spp` reservoirs of `m` candidates: `(bir, [unbiased, biased])`.
+fn equal_budget_mse(
+    frames: &[(EnvFrame, EnvDistribution)],
+    first: usize,
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    (spp, m): (u32, u32),
+    replicas: usize,
+) -> (f64, [f64; 2]) {
+    let refs: Vec<f64> = (first..frames.len())
+        .map(|t| luminance(mis_reference(p, bvh, &input(frames, t)).0) as f64)
+        .collect();
+    let count = (replicas * (frames.len() - first)) as f64;
+    let mut bir_mse = 0.0f64;
+    let mut scratch = Vec::new();
+    for t in first..frames.len() {
+        let inp = input(frames, t);
+        for r in 0..replicas {
+            let cfg = config(spp, spp * m, r as u32);
+            let e = bir::estimate_point(CandidateSource::Both, p, bvh, &inp, &cfg, 0, &mut scratch);
+            assert!(e.shadow_rays <= spp);
+            bir_mse += (luminance(e.radiance) as f64 - refs[t - first]).powi(2);
+        }
+    }
+    let mut restir_mse = [0.0f64; 2];
+    for (v, unbiased) in [true, false].into_iter().enumerate() {
+        let mut restir = Restir::new(unbiased, config(spp, m, 2));
+        run(&mut restir, p, bvh, replicas, frames, |t, e, _| {
+            if t >= first {
+                restir_mse[v] += e
+                    .iter()
+                    .map(|e| (luminance(e.radiance) as f64 - refs[t - first]).powi(2))
+                    .sum::<f64>();
+                assert!(e.iter().all(|e| e.shadow_rays <= spp));
+            }
+        });
+    }
+    (bir_mse / count, restir_mse.map(|x| x / count))
+}
+
+#[test]
+fn temporal_reuse_beats_per_frame_bir_at_equal_budget_on_a_slowly_moving_light() {
+    // A soft bright light (σ = 8°) moving 0.6° per frame, partly behind an occluder: from
+    // frame 4 on, ReSTIR's MSE (both variants) must be well below per-frame BIR's with the
+    // same shadow rays and as many candidates per point.
+    let frames = sequence(17, |t| blob_map(0.6 * t as f32));
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
+    let points = [
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(-0.5, 1.0, 0.3),
+            Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.3),
+        ),
+        point(
+            Vec3::new(0.5, 0.0, 0.5),
+            Vec3::Y,
+            Vec3::new(0.2, 1.0, -0.4),
+            Material::lambert(Vec3::splat(0.6)),
+        ),
+    ];
+    for budget in [(1u32, 8u32), (4, 8)] {
+        for (pi, p) in points.iter().enumerate() {
+            let (bir, restir) = equal_budget_mse(&frames, 4, p, &bvh, budget, 1000);
+            for (v, mse) in restir.iter().enumerate() {
+                let ratio = mse / bir;
+                println!(
+                    "(spp, M) {budget:?}, point {pi}, {}: MSE restir / bir = {ratio:.3} \
+                     ({mse:.4e} / {bir:.4e})",
+                    ["unbiased", "biased"][v]
+                );
+                assert!(ratio < 0.7, "temporal reuse does not help: {ratio}");
+            }
+        }
+    }
+}
+
+fn small_scene(size: u32) -> Scene {
+    Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((size, size)),
+            ..Default::default()
+        },
+    )
+    .expect("built-in scene")
+}
+
+#[test]
+fn renders_through_the_estimator_contract_deterministically_and_reinitialises() {
+    let scene = small_scene(20);
+    let sky = SyntheticSource::new(SyntheticConfig {
+        width: 64,
+        height: 32,
+        frames: 4,
+        ..Default::default()
+    })
+    .expect("synthetic sky");
+    let frames = sequence(4, |t| sky.frame_at(t as i64));
+    let one = ShadingPoints::build(&scene, 1);
+    let two = ShadingPoints::build(&scene, 2);
+    for unbiased in [false, true] {
+        let cfg = config(3, 6, 9);
+        let mut a = Restir::new(unbiased, cfg);
+        let mut b = Restir::new(unbiased, cfg);
+        assert_eq!(
+            a.name(),
+            if unbiased {
+                "restir-unbiased"
+            } else {
+                "restir"
+            }
+        );
+        let mut last = None;
+        for t in 0..3 {
+            let (fa, sa) = a.render(&one, scene.bvh(), &input(&frames, t));
+            let (fb, sb) = b.render(&one, scene.bvh(), &input(&frames, t));
+            assert_eq!(fa.pixels, fb.pixels, "frame {t} is not deterministic");
+            assert_eq!(sa, sb);
+            assert_eq!(sa.surface_points, one.surface_count() as u64);
+            // One shadow ray per reservoir that holds a sample: the budget, no more.
+            assert!(sa.shadow_rays <= 3 * sa.surface_points);
+            assert!(sa.shadow_rays >= 3 * sa.surface_points * 9 / 10);
+            assert!(fa.pixels.iter().all(|p| p.is_finite()));
+            last = Some(fa);
+        }
+        // History changes the image (it is not a per-frame estimator) ...
+        let mut fresh = Restir::new(unbiased, cfg);
+        let (f2, _) = fresh.render(&one, scene.bvh(), &input(&frames, 2));
+        assert_ne!(f2.pixels, last.expect("rendered").pixels);
+        // ... and a change of the shading points, or a sequence index that does not advance,
+        // starts afresh: the frame equals a fresh estimator's.
+        let (f3, _) = a.render(&two, scene.bvh(), &input(&frames, 3));
+        let (g3, _) = Restir::new(unbiased, cfg).render(&two, scene.bvh(), &input(&frames, 3));
+        assert_eq!(f3.pixels, g3.pixels);
+        let (f0, _) = a.render(&two, scene.bvh(), &input(&frames, 0));
+        let (g0, _) = Restir::new(unbiased, cfg).render(&two, scene.bvh(), &input(&frames, 0));
+        assert_eq!(f0.pixels, g0.pixels);
+    }
+}
+
+/// Timing of one 256×256 frame of `builtin:sphere-plane` against MIS at equal spp (run with
+/// `cargo test --release --test restir -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn timing_against_mis_at_256() {
+    use std::time::Instant;
+    let scene = small_scene(256);
+    let points = ShadingPoints::build(&scene, 1);
+    let sky = SyntheticSource::new(SyntheticConfig {
+        frames: 8,
+        ..Default::default()
+    })
+    .expect("synthetic sky");
+    let frames = sequence(8, |t| sky.frame_at(t as i64));
+    let spp = 4;
+    for (name, m) in [("mis", 0u32), ("bir", 32), ("restir", 8), ("restir", 32)] {
+        for unbiased in [false, true] {
+            if name != "restir" && unbiased {
+                continue;
+            }
+            let cfg = config(spp, m, 1);
+            let mut est: Box<dyn Estimator> = match name {
+                "mis" => Box::new(per_frame::PerFrame::new(Method::Mis, cfg)),
+                "bir" => Box::new(bir::Bir::new(CandidateSource::Both, cfg)),
+                _ => Box::new(Restir::new(unbiased, cfg)),
+            };
+            let mut best = f64::MAX;
+            let mut stats = Default::default();
+            for t in 0..frames.len() {
+                let start = Instant::now();
+                let (_, s) = est.render(&points, scene.bvh(), &input(&frames, t));
+                if t >= 2 {
+                    best = best.min(start.elapsed().as_secs_f64());
+                }
+                stats = s;
+            }
+            let sp = stats.surface_points.max(1) as f64;
+            println!(
+                "{:<16} spp {spp} M {m:>2}: {:>7.1} ms/frame, {:.2} rays/pt, {:.1} evals/pt",
+                est.name(),
+                best * 1e3,
+                stats.shadow_rays as f64 / sp,
+                stats.shading_samples as f64 / sp
+            );
+            assert!(stats.shadow_rays as f64 <= spp as f64 * sp);
+        }
+    }
+}
+
+/// A 128×64 sky with a soft bright blob (Gaussian, σ = 8°, peak 40) at azimuth `azimuth_deg`,
+/// 40° above the horizon.
+fn blob_map(azimuth_deg: f32) -> EnvFrame {
+    let (w, h) = (128u32, 64u32);
+    let (phi, elev) = ((90.0 + azimuth_deg).to_radians(), 40f32.to_radians());
+    let centre = Vec3::new(phi.sin() * elev.cos(), elev.sin(), -phi.cos() * elev.cos());
+    let sigma = 8f32.to_radians();
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            let d = latlong::uv_to_direction(Vec2::new(
+                (i as f32 + 0.5) / w as f32,
+                (j as f32 + 0.5) / h as f32,
+            ));
+            let angle = d.dot(centre).clamp(-1.0, 1.0).acos();
+            let sky = Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7);
+            texels.push(sky + Vec3::new(40.0, 36.0, 30.0) * (-0.5 * (angle / sigma).powi(2)).exp());
+        }
+    }
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+/// Measurements for the report (run with `cargo test --release --test restir -- --ignored
+/// --nocapture`): equal-budget MSE against BIR where reuse cannot follow the light (a 2×2-texel
+/// sun moving a quarter texel per frame), and the mean error of both variants there.
+#[test]
+#[ignore]
+fn measurements_on_a_small_moving_sun() {
+    let frames = sequence(21, |t| {
+        sun_map(Vec2::new(0.3 + t as f32 / 1024.0, 0.3), true)
+    });
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
+    let p = point(
+        Vec3::ZERO,
+        Vec3::Y,
+        Vec3::new(-0.5, 1.0, 0.3),
+        Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
+    );
+    for budget in [(1u32, 8u32), (4, 8)] {
+        let (bir, restir) = equal_budget_mse(&frames, 4, &p, &bvh, budget, 2000);
+        println!(
+            "small sun, (spp, M) {budget:?}: MSE restir/bir unbiased {:.3}, biased {:.3}",
+            restir[0] / bir,
+            restir[1] / bir
+        );
+    }
+    let refs: Vec<Vec3> = (0..frames.len())
+        .map(|t| mis_reference(&p, &bvh, &input(&frames, t)).0)
+        .collect();
+    for unbiased in [true, false] {
+        let mut restir = Restir::new(unbiased, config(1, 8, 2));
+        let mut line = String::new();
+        run(&mut restir, &p, &bvh, 4000, &frames, |t, e, _| {
+            let (mean, err) = mean_and_error(e.iter().map(|e| e.radiance));
+            if t % 4 == 0 {
+                let r = luminance(refs[t]);
+                line += &format!(
+                    " f{t}: {:+.3}±{:.3}",
+                    luminance(mean) / r - 1.0,
+                    luminance(err) / r
+                );
+            }
+        });
+        println!("small sun, unbiased={unbiased}, mean/ref - 1:{line}");
+    }
+}
