@@ -222,7 +222,8 @@ mod tests {
         assert_eq!((s.non_finite, s.negative), (1, 1));
         assert!((s.max_luminance - 2.0).abs() < 1e-6 && (s.min_luminance + 1.0).abs() < 1e-6);
         assert!((s.dynamic_range_stops() - 3.0).abs() < 1e-5);
-        assert!((s.mean_luminance - (-1.0 + 0.25 + 4.0 * 2.0) / 6.0).abs() < 1e-6);
+        // Seven finite texels: -1, 0.25 and five of 2.
+        assert!((s.mean_luminance - (-1.0 + 0.25 + 5.0 * 2.0) / 7.0).abs() < 1e-6);
         // A constant map's sphere average is the constant.
         let c = FrameStatistics::of(&EnvFrame::constant(8, 4, Vec3::ONE));
         assert!((c.mean_luminance_sphere - 1.0).abs() < 1e-5);
