@@ -15,7 +15,7 @@ use dynibl::estimator::{
     per_frame,
 };
 use dynibl::frame::{EnvFrame, luminance};
-use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::latlong;
 use dynibl::scene::bvh::{Bvh, offset_ray_origin};
 use dynibl::scene::mesh::TriangleMesh;
@@ -506,7 +506,18 @@ fn timing_against_mis_at_256() {
         ..Default::default()
     })
     .expect("synthetic sky");
-    let frames = sequence(8, |t| sky.frame_at(t as i64));
+    // The alias sampler, as `dynibl render` uses by default.
+    let options = EnvDistributionOptions {
+        sampler: SamplerKind::Alias,
+        ..Default::default()
+    };
+    let frames: Vec<(EnvFrame, EnvDistribution)> = (0..8)
+        .map(|t| {
+            let env = sky.frame_at(t);
+            let dist = EnvDistribution::with_options(&env, options);
+            (env, dist)
+        })
+        .collect();
     let spp = 4;
     for (name, m) in [("mis", 0u32), ("bir", 32), ("restir", 8), ("restir", 32)] {
         for unbiased in [false, true] {

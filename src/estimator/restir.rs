@@ -24,7 +24,8 @@
 //! ```
 //!
 //! and `q > 0` wherever `p̂_t > 0` (the environment covers every lit direction, the BRDF every
-//! reflecting one). Weighted reservoir sampling keeps candidate `j` with probability
+//! reflecting one; with `M = 1` there is no BRDF candidate, so a MIS-compensated environment
+//! distribution then needs `M ≥ 2`). Weighted reservoir sampling keeps candidate `j` with probability
 //! `w_j / Σ_{i≤j} w_i` (one uniform per candidate), so the kept `y_c` is drawn `∝ w_j`, and
 //! `W_c = Σ_j w_j / p̂_t(y_c)` is its unbiased contribution weight: `E[g(y_c) W_c] = ∫ g` for
 //! every `g` vanishing where `p̂_t` does (Talbot et al. 2005; Bitterli et al. 2020, Sec. 3). The
@@ -359,8 +360,8 @@ impl Restir {
             let mut rng = stream(&self.config, input, point, base.wrapping_add(j));
             let u = rng.next_vec2();
             let (wi_world, wi, f, radiance, pdf_env, pdf_brdf) = if j < n_e {
-                let s = input.distribution.sample(u);
-                let wi = p.frame.to_local(s.direction);
+                let (direction, pdf_env, radiance) = input.sample_env(u);
+                let wi = p.frame.to_local(direction);
                 out.shading_samples += 1;
                 if wi.z <= 0.0 {
                     continue;
@@ -371,15 +372,14 @@ impl Restir {
                     0.0
                 };
                 let f = p.material.eval(p.wo, wi);
-                (s.direction, wi, f, s.radiance, s.pdf, pdf_brdf)
+                (direction, wi, f, radiance, pdf_env, pdf_brdf)
             } else {
                 let Some(s) = p.material.sample(p.wo, u, rng.next_f32()) else {
                     continue;
                 };
                 out.shading_samples += 1;
                 let wi_world = p.frame.to_world(s.wi);
-                let radiance = input.env.radiance(wi_world);
-                let pdf_env = input.distribution.pdf(wi_world);
+                let (radiance, pdf_env) = input.radiance_and_pdf(wi_world);
                 (wi_world, s.wi, s.f, radiance, pdf_env, s.pdf)
             };
             let denominator = n_e as f32 * pdf_env + n_b as f32 * pdf_brdf;
