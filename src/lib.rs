@@ -36,6 +36,7 @@
 pub mod brdf;
 pub mod error;
 pub mod estimator;
+pub mod evaluation;
 pub mod filter;
 pub mod frame;
 pub mod metrics;

@@ -109,3 +109,56 @@ fn scratch_timing() {
         println!("{name:<10} frame0 {:.1} ms, later median {:.1} ms min {:.1} ms, rays last {:.2}/pt", times[0], s[s.len()/2], s[0], rays as f64 / points.surface_count() as f64);
     }
 }
+
+/// Bias check: mean over seeds vs reference, per frame.
+#[test]
+#[ignore]
+fn scratch_bias() {
+    let size = env_var("SIZE", 48.0) as u32;
+    let frames = env_var("FRAMES", 40.0) as usize;
+    let spp = env_var("SPP", 8.0) as u32;
+    let seeds = env_var("SEEDS", 8.0) as u32;
+    let ref_spp = env_var("REFSPP", 1024.0) as u32;
+    let speed = env_var("SPEED", 3.0) as f32;
+    let aware = env_var("AWARE", 0.0) > 0.0;
+    let scene = Scene::load("builtin:sphere-plane", &LoadOptions { size: Some((size, size)), ..Default::default() }).unwrap();
+    let points = ShadingPoints::build(&scene, 1);
+    let sky = SyntheticSource::new(SyntheticConfig { width: 512, height: 256, frames, sun_speed: speed, ..Default::default() }).unwrap();
+    let envs: Vec<_> = (0..frames as i64).map(|i| sky.frame_at(i)).collect();
+    let dists: Vec<_> = envs.iter().map(EnvDistribution::new).collect();
+    let cfg = |spp: u32, seed: u32| EstimatorConfig { spp, candidates: 4 * spp.max(8), seed };
+    let render_seq = |est: &mut dyn Estimator| -> Vec<Vec<Vec3>> {
+        (0..frames).map(|k| {
+            let input = FrameInput { env: &envs[k], distribution: &dists[k], sequence_index: k as u32 };
+            est.render(&points, scene.bvh(), &input).0.pixels
+        }).collect()
+    };
+    let reference = render_seq(&mut *estimator::estimator(Method::Mis, cfg(ref_spp, 999)));
+    let npx = reference[0].len();
+    for name in ["mis", "pf"] {
+        let mut sum = vec![vec![Vec3::ZERO; npx]; frames];
+        let mut sum2 = vec![vec![Vec3::ZERO; npx]; frames];
+        for seed in 0..seeds {
+            let imgs = if name == "mis" { render_seq(&mut *estimator::estimator(Method::Mis, cfg(spp, seed))) } else {
+                render_seq(&mut ParticleFilter::with_options(cfg(spp, seed), PfOptions { visibility_aware: aware, ..Default::default() }))
+            };
+            for k in 0..frames { for i in 0..npx { sum[k][i] += imgs[k][i]; sum2[k][i] += imgs[k][i] * imgs[k][i]; } }
+        }
+        let s = seeds as f32;
+        print!("{name}: bias/noise per frame:");
+        for k in [0, 1, 2, 5, 10, 20, frames - 1] {
+            // mean signed error over pixels (luminance) and RMSE of mean; per-pixel σ of the mean
+            let (mut signed, mut sq, mut var) = (0.0f64, 0.0f64, 0.0f64);
+            let mut refsum = 0.0f64;
+            for i in 0..npx {
+                let m = sum[k][i] / s; let v = (sum2[k][i] / s - m * m).max(Vec3::ZERO) * (s / (s - 1.0));
+                let d = m - reference[k][i];
+                signed += dynibl::frame::luminance(d) as f64; sq += d.length_squared() as f64 / 3.0; var += (v.x + v.y + v.z) as f64 / 3.0 / s as f64;
+                refsum += dynibl::frame::luminance(reference[k][i]) as f64;
+            }
+            let n = npx as f64;
+            print!(" [{k}: mean signed {:+.4} ({:.2}% of ref), rmse(mean) {:.4}, σ(mean) {:.4}]", signed / n, 100.0 * signed / refsum, (sq / n).sqrt(), (var / n).sqrt());
+        }
+        println!();
+    }
+}

@@ -3,7 +3,9 @@
 
 mod args;
 mod compare;
+mod evaluate;
 mod info;
+mod plot;
 mod progress;
 mod render;
 mod synth;
@@ -38,6 +40,7 @@ enum Command {
     Info(info::InfoArgs),
     Render(render::RenderArgs),
     Compare(compare::CompareArgs),
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 /// Runs the parsed command.
@@ -47,6 +50,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Info(a) => info::run(a),
         Command::Render(a) => render::run(a),
         Command::Compare(a) => compare::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
     }
 }
 

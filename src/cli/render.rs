@@ -31,7 +31,8 @@ pub struct RenderArgs {
     /// .gltf/.glb file.
     #[arg(long, default_value = "builtin:sphere-plane")]
     scene: String,
-    /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf.
+    /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
+    /// restir-unbiased.
     #[arg(long, default_value = "mis")]
     method: Method,
     /// Light samples (shadow rays) per shading point per frame.

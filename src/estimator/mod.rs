@@ -76,9 +76,13 @@ impl std::str::FromStr for Method {
             "bir" | "bir-both" => Method::Bir(bir::CandidateSource::Both),
             "bir-env" => Method::Bir(bir::CandidateSource::Env),
             "bir-brdf" => Method::Bir(bir::CandidateSource::Brdf),
+            "pf" => Method::ParticleFilter,
+            "restir" => Method::Restir { unbiased: false },
+            "restir-unbiased" => Method::Restir { unbiased: true },
             _ => {
                 return Err(format!(
-                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env or bir-brdf)"
+                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env, bir-brdf, pf, restir or \
+                     restir-unbiased)"
                 ));
             }
         })

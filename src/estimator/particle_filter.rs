@@ -114,7 +114,7 @@ use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, Frame, luminance};
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
-use kernel::{MoveContext, MoveRecord, f_cos, mh_move, radiance_and_pdf};
+use kernel::{MoveContext, MoveRecord, Texels, f_cos, mh_move};
 use rayon::prelude::*;
 
 /// The probabilities with which a move uses each Metropolis-Hastings kernel. Negative values
@@ -299,9 +299,25 @@ struct PointState {
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
     wi: Vec3,
+    texel: u32,
     f_cos: Vec3,
     unshadowed: Vec3,
     target: f32,
+}
+
+/// An independent proposal's term of `Ẑ`, waiting for its previous-frame radiance (gathered
+/// after all moves of the point, so that the memory accesses overlap).
+#[derive(Clone, Copy, Debug)]
+struct PendingTerm {
+    wi: Vec3,
+    texel: u32,
+    f_cos: Vec3,
+    /// `γ_t` at the proposal.
+    now: f32,
+    /// `V / (n_e p_env + n_b p_brdf)`.
+    scale: f32,
+    /// 0 for the environment kernel, 1 for the BRDF kernel.
+    kernel: u8,
 }
 
 /// Per-worker scratch space.
@@ -312,6 +328,7 @@ struct Scratch {
     ancestors: Vec<u32>,
     copy: Vec<Particle>,
     kinds: Vec<MoveKind>,
+    pending: Vec<PendingTerm>,
 }
 
 /// Relative variances are capped here (an unknown or useless estimate).
@@ -455,6 +472,7 @@ impl ParticleFilter {
                     unshadowed: Vec3::ZERO,
                     target: 0.0,
                     log_weight: f32::NEG_INFINITY,
+                    texel: 0,
                     visibility: Visibility::Blocked,
                 },
             );
@@ -472,16 +490,22 @@ impl ParticleFilter {
                 ..Counters::default()
             }
         } else {
+            let texels = Texels::new(input);
+            let previous_env = if fresh {
+                None
+            } else {
+                self.previous_env.as_ref()
+            };
+            let same_size =
+                previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
             let ctx = FrameContext {
                 config: &self.config,
                 options: &self.options,
                 input,
+                texels,
                 bvh,
-                previous_env: if fresh {
-                    None
-                } else {
-                    self.previous_env.as_ref()
-                },
+                previous_env,
+                same_size,
                 probabilities: self.options.kernel.probabilities(),
             };
             points
@@ -490,30 +514,35 @@ impl ParticleFilter {
                 .zip(self.states.par_chunks_mut(CHUNK))
                 .zip(self.radiance.par_chunks_mut(CHUNK))
                 .enumerate()
-                .map_init(Scratch::default, |scratch, (c, (((pts, parts), states), out))| {
-                    let mut acc = Counters::default();
-                    for (k, p) in pts.iter().enumerate() {
-                        let Some(s) = p.surface() else {
-                            continue;
-                        };
-                        let index = (c * CHUNK + k) as u32;
-                        out[k] = ctx.step_point(
-                            s,
-                            index,
-                            &mut parts[k * n..(k + 1) * n],
-                            &mut states[k],
-                            scratch,
-                            &mut acc,
-                        );
-                    }
-                    acc
-                })
+                .map_init(
+                    Scratch::default,
+                    |scratch, (c, (((pts, parts), states), out))| {
+                        let mut acc = Counters::default();
+                        for (k, p) in pts.iter().enumerate() {
+                            let Some(s) = p.surface() else {
+                                continue;
+                            };
+                            let index = (c * CHUNK + k) as u32;
+                            out[k] = ctx.step_point(
+                                s,
+                                index,
+                                &mut parts[k * n..(k + 1) * n],
+                                &mut states[k],
+                                scratch,
+                                &mut acc,
+                            );
+                        }
+                        acc
+                    },
+                )
                 .reduce(Counters::default, Counters::add)
         };
         self.last_stats = counters.stats();
         self.last_sequence_index = Some(input.sequence_index);
         match &mut self.previous_env {
-            Some(prev) if (prev.width(), prev.height()) == (input.env.width(), input.env.height()) => {
+            Some(prev)
+                if (prev.width(), prev.height()) == (input.env.width(), input.env.height()) =>
+            {
                 prev.texels_mut().copy_from_slice(input.env.texels());
                 prev.index = input.env.index;
                 prev.time = input.env.time;
@@ -593,9 +622,12 @@ struct FrameContext<'a> {
     config: &'a EstimatorConfig,
     options: &'a PfOptions,
     input: &'a FrameInput<'a>,
+    texels: Texels<'a>,
     bvh: &'a Bvh,
     /// The previous frame, `None` when the state is fresh (initialise every point).
     previous_env: Option<&'a EnvFrame>,
+    /// Whether the previous frame had this frame's size (particles' texel indices still hold).
+    same_size: bool,
     probabilities: [f32; 3],
 }
 
@@ -667,6 +699,7 @@ impl FrameContext<'_> {
         for j in 0..m {
             let mut rng = stream(config, input, index, j);
             let u = rng.next_vec2();
+            let texels = &self.texels;
             let drawn = if rng.next_f32() < 0.5 {
                 let s = input.distribution.sample(u);
                 let f = f_cos(p, s.direction);
@@ -675,7 +708,8 @@ impl FrameContext<'_> {
                 } else {
                     p.material.pdf(p.wo, p.frame.to_local(s.direction))
                 };
-                Some((s.direction, f, s.radiance, s.pdf, pdf_brdf))
+                let texel = texels.index(s.direction);
+                Some((s.direction, texel, f, s.radiance, s.pdf, pdf_brdf))
             } else {
                 p.material.sample(p.wo, u, rng.next_f32()).map(|s| {
                     let wi = p.frame.to_world(s.wi);
@@ -684,12 +718,19 @@ impl FrameContext<'_> {
                     } else {
                         Vec3::ZERO
                     };
-                    let (l, pdf_env) = radiance_and_pdf(input, wi);
-                    (wi, f, l, pdf_env, s.pdf)
+                    let texel = texels.index(wi);
+                    (
+                        wi,
+                        texel,
+                        f,
+                        texels.radiance(texel),
+                        texels.pdf(texel, wi),
+                        s.pdf,
+                    )
                 })
             };
             acc.render.shading_samples += 1;
-            let Some((wi, f, l, pdf_env, pdf_brdf)) = drawn else {
+            let Some((wi, texel, f, l, pdf_env, pdf_brdf)) = drawn else {
                 continue;
             };
             let q = 0.5 * (pdf_env + pdf_brdf);
@@ -706,6 +747,7 @@ impl FrameContext<'_> {
             total2 += (w as f64) * (w as f64);
             scratch.candidates.push(Candidate {
                 wi,
+                texel,
                 f_cos: f,
                 unshadowed,
                 target,
@@ -731,6 +773,7 @@ impl FrameContext<'_> {
                     unshadowed: Vec3::ZERO,
                     target: 0.0,
                     log_weight: f32::NEG_INFINITY,
+                    texel: 0,
                     visibility: Visibility::Blocked,
                 };
             }
@@ -758,6 +801,7 @@ impl FrameContext<'_> {
                 unshadowed: c.unshadowed,
                 target: c.target,
                 log_weight: 0.0,
+                texel: c.texel,
                 visibility: Visibility::Unknown,
             };
         }
@@ -826,13 +870,28 @@ impl FrameContext<'_> {
         }
         // Incremental weights w_i = γ_t(x_i)/γ_{t−1}(x_i) at the particles before they move.
         // With e_i ∝ W_i: a = Σ W_i min(w_i, 1) and its i.i.d. variance Σ W_i² (m_i − a)².
-        let (mut sum_e, mut sum_e2, mut sum_e2m, mut sum_e2mm, mut sum_em) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
-        let (mut sum_new, mut sum_new2) = (0.0f64, 0.0f64);
+        // First the texel lookups alone, so that their cache misses overlap.
+        let texels = &self.texels;
+        if !self.same_size {
+            for x in particles.iter_mut() {
+                x.texel = texels.index(x.wi);
+            }
+        }
+        scratch.weights.clear();
         for x in particles.iter_mut() {
-            let e = ((x.log_weight - max_log).exp()) as f64;
             let before = x.mode_target(aware);
-            let now = x.reevaluate(input.env) * if aware { x.visibility.factor() } else { 1.0 };
-            let w = if before > 0.0 { (now / before) as f64 } else { 0.0 };
+            let now = x.reevaluate(texels.radiance(x.texel))
+                * if aware { x.visibility.factor() } else { 1.0 };
+            scratch
+                .weights
+                .push(if before > 0.0 { now / before } else { 0.0 });
+        }
+        let (mut sum_e, mut sum_e2, mut sum_e2m, mut sum_e2mm, mut sum_em) =
+            (0.0f64, 0.0, 0.0, 0.0, 0.0);
+        let (mut sum_new, mut sum_new2) = (0.0f64, 0.0f64);
+        for (x, &w) in particles.iter_mut().zip(&scratch.weights) {
+            let e = ((x.log_weight - max_log).exp()) as f64;
+            let w = w as f64;
             let m = w.min(1.0);
             sum_e += e;
             sum_em += e * m;
@@ -888,15 +947,16 @@ impl FrameContext<'_> {
             }
         }
         let (n_env, n_brdf) = (counts[1] as f32, counts[2] as f32);
-        let move_ctx = MoveContext {
-            point: p,
+        let move_ctx = MoveContext::new(
+            p,
             input,
-            bvh: self.bvh,
-            visibility_aware: aware,
-            walk_one_minus_cos: 2.0 * (0.5 * state.walk_angle).sin().powi(2),
-            trace_floor: options.trace_floor,
-        };
+            self.bvh,
+            aware,
+            state.walk_angle,
+            options.trace_floor,
+        );
         let mut terms = [TermSums::default(); 2];
+        scratch.pending.clear();
         let (mut walk_proposed, mut walk_accepted) = (0u32, 0u32);
         for (i, x) in particles.iter_mut().enumerate() {
             if rounds == 0 {
@@ -915,9 +975,28 @@ impl FrameContext<'_> {
                     walk_proposed += 1;
                     walk_accepted += record.accepted as u32;
                 } else {
-                    add_terms(&mut terms[k - 1], &record, previous, n_env, n_brdf, aware);
+                    terms[k - 1].count += 1;
+                    if let Some(t) = pending_term(&record, n_env, n_brdf, aware) {
+                        scratch.pending.push(t);
+                    }
                 }
             }
+        }
+        for t in &scratch.pending {
+            let radiance = if self.same_size {
+                previous.texels()[t.texel as usize]
+            } else {
+                previous.radiance(t.wi)
+            };
+            let before = luminance(t.f_cos * radiance);
+            let sums = &mut terms[t.kernel as usize];
+            let scale = t.scale as f64;
+            let persisting = t.now.min(before) as f64 * scale;
+            let appearing = (t.now - before).max(0.0) as f64 * scale;
+            sums.persisting += persisting;
+            sums.persisting2 += persisting * persisting;
+            sums.appearing += appearing;
+            sums.appearing2 += appearing * appearing;
         }
 
         // The normalising constant: Ẑ_t = (1 − β) A + β B + D (module documentation).
@@ -1036,42 +1115,30 @@ impl FrameContext<'_> {
     }
 }
 
-/// Adds one independent proposal's terms `min(γ_t, γ_{t−1}) V / (n_e p_e + n_b p_b)` and
-/// `(γ_t − γ_{t−1})⁺ V / (…)` (V as the Russian-roulette weight `1{traced, visible}/P` in the
-/// visibility-aware mode, 1 otherwise).
-fn add_terms(
-    sums: &mut TermSums,
-    record: &MoveRecord,
-    previous: &EnvFrame,
-    n_env: f32,
-    n_brdf: f32,
-    aware: bool,
-) {
-    sums.count += 1;
+/// An independent proposal's pending terms `min(γ_t, γ_{t−1}) V / (n_e p_e + n_b p_b)` and
+/// `(γ_t − γ_{t−1})⁺ V / (…)`, with V the Russian-roulette weight `1{traced, visible}/P` in the
+/// visibility-aware mode and 1 otherwise; `None` when both terms are 0.
+fn pending_term(record: &MoveRecord, n_env: f32, n_brdf: f32, aware: bool) -> Option<PendingTerm> {
     if !(record.proposed && record.target > 0.0) {
-        return;
+        return None;
     }
     let v = if aware {
         match record.trace {
             Some(t) if t.visible => 1.0 / t.probability,
-            _ => return,
+            _ => return None,
         }
     } else {
         1.0
     };
     let denom = n_env * record.pdf_env + n_brdf * record.pdf_brdf;
-    if !(denom > 0.0) {
-        return;
-    }
-    let now = record.target;
-    let before = luminance(record.f_cos * previous.radiance(record.wi));
-    let scale = (v / denom) as f64;
-    let persisting = now.min(before) as f64 * scale;
-    let appearing = (now - before).max(0.0) as f64 * scale;
-    sums.persisting += persisting;
-    sums.persisting2 += persisting * persisting;
-    sums.appearing += appearing;
-    sums.appearing2 += appearing * appearing;
+    (denom > 0.0).then(|| PendingTerm {
+        wi: record.wi,
+        texel: record.texel,
+        f_cos: record.f_cos,
+        now: record.target,
+        scale: v / denom,
+        kernel: (record.kind != MoveKind::Environment) as u8,
+    })
 }
 
 /// The kernel for a uniform `u` under the cumulative probabilities of `p`.
@@ -1089,7 +1156,11 @@ fn pick_kind(p: &[f32; 3], u: f32) -> MoveKind {
 /// The random walk's initial half-angle: the RMS angle of the live particles about their mean
 /// direction, clamped into `[0.5°, 90°]`.
 fn initial_walk_angle(particles: &[Particle]) -> f32 {
-    let live = || particles.iter().filter(|x| x.log_weight > f32::NEG_INFINITY);
+    let live = || {
+        particles
+            .iter()
+            .filter(|x| x.log_weight > f32::NEG_INFINITY)
+    };
     let mean = live().fold(Vec3::ZERO, |s, x| s + x.wi);
     let count = live().count();
     if count < 2 || mean.length_squared() < 1e-12 {

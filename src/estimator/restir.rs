@@ -181,6 +181,10 @@ fn reflectance(p: &SurfacePoint, wi_world: Vec3) -> Option<Vec3> {
 
 /// The temporal weighted-reservoir estimator, biased or unbiased (see the module docs). Its
 /// state is one flat array of `spp` reservoirs per shading point, kept across frames.
+///
+/// Frames are expected in increasing `sequence_index`. A frame whose index does not exceed the
+/// last one rendered (a new sequence), or a change in the number of shading points or of
+/// `spp`, starts afresh with empty reservoirs.
 #[derive(Clone, Debug)]
 pub struct Restir {
     unbiased: bool,

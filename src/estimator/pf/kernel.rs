@@ -40,6 +40,7 @@
 use crate::brdf::{Brdf, ShadingFrame};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
+use crate::sampling::env::EnvDistribution;
 use crate::sampling::latlong::direction_to_texel;
 use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
@@ -98,7 +99,11 @@ impl Visibility {
     /// `V` as a factor: 1 for visible, 0 otherwise (unknown counts as 0).
     #[inline]
     pub fn factor(self) -> f32 {
-        if self == Visibility::Visible { 1.0 } else { 0.0 }
+        if self == Visibility::Visible {
+            1.0
+        } else {
+            0.0
+        }
     }
 }
 
@@ -115,6 +120,9 @@ pub struct Particle {
     pub target: f32,
     /// The logarithm of the particle's (normalised) importance weight.
     pub log_weight: f32,
+    /// The linear index `j W + i` of the texel `wi` falls in, for the map size it was last
+    /// evaluated at (saves the trigonometry of the lookup while the size does not change).
+    pub texel: u32,
     /// The particle's cached visibility.
     pub visibility: Visibility,
 }
@@ -122,30 +130,32 @@ pub struct Particle {
 impl Particle {
     /// The particle at `wi` evaluated under `input`'s environment, weight 1, visibility unknown.
     pub fn at(point: &SurfacePoint, input: &FrameInput<'_>, wi: Vec3) -> Self {
-        let f_cos = f_cos(point, wi);
-        let unshadowed = if f_cos == Vec3::ZERO {
-            Vec3::ZERO
-        } else {
-            f_cos * input.env.radiance(wi)
-        };
+        let texels = Texels::new(input);
+        let texel = texels.index(wi);
+        Self::from_parts(wi, f_cos(point, wi), texels.radiance(texel), texel)
+    }
+
+    /// The particle at `wi` with `f_r cos θ = f_cos`, radiance `radiance` in texel `texel`,
+    /// weight 1, visibility unknown.
+    #[inline]
+    pub fn from_parts(wi: Vec3, f_cos: Vec3, radiance: Vec3, texel: u32) -> Self {
+        let unshadowed = f_cos * radiance;
         Particle {
             wi,
             f_cos,
             unshadowed,
             target: luminance(unshadowed),
             log_weight: 0.0,
+            texel,
             visibility: Visibility::Unknown,
         }
     }
 
-    /// Re-evaluates the radiance part under `env`, returning the new unshadowed target.
+    /// Re-evaluates the radiance part from `radiance` (the particle's texel in the new frame),
+    /// returning the new unshadowed target.
     #[inline]
-    pub fn reevaluate(&mut self, env: &EnvFrame) -> f32 {
-        self.unshadowed = if self.f_cos == Vec3::ZERO {
-            Vec3::ZERO
-        } else {
-            self.f_cos * env.radiance(self.wi)
-        };
+    pub fn reevaluate(&mut self, radiance: Vec3) -> f32 {
+        self.unshadowed = self.f_cos * radiance;
         self.target = luminance(self.unshadowed);
         self.target
     }
@@ -176,16 +186,59 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
     point.material.eval(point.wo, local) * local.z
 }
 
-/// The radiance and the environment pdf (solid angle) of world direction `wi`, sharing one
-/// texel lookup when the map and its distribution have the same size.
-#[inline]
-pub fn radiance_and_pdf(input: &FrameInput<'_>, wi: Vec3) -> (Vec3, f32) {
-    let (env, dist) = (input.env, input.distribution);
-    if (env.width(), env.height()) == (dist.width(), dist.height()) {
-        let (i, j) = direction_to_texel(wi, env.width(), env.height());
-        (env.texel(i, j), dist.texel_pdf(i, j))
-    } else {
-        (env.radiance(wi), dist.pdf(wi))
+/// Texel lookups in one frame's map and distribution by linear texel index `j W + i`.
+#[derive(Clone, Copy, Debug)]
+pub struct Texels<'a> {
+    env: &'a EnvFrame,
+    distribution: &'a EnvDistribution,
+    width: u32,
+    height: u32,
+    /// Whether the distribution has the map's size, so that texel indices agree.
+    same_size: bool,
+}
+
+impl<'a> Texels<'a> {
+    /// The lookups of `input`.
+    #[inline]
+    pub fn new(input: &FrameInput<'a>) -> Self {
+        let (env, distribution) = (input.env, input.distribution);
+        Texels {
+            env,
+            distribution,
+            width: env.width(),
+            height: env.height(),
+            same_size: (env.width(), env.height()) == (distribution.width(), distribution.height()),
+        }
+    }
+
+    /// The linear index of the texel that unit direction `wi` falls in.
+    #[inline]
+    pub fn index(&self, wi: Vec3) -> u32 {
+        let (i, j) = direction_to_texel(wi, self.width, self.height);
+        j * self.width + i
+    }
+
+    /// The radiance of texel `texel`.
+    #[inline]
+    pub fn radiance(&self, texel: u32) -> Vec3 {
+        self.env.texels()[texel as usize]
+    }
+
+    /// The environment pdf (solid angle) of `wi`, which lies in texel `texel`.
+    #[inline]
+    pub fn pdf(&self, texel: u32, wi: Vec3) -> f32 {
+        if self.same_size {
+            self.distribution
+                .texel_pdf(texel % self.width, texel / self.width)
+        } else {
+            self.distribution.pdf(wi)
+        }
+    }
+
+    /// The map's size.
+    #[inline]
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
     }
 }
 
@@ -212,6 +265,8 @@ pub struct MoveContext<'a> {
     pub point: &'a SurfacePoint,
     /// The frame's environment and its distribution.
     pub input: &'a FrameInput<'a>,
+    /// Texel lookups of `input`.
+    pub texels: Texels<'a>,
     /// The scene, for shadow rays.
     pub bvh: &'a Bvh,
     /// Whether the target includes visibility.
@@ -221,6 +276,29 @@ pub struct MoveContext<'a> {
     /// The least probability with which an independent proposal's shadow ray is traced in the
     /// visibility-aware mode (see the module documentation).
     pub trace_floor: f32,
+}
+
+impl<'a> MoveContext<'a> {
+    /// The context of moves at `point` under `input`, with a random walk of half-angle
+    /// `walk_angle` radians.
+    pub fn new(
+        point: &'a SurfacePoint,
+        input: &'a FrameInput<'a>,
+        bvh: &'a Bvh,
+        visibility_aware: bool,
+        walk_angle: f32,
+        trace_floor: f32,
+    ) -> Self {
+        MoveContext {
+            point,
+            input,
+            texels: Texels::new(input),
+            bvh,
+            visibility_aware,
+            walk_one_minus_cos: 2.0 * (0.5 * walk_angle).sin().powi(2),
+            trace_floor,
+        }
+    }
 }
 
 /// A shadow ray traced towards a proposal.
@@ -241,6 +319,8 @@ pub struct MoveRecord {
     pub proposed: bool,
     /// The proposed direction.
     pub wi: Vec3,
+    /// The texel the proposal falls in.
+    pub texel: u32,
     /// `f_r cos θ` at the proposal.
     pub f_cos: Vec3,
     /// The unshadowed target `γ_t` at the proposal.
@@ -266,10 +346,12 @@ pub fn mh_move(
 ) -> MoveRecord {
     let p = ctx.point;
     let input = ctx.input;
+    let texels = &ctx.texels;
     let mut record = MoveRecord {
         kind,
         proposed: false,
         wi: Vec3::ZERO,
+        texel: 0,
         f_cos: Vec3::ZERO,
         target: 0.0,
         pdf_env: 0.0,
@@ -277,17 +359,18 @@ pub fn mh_move(
         trace: None,
         accepted: false,
     };
-    // The proposal y, f cos at y, L(y), and the proposal ratio q(x | y) / q(y | x).
-    let (y, f_y, radiance_y, q_ratio) = match kind {
+    // The proposal y, its texel, f cos at y, L(y), and the ratio q(x | y) / q(y | x).
+    let (y, texel_y, f_y, radiance_y, q_ratio) = match kind {
         MoveKind::RandomWalk => {
             let y = sample_cone(x.wi, ctx.walk_one_minus_cos, rng.next_vec2());
             let f = f_cos(p, y);
-            let l = if f == Vec3::ZERO {
-                Vec3::ZERO
+            let (t, l) = if f == Vec3::ZERO {
+                (0, Vec3::ZERO)
             } else {
-                input.env.radiance(y)
+                let t = texels.index(y);
+                (t, texels.radiance(t))
             };
-            (y, f, l, 1.0)
+            (y, t, f, l, 1.0)
         }
         MoveKind::Environment => {
             let s = input.distribution.sample(rng.next_vec2());
@@ -298,8 +381,13 @@ pub fn mh_move(
             } else {
                 p.material.pdf(p.wo, p.frame.to_local(s.direction))
             };
-            let pdf_env_x = input.distribution.pdf(x.wi);
-            (s.direction, f, s.radiance, pdf_env_x / s.pdf)
+            let texel = if texels.same_size {
+                s.texel.1 * texels.width + s.texel.0
+            } else {
+                texels.index(s.direction)
+            };
+            let pdf_env_x = texels.pdf(x.texel, x.wi);
+            (s.direction, texel, f, s.radiance, pdf_env_x / s.pdf)
         }
         MoveKind::Brdf => {
             let u = rng.next_vec2();
@@ -315,17 +403,18 @@ pub fn mh_move(
             } else {
                 Vec3::ZERO
             };
-            let (l, pdf_env) = radiance_and_pdf(input, y);
-            record.pdf_env = pdf_env;
+            let t = texels.index(y);
+            record.pdf_env = texels.pdf(t, y);
             record.pdf_brdf = s.pdf;
             let pdf_brdf_x = p.material.pdf(p.wo, p.frame.to_local(x.wi));
-            (y, f, l, pdf_brdf_x / s.pdf)
+            (y, t, f, texels.radiance(t), pdf_brdf_x / s.pdf)
         }
     };
     let unshadowed = f_y * radiance_y;
     let target_y = luminance(unshadowed);
     record.proposed = true;
     record.wi = y;
+    record.texel = texel_y;
     record.f_cos = f_y;
     record.target = target_y;
     let u = rng.next_f32();
@@ -367,6 +456,7 @@ pub fn mh_move(
             unshadowed,
             target: target_y,
             log_weight: x.log_weight,
+            texel: texel_y,
             visibility,
         };
         record.accepted = true;

@@ -81,7 +81,14 @@ pub fn resample(
     match scheme {
         ResamplingScheme::Systematic => {
             let u = rng.next_f32() as f64;
-            walk(weights, last, total, n, |k| (k as f64 + u) / n as f64, ancestors);
+            walk(
+                weights,
+                last,
+                total,
+                n,
+                |k| (k as f64 + u) / n as f64,
+                ancestors,
+            );
         }
         ResamplingScheme::Stratified => {
             walk(

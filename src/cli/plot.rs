@@ -1,0 +1,85 @@
+//! PNG plots of evaluation results (plotters, bitmap backend).
+
+use super::CliError;
+use dynibl::Error;
+use dynibl::evaluation::{Budget, Row};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Plots RMSE per frame of every equal-time row (equal-rays rows when there are none), one
+/// line per method, log scale.
+pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), CliError> {
+    let pick = if rows.iter().any(|r| r.budget == Budget::EqualTime) {
+        Budget::EqualTime
+    } else {
+        Budget::EqualRays
+    };
+    let rows: Vec<&Row> = rows.iter().filter(|r| r.budget == pick).collect();
+    let frames = rows
+        .iter()
+        .map(|r| r.rmse_per_frame.len())
+        .max()
+        .unwrap_or(0)
+        .max(2);
+    let values = rows
+        .iter()
+        .flat_map(|r| r.rmse_per_frame.iter().copied())
+        .filter(|v| *v > 0.0);
+    let (lo, hi) = values.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    let (lo, hi) = if lo.is_finite() {
+        (lo * 0.8, hi * 1.25)
+    } else {
+        (1e-3, 1.0)
+    };
+    let err =
+        |e: String| CliError::from(Error::invalid(path, format!("cannot draw the plot: {e}")));
+    {
+        let root = BitMapBackend::new(path, (1000, 620)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let budget = if pick == Budget::EqualTime {
+            "equal time"
+        } else {
+            "equal shadow rays"
+        };
+        let mut chart = ChartBuilder::on(&root)
+            .caption(format!("RMSE per frame, {budget}"), ("sans-serif", 24))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0..frames - 1, (lo..hi).log_scale())
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("frame — {title}"))
+            .y_desc("RMSE")
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for (k, r) in rows.iter().enumerate() {
+            let colour = Palette99::pick(k).to_rgba();
+            chart
+                .draw_series(LineSeries::new(
+                    r.rmse_per_frame
+                        .iter()
+                        .enumerate()
+                        .map(|(i, v)| (i, v.max(lo))),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| err(e.to_string()))?
+                .label(format!("{} ({} spp)", r.method, r.spp))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        root.present().map_err(|e| err(e.to_string()))?;
+    }
+    Ok(())
+}
