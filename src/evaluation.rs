@@ -127,11 +127,17 @@ impl MethodSpec {
         })
     }
 
-    /// The estimator at `spp` shadow rays per point with `8 × spp` candidates.
+    /// The estimator at `spp` shadow rays per point with `8 × spp` candidates per point: BIR
+    /// and the particle filter's initialisation draw them all for one point, the reservoir
+    /// baseline feeds each of its `spp` reservoirs 8.
     pub fn build(&self, spp: u32, seed: u32) -> Box<dyn Estimator> {
+        let candidates = match self.method {
+            Method::Restir { .. } => 8,
+            _ => (8 * spp).max(8),
+        };
         let config = EstimatorConfig {
             spp,
-            candidates: (8 * spp).max(8),
+            candidates,
             seed,
         };
         if self.visibility_aware {

@@ -78,13 +78,13 @@ pub struct EnvArgs {
     #[arg(long, default_value_t = 0)]
     pub sky_seed: u32,
     /// Spin of an animated image about +Y, degrees per second.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub spin: f64,
     /// Exposure ramp of an animated image, `START:END` in EV over the frames.
-    #[arg(long, value_parser = parse_ev_ramp, default_value = "0:0")]
+    #[arg(long, value_parser = parse_ev_ramp, default_value = "0:0", allow_hyphen_values = true)]
     pub exposure_ramp: (f32, f32),
     /// Fixed rotation of the environment about +Y, degrees.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub env_rotation: f64,
     /// Temporal smoothing: weight of each new frame in an exponential moving average, (0, 1].
     #[arg(long)]

@@ -37,6 +37,11 @@ fn files(spec: &str, numbers: &[i64]) -> Result<Vec<PathBuf>, CliError> {
 }
 
 pub fn run(a: CompareArgs) -> Result<(), CliError> {
+    if SequencePattern::looks_like_pattern(&a.a) != SequencePattern::looks_like_pattern(&a.b) {
+        return Err(
+            Error::config("compare", "give two single images or two sequence patterns").into(),
+        );
+    }
     let numbers = match (&a.frames, SequencePattern::looks_like_pattern(&a.a)) {
         (Some(r), _) => r.to_vec(),
         (None, true) => SequencePattern::parse(&a.a)?.discover()?,
@@ -55,6 +60,7 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         "frame", "RMSE", "relMSE", "PSNR dB"
     )?;
     let mut flicker = FlickerAccumulator::default();
+    let mut first_size = None;
     let (mut mse, mut rel) = (0.0, 0.0);
     for ((pa, pb), &n) in fa.iter().zip(&fb).zip(&numbers) {
         let in_frame = |e: Error| if fa.len() > 1 { e.in_frame(n) } else { e };
@@ -66,6 +72,18 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
                 frame: n,
                 expected: (ib.width(), ib.height()),
                 actual: (ia.width(), ia.height()),
+            }
+            .into());
+        }
+        // tRMSE needs one size for the whole sequence.
+        let size = (ia.width(), ia.height());
+        let first = *first_size.get_or_insert(size);
+        if size != first {
+            return Err(Error::SizeMismatch {
+                path: pa.clone(),
+                frame: n,
+                expected: first,
+                actual: size,
             }
             .into());
         }

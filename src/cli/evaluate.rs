@@ -5,10 +5,12 @@ use super::{CliError, parse_size};
 use dynibl::Error;
 use dynibl::estimator::ShadingPoints;
 use dynibl::evaluation::{self, ALL_METHODS, Budget, Evaluation, MethodSpec, Row};
+use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::exr_io::{ExrWriteOptions, read_exr, write_exr};
-use dynibl::source::{self, EnvSource, SourceOptions};
+use dynibl::source::pattern::SequencePattern;
+use dynibl::source::{self, SourceOptions};
 use glam::Vec3;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -45,7 +47,7 @@ pub struct EvaluateArgs {
     #[arg(long, value_parser = parse_size, default_value = "512x256")]
     env_size: (u32, u32),
     /// Spin of an hdri: sequence, degrees per second (at 30 frames per second).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     spin: f64,
     /// Shadow rays per shading point per frame of the equal-rays comparison.
     #[arg(long, default_value_t = 8)]
@@ -68,7 +70,14 @@ pub struct EvaluateArgs {
 }
 
 fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
-    if let Some(path) = a.sequence.strip_prefix("hdri:") {
+    let mut frames = if let Some(path) = a.sequence.strip_prefix("hdri:") {
+        if SequencePattern::looks_like_pattern(path) {
+            return Err(Error::config(
+                "sequence",
+                "hdri: takes a single EXR or .hdr image, not a pattern",
+            )
+            .into());
+        }
         let opts = SourceOptions {
             frame_count: a.frames,
             rotation_deg_per_s: a.spin,
@@ -79,14 +88,18 @@ fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
         while let Some(f) = src.next_frame()? {
             frames.push(f);
         }
-        return Ok(frames);
+        frames
+    } else {
+        evaluation::named_sequence(&a.sequence, a.frames, a.env_size.0, a.env_size.1)?
+    };
+    // The same sanitising as `render`: non-finite and negative texels become 0, counted.
+    let mut filter = FrameFilter::new(FilterConfig::default())?;
+    for f in &mut frames {
+        *f = filter
+            .process(std::mem::replace(f, EnvFrame::constant(1, 1, Vec3::ZERO)))
+            .0;
     }
-    Ok(evaluation::named_sequence(
-        &a.sequence,
-        a.frames,
-        a.env_size.0,
-        a.env_size.1,
-    )?)
+    Ok(frames)
 }
 
 /// The cached reference's folder name: every parameter the reference depends on.

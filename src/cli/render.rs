@@ -155,12 +155,13 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
     };
     let mut distribution: Option<EnvDistribution> = None;
     while let Some(frame) = source.next_frame()? {
-        let frame = if a.env.env_rotation != 0.0 {
-            rotate_about_y(&frame, a.env.env_rotation.to_radians())
-        } else {
-            frame
-        };
+        // Sanitise first, so that rotation's resampling never mixes invalid texels into good ones.
         let (env, _) = filter.process(frame);
+        let env = if a.env.env_rotation != 0.0 {
+            rotate_about_y(&env, a.env.env_rotation.to_radians())
+        } else {
+            env
+        };
         let sampling = filter.sampling_frame(&env)?;
         // Rebuilding in place reuses the distribution's buffers from frame to frame.
         let distribution = match &mut distribution {

@@ -112,6 +112,7 @@ use super::{
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, Frame, luminance};
+use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use kernel::{MoveContext, MoveRecord, Texels, f_cos, mh_move};
@@ -177,6 +178,11 @@ pub struct PfOptions {
     /// Visibility-aware mode: the least probability of tracing an independent proposal's shadow
     /// ray (default 0.25, clamped into `[0.01, 1]`; see [`kernel`]).
     pub trace_floor: f32,
+    /// Births per particle per frame: `⌈fraction · N⌉` fresh directions from the environment and
+    /// the BRDF that carry the mass appearing since the last frame into the particle system
+    /// (default 0.25, clamped into `[0, 4]`; 0 disables births, which leaves new light to the
+    /// independent moves alone and biases the filter after abrupt changes).
+    pub birth_fraction: f32,
 }
 
 impl Default for PfOptions {
@@ -189,6 +195,7 @@ impl Default for PfOptions {
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
             trace_floor: 0.25,
+            birth_fraction: 0.25,
         }
     }
 }
@@ -305,6 +312,17 @@ struct Candidate {
     target: f32,
 }
 
+/// An independently drawn direction with the values its terms need.
+#[derive(Clone, Copy, Debug)]
+struct Drawn {
+    wi: Vec3,
+    texel: u32,
+    f_cos: Vec3,
+    radiance: Vec3,
+    pdf_env: f32,
+    pdf_brdf: f32,
+}
+
 /// An independent proposal's term of `Ẑ`, waiting for its previous-frame radiance (gathered
 /// after all moves of the point, so that the memory accesses overlap).
 #[derive(Clone, Copy, Debug)]
@@ -329,6 +347,7 @@ struct Scratch {
     copy: Vec<Particle>,
     kinds: Vec<MoveKind>,
     pending: Vec<PendingTerm>,
+    births: Vec<Particle>,
 }
 
 /// Relative variances are capped here (an unknown or useless estimate).
@@ -350,6 +369,7 @@ const CHUNK: usize = 32;
 /// Sample indices of the random streams: BIR candidates use `0..M`, move rounds
 /// `SAMPLE_MOVES + i`, and the single-use streams the top of the range.
 const SAMPLE_MOVES: u32 = 1 << 30;
+const SAMPLE_FRESH: u32 = 1 << 31;
 const SAMPLE_INIT_RESAMPLE: u32 = u32::MAX;
 const SAMPLE_RESAMPLE: u32 = u32::MAX - 1;
 const SAMPLE_COMPONENTS: u32 = u32::MAX - 2;
@@ -368,6 +388,7 @@ fn sanitised(o: PfOptions) -> PfOptions {
         moves: o.moves.min(MAX_MOVES),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
         trace_floor: unit(o.trace_floor, 0.01, 1.0, 0.25),
+        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.25),
         ..o
     }
 }
@@ -642,6 +663,18 @@ struct TermSums {
 }
 
 impl TermSums {
+    /// Adds the terms `min(now, before) · scale` and `(now − before)⁺ · scale`.
+    #[inline]
+    fn add(&mut self, now: f32, before: f32, scale: f32) {
+        let scale = scale as f64;
+        let persisting = now.min(before) as f64 * scale;
+        let appearing = (now - before).max(0.0) as f64 * scale;
+        self.persisting += persisting;
+        self.persisting2 += persisting * persisting;
+        self.appearing += appearing;
+        self.appearing2 += appearing * appearing;
+    }
+
     /// The estimated variance of the sum of `value`s: `n · s²` with the sample variance `s²`
     /// (the second moment when there is a single term).
     fn variance_of_sum(count: u32, sum: f64, sum2: f64) -> f64 {
@@ -698,39 +731,18 @@ impl FrameContext<'_> {
         let (mut total, mut total2) = (0.0f64, 0.0f64);
         for j in 0..m {
             let mut rng = stream(config, input, index, j);
-            let u = rng.next_vec2();
-            let texels = &self.texels;
-            let drawn = if rng.next_f32() < 0.5 {
-                let s = input.distribution.sample(u);
-                let f = f_cos(p, s.direction);
-                let pdf_brdf = if f == Vec3::ZERO {
-                    0.0
-                } else {
-                    p.material.pdf(p.wo, p.frame.to_local(s.direction))
-                };
-                let texel = texels.index(s.direction);
-                Some((s.direction, texel, f, s.radiance, s.pdf, pdf_brdf))
-            } else {
-                p.material.sample(p.wo, u, rng.next_f32()).map(|s| {
-                    let wi = p.frame.to_world(s.wi);
-                    let f = if wi.dot(p.geometric_normal) > 0.0 {
-                        s.f * s.wi.z
-                    } else {
-                        Vec3::ZERO
-                    };
-                    let texel = texels.index(wi);
-                    (
-                        wi,
-                        texel,
-                        f,
-                        texels.radiance(texel),
-                        texels.pdf(texel, wi),
-                        s.pdf,
-                    )
-                })
-            };
+            let from_env = rng.next_f32() < 0.5;
+            let drawn = self.draw(p, from_env, &mut rng);
             acc.render.shading_samples += 1;
-            let Some((wi, texel, f, l, pdf_env, pdf_brdf)) = drawn else {
+            let Some(Drawn {
+                wi,
+                texel,
+                f_cos: f,
+                radiance: l,
+                pdf_env,
+                pdf_brdf,
+            }) = drawn
+            else {
                 continue;
             };
             let q = 0.5 * (pdf_env + pdf_brdf);
@@ -834,7 +846,8 @@ impl FrameContext<'_> {
         }
         let independent = (n as f32
             * self.options.moves as f32
-            * (self.probabilities[1] + self.probabilities[2]))
+            * (self.probabilities[1] + self.probabilities[2])
+            + fresh_count(n, self.options.birth_fraction) as f32)
             .max(1.0);
         *state = PointState {
             z,
@@ -844,9 +857,50 @@ impl FrameContext<'_> {
         };
     }
 
-    /// One frame after the first: reweight, resample, move, update `Ẑ`. Returns false (having
-    /// changed nothing that matters) when every particle has lost its weight, so that the point
-    /// is reinitialised.
+    /// Draws one independent direction from the environment distribution (`from_env`) or from
+    /// the BRDF; `None` when the BRDF draw fails.
+    fn draw(&self, p: &SurfacePoint, from_env: bool, rng: &mut SampleStream) -> Option<Drawn> {
+        let texels = &self.texels;
+        let u = rng.next_vec2();
+        if from_env {
+            let s = self.input.distribution.sample(u);
+            let f = f_cos(p, s.direction);
+            let pdf_brdf = if f == Vec3::ZERO {
+                0.0
+            } else {
+                p.material.pdf(p.wo, p.frame.to_local(s.direction))
+            };
+            Some(Drawn {
+                wi: s.direction,
+                texel: texels.index(s.direction),
+                f_cos: f,
+                radiance: s.radiance,
+                pdf_env: s.pdf,
+                pdf_brdf,
+            })
+        } else {
+            let s = p.material.sample(p.wo, u, rng.next_f32())?;
+            let wi = p.frame.to_world(s.wi);
+            let f = if wi.dot(p.geometric_normal) > 0.0 {
+                s.f * s.wi.z
+            } else {
+                Vec3::ZERO
+            };
+            let texel = texels.index(wi);
+            Some(Drawn {
+                wi,
+                texel,
+                f_cos: f,
+                radiance: texels.radiance(texel),
+                pdf_env: texels.pdf(texel, wi),
+                pdf_brdf: s.pdf,
+            })
+        }
+    }
+
+    /// One frame after the first: reweight, add births, resample, move, update `Ẑ`. Returns
+    /// false when the particles and the births carry no mass at all, so that the point is
+    /// reinitialised.
     #[allow(clippy::too_many_arguments)]
     fn advance(
         &self,
@@ -861,6 +915,7 @@ impl FrameContext<'_> {
         let (config, input, options) = (self.config, self.input, self.options);
         let n = particles.len();
         let aware = options.visibility_aware;
+        let texels = &self.texels;
         let max_log = particles
             .iter()
             .map(|x| x.log_weight)
@@ -868,85 +923,163 @@ impl FrameContext<'_> {
         if max_log == f32::NEG_INFINITY {
             return false;
         }
-        // Incremental weights w_i = γ_t(x_i)/γ_{t−1}(x_i) at the particles before they move.
-        // With e_i ∝ W_i: a = Σ W_i min(w_i, 1) and its i.i.d. variance Σ W_i² (m_i − a)².
-        // First the texel lookups alone, so that their cache misses overlap.
-        let texels = &self.texels;
         if !self.same_size {
             for x in particles.iter_mut() {
                 x.texel = texels.index(x.wi);
             }
         }
+        let previous_radiance = |texel: u32, wi: Vec3| {
+            if self.same_size {
+                previous.texels()[texel as usize]
+            } else {
+                previous.radiance(wi)
+            }
+        };
+
+        // Capped incremental weights m_i = min(w_i, 1), w_i = γ_t(x_i)/γ_{t−1}(x_i), at the
+        // particles before they move: the particles carry the persisting mass min(γ_t, γ_{t−1}).
+        // (The lookups come first, alone, so that their cache misses overlap.)
         scratch.weights.clear();
         for x in particles.iter_mut() {
             let before = x.mode_target(aware);
-            let now = x.reevaluate(texels.radiance(x.texel))
-                * if aware { x.visibility.factor() } else { 1.0 };
-            scratch
-                .weights
-                .push(if before > 0.0 { now / before } else { 0.0 });
+            let v = if aware { x.visibility.factor() } else { 1.0 };
+            let now = x.reevaluate(texels.radiance(x.texel)) * v;
+            scratch.weights.push(if before > 0.0 {
+                (now / before).min(1.0)
+            } else {
+                0.0
+            });
         }
-        let (mut sum_e, mut sum_e2, mut sum_e2m, mut sum_e2mm, mut sum_em) =
-            (0.0f64, 0.0, 0.0, 0.0, 0.0);
-        let (mut sum_new, mut sum_new2) = (0.0f64, 0.0f64);
-        for (x, &w) in particles.iter_mut().zip(&scratch.weights) {
-            let e = ((x.log_weight - max_log).exp()) as f64;
-            let w = w as f64;
-            let m = w.min(1.0);
+        acc.render.shading_samples += n as u64;
+        // With e_i ∝ W_i: a = Σ W_i m_i and its i.i.d. variance Σ W_i² (m_i − a)².
+        let (mut sum_e, mut sum_em, mut sum_e2, mut sum_e2m, mut sum_e2mm) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for (x, m) in particles.iter_mut().zip(scratch.weights.iter_mut()) {
+            let e = (x.log_weight - max_log).exp() as f64;
+            let mf = *m as f64;
             sum_e += e;
-            sum_em += e * m;
+            sum_em += e * mf;
             sum_e2 += e * e;
-            sum_e2m += e * e * m;
-            sum_e2mm += e * e * m * m;
-            let e_new = e * w;
-            sum_new += e_new;
-            sum_new2 += e_new * e_new;
+            sum_e2m += e * e * mf;
+            sum_e2mm += e * e * mf * mf;
+            let e_new = e * mf;
+            *m = e_new as f32;
             x.log_weight = if e_new > 0.0 {
                 e_new.ln() as f32
             } else {
                 f32::NEG_INFINITY
             };
         }
-        acc.render.shading_samples += n as u64;
-        if !(sum_new > 0.0) || !sum_new.is_finite() {
-            return false;
-        }
         let a = sum_em / sum_e;
         let var_a = (sum_e2mm - 2.0 * a * sum_e2m + a * a * sum_e2).max(0.0) / (sum_e * sum_e)
             * TRANSPORT_INFLATION as f64;
-        let transported = state.z as f64 * a;
+        let transported = (state.z as f64 * a).max(0.0);
         let var_a_rel = if a > 0.0 {
             (var_a / (a * a)).min(REL_VAR_MAX as f64) as f32
         } else {
             REL_VAR_MAX
         };
-        // Normalise: Σ_i exp(log W_i) = 1.
-        let log_norm = sum_new.ln() as f32;
-        for x in particles.iter_mut() {
-            x.log_weight -= log_norm;
-        }
-        let ess = sum_new * sum_new / sum_new2;
-        acc.reweighted += 1;
-        acc.ess_micro += (ess / n as f64 * 1e6) as u64;
-        if ess < options.ess_threshold as f64 * n as f64 {
-            self.resample(index, particles, scratch);
-            acc.resampled += 1;
-        }
 
-        // Metropolis-Hastings moves with stratified kernel choice.
+        // The kernel of every move: stratum σ(i) of [0, 1) for the particle at position i, with a
+        // uniformly random permutation σ (Fisher-Yates) independent of the particles' states, so
+        // that each particle's kernel is the mixture while the counts per kernel are fixed.
         let rounds = options.moves as usize;
         scratch.kinds.clear();
         let mut counts = [0u32; 3];
-        let mut offsets = stream(config, input, index, SAMPLE_COMPONENTS);
+        let mut choice = stream(config, input, index, SAMPLE_COMPONENTS);
         for _ in 0..rounds {
-            let o = offsets.next_f32();
-            for i in 0..n {
-                let kind = pick_kind(&self.probabilities, (i as f32 + o) / n as f32);
+            let o = choice.next_f32();
+            let first = scratch.kinds.len();
+            for s in 0..n {
+                scratch
+                    .kinds
+                    .push(pick_kind(&self.probabilities, (s as f32 + o) / n as f32));
+            }
+            for i in (1..n).rev() {
+                let j = ((choice.next_f32() * (i + 1) as f32) as usize).min(i);
+                scratch.kinds.swap(first + i, first + j);
+            }
+            for kind in &scratch.kinds[first..] {
                 counts[kind.index()] += 1;
-                scratch.kinds.push(kind);
             }
         }
-        let (n_env, n_brdf) = (counts[1] as f32, counts[2] as f32);
+        let fresh = fresh_count(n, options.birth_fraction);
+        let fresh_env = fresh.div_ceil(2);
+        // Balance-heuristic counts: all independent directions of the frame, and the births'.
+        let all = (
+            (counts[1] + fresh_env) as f32,
+            (counts[2] + fresh - fresh_env) as f32,
+        );
+        let own = (fresh_env as f32, (fresh - fresh_env) as f32);
+
+        // Births: fresh directions that carry the appearing mass (γ_t − γ_{t−1})⁺ into the
+        // particle system; their terms also join the independent estimates of Ẑ.
+        let mut terms = [TermSums::default(); 2];
+        scratch.births.clear();
+        let mut birth_total = 0.0f64;
+        for j in 0..fresh {
+            let from_env = j < fresh_env;
+            let kernel = (!from_env) as usize;
+            terms[kernel].count += 1;
+            let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
+            acc.render.shading_samples += 1;
+            let Some(c) = self.draw(p, from_env, &mut rng) else {
+                continue;
+            };
+            let mut x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
+            if !(x.target > 0.0) {
+                continue;
+            }
+            if aware {
+                acc.render.shadow_rays += 1;
+                x.visibility = Visibility::from_visible(visible(p, self.bvh, c.wi));
+                if x.visibility != Visibility::Visible {
+                    continue;
+                }
+            }
+            let before = luminance(c.f_cos * previous_radiance(c.texel, c.wi));
+            let denom_all = all.0 * c.pdf_env + all.1 * c.pdf_brdf;
+            if denom_all > 0.0 {
+                terms[kernel].add(x.target, before, 1.0 / denom_all);
+            }
+            let denom_own = own.0 * c.pdf_env + own.1 * c.pdf_brdf;
+            let appearing = ((x.target - before).max(0.0) / denom_own) as f64;
+            if appearing > 0.0 && appearing.is_finite() {
+                birth_total += appearing;
+                scratch.births.push(x);
+                scratch.weights.push(appearing as f32);
+            }
+        }
+
+        // The union of particles (their weights scaled to total A) and births (total D): resample
+        // N from it when births carry mass or the ESS is low.
+        let scale = state.z as f64 / sum_e;
+        let total = transported + birth_total;
+        if !(total > 0.0 && total.is_finite()) {
+            return false;
+        }
+        let mut sum_u2 = 0.0f64;
+        for (k, u) in scratch.weights.iter_mut().enumerate() {
+            if k < n {
+                *u = (*u as f64 * scale) as f32;
+            }
+            sum_u2 += (*u as f64) * (*u as f64);
+        }
+        let ess = total * total / sum_u2;
+        acc.reweighted += 1;
+        acc.ess_micro += ((ess / n as f64).min(1.0) * 1e6) as u64;
+        if birth_total > 0.0 || ess < options.ess_threshold as f64 * n as f64 {
+            self.resample_union(index, particles, scratch);
+            acc.resampled += 1;
+        } else {
+            // Normalise: Σ_i exp(log W_i) = 1 (the log-weights are relative to their old maximum).
+            let log_norm = sum_em.ln() as f32;
+            for x in particles.iter_mut() {
+                x.log_weight -= log_norm;
+            }
+        }
+
+        // Metropolis-Hastings moves.
         let move_ctx = MoveContext::new(
             p,
             input,
@@ -955,7 +1088,6 @@ impl FrameContext<'_> {
             state.walk_angle,
             options.trace_floor,
         );
-        let mut terms = [TermSums::default(); 2];
         scratch.pending.clear();
         let (mut walk_proposed, mut walk_accepted) = (0u32, 0u32);
         for (i, x) in particles.iter_mut().enumerate() {
@@ -976,31 +1108,19 @@ impl FrameContext<'_> {
                     walk_accepted += record.accepted as u32;
                 } else {
                     terms[k - 1].count += 1;
-                    if let Some(t) = pending_term(&record, n_env, n_brdf, aware) {
+                    if let Some(t) = pending_term(&record, all.0, all.1, aware) {
                         scratch.pending.push(t);
                     }
                 }
             }
         }
         for t in &scratch.pending {
-            let radiance = if self.same_size {
-                previous.texels()[t.texel as usize]
-            } else {
-                previous.radiance(t.wi)
-            };
-            let before = luminance(t.f_cos * radiance);
-            let sums = &mut terms[t.kernel as usize];
-            let scale = t.scale as f64;
-            let persisting = t.now.min(before) as f64 * scale;
-            let appearing = (t.now - before).max(0.0) as f64 * scale;
-            sums.persisting += persisting;
-            sums.persisting2 += persisting * persisting;
-            sums.appearing += appearing;
-            sums.appearing2 += appearing * appearing;
+            let before = luminance(t.f_cos * previous_radiance(t.texel, t.wi));
+            terms[t.kernel as usize].add(t.now, before, t.scale);
         }
 
         // The normalising constant: Ẑ_t = (1 − β) A + β B + D (module documentation).
-        let independent_count = counts[1] + counts[2];
+        let independent_count = counts[1] + counts[2] + fresh;
         let persisting: f64 = terms.iter().map(|t| t.persisting).sum();
         let appearing: f64 = terms.iter().map(|t| t.appearing).sum();
         let var_persisting: f64 = terms
@@ -1049,13 +1169,11 @@ impl FrameContext<'_> {
         true
     }
 
-    /// Resamples the particles by their weights; every offspring gets log-weight 0.
-    fn resample(&self, index: u32, particles: &mut [Particle], scratch: &mut Scratch) {
+    /// Resamples `N` offspring from the union of the particles (weights `scratch.weights[..N]`)
+    /// and the births (`scratch.births`, weights `scratch.weights[N..]`); every offspring gets
+    /// log-weight 0.
+    fn resample_union(&self, index: u32, particles: &mut [Particle], scratch: &mut Scratch) {
         let n = particles.len();
-        scratch.weights.clear();
-        scratch
-            .weights
-            .extend(particles.iter().map(|x| x.log_weight.exp()));
         scratch.ancestors.clear();
         scratch.ancestors.resize(n, 0);
         let mut rng = stream(self.config, self.input, index, SAMPLE_RESAMPLE);
@@ -1070,7 +1188,12 @@ impl FrameContext<'_> {
         scratch.copy.clear();
         scratch.copy.extend_from_slice(particles);
         for (x, &a) in particles.iter_mut().zip(&scratch.ancestors) {
-            *x = scratch.copy[a as usize];
+            let a = a as usize;
+            *x = if a < n {
+                scratch.copy[a]
+            } else {
+                scratch.births[a - n]
+            };
             x.log_weight = 0.0;
         }
     }
@@ -1139,6 +1262,15 @@ fn pending_term(record: &MoveRecord, n_env: f32, n_brdf: f32, aware: bool) -> Op
         scale: v / denom,
         kernel: (record.kind != MoveKind::Environment) as u8,
     })
+}
+
+/// The number of births per frame for `n` particles: `⌈fraction · n⌉` (0 for a fraction of 0).
+fn fresh_count(n: usize, fraction: f32) -> u32 {
+    if fraction > 0.0 {
+        ((fraction * n as f32).ceil() as u32).max(1)
+    } else {
+        0
+    }
 }
 
 /// The kernel for a uniform `u` under the cumulative probabilities of `p`.

@@ -10,6 +10,7 @@ use crate::{Error, Result};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Writes `path` atomically: `write` fills a temporary file next to it, which is flushed,
 /// synced and renamed over `path` only if `write` succeeds. On failure the temporary file is
@@ -28,13 +29,16 @@ pub fn write_atomically(
     let name = path
         .file_name()
         .ok_or_else(|| Error::invalid(path, "output path has no file name"))?;
+    // Unique per process and per call, so concurrent writes to one path cannot share it.
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let unique = COUNTER.fetch_add(1, Ordering::Relaxed);
     let tmp = dir.join(format!(
-        ".{}.{}.tmp",
+        ".{}.{}.{unique}.tmp",
         name.to_string_lossy(),
         std::process::id()
     ));
     let result = (|| {
-        let file = File::create(&tmp).map_err(|e| Error::io(path, e))?;
+        let file = File::create_new(&tmp).map_err(|e| Error::io(path, e))?;
         let mut w = BufWriter::new(file);
         write(&mut w)?;
         w.flush().map_err(|e| Error::io(path, e))?;

@@ -24,11 +24,10 @@
 
 use std::fmt;
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::str::FromStr;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use exr::block::UncompressedBlock;
 use exr::block::chunk::Chunk;
@@ -841,17 +840,6 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<EnvFrame> {
     }
 }
 
-/// A unique temporary path next to `path`, hidden, for an atomic write.
-fn temporary_path(path: &Path) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "frame".into());
-    let unique = COUNTER.fetch_add(1, Ordering::Relaxed);
-    path.with_file_name(format!(".{name}.{}.{unique}.tmp", std::process::id()))
-}
-
 /// Writes `frame` as an RGB EXR file with the given compression, precision and attributes.
 /// The file appears complete or not at all: it is written to a temporary file in the same
 /// folder and renamed over `path` once flushed to disk. With [`Precision::Half`], finite values
@@ -896,61 +884,47 @@ pub fn write_exr(
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     let texels = frame.texels();
 
-    let tmp = temporary_path(path);
-    let file = File::create_new(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let mut writer = BufWriter::new(file);
-    let written = match options.precision {
-        Precision::Half => {
-            let clamped = texels
-                .iter()
-                .flat_map(|t| t.to_array())
-                .filter(|v| v.is_finite() && v.abs() > 65504.0)
-                .count();
-            if clamped > 0 {
-                tracing::warn!(path = %path.display(), frame = frame.index, clamped, "values beyond the half range were clamped to ±65504");
+    crate::output::write_atomically(path, |writer| {
+        let written = match options.precision {
+            Precision::Half => {
+                let clamped = texels
+                    .iter()
+                    .flat_map(|t| t.to_array())
+                    .filter(|v| v.is_finite() && v.abs() > 65504.0)
+                    .count();
+                if clamped > 0 {
+                    tracing::warn!(path = %path.display(), frame = frame.index, clamped, "values beyond the half range were clamped to ±65504");
+                }
+                let half = |v: f32| {
+                    f16::from_f32(if v.is_finite() {
+                        v.clamp(-65504.0, 65504.0)
+                    } else {
+                        v
+                    })
+                };
+                let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
+                    let t = texels[p.y() * w + p.x()];
+                    (half(t.x), half(t.y), half(t.z))
+                });
+                Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
+                    .write()
+                    .to_buffered(&mut *writer)
             }
-            let half = |v: f32| {
-                f16::from_f32(if v.is_finite() {
-                    v.clamp(-65504.0, 65504.0)
-                } else {
-                    v
-                })
-            };
-            let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
-                let t = texels[p.y() * w + p.x()];
-                (half(t.x), half(t.y), half(t.z))
-            });
-            Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
-                .write()
-                .to_buffered(&mut writer)
-        }
-        Precision::Float => {
-            let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
-                let t = texels[p.y() * w + p.x()];
-                (t.x, t.y, t.z)
-            });
-            Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
-                .write()
-                .to_buffered(&mut writer)
-        }
-    };
-    let finish = || -> Result<()> {
+            Precision::Float => {
+                let channels = SpecificChannels::rgb(|p: exr::math::Vec2<usize>| {
+                    let t = texels[p.y() * w + p.x()];
+                    (t.x, t.y, t.z)
+                });
+                Image::from_layer(Layer::new((w, h), attributes, encoding, channels))
+                    .write()
+                    .to_buffered(&mut *writer)
+            }
+        };
         written.map_err(|e| match e {
             exr::error::Error::Io(io) => Error::io(path, io),
             other => Error::invalid(path, format!("the OpenEXR encoder failed: {other}")),
-        })?;
-        let file = writer
-            .into_inner()
-            .map_err(|e| Error::io(&tmp, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
-        drop(file);
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
-    };
-    let result = finish();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+        })
+    })
 }
 
 /// Writes `frame` as a Radiance RGBE `.hdr` file, atomically like [`write_exr`]. Useful for
@@ -961,33 +935,19 @@ pub fn write_exr(
 pub fn write_hdr(path: impl AsRef<Path>, frame: &EnvFrame) -> Result<()> {
     use image::ImageEncoder;
     let path = path.as_ref();
-    let tmp = temporary_path(path);
-    let file = File::create_new(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let mut writer = BufWriter::new(file);
     let bytes: Vec<f32> = frame
         .texels()
         .iter()
         .flat_map(|t| t.max(Vec3::ZERO).to_array())
         .collect();
-    let result = (|| -> Result<()> {
-        image::codecs::hdr::HdrEncoder::new(&mut writer)
+    crate::output::write_atomically(path, |writer| {
+        image::codecs::hdr::HdrEncoder::new(writer)
             .write_image(
                 bytemuck::cast_slice(&bytes),
                 frame.width(),
                 frame.height(),
                 image::ExtendedColorType::Rgb32F,
             )
-            .map_err(|e| Error::invalid(path, format!("the Radiance HDR encoder failed: {e}")))?;
-        writer.flush().map_err(|e| Error::io(&tmp, e))?;
-        let file = writer
-            .into_inner()
-            .map_err(|e| Error::io(&tmp, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
-        drop(file);
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+            .map_err(|e| Error::invalid(path, format!("the Radiance HDR encoder failed: {e}")))
+    })
 }

@@ -1,0 +1,801 @@
+//! Tests of the SMC particle filter (`--method pf`): unbiased resampling, invariance of every
+//! Metropolis-Hastings kernel, convergence with the particle count, agreement with exact
+//! references over a moving environment (frames 1, 10, 100 and a 1000-frame run), recovery after
+//! a light switches on, and determinism.
+//!
+//! References are deterministic quadratures of `∫ f_r L cos θ V dω` over the texels of the
+//! piecewise-constant maps (with shadow rays), so every tolerance is the filter's own spread.
+
+use dynibl::brdf::{Material, ShadingFrame};
+use dynibl::estimator::particle_filter::kernel::{self, MoveContext, MoveKind, Particle};
+use dynibl::estimator::particle_filter::resample::{self, ResamplingScheme};
+use dynibl::estimator::particle_filter::{ParticleFilter, PfOptions};
+use dynibl::estimator::{
+    Estimator, EstimatorConfig, FrameInput, ShadingPoints, SurfacePoint, visible,
+};
+use dynibl::frame::{EnvFrame, luminance};
+use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::latlong;
+use dynibl::sampling::rng::SampleStream;
+use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::mesh::TriangleMesh;
+use dynibl::scene::{LoadOptions, Scene};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
+
+// ---------------------------------------------------------------------------------------------
+// Scenes and references
+
+fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
+    let normal = normal.normalize();
+    let frame = ShadingFrame::new(normal);
+    SurfacePoint {
+        origin: offset_ray_origin(position, normal),
+        geometric_normal: normal,
+        frame,
+        wo: frame.to_local(wo_world.normalize()),
+        material,
+    }
+}
+
+/// A UV sphere of `radius` about `centre`.
+fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
+    let mut mesh = TriangleMesh::new();
+    let (nu, nv) = (96, 48);
+    let at = |i: u32, j: u32| {
+        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
+        centre + radius * d
+    };
+    for j in 0..nv {
+        for i in 0..nu {
+            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
+            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
+        }
+    }
+    mesh
+}
+
+/// A sky (blue, darker towards the horizon, dim ground) with a sun of `sun` in a 2×2-texel
+/// patch at `sun_uv`, and optionally a coloured area light of `light` in a `6×3`-texel patch at
+/// `light_uv`.
+fn sky_map(w: u32, h: u32, sun_uv: Vec2, sun: f32, light: Option<(Vec2, Vec3)>) -> EnvFrame {
+    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            let v = (j as f32 + 0.5) / h as f32;
+            let mut c = if v < 0.5 {
+                Vec3::new(0.4, 0.6, 1.0) * (1.0 - v)
+            } else {
+                Vec3::new(0.12, 0.1, 0.08)
+            };
+            let (di, dj) = (i.wrapping_sub(si) % w, j.wrapping_sub(sj));
+            if di < 2 && dj < 2 {
+                c = Vec3::new(1.0, 0.95, 0.85) * sun;
+            }
+            if let Some((luv, lc)) = light {
+                let (li, lj) = latlong::uv_to_texel(luv, w, h);
+                if (i.wrapping_sub(li) % w) < 6 && j.wrapping_sub(lj) < 3 {
+                    c = lc;
+                }
+            }
+            texels.push(c);
+        }
+    }
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+/// `∫ f_r L cos θ V dω` at `p` by quadrature over the texels of `env`: `s×s` stratified
+/// directions per texel (uniform in φ and cos θ, i.e. in solid angle), `4s×4s` in texels
+/// brighter than 50.
+fn reference(p: &SurfacePoint, bvh: &Bvh, env: &EnvFrame, s: u32) -> Vec3 {
+    let (w, h) = (env.width(), env.height());
+    (0..h)
+        .into_par_iter()
+        .map(|j| {
+            let (c0, c1) = (
+                (std::f64::consts::PI * j as f64 / h as f64).cos(),
+                (std::f64::consts::PI * (j + 1) as f64 / h as f64).cos(),
+            );
+            let solid_angle = std::f64::consts::TAU / w as f64 * (c0 - c1);
+            let mut row = glam::DVec3::ZERO;
+            for i in 0..w {
+                let l = env.texel(i, j);
+                if l == Vec3::ZERO {
+                    continue;
+                }
+                let sub = if luminance(l) > 50.0 { 4 * s } else { s };
+                let mut sum = Vec3::ZERO;
+                for a in 0..sub {
+                    for b in 0..sub {
+                        let phi = std::f64::consts::TAU * (i as f64 + (a as f64 + 0.5) / sub as f64)
+                            / w as f64;
+                        let ct = c0 + (c1 - c0) * (b as f64 + 0.5) / sub as f64;
+                        let st = (1.0 - ct * ct).max(0.0).sqrt();
+                        let d = Vec3::new(
+                            (phi.sin() * st) as f32,
+                            ct as f32,
+                            (-phi.cos() * st) as f32,
+                        );
+                        let f = kernel::f_cos(p, d);
+                        if f != Vec3::ZERO && visible(p, bvh, d) {
+                            sum += f;
+                        }
+                    }
+                }
+                row += (sum * l).as_dvec3() * (solid_angle / (sub * sub) as f64);
+            }
+            row
+        })
+        .sum::<glam::DVec3>()
+        .as_vec3()
+}
+
+fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
+    EstimatorConfig {
+        spp,
+        candidates,
+        seed,
+        ..Default::default()
+    }
+}
+
+/// Šidák-corrected two-sided normal quantile for `tests` simultaneous tests at family level α.
+fn sidak_z(alpha: f64, tests: usize) -> f64 {
+    let per = 1.0 - (1.0 - alpha).powf(1.0 / tests as f64);
+    Normal::new(0.0, 1.0).unwrap().inverse_cdf(1.0 - per / 2.0)
+}
+
+/// Runs `seeds` filters over the frames `env_at(0..frames)` at `points`, calling
+/// `observe(frame, seed, estimates, filter)` after every frame.
+fn run_filters(
+    points: &[SurfacePoint],
+    bvh: &Bvh,
+    frames: u32,
+    seeds: u32,
+    spp: u32,
+    options: PfOptions,
+    env_at: impl Fn(u32) -> EnvFrame + Sync,
+    mut observe: impl FnMut(u32, u32, &[Vec3], &ParticleFilter),
+) {
+    let mut filters: Vec<ParticleFilter> = (0..seeds)
+        .map(|s| ParticleFilter::with_options(config(spp, 4 * spp, 1000 + s), options))
+        .collect();
+    for t in 0..frames {
+        let env = env_at(t);
+        let dist = EnvDistribution::new(&env);
+        let input = FrameInput {
+            env: &env,
+            distribution: &dist,
+            sequence_index: t,
+        };
+        let outputs: Vec<Vec<Vec3>> = filters
+            .par_iter_mut()
+            .map(|f| f.render_surface_points(points, bvh, &input).0)
+            .collect();
+        for (s, (out, f)) in outputs.iter().zip(&filters).enumerate() {
+            observe(t, s as u32, out, f);
+        }
+    }
+}
+
+/// Mean and standard error of the mean over seeds, per point and channel.
+#[derive(Clone, Debug, Default)]
+struct SeedStats {
+    sum: Vec<glam::DVec3>,
+    sum2: Vec<glam::DVec3>,
+    n: u32,
+}
+
+impl SeedStats {
+    fn push(&mut self, values: &[Vec3]) {
+        if self.sum.is_empty() {
+            self.sum = vec![glam::DVec3::ZERO; values.len()];
+            self.sum2 = vec![glam::DVec3::ZERO; values.len()];
+        }
+        for (k, v) in values.iter().enumerate() {
+            let v = v.as_dvec3();
+            self.sum[k] += v;
+            self.sum2[k] += v * v;
+        }
+        self.n += 1;
+    }
+
+    fn mean(&self, k: usize) -> glam::DVec3 {
+        self.sum[k] / self.n as f64
+    }
+
+    fn std_error(&self, k: usize) -> glam::DVec3 {
+        let n = self.n as f64;
+        let m = self.mean(k);
+        ((self.sum2[k] / n - m * m).max(glam::DVec3::ZERO) * (n / (n - 1.0)) / n)
+            .map(f64::sqrt)
+    }
+}
+
+/// Three test points at the origin of a ground plane (normal +Y) with a sphere to one side:
+/// a diffuse point, a glossy one, and a diffuse point on a tilted surface.
+fn test_points() -> (Vec<SurfacePoint>, Bvh) {
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(1.2, 1.0, 0.3), 0.8));
+    let points = vec![
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(-0.5, 1.0, 0.3),
+            Material::lambert(Vec3::new(0.8, 0.6, 0.4)),
+        ),
+        point(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(-0.6, 0.8, 0.2),
+            Material::dielectric(Vec3::new(0.7, 0.5, 0.3), 0.35),
+        ),
+        point(
+            Vec3::new(0.0, 0.0, -0.5),
+            Vec3::new(0.4, 1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.8),
+            Material::lambert(Vec3::splat(0.6)),
+        ),
+    ];
+    (points, bvh)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Resampling
+
+#[test]
+fn resampling_schemes_are_unbiased() {
+    // E[offspring of i] = N W_i for every scheme: z-tests of the mean counts over R draws.
+    let vectors: [&[f32]; 3] = [
+        &[0.1, 2.0, 0.3, 0.0, 1.7, 0.05, 0.9, 3.2],
+        &[5.0, 0.0, 0.01, 0.2, 0.0],
+        &[1.0, 1.1, 0.9, 1.05, 0.95, 1.0, 1.2, 0.8, 1.0, 1.0, 0.7, 1.3, 1.0, 1.0, 0.9, 1.1],
+    ];
+    let schemes = [
+        ResamplingScheme::Systematic,
+        ResamplingScheme::Stratified,
+        ResamplingScheme::Residual,
+    ];
+    let reps = 40_000u32;
+    let tests: usize = schemes.len() * vectors.iter().map(|v| v.len()).sum::<usize>();
+    let z_crit = sidak_z(1e-3, tests);
+    for scheme in schemes {
+        for (vi, w) in vectors.iter().enumerate() {
+            let n = w.len();
+            let total: f64 = w.iter().map(|&x| x as f64).sum();
+            let mut sum = vec![0f64; n];
+            let mut sum2 = vec![0f64; n];
+            let mut ancestors = vec![0u32; n];
+            for r in 0..reps {
+                let mut rng = SampleStream::new(7, vi as u32, r, 0);
+                assert!(resample::resample(scheme, w, &mut rng, &mut ancestors));
+                let mut counts = vec![0u32; n];
+                for &a in &ancestors {
+                    counts[a as usize] += 1;
+                }
+                assert_eq!(counts.iter().sum::<u32>() as usize, n);
+                for i in 0..n {
+                    sum[i] += counts[i] as f64;
+                    sum2[i] += (counts[i] as f64).powi(2);
+                }
+            }
+            for i in 0..n {
+                let expected = n as f64 * w[i] as f64 / total;
+                let mean = sum[i] / reps as f64;
+                let var = (sum2[i] / reps as f64 - mean * mean).max(0.0);
+                if var < 1e-12 {
+                    // Deterministic count (an integer share, or zero weight): exactly N W_i.
+                    assert!(
+                        (mean - expected).abs() < 1e-4,
+                        "{scheme:?} vector {vi} index {i}: always {mean}, expected {expected}"
+                    );
+                    continue;
+                }
+                let z = (mean - expected) / (var / reps as f64).sqrt();
+                assert!(
+                    z.abs() < z_crit,
+                    "{scheme:?} vector {vi} index {i}: mean count {mean} vs N·W = {expected} \
+                     (z = {z:.2}, limit {z_crit:.2})"
+                );
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Metropolis-Hastings invariance
+
+/// Exact samples of π ∝ lum(f cos L)·[V] for a grey BRDF, by rejection from the environment
+/// distribution: accept with probability f̄ cos(ω)·V(ω) / bound.
+fn exact_target_samples(
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    input: &FrameInput<'_>,
+    aware: bool,
+    bound: f32,
+    count: usize,
+    key: u32,
+) -> Vec<Vec3> {
+    (0..count)
+        .into_par_iter()
+        .map(|k| {
+            let mut rng = SampleStream::new(key, 0, k as u32, 0);
+            loop {
+                let s = input.distribution.sample(rng.next_vec2());
+                let f = kernel::f_cos(p, s.direction).x;
+                assert!(f <= bound, "rejection bound {bound} exceeded by {f}");
+                if rng.next_f32() * bound < f && (!aware || visible(p, bvh, s.direction)) {
+                    return s.direction;
+                }
+            }
+        })
+        .collect()
+}
+
+/// Two-sample chi-square statistic and degrees of freedom of two equal-size sets of texel
+/// indices (bins with fewer than 10 expected entries pooled).
+fn two_sample_chi2(a: &[u32], b: &[u32], bins: usize) -> (f64, f64) {
+    let mut ca = vec![0f64; bins];
+    let mut cb = vec![0f64; bins];
+    for &x in a {
+        ca[x as usize] += 1.0;
+    }
+    for &x in b {
+        cb[x as usize] += 1.0;
+    }
+    let (mut chi2, mut df) = (0.0, -1.0);
+    let (mut pool_a, mut pool_b) = (0.0, 0.0);
+    for k in 0..bins {
+        if ca[k] + cb[k] < 20.0 {
+            pool_a += ca[k];
+            pool_b += cb[k];
+            continue;
+        }
+        chi2 += (ca[k] - cb[k]).powi(2) / (ca[k] + cb[k]);
+        df += 1.0;
+    }
+    if pool_a + pool_b >= 20.0 {
+        chi2 += (pool_a - pool_b).powi(2) / (pool_a + pool_b);
+        df += 1.0;
+    }
+    (chi2, df)
+}
+
+#[test]
+fn every_mh_kernel_leaves_its_target_invariant() {
+    // Start from exact samples of π (unshadowed, or with V behind a sphere), apply three moves
+    // of one kernel, and compare the texel histogram with independent exact samples.
+    let (w, h) = (16u32, 8u32);
+    let env = EnvFrame::new(
+        0,
+        0.0,
+        w,
+        h,
+        (0..w * h)
+            .map(|k| {
+                let (i, j) = (k % w, k / w);
+                let bright = (i == 3 && j == 2) || (i == 10 && j == 3);
+                Vec3::splat(if bright { 20.0 } else { 0.5 + 0.3 * ((i * 7 + j * 3) % 5) as f32 })
+            })
+            .collect(),
+    );
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    let occluder = Bvh::new(sphere_mesh(Vec3::new(0.8, 1.2, 0.0), 0.7));
+    let lambert = point(
+        Vec3::ZERO,
+        Vec3::Y,
+        Vec3::new(0.3, 1.0, 0.2),
+        Material::lambert(Vec3::splat(0.7)),
+    );
+    let glossy = point(
+        Vec3::ZERO,
+        Vec3::new(0.2, 1.0, 0.1),
+        Vec3::new(-0.7, 0.6, 0.2),
+        Material::dielectric(Vec3::splat(0.5), 0.45),
+    );
+    // Rejection bounds: max of f̄ cos over a dense grid, with margin (checked on every draw).
+    let bound = |p: &SurfacePoint| {
+        let mut m = 0.0f32;
+        for a in 0..400 {
+            for b in 0..200 {
+                let d = latlong::uv_to_direction(Vec2::new(a as f32 / 400.0, b as f32 / 200.0));
+                m = m.max(kernel::f_cos(p, d).x);
+            }
+        }
+        1.5 * m
+    };
+    let kernels = [
+        (MoveKind::RandomWalk, 25.0f32),
+        (MoveKind::RandomWalk, 4.0),
+        (MoveKind::Environment, 0.0),
+        (MoveKind::Brdf, 0.0),
+    ];
+    let count = 60_000usize;
+    let cases = 2 * 2 * kernels.len();
+    let alpha = 1.0 - (1.0 - 1e-3f64).powf(1.0 / cases as f64);
+    let mut case = 0u32;
+    let empty = Bvh::new(TriangleMesh::new());
+    for (name, p) in [("lambert", &lambert), ("glossy", &glossy)] {
+        let b = bound(p);
+        for aware in [false, true] {
+            let bvh = if aware { &occluder } else { &empty };
+            let texel = |d: &Vec3| {
+                let (i, j) = latlong::direction_to_texel(*d, w, h);
+                j * w + i
+            };
+            let reference: Vec<u32> = exact_target_samples(p, bvh, &input, aware, b, count, 1)
+                .iter()
+                .map(texel)
+                .collect();
+            let start = exact_target_samples(p, bvh, &input, aware, b, count, 2);
+            // Power check: π differs clearly from the environment distribution alone.
+            let env_only: Vec<u32> = (0..count)
+                .map(|k| {
+                    let s = dist.sample(SampleStream::new(3, 0, k as u32, 0).next_vec2());
+                    texel(&s.direction)
+                })
+                .collect();
+            let (chi_env, df_env) = two_sample_chi2(&reference, &env_only, (w * h) as usize);
+            assert!(chi_env > 10.0 * df_env, "{name}: the test would not see a wrong target");
+            for &(kind, walk_deg) in &kernels {
+                case += 1;
+                let ctx = MoveContext::new(p, &input, bvh, aware, walk_deg.to_radians(), 0.25);
+                let (moved, accepted): (Vec<u32>, Vec<u32>) = start
+                    .par_iter()
+                    .enumerate()
+                    .map(|(k, &d)| {
+                        let mut x = Particle::at(p, &input, d);
+                        x.visibility = kernel::Visibility::from_visible(visible(p, bvh, d));
+                        let mut rng = SampleStream::new(4, case, k as u32, 0);
+                        let mut acc = 0;
+                        for _ in 0..3 {
+                            acc += kernel::mh_move(kind, &ctx, &mut x, &mut rng).accepted as u32;
+                        }
+                        (texel(&x.wi), acc)
+                    })
+                    .unzip();
+                let rate = accepted.iter().sum::<u32>() as f64 / (3 * count) as f64;
+                assert!(
+                    rate > 0.05,
+                    "{name} aware={aware} {kind:?} {walk_deg}°: acceptance {rate} too low to test"
+                );
+                let (chi2, df) = two_sample_chi2(&reference, &moved, (w * h) as usize);
+                let limit = ChiSquared::new(df).unwrap().inverse_cdf(1.0 - alpha);
+                assert!(
+                    chi2 < limit,
+                    "{name} aware={aware} {kind:?} {walk_deg}°: chi2 = {chi2:.1} > {limit:.1} \
+                     (df {df}, acceptance {rate:.2})"
+                );
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Consistency
+
+#[test]
+fn static_environment_error_shrinks_as_particles_grow() {
+    let (points, bvh) = test_points();
+    let env = sky_map(128, 64, Vec2::new(0.62, 0.3), 2000.0, None);
+    let truth: Vec<Vec3> = points.iter().map(|p| reference(p, &bvh, &env, 4)).collect();
+    let frames = 8;
+    let mut errors = Vec::new();
+    for spp in [4u32, 16, 64] {
+        let mut sq = 0.0f64;
+        let seeds = 16;
+        run_filters(
+            &points,
+            &bvh,
+            frames,
+            seeds,
+            spp,
+            PfOptions::default(),
+            |_| env.clone(),
+            |t, _, out, _| {
+                if t == frames - 1 {
+                    for (v, r) in out.iter().zip(&truth) {
+                        sq += ((*v - *r) / *r).length_squared() as f64 / 3.0;
+                    }
+                }
+            },
+        );
+        errors.push((sq / (seeds as f64 * points.len() as f64)).sqrt());
+    }
+    println!("relative RMSE at N = 4, 16, 64: {errors:?}");
+    assert!(
+        errors[1] < 0.75 * errors[0] && errors[2] < 0.75 * errors[1],
+        "error does not shrink with N: {errors:?}"
+    );
+    assert!(errors[2] < 0.05, "relative RMSE at N = 64: {}", errors[2]);
+}
+
+/// A sun moving along `u` by `speed` per frame (starting at u = 0.55, v = 0.3).
+fn moving_sun(t: u32, speed: f32) -> EnvFrame {
+    sky_map(
+        128,
+        64,
+        Vec2::new((0.55 + speed * t as f32).fract(), 0.3),
+        2000.0,
+        None,
+    )
+}
+
+/// Checks the seed mean at the frames in `checks` against the quadrature reference within
+/// `k σ` (Šidák over frames, points and channels); returns the worst |bias| / σ.
+fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options: PfOptions) -> f64 {
+    let (points, bvh) = test_points();
+    let seeds = 16;
+    let mut stats: Vec<SeedStats> = vec![SeedStats::default(); checks.len()];
+    run_filters(
+        &points,
+        &bvh,
+        frames,
+        seeds,
+        16,
+        options,
+        |t| moving_sun(t, speed),
+        |t, _, out, _| {
+            if let Some(c) = checks.iter().position(|&f| f == t) {
+                stats[c].push(out);
+            }
+        },
+    );
+    let z = sidak_z(1e-3, checks.len() * points.len() * 3);
+    let mut worst = 0.0f64;
+    for (c, &t) in checks.iter().enumerate() {
+        let env = moving_sun(t, speed);
+        for (k, p) in points.iter().enumerate() {
+            let truth = reference(p, &bvh, &env, 4).as_dvec3();
+            let (mean, se) = (stats[c].mean(k), stats[c].std_error(k));
+            for ch in 0..3 {
+                let tol = z * se[ch] + 2e-3 * truth[ch];
+                let ratio = (mean[ch] - truth[ch]).abs() / se[ch].max(1e-12);
+                worst = worst.max(ratio);
+                assert!(
+                    (mean[ch] - truth[ch]).abs() <= tol,
+                    "{label}: frame {t} point {k} channel {ch}: mean {:.5} vs reference {:.5} \
+                     (σ of the mean {:.5}, limit {tol:.5})",
+                    mean[ch],
+                    truth[ch],
+                    se[ch]
+                );
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn moving_environment_matches_the_reference_at_frames_1_10_100() {
+    for aware in [false, true] {
+        let options = PfOptions {
+            visibility_aware: aware,
+            ..PfOptions::default()
+        };
+        let worst = check_unbiased("moving sun", &[1, 10, 100], 101, 0.002, options);
+        println!("visibility_aware = {aware}: worst |mean − reference| = {worst:.2} σ");
+    }
+}
+
+#[test]
+fn no_drift_over_1000_frames_of_a_slowly_moving_sun() {
+    let worst = check_unbiased(
+        "1000 frames",
+        &[250, 500, 750, 999],
+        1000,
+        0.0004,
+        PfOptions::default(),
+    );
+    println!("worst |mean − reference| over frames 250…999 = {worst:.2} σ");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Abrupt change
+
+#[test]
+fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
+    // A steady sun; at frame 20 a bright orange area light switches on opposite the sun. Some
+    // points see it, some have it hidden by the sphere. The relative RMSE over seeds and points
+    // must return to within 1.5× its post-switch steady level (frames 40–59) by frame 20 + R.
+    const RECOVERY_FRAMES: u32 = 4;
+    let on_at = 20;
+    let sun_uv = Vec2::new(0.62, 0.3);
+    let light = (Vec2::new(0.12, 0.38), Vec3::new(60.0, 30.0, 10.0));
+    let env_at = |t: u32| sky_map(128, 64, sun_uv, 2000.0, (t >= on_at).then_some(light));
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(-0.4, 0.8, -1.6), 0.7));
+    let points: Vec<SurfacePoint> = (0..8)
+        .map(|k| {
+            let a = k as f32 * 0.8;
+            let n = Vec3::new(0.5 * a.cos(), 1.0, 0.5 * a.sin());
+            let material = if k % 2 == 0 {
+                Material::lambert(Vec3::new(0.7, 0.6, 0.5))
+            } else {
+                Material::dielectric(Vec3::new(0.6, 0.6, 0.6), 0.5)
+            };
+            point(Vec3::new(0.1 * k as f32, 0.0, 0.0), n, Vec3::new(0.2, 1.0, 0.5), material)
+        })
+        .collect();
+    let before: Vec<Vec3> = points.iter().map(|p| reference(p, &bvh, &env_at(0), 4)).collect();
+    let after: Vec<Vec3> = points
+        .iter()
+        .map(|p| reference(p, &bvh, &env_at(on_at), 4))
+        .collect();
+    // The light matters: it adds at least 30 % at some points.
+    assert!(
+        before
+            .iter()
+            .zip(&after)
+            .any(|(b, a)| luminance(*a) > 1.3 * luminance(*b))
+    );
+    let frames = 60;
+    let seeds = 16;
+    let mut sq = vec![0.0f64; frames as usize];
+    run_filters(
+        &points,
+        &bvh,
+        frames,
+        seeds,
+        8,
+        PfOptions::default(),
+        env_at,
+        |t, _, out, _| {
+            let truth = if t >= on_at { &after } else { &before };
+            for (v, r) in out.iter().zip(truth) {
+                sq[t as usize] += ((*v - *r) / *r).length_squared() as f64 / 3.0;
+            }
+        },
+    );
+    let rel: Vec<f64> = sq
+        .iter()
+        .map(|s| (s / (seeds as f64 * points.len() as f64)).sqrt())
+        .collect();
+    let steady = rel[40..60].iter().sum::<f64>() / 20.0;
+    let recovered = (on_at..frames)
+        .find(|&t| rel[t as usize] <= 1.5 * steady)
+        .expect("never recovers");
+    println!(
+        "relative RMSE: before {:.4}, at switch {:.4}, steady after {:.4}; recovered {} frames \
+         after the switch; per frame 18..30: {:?}",
+        rel[10..20].iter().sum::<f64>() / 10.0,
+        rel[on_at as usize],
+        steady,
+        recovered - on_at,
+        &rel[18..30]
+    );
+    assert!(
+        recovered - on_at <= RECOVERY_FRAMES,
+        "took {} frames to recover (limit {RECOVERY_FRAMES}); {:?}",
+        recovered - on_at,
+        &rel[on_at as usize..]
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Estimator contract
+
+#[test]
+fn images_are_deterministic_across_thread_counts_and_reinitialise_on_resize() {
+    let load = |size| {
+        Scene::load(
+            "builtin:sphere-plane",
+            &LoadOptions {
+                size: Some((size, size)),
+                ..Default::default()
+            },
+        )
+        .expect("built-in scene")
+    };
+    let (scene, small) = (load(24), load(16));
+    let points = ShadingPoints::build(&scene, 2);
+    let small_points = ShadingPoints::build(&small, 1);
+    let envs: Vec<EnvFrame> = (0..4).map(|t| moving_sun(t, 0.01)).collect();
+    let dists: Vec<EnvDistribution> = envs.iter().map(EnvDistribution::new).collect();
+    let input = |t: usize| FrameInput {
+        env: &envs[t],
+        distribution: &dists[t],
+        sequence_index: t as u32,
+    };
+    for aware in [false, true] {
+        let options = PfOptions {
+            visibility_aware: aware,
+            ..PfOptions::default()
+        };
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut pf = ParticleFilter::with_options(config(8, 32, 5), options);
+                let images: Vec<Vec<Vec3>> = (0..3)
+                    .map(|t| pf.render(&points, scene.bvh(), &input(t)).0.pixels)
+                    .collect();
+                // A different set of points: the state starts afresh at this frame.
+                let resized = pf.render(&small_points, small.bvh(), &input(3)).0.pixels;
+                (images, resized, pf.last_stats())
+            })
+        };
+        let (one, resized_one, stats_one) = run(1);
+        let (two, resized_two, stats_two) = run(2);
+        assert_eq!(one, two, "aware={aware}");
+        assert_eq!(resized_one, resized_two);
+        assert_eq!(stats_one, stats_two);
+        assert_eq!(
+            stats_one.initialised_points, stats_one.surface_points,
+            "a resize reinitialises every point"
+        );
+        let mut fresh = ParticleFilter::with_options(config(8, 32, 5), options);
+        assert_eq!(
+            fresh.render(&small_points, small.bvh(), &input(3)).0.pixels,
+            resized_one
+        );
+        assert!(one[2].iter().all(|v| v.is_finite() && v.min_element() >= 0.0));
+        assert!(one[1] != one[2], "the filter moves on between frames");
+        assert_eq!(fresh.name(), "pf");
+    }
+}
+
+#[test]
+#[ignore]
+fn scratch_z_probe() {
+    let (points, _) = test_points();
+    let empty = Bvh::new(TriangleMesh::new());
+    let speed: f32 = std::env::var("SPEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0.0004);
+    let checks = [1u32, 5, 10, 20, 50, 100, 250];
+    for spp in [16u32, 128] {
+        let mut zsum = vec![vec![0.0f64; points.len()]; checks.len()];
+        let mut gain = vec![0.0f64; checks.len()];
+        run_filters(&points, &empty, 251, 16, spp, PfOptions::default(), |t| moving_sun(t, speed), |t, _, _, f| {
+            if let Some(c) = checks.iter().position(|&x| x == t) {
+                for k in 0..points.len() { zsum[c][k] += f.normalising_constant(k) as f64 / 16.0; }
+                gain[c] += f.last_stats().mean_gain / 16.0;
+            }
+        });
+        for (c, &t) in checks.iter().enumerate() {
+            let env = moving_sun(t, speed);
+            let ratios: Vec<String> = points.iter().enumerate().map(|(k, p)| {
+                let z = luminance(reference(p, &empty, &env, 4)) as f64;
+                format!("{:.3}", zsum[c][k] / z)
+            }).collect();
+            println!("N={spp} frame {t}: Ẑ/Z = {ratios:?} gain {:.3}", gain[c]);
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn scratch_v_probe() {
+    let (points, bvh) = test_points();
+    let empty = Bvh::new(TriangleMesh::new());
+    let speed: f32 = std::env::var("SPEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0.002);
+    let checks = [0u32, 1, 2, 3, 4, 5, 10, 20, 50];
+    for spp in [16u32] {
+        let mut zsum = vec![0.0f64; checks.len()];
+        let mut vsum = vec![0.0f64; checks.len()];
+        let mut esum = vec![0.0f64; checks.len()];
+        run_filters(&points[..1], &bvh, 51, 16, spp, PfOptions::default(), |t| moving_sun(t, speed), |t, _, out, f| {
+            if let Some(c) = checks.iter().position(|&x| x == t) {
+                zsum[c] += f.normalising_constant(0) as f64 / 16.0;
+                let ps = f.particles(0);
+                let sw: f64 = ps.iter().map(|x| x.log_weight.exp() as f64).sum();
+                let v: f64 = ps.iter().map(|x| x.log_weight.exp() as f64 * x.visibility.factor() as f64).sum();
+                vsum[c] += v / sw / 16.0;
+                esum[c] += luminance(out[0]) as f64 / 16.0;
+            }
+        });
+        for (c, &t) in checks.iter().enumerate() {
+            let env = moving_sun(t, speed);
+            let z = luminance(reference(&points[0], &empty, &env, 4)) as f64;
+            let zv = luminance(reference(&points[0], &bvh, &env, 4)) as f64;
+            println!("frame {t}: Ẑ/Z {:.3}  ΣWV {:.3} vs Z^V/Z {:.3}  est/ref {:.3}", zsum[c] / z, vsum[c], zv / z, esum[c] / zv);
+        }
+    }
+}
