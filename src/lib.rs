@@ -41,6 +41,7 @@ pub mod filter;
 pub mod frame;
 pub mod metrics;
 pub mod output;
+pub mod pipeline;
 pub mod sampling;
 pub mod scene;
 pub mod source;
