@@ -110,15 +110,13 @@ fn reference(p: &SurfacePoint, bvh: &Bvh, env: &EnvFrame, s: u32) -> Vec3 {
                 let mut sum = Vec3::ZERO;
                 for a in 0..sub {
                     for b in 0..sub {
-                        let phi = std::f64::consts::TAU * (i as f64 + (a as f64 + 0.5) / sub as f64)
+                        let phi = std::f64::consts::TAU
+                            * (i as f64 + (a as f64 + 0.5) / sub as f64)
                             / w as f64;
                         let ct = c0 + (c1 - c0) * (b as f64 + 0.5) / sub as f64;
                         let st = (1.0 - ct * ct).max(0.0).sqrt();
-                        let d = Vec3::new(
-                            (phi.sin() * st) as f32,
-                            ct as f32,
-                            (-phi.cos() * st) as f32,
-                        );
+                        let d =
+                            Vec3::new((phi.sin() * st) as f32, ct as f32, (-phi.cos() * st) as f32);
                         let f = kernel::f_cos(p, d);
                         if f != Vec3::ZERO && visible(p, bvh, d) {
                             sum += f;
@@ -133,6 +131,8 @@ fn reference(p: &SurfacePoint, bvh: &Bvh, env: &EnvFrame, s: u32) -> Vec3 {
         .as_vec3()
 }
 
+// `EstimatorConfig` may gain fields (options of other methods): keep their defaults.
+#[allow(clippy::needless_update)]
 fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
     EstimatorConfig {
         spp,
@@ -148,15 +148,26 @@ fn sidak_z(alpha: f64, tests: usize) -> f64 {
     Normal::new(0.0, 1.0).unwrap().inverse_cdf(1.0 - per / 2.0)
 }
 
+/// How `run_filters` runs: frames, seeds, particles and options.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    frames: u32,
+    seeds: u32,
+    spp: u32,
+    options: PfOptions,
+}
+
 /// Runs `seeds` filters over the frames `env_at(0..frames)` at `points`, calling
 /// `observe(frame, seed, estimates, filter)` after every frame.
 fn run_filters(
     points: &[SurfacePoint],
     bvh: &Bvh,
-    frames: u32,
-    seeds: u32,
-    spp: u32,
-    options: PfOptions,
+    Run {
+        frames,
+        seeds,
+        spp,
+        options,
+    }: Run,
     env_at: impl Fn(u32) -> EnvFrame + Sync,
     mut observe: impl FnMut(u32, u32, &[Vec3], &ParticleFilter),
 ) {
@@ -210,8 +221,7 @@ impl SeedStats {
     fn std_error(&self, k: usize) -> glam::DVec3 {
         let n = self.n as f64;
         let m = self.mean(k);
-        ((self.sum2[k] / n - m * m).max(glam::DVec3::ZERO) * (n / (n - 1.0)) / n)
-            .map(f64::sqrt)
+        ((self.sum2[k] / n - m * m).max(glam::DVec3::ZERO) * (n / (n - 1.0)) / n).map(f64::sqrt)
     }
 }
 
@@ -251,7 +261,9 @@ fn resampling_schemes_are_unbiased() {
     let vectors: [&[f32]; 3] = [
         &[0.1, 2.0, 0.3, 0.0, 1.7, 0.05, 0.9, 3.2],
         &[5.0, 0.0, 0.01, 0.2, 0.0],
-        &[1.0, 1.1, 0.9, 1.05, 0.95, 1.0, 1.2, 0.8, 1.0, 1.0, 0.7, 1.3, 1.0, 1.0, 0.9, 1.1],
+        &[
+            1.0, 1.1, 0.9, 1.05, 0.95, 1.0, 1.2, 0.8, 1.0, 1.0, 0.7, 1.3, 1.0, 1.0, 0.9, 1.1,
+        ],
     ];
     let schemes = [
         ResamplingScheme::Systematic,
@@ -377,7 +389,11 @@ fn every_mh_kernel_leaves_its_target_invariant() {
             .map(|k| {
                 let (i, j) = (k % w, k / w);
                 let bright = (i == 3 && j == 2) || (i == 10 && j == 3);
-                Vec3::splat(if bright { 20.0 } else { 0.5 + 0.3 * ((i * 7 + j * 3) % 5) as f32 })
+                Vec3::splat(if bright {
+                    20.0
+                } else {
+                    0.5 + 0.3 * ((i * 7 + j * 3) % 5) as f32
+                })
             })
             .collect(),
     );
@@ -443,7 +459,10 @@ fn every_mh_kernel_leaves_its_target_invariant() {
                 })
                 .collect();
             let (chi_env, df_env) = two_sample_chi2(&reference, &env_only, (w * h) as usize);
-            assert!(chi_env > 10.0 * df_env, "{name}: the test would not see a wrong target");
+            assert!(
+                chi_env > 10.0 * df_env,
+                "{name}: the test would not see a wrong target"
+            );
             for &(kind, walk_deg) in &kernels {
                 case += 1;
                 let ctx = MoveContext::new(p, &input, bvh, aware, walk_deg.to_radians(), 0.25);
@@ -494,10 +513,12 @@ fn static_environment_error_shrinks_as_particles_grow() {
         run_filters(
             &points,
             &bvh,
-            frames,
-            seeds,
-            spp,
-            PfOptions::default(),
+            Run {
+                frames,
+                seeds,
+                spp,
+                options: PfOptions::default(),
+            },
             |_| env.clone(),
             |t, _, out, _| {
                 if t == frames - 1 {
@@ -537,10 +558,12 @@ fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options:
     run_filters(
         &points,
         &bvh,
-        frames,
-        seeds,
-        16,
-        options,
+        Run {
+            frames,
+            seeds,
+            spp: 16,
+            options,
+        },
         |t| moving_sun(t, speed),
         |t, _, out, _| {
             if let Some(c) = checks.iter().position(|&f| f == t) {
@@ -552,13 +575,17 @@ fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options:
     let mut worst = 0.0f64;
     for (c, &t) in checks.iter().enumerate() {
         let env = moving_sun(t, speed);
+        let (mut frame_worst, mut rel_bias, mut rel_sd) = (0.0f64, 0.0f64, 0.0f64);
         for (k, p) in points.iter().enumerate() {
             let truth = reference(p, &bvh, &env, 4).as_dvec3();
             let (mean, se) = (stats[c].mean(k), stats[c].std_error(k));
+            rel_bias += (mean.y - truth.y) / truth.y / points.len() as f64;
+            rel_sd += se.y * (seeds as f64).sqrt() / truth.y / points.len() as f64;
             for ch in 0..3 {
                 let tol = z * se[ch] + 2e-3 * truth[ch];
                 let ratio = (mean[ch] - truth[ch]).abs() / se[ch].max(1e-12);
                 worst = worst.max(ratio);
+                frame_worst = frame_worst.max(ratio);
                 assert!(
                     (mean[ch] - truth[ch]).abs() <= tol,
                     "{label}: frame {t} point {k} channel {ch}: mean {:.5} vs reference {:.5} \
@@ -569,19 +596,55 @@ fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options:
                 );
             }
         }
+        println!(
+            "{label}: frame {t}: worst |mean − reference| {frame_worst:.2} σ of the mean \
+             (limit {z:.2}); mean relative bias (green) {:+.2} %, relative σ of one run {:.1} %",
+            100.0 * rel_bias,
+            100.0 * rel_sd
+        );
     }
     worst
 }
 
 #[test]
 fn moving_environment_matches_the_reference_at_frames_1_10_100() {
-    for aware in [false, true] {
-        let options = PfOptions {
-            visibility_aware: aware,
-            ..PfOptions::default()
-        };
-        let worst = check_unbiased("moving sun", &[1, 10, 100], 101, 0.002, options);
-        println!("visibility_aware = {aware}: worst |mean − reference| = {worst:.2} σ");
+    let d = PfOptions::default();
+    let variants = [
+        ("unshadowed target", d),
+        (
+            "visibility-aware",
+            PfOptions {
+                visibility_aware: true,
+                ..d
+            },
+        ),
+        (
+            "residual resampling",
+            PfOptions {
+                resampling: ResamplingScheme::Residual,
+                ..d
+            },
+        ),
+        (
+            "stratified, K = 2",
+            PfOptions {
+                resampling: ResamplingScheme::Stratified,
+                moves: 2,
+                ..d
+            },
+        ),
+        (
+            "aware, trace floor 0.25",
+            PfOptions {
+                visibility_aware: true,
+                trace_floor: 0.25,
+                ..d
+            },
+        ),
+    ];
+    for (label, options) in variants {
+        let worst = check_unbiased(label, &[1, 10, 100], 101, 0.002, options);
+        println!("{label}: worst |mean − reference| = {worst:.2} σ");
     }
 }
 
@@ -602,15 +665,24 @@ fn no_drift_over_1000_frames_of_a_slowly_moving_sun() {
 
 #[test]
 fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
-    // A steady sun; at frame 20 a bright orange area light switches on opposite the sun. Some
-    // points see it, some have it hidden by the sphere. The relative RMSE over seeds and points
-    // must return to within 1.5× its post-switch steady level (frames 40–59) by frame 20 + R.
-    const RECOVERY_FRAMES: u32 = 4;
+    // A steady sun; at frame 20 a bright orange area light switches on far from the sun. A
+    // sphere hides the light from some points and not from others, so the particles must reach
+    // the light (its colour and visibility) for the estimate to be right. The relative RMSE over
+    // seeds and points must come back, and stay, within 1.5× its post-switch steady level
+    // (frames 40–59) from frame 20 + RECOVERY_FRAMES on. (Measured: 2 frames with the default
+    // births, 5 without births.)
+    const RECOVERY_FRAMES: u32 = 3;
     let on_at = 20;
     let sun_uv = Vec2::new(0.62, 0.3);
-    let light = (Vec2::new(0.12, 0.38), Vec3::new(60.0, 30.0, 10.0));
+    let light_uv = Vec2::new(0.12, 0.38);
+    let light = (light_uv, Vec3::new(1000.0, 400.0, 100.0));
     let env_at = |t: u32| sky_map(128, 64, sun_uv, 2000.0, (t >= on_at).then_some(light));
-    let bvh = Bvh::new(sphere_mesh(Vec3::new(-0.4, 0.8, -1.6), 0.7));
+    // The light's centre direction; the sphere sits 1.5 units along it from the middle point.
+    let light_dir = latlong::uv_to_direction(light_uv + Vec2::new(3.0 / 128.0, 1.5 / 64.0));
+    let bvh = Bvh::new(sphere_mesh(
+        Vec3::new(0.35, 0.0, 0.0) + 1.5 * light_dir,
+        0.2,
+    ));
     let points: Vec<SurfacePoint> = (0..8)
         .map(|k| {
             let a = k as f32 * 0.8;
@@ -620,31 +692,56 @@ fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
             } else {
                 Material::dielectric(Vec3::new(0.6, 0.6, 0.6), 0.5)
             };
-            point(Vec3::new(0.1 * k as f32, 0.0, 0.0), n, Vec3::new(0.2, 1.0, 0.5), material)
+            point(
+                Vec3::new(0.1 * k as f32, 0.0, 0.0),
+                n,
+                Vec3::new(0.2, 1.0, 0.5),
+                material,
+            )
         })
         .collect();
-    let before: Vec<Vec3> = points.iter().map(|p| reference(p, &bvh, &env_at(0), 4)).collect();
+    let before: Vec<Vec3> = points
+        .iter()
+        .map(|p| reference(p, &bvh, &env_at(0), 4))
+        .collect();
     let after: Vec<Vec3> = points
         .iter()
         .map(|p| reference(p, &bvh, &env_at(on_at), 4))
         .collect();
-    // The light matters: it adds at least 30 % at some points.
+    // Per point: the share of the final value the light adds, and the fraction of the light's
+    // unshadowed contribution that the sphere hides.
+    let empty = Bvh::new(TriangleMesh::new());
+    let (mut share, mut hidden) = (Vec::new(), Vec::new());
+    for (k, p) in points.iter().enumerate() {
+        let lit = luminance(after[k]) - luminance(before[k]);
+        let unshadowed = luminance(
+            reference(p, &empty, &env_at(on_at), 4) - reference(p, &empty, &env_at(0), 4),
+        );
+        share.push(lit / luminance(after[k]));
+        hidden.push(1.0 - lit / unshadowed);
+    }
+    println!("light's share per point {share:.2?}; fraction of it hidden {hidden:.2?}");
+    // The light matters, and the sphere hides most of it from some points but not from others.
     assert!(
-        before
-            .iter()
-            .zip(&after)
-            .any(|(b, a)| luminance(*a) > 1.3 * luminance(*b))
+        (0..points.len()).any(|k| share[k] > 0.5 && hidden[k] < 0.35),
+        "{share:?} {hidden:?}"
+    );
+    assert!(
+        hidden.iter().filter(|&&h| h > 0.6).count() >= 2,
+        "{hidden:?}"
     );
     let frames = 60;
-    let seeds = 16;
+    let seeds = 32;
     let mut sq = vec![0.0f64; frames as usize];
     run_filters(
         &points,
         &bvh,
-        frames,
-        seeds,
-        8,
-        PfOptions::default(),
+        Run {
+            frames,
+            seeds,
+            spp: 8,
+            options: PfOptions::default(),
+        },
         env_at,
         |t, _, out, _| {
             let truth = if t >= on_at { &after } else { &before };
@@ -658,21 +755,21 @@ fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
         .map(|s| (s / (seeds as f64 * points.len() as f64)).sqrt())
         .collect();
     let steady = rel[40..60].iter().sum::<f64>() / 20.0;
+    // The first frame from which the error stays within 1.5× the steady level.
     let recovered = (on_at..frames)
-        .find(|&t| rel[t as usize] <= 1.5 * steady)
+        .find(|&t| rel[t as usize..].iter().all(|&e| e <= 1.5 * steady))
         .expect("never recovers");
     println!(
-        "relative RMSE: before {:.4}, at switch {:.4}, steady after {:.4}; recovered {} frames \
-         after the switch; per frame 18..30: {:?}",
+        "relative RMSE: before {:.4}, steady after {:.4}; recovered {} frames after the switch; \
+         frames 18..30: {:.3?}",
         rel[10..20].iter().sum::<f64>() / 10.0,
-        rel[on_at as usize],
         steady,
         recovered - on_at,
         &rel[18..30]
     );
     assert!(
         recovered - on_at <= RECOVERY_FRAMES,
-        "took {} frames to recover (limit {RECOVERY_FRAMES}); {:?}",
+        "took {} frames to recover (limit {RECOVERY_FRAMES}); {:.3?}",
         recovered - on_at,
         &rel[on_at as usize..]
     );
@@ -737,65 +834,12 @@ fn images_are_deterministic_across_thread_counts_and_reinitialise_on_resize() {
             fresh.render(&small_points, small.bvh(), &input(3)).0.pixels,
             resized_one
         );
-        assert!(one[2].iter().all(|v| v.is_finite() && v.min_element() >= 0.0));
+        assert!(
+            one[2]
+                .iter()
+                .all(|v| v.is_finite() && v.min_element() >= 0.0)
+        );
         assert!(one[1] != one[2], "the filter moves on between frames");
         assert_eq!(fresh.name(), "pf");
-    }
-}
-
-#[test]
-#[ignore]
-fn scratch_z_probe() {
-    let (points, _) = test_points();
-    let empty = Bvh::new(TriangleMesh::new());
-    let speed: f32 = std::env::var("SPEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0.0004);
-    let checks = [1u32, 5, 10, 20, 50, 100, 250];
-    for spp in [16u32, 128] {
-        let mut zsum = vec![vec![0.0f64; points.len()]; checks.len()];
-        let mut gain = vec![0.0f64; checks.len()];
-        run_filters(&points, &empty, 251, 16, spp, PfOptions::default(), |t| moving_sun(t, speed), |t, _, _, f| {
-            if let Some(c) = checks.iter().position(|&x| x == t) {
-                for k in 0..points.len() { zsum[c][k] += f.normalising_constant(k) as f64 / 16.0; }
-                gain[c] += f.last_stats().mean_gain / 16.0;
-            }
-        });
-        for (c, &t) in checks.iter().enumerate() {
-            let env = moving_sun(t, speed);
-            let ratios: Vec<String> = points.iter().enumerate().map(|(k, p)| {
-                let z = luminance(reference(p, &empty, &env, 4)) as f64;
-                format!("{:.3}", zsum[c][k] / z)
-            }).collect();
-            println!("N={spp} frame {t}: Ẑ/Z = {ratios:?} gain {:.3}", gain[c]);
-        }
-    }
-}
-
-#[test]
-#[ignore]
-fn scratch_v_probe() {
-    let (points, bvh) = test_points();
-    let empty = Bvh::new(TriangleMesh::new());
-    let speed: f32 = std::env::var("SPEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0.002);
-    let checks = [0u32, 1, 2, 3, 4, 5, 10, 20, 50];
-    for spp in [16u32] {
-        let mut zsum = vec![0.0f64; checks.len()];
-        let mut vsum = vec![0.0f64; checks.len()];
-        let mut esum = vec![0.0f64; checks.len()];
-        run_filters(&points[..1], &bvh, 51, 16, spp, PfOptions::default(), |t| moving_sun(t, speed), |t, _, out, f| {
-            if let Some(c) = checks.iter().position(|&x| x == t) {
-                zsum[c] += f.normalising_constant(0) as f64 / 16.0;
-                let ps = f.particles(0);
-                let sw: f64 = ps.iter().map(|x| x.log_weight.exp() as f64).sum();
-                let v: f64 = ps.iter().map(|x| x.log_weight.exp() as f64 * x.visibility.factor() as f64).sum();
-                vsum[c] += v / sw / 16.0;
-                esum[c] += luminance(out[0]) as f64 / 16.0;
-            }
-        });
-        for (c, &t) in checks.iter().enumerate() {
-            let env = moving_sun(t, speed);
-            let z = luminance(reference(&points[0], &empty, &env, 4)) as f64;
-            let zv = luminance(reference(&points[0], &bvh, &env, 4)) as f64;
-            println!("frame {t}: Ẑ/Z {:.3}  ΣWV {:.3} vs Z^V/Z {:.3}  est/ref {:.3}", zsum[c] / z, vsum[c], zv / z, esum[c] / zv);
-        }
     }
 }

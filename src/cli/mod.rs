@@ -8,6 +8,7 @@ mod info;
 mod plot;
 mod progress;
 mod render;
+mod stream;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -39,6 +40,7 @@ enum Command {
     Synth(synth::SynthArgs),
     Info(info::InfoArgs),
     Render(render::RenderArgs),
+    Stream(stream::StreamArgs),
     Compare(compare::CompareArgs),
     Evaluate(evaluate::EvaluateArgs),
 }
@@ -49,6 +51,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Synth(a) => synth::run(a),
         Command::Info(a) => info::run(a),
         Command::Render(a) => render::run(a),
+        Command::Stream(a) => stream::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Evaluate(a) => evaluate::run(a),
     }

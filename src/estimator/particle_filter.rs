@@ -15,22 +15,34 @@
 //! particle and traced only for new or moved particles, in both modes.
 //!
 //! ## One frame
-//! * Frame 0 (and a point whose particles have all lost their weight): bidirectional importance
-//!   resampling — `M = candidates` directions from the even mixture `q = ½ p_env + ½ p_brdf`,
-//!   weights `γ/q`, `N` of them kept by systematic resampling; `Ẑ_0 = Σ (γ/q) / M` (times the
-//!   visible fraction of the kept ones in the visibility-aware mode, which is BIR's unbiased
-//!   estimate).
-//! * Every later frame, for each particle `x_i` (before it moves): the incremental weight
-//!   `w_i = γ_t(x_i) / γ_{t−1}(x_i)` (the SMC-sampler weight for an MCMC move with its reversal
-//!   as backward kernel), `W_i ∝ W_i w_i`, `ESS = 1 / Σ W_i²`; resampling ([`ResamplingScheme`])
-//!   when `ESS < τ N`; then `K` Metropolis-Hastings moves ([`kernel`]) per particle with a mixture
-//!   of a random walk on the sphere (uniform cap, its width adapted per point towards the target
-//!   acceptance rate) and independent proposals from the frame's environment distribution and
-//!   from the BRDF. The component of each move is drawn with the fixed probabilities of
-//!   [`KernelMix`], stratified over the particles (particle `i` uses `u = (i + o_k)/N` with one
-//!   uniform offset `o_k` per move round), so every particle's kernel is the mixture while the
-//!   number of independent proposals per frame is fixed.
-//! * The estimate of each colour channel `c`:
+//! * Frame 0 (and a point whose particles and births have all lost their weight): bidirectional
+//!   importance resampling — `M = candidates` directions from the even mixture
+//!   `q = ½ p_env + ½ p_brdf`, weights `γ/q`, `N` of them kept by systematic resampling;
+//!   `Ẑ_0 = Σ (γ/q) / M` (times the visible fraction of the kept ones in the visibility-aware
+//!   mode, which is BIR's unbiased estimate).
+//! * Every later frame:
+//!   1. *Reweighting.* At each particle `x_i`, before it moves, the incremental weight
+//!      `w_i = γ_t(x_i) / γ_{t−1}(x_i)` (the SMC-sampler weight of an MCMC move with its reversal
+//!      as backward kernel), capped: `W_i ∝ W_i min(w_i, 1)`. The particles then represent the
+//!      part of the target that persists, `min(γ_t, γ_{t−1})`.
+//!   2. *Births.* `⌈b N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]), half from
+//!      `p_env`, half from `p_brdf`, weighted by the balance heuristic for the part that
+//!      appeared, `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`. Particles
+//!      (their weights scaled to their mass `A_t`, below) and births together are properly
+//!      weighted for `γ_t` = persisting + appearing part. Without births the particles miss new
+//!      light until a move finds it — a bias, not an `O(1/N)` one, that the tests show (a sun
+//!      moving across texels leaves the particle cloud behind it and drifts the estimate).
+//!   3. *Resampling* ([`ResamplingScheme`]) of `N` offspring from particles ∪ births when births
+//!      carry mass or `ESS = (Σ u)² / Σ u² < τ N`.
+//!   4. *Moves.* `K` Metropolis-Hastings moves ([`kernel`]) per particle, each with a kernel
+//!      drawn from the mixture [`KernelMix`]: a random walk on the sphere (uniform cap, its width
+//!      adapted per point towards the target acceptance rate from the previous frames) and
+//!      independent proposals from the frame's environment distribution and from the BRDF.
+//!      The kernel of the particle at position `i` is stratum `σ(i)` of `[0, 1)` under a uniform
+//!      random permutation `σ`: independent of the particle's state (a position-dependent
+//!      choice would correlate with the state through the order resampling leaves, and that
+//!      breaks the mixture's invariance), while the number of independent proposals is fixed.
+//!   5. *Estimate* of each colour channel `c`:
 //!
 //! ```text
 //! L_c ≈ Ẑ_t · Σ_i W_i · (f_c L_c cos θ)(x_i) / γ̃_t(x_i) · V(x_i)
@@ -43,8 +55,8 @@
 //! `Z_t` is not the SMC ratio chain `Ẑ_{t−1} Σ W w`: with a small sun moving across particles,
 //! the mass appearing at the sun's leading edge lies where `π_{t−1}` has (almost) no particles,
 //! so the chained ratio is low nearly every frame and drifts, and it never sees a light that
-//! switches on away from the particles. Instead `Z_t` is split into the mass that persists and
-//! the mass that appears,
+//! switches on away from the particles. Nor is it an independent per-frame estimate alone, which
+//! would throw away the temporal coherence. `Z_t` is split like the target,
 //!
 //! ```text
 //! Z_t = ∫ min(γ_t, γ_{t−1}) dω + ∫ (γ_t − γ_{t−1})⁺ dω,
@@ -53,11 +65,11 @@
 //! and each part is estimated where it is easy:
 //! * `A_t = Ẑ_{t−1} · Σ_i W_i min(w_i, 1)` carries the persisting mass with the particles (the
 //!   integrand is bounded by 1, so a sun that leaves the particles costs no variance spike);
-//! * the independent proposals of this frame, `y_j` drawn with fixed counts `n_e` from `p_env`
-//!   and `n_b` from `p_brdf`, give by the balance heuristic the unbiased estimates
+//! * the births and the independent proposals of the moves, `y_j` drawn with fixed counts `n_e`
+//!   from `p_env` and `n_b` from `p_brdf`, give by the balance heuristic the unbiased estimates
 //!   `B_t = Σ_j min(γ_t, γ_{t−1})(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))` of the persisting
 //!   mass and `D_t = Σ_j (γ_t − γ_{t−1})⁺(y_j) / (…)` of the appearing mass (a light switching on
-//!   is found in the very frame it appears, without shadow rays);
+//!   counts in the very frame it appears, without shadow rays in the non-aware mode);
 //! * `Ẑ_t = (1 − β_t) A_t + β_t B_t + D_t`, with `β_t` the gain of a scalar Kalman filter (a
 //!   local-level model) whose process noise is the estimated variance of `Σ W min(w, 1)` and
 //!   whose measurement noise is a running average, over past frames only, of the variance of
@@ -65,28 +77,31 @@
 //!   independent estimate so far; when the environment moves, the gain rises with the weight
 //!   degeneracy.
 //!
-//! In the visibility-aware mode the same split holds with `γ V`: the particles carry `V = 1`, and
-//! each independent proposal's `V(y_j)` enters `B` and `D` through its shadow ray, traced with
-//! probability `P ≥ floor` and weighted by `1/P` (Russian roulette), see [`kernel`].
+//! In the visibility-aware mode the same split holds with `γ V`: the particles carry `V = 1`, the
+//! births are traced, and each independent proposal's `V(y_j)` enters `B` and `D` through its
+//! shadow ray, traced with probability `P ≥ trace_floor` and weighted by `1/P` (Russian
+//! roulette; with the default floor 1 every one is traced), see [`kernel`].
 //!
-//! **Consistency.** `B_t` and `D_t` are unbiased for any counts; `A_t` is a self-normalised
-//! importance-sampling estimate over a particle system that is properly weighted for `π_{t−1}`
-//! (BIR, reweighting, unbiased resampling and `π`-invariant moves all preserve proper weighting),
-//! so it converges to `Z_{t−1}^{-1} ∫ min(γ_t, γ_{t−1})` times `Ẑ_{t−1}` as `N → ∞`, with an
-//! `O(1/N)` bias. `β_t` depends on past frames only, so given the past `Ẑ_t` is a convex
-//! combination of two estimates of the persisting mass plus an unbiased estimate of the new
-//! mass; by induction `Ẑ_t → Z_t`. The weighted particle mean converges to
-//! `E_π[f_c L_c cos V / γ̃] = I_c / Z_t`, hence `L_c → I_c`.
+//! **Consistency.** `B_t` and `D_t` are unbiased for any counts; `A_t` and the particle mean
+//! are self-normalised importance-sampling estimates over a particle system that is properly
+//! weighted for `π_t` (BIR; capped reweighting plus births; unbiased resampling; `π_t`-invariant
+//! moves each preserve proper weighting), so they converge as `N → ∞` with an `O(1/N)` bias.
+//! `β_t` depends on past frames only, so given the past `Ẑ_t` is a convex combination of two
+//! estimates of the persisting mass plus an unbiased estimate of the new mass; by induction
+//! `Ẑ_t → Z_t`. The weighted particle mean converges to `E_π[f_c L_c cos V / γ̃] = I_c / Z_t`,
+//! hence `L_c → I_c`.
 //!
 //! ## Work per point and frame
-//! `N` radiance lookups (reweighting), `N K` proposals, and shadow rays only for particles that
-//! moved (non-aware) or for proposals that pass the unshadowed acceptance test (aware): never
-//! more than `N (K + 1)` and typically well under `N`. [`ParticleFilter::last_stats`] reports
-//! the actual counts, acceptance rates and resampling frequency.
+//! `N` radiance lookups (reweighting, batched per chunk of points so that their cache misses
+//! overlap), `⌈b N⌉` births, `N K` proposals, and shadow rays only for particles that moved
+//! (non-aware: typically `≈ N/2`) or for births, independent proposals and random-walk proposals
+//! that pass the unshadowed acceptance test (aware: about `N` with the defaults).
+//! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
+//! frequency, ESS and the Kalman gain.
 //!
 //! Random numbers come from [`super::stream`] keyed by (seed, sequence index, point, sample) with
-//! disjoint sample ranges for BIR candidates, move rounds and resampling, so images do not depend
-//! on thread scheduling.
+//! disjoint sample ranges for BIR candidates, births, move rounds, the kernel choice and
+//! resampling, so images do not depend on thread scheduling.
 //!
 //! ## References
 //! - A. Ghosh, A. Doucet, W. Heidrich, "Sequential Sampling for Dynamic Environment Map
@@ -176,12 +191,14 @@ pub struct PfOptions {
     /// into `[0.05, 0.95]`).
     pub target_acceptance: f32,
     /// Visibility-aware mode: the least probability of tracing an independent proposal's shadow
-    /// ray (default 0.25, clamped into `[0.01, 1]`; see [`kernel`]).
+    /// ray (default 1: every one is traced, about `N/2` rays; lower values save rays at the
+    /// cost of Russian-roulette variance in `Ẑ`; clamped into `[0.01, 1]`; see [`kernel`]).
     pub trace_floor: f32,
-    /// Births per particle per frame: `⌈fraction · N⌉` fresh directions from the environment and
-    /// the BRDF that carry the mass appearing since the last frame into the particle system
-    /// (default 0.25, clamped into `[0, 4]`; 0 disables births, which leaves new light to the
-    /// independent moves alone and biases the filter after abrupt changes).
+    /// Births per particle per frame: `⌈fraction · N⌉` fresh directions, half from the
+    /// environment and half from the BRDF, that carry the mass appearing since the last frame
+    /// into the particle system (default 0.375, clamped into `[0, 4]`; 0 disables births, which
+    /// leaves new light to the independent moves alone and biases the filter after abrupt
+    /// changes).
     pub birth_fraction: f32,
 }
 
@@ -194,8 +211,8 @@ impl Default for PfOptions {
             moves: 1,
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
-            trace_floor: 0.25,
-            birth_fraction: 0.25,
+            trace_floor: 1.0,
+            birth_fraction: 0.375,
         }
     }
 }
@@ -387,8 +404,8 @@ fn sanitised(o: PfOptions) -> PfOptions {
         ess_threshold: unit(o.ess_threshold, 0.0, 1.0, 0.5),
         moves: o.moves.min(MAX_MOVES),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
-        trace_floor: unit(o.trace_floor, 0.01, 1.0, 0.25),
-        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.25),
+        trace_floor: unit(o.trace_floor, 0.01, 1.0, 1.0),
+        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.375),
         ..o
     }
 }
@@ -539,6 +556,9 @@ impl ParticleFilter {
                     Scratch::default,
                     |scratch, (c, (((pts, parts), states), out))| {
                         let mut acc = Counters::default();
+                        if ctx.previous_env.is_some() {
+                            ctx.load_radiance(pts, parts, n);
+                        }
                         for (k, p) in pts.iter().enumerate() {
                             let Some(s) = p.surface() else {
                                 continue;
@@ -690,6 +710,24 @@ impl TermSums {
 }
 
 impl FrameContext<'_> {
+    /// The reweighting's texel lookups for a chunk of points, done first and alone so that
+    /// their cache misses overlap: `unshadowed = f cos · L_t` at every particle (its `target`
+    /// still holds `γ_{t−1}`).
+    fn load_radiance<P: AsSurface>(&self, points: &[P], particles: &mut [Particle], n: usize) {
+        let texels = &self.texels;
+        for (k, p) in points.iter().enumerate() {
+            if p.surface().is_none() {
+                continue;
+            }
+            for x in &mut particles[k * n..(k + 1) * n] {
+                if !self.same_size {
+                    x.texel = texels.index(x.wi);
+                }
+                x.unshadowed = x.f_cos * texels.radiance(x.texel);
+            }
+        }
+    }
+
     /// One frame at one surface point; returns its estimate.
     fn step_point(
         &self,
@@ -769,7 +807,8 @@ impl FrameContext<'_> {
         scratch.ancestors.clear();
         scratch.ancestors.resize(n, 0);
         let mut rng = stream(config, input, index, SAMPLE_INIT_RESAMPLE);
-        if !(total > 0.0)
+        let has_mass = total > 0.0;
+        if !has_mass
             || !resample::resample(
                 ResamplingScheme::Systematic,
                 &scratch.weights,
@@ -915,18 +954,12 @@ impl FrameContext<'_> {
         let (config, input, options) = (self.config, self.input, self.options);
         let n = particles.len();
         let aware = options.visibility_aware;
-        let texels = &self.texels;
         let max_log = particles
             .iter()
             .map(|x| x.log_weight)
             .fold(f32::NEG_INFINITY, f32::max);
         if max_log == f32::NEG_INFINITY {
             return false;
-        }
-        if !self.same_size {
-            for x in particles.iter_mut() {
-                x.texel = texels.index(x.wi);
-            }
         }
         let previous_radiance = |texel: u32, wi: Vec3| {
             if self.same_size {
@@ -938,12 +971,13 @@ impl FrameContext<'_> {
 
         // Capped incremental weights m_i = min(w_i, 1), w_i = γ_t(x_i)/γ_{t−1}(x_i), at the
         // particles before they move: the particles carry the persisting mass min(γ_t, γ_{t−1}).
-        // (The lookups come first, alone, so that their cache misses overlap.)
+        // `unshadowed` already holds f cos L_t (`load_radiance`), `target` still γ_{t−1}.
         scratch.weights.clear();
         for x in particles.iter_mut() {
             let before = x.mode_target(aware);
             let v = if aware { x.visibility.factor() } else { 1.0 };
-            let now = x.reevaluate(texels.radiance(x.texel)) * v;
+            x.target = luminance(x.unshadowed);
+            let now = x.target * v;
             scratch.weights.push(if before > 0.0 {
                 (now / before).min(1.0)
             } else {
@@ -955,7 +989,14 @@ impl FrameContext<'_> {
         let (mut sum_e, mut sum_em, mut sum_e2, mut sum_e2m, mut sum_e2mm) =
             (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for (x, m) in particles.iter_mut().zip(scratch.weights.iter_mut()) {
-            let e = (x.log_weight - max_log).exp() as f64;
+            // e_i = exp(log W_i − max) and the new log-weight log(e_i m_i), with exact fast paths
+            // for the common e_i = 1 and m_i = 1.
+            let relative = x.log_weight - max_log;
+            let e = if relative == 0.0 {
+                1.0
+            } else {
+                (relative as f64).exp()
+            };
             let mf = *m as f64;
             sum_e += e;
             sum_em += e * mf;
@@ -965,7 +1006,11 @@ impl FrameContext<'_> {
             let e_new = e * mf;
             *m = e_new as f32;
             x.log_weight = if e_new > 0.0 {
-                e_new.ln() as f32
+                if mf == 1.0 {
+                    relative
+                } else {
+                    relative + (mf as f32).ln()
+                }
             } else {
                 f32::NEG_INFINITY
             };
@@ -1027,7 +1072,8 @@ impl FrameContext<'_> {
                 continue;
             };
             let mut x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
-            if !(x.target > 0.0) {
+            let lit = x.target > 0.0;
+            if !lit {
                 continue;
             }
             if aware {
@@ -1135,7 +1181,8 @@ impl FrameContext<'_> {
         let r = state.independent_rel_var;
         let gain = if independent_count == 0 {
             0.0
-        } else if !(transported > 0.0) {
+        } else if transported <= 0.0 {
+            // Nothing transported (`transported` is never NaN): the independent estimate alone.
             1.0
         } else if predicted_rel_var + r > 0.0 {
             predicted_rel_var / (predicted_rel_var + r)

@@ -4,7 +4,9 @@
 //! truncated file behind and never damages a file written earlier.
 
 pub mod png;
+pub mod stream;
 pub mod tonemap;
+pub mod video;
 
 use crate::{Error, Result};
 use std::fs::File;

@@ -16,7 +16,9 @@ pub mod animated;
 pub mod exr_io;
 pub mod exr_sequence;
 pub mod pattern;
+pub mod stream;
 pub mod synthetic;
+pub mod video;
 
 use crate::error::{Error, Result};
 use crate::frame::EnvFrame;
@@ -161,7 +163,11 @@ pub const SYNTHETIC_SPEC: &str = "synthetic";
 /// * `synthetic` (any case): the built-in [`SyntheticSource`];
 /// * a sequence pattern (`env.%04d.exr`, `env.%d.hdr`, `env.####.exr`): an [`ExrSequence`];
 ///   any spec containing `#`, `%d` or `%0Nd` is taken for a pattern;
-/// * any other path: a single EXR or Radiance `.hdr` image, animated by [`AnimatedImage`].
+/// * a file named `.mp4`, `.mkv`, `.mov`, `.webm` or `.nut`: a recorded video decoded by
+///   [`video::VideoSource`] (HDR transfers converted to linear light, 100 cd/m² per unit);
+/// * any other path: a single EXR or Radiance `.hdr` image, animated by [`AnimatedImage`];
+/// * `-`: PFM frames on standard input, rows in ffmpeg's order ([`stream::open_stdin`]), at
+///   `frame_rate`.
 ///
 /// # Errors
 /// [`Error::Config`] for invalid options; whatever the chosen source's constructor reports
@@ -174,6 +180,9 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn EnvSource>> {
         ));
     }
     let trimmed = spec.trim();
+    if trimmed == "-" {
+        return stream::open_stdin(stream::StreamLayout::default(), opts.frame_rate);
+    }
     if trimmed.eq_ignore_ascii_case(SYNTHETIC_SPEC) {
         let cfg = SyntheticConfig {
             width: opts.size.0,
@@ -202,6 +211,13 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn EnvSource>> {
             opts.frames.clone(),
             opts.frame_rate,
         )?));
+    }
+    if video::has_video_extension(std::path::Path::new(trimmed)) {
+        let video_opts = video::VideoSourceOptions {
+            frames: opts.frames.clone(),
+            ..Default::default()
+        };
+        return Ok(Box::new(video::VideoSource::open(trimmed, video_opts)?));
     }
     let cfg = AnimationConfig {
         rotation_deg_per_s: opts.rotation_deg_per_s,

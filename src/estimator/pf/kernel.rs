@@ -187,6 +187,11 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
 }
 
 /// Texel lookups in one frame's map and distribution by linear texel index `j W + i`.
+///
+/// When the distribution has the map's size it was built from the map itself (the renderer
+/// only resamples the sampling frame when the sizes differ), so radiance is read from the
+/// distribution's own copy of the frame: a pdf lookup of the same texel then hits the same
+/// cache line.
 #[derive(Clone, Copy, Debug)]
 pub struct Texels<'a> {
     env: &'a EnvFrame,
@@ -201,13 +206,20 @@ impl<'a> Texels<'a> {
     /// The lookups of `input`.
     #[inline]
     pub fn new(input: &FrameInput<'a>) -> Self {
-        let (env, distribution) = (input.env, input.distribution);
+        let distribution = input.distribution;
+        let same_size = (input.env.width(), input.env.height())
+            == (distribution.width(), distribution.height());
+        let env = if same_size {
+            distribution.frame()
+        } else {
+            input.env
+        };
         Texels {
             env,
             distribution,
             width: env.width(),
             height: env.height(),
-            same_size: (env.width(), env.height()) == (distribution.width(), distribution.height()),
+            same_size,
         }
     }
 
@@ -418,7 +430,8 @@ pub fn mh_move(
     record.f_cos = f_y;
     record.target = target_y;
     let u = rng.next_f32();
-    if !(target_y > 0.0) {
+    let lit = target_y > 0.0;
+    if !lit {
         return record;
     }
     // The unshadowed acceptance ratio a = γ(y) q(x|y) / (γ(x) q(y|x)); +∞ from a dead state.

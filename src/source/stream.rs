@@ -1,0 +1,659 @@
+//! Environment streams read from any byte stream — standard input above all — so that dynibl can
+//! sit at the end (or in the middle) of an ffmpeg pipe.
+//!
+//! Two layouts are understood:
+//!
+//! * [`PfmStream`]: concatenated Portable FloatMap frames, what `ffmpeg … -c:v pfm -f image2pipe -`
+//!   writes. Each frame is an ASCII header `PF\n<W> <H>\n<scale>\n` (`Pf` for one grey channel)
+//!   followed by `W·H·C` 32-bit floats, little-endian when `scale < 0` and big-endian otherwise.
+//!   Grey frames are replicated to RGB, and samples are divided by `|scale|` when it is not 1, as
+//!   ffmpeg's own PFM decoder does.
+//!
+//!   **Row order.** PFM has two conventions ([`PfmRowOrder`]): Debevec's page, Netpbm and GIMP
+//!   store rows bottom to top; Photoshop — and ffmpeg, whose PFM encoder and decoder (checked
+//!   with ffmpeg 5.1 against `-f rawvideo` of the same frames) store them top to bottom like
+//!   every other Netpbm format. Nothing in the header tells them apart, so the order is a
+//!   setting; the default is ffmpeg's, since a PFM stream on standard input comes from an
+//!   ffmpeg pipe.
+//! * [`RawStream`]: headerless planar `gbrpf32le` (ffmpeg's `-pix_fmt gbrpf32le -f rawvideo`):
+//!   per frame the planes G, B, R, each `W·H` little-endian `f32`, rows top to bottom. Its size
+//!   and frame rate must be given.
+//!
+//! Zero bytes at a frame boundary end the stream cleanly; a frame cut short anywhere (in a PFM
+//! header or in the pixel data) is [`Error::InvalidFile`] naming the stream and the frame, and
+//! ends the stream. [`open_reader`] opens either from a [`StreamLayout`]; a PFM stream is
+//! recognised by its first bytes (`PF` or `Pf`), and anything else is rejected at once with a hint
+//! to give the raw layout's size.
+
+use std::io::{BufRead, BufReader, ErrorKind, Read};
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+
+use super::EnvSource;
+use super::exr_io::MAX_TEXELS;
+use crate::error::{Error, Result};
+use crate::frame::EnvFrame;
+
+/// The name errors give standard input.
+pub const STDIN_NAME: &str = "<stdin>";
+
+/// Buffer size of the readers: large enough for ffmpeg's pipe writes to arrive in few calls.
+const BUFFER_BYTES: usize = 1 << 20;
+
+/// Reads until `buf` is full or the stream ends; returns how many bytes were read.
+fn read_full(reader: &mut impl Read, buf: &mut [u8], name: &Path) -> Result<usize> {
+    let mut filled = 0;
+    while filled < buf.len() {
+        match reader.read(&mut buf[filled..]) {
+            Ok(0) => break,
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            Err(e) => return Err(Error::io(name, e)),
+        }
+    }
+    Ok(filled)
+}
+
+/// Checks a stream's frame size and returns its texel count.
+fn checked_texels(name: &Path, frame: Option<i64>, width: u32, height: u32) -> Result<usize> {
+    let texels = width as u64 * height as u64;
+    if width == 0 || height == 0 || texels > MAX_TEXELS {
+        return Err(Error::InvalidFile {
+            path: name.to_path_buf(),
+            frame,
+            reason: format!(
+                "frame size {width}x{height} must be at least 1x1 and at most {MAX_TEXELS} texels"
+            ),
+        });
+    }
+    Ok(texels as usize)
+}
+
+/// Checks a frame rate given for a stream.
+fn checked_rate(frame_rate: f64) -> Result<f64> {
+    if frame_rate.is_finite() && frame_rate > 0.0 {
+        Ok(frame_rate)
+    } else {
+        Err(Error::config(
+            "frame rate",
+            format!("{frame_rate} must be a positive number"),
+        ))
+    }
+}
+
+/// The order of the rows of a PFM raster (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum PfmRowOrder {
+    /// The first row of the raster is the image's top row: ffmpeg's and Photoshop's order.
+    #[default]
+    TopToBottom,
+    /// The first row of the raster is the image's bottom row: the order of Debevec's
+    /// description, Netpbm (`pamtopfm`) and GIMP.
+    BottomToTop,
+}
+
+impl std::str::FromStr for PfmRowOrder {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "top-down" | "top-to-bottom" | "ffmpeg" => Ok(PfmRowOrder::TopToBottom),
+            "bottom-up" | "bottom-to-top" | "netpbm" => Ok(PfmRowOrder::BottomToTop),
+            _ => Err(format!(
+                "unknown PFM row order `{s}` (expected top-down or bottom-up)"
+            )),
+        }
+    }
+}
+
+/// How the bytes of a stream are laid out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StreamLayout {
+    /// Concatenated PFM frames, rows in the given order.
+    Pfm(PfmRowOrder),
+    /// Headerless planar `gbrpf32le` frames of `(width, height)`.
+    RawGbrpf32le(u32, u32),
+}
+
+impl Default for StreamLayout {
+    fn default() -> Self {
+        StreamLayout::Pfm(PfmRowOrder::default())
+    }
+}
+
+/// The header of one PFM frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PfmHeader {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Whether the frame has one grey channel (`Pf`) rather than RGB (`PF`).
+    pub grey: bool,
+    /// The scale field: its sign gives the byte order (negative: little-endian), its magnitude
+    /// the factor the stored samples are divided by.
+    pub scale: f32,
+}
+
+impl PfmHeader {
+    /// Channels per pixel: 1 or 3.
+    pub fn channels(&self) -> usize {
+        if self.grey { 1 } else { 3 }
+    }
+
+    /// Whether the samples are little-endian.
+    pub fn little_endian(&self) -> bool {
+        self.scale.is_sign_negative()
+    }
+
+    /// Bytes of pixel data after the header.
+    pub fn data_bytes(&self) -> usize {
+        self.width as usize * self.height as usize * self.channels() * 4
+    }
+}
+
+/// What reading a header found.
+enum HeaderRead {
+    /// The stream ended cleanly before the header's first byte.
+    End,
+    /// A complete header.
+    Header(PfmHeader),
+}
+
+/// Reads one whitespace-delimited header token, skipping leading whitespace and consuming the one
+/// whitespace byte that ends it. `None` when the stream ends first.
+fn read_token(reader: &mut impl BufRead, name: &Path) -> Result<Option<String>> {
+    const MAX_TOKEN: usize = 32;
+    let mut token = Vec::new();
+    loop {
+        let mut byte = [0u8; 1];
+        match reader.read(&mut byte) {
+            Ok(0) => return Ok(None),
+            Ok(_) => {}
+            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+            Err(e) => return Err(Error::io(name, e)),
+        }
+        if byte[0].is_ascii_whitespace() {
+            if token.is_empty() {
+                continue;
+            }
+            return Ok(Some(String::from_utf8_lossy(&token).into_owned()));
+        }
+        token.push(byte[0]);
+        if token.len() > MAX_TOKEN {
+            return Ok(Some(String::from_utf8_lossy(&token).into_owned()));
+        }
+    }
+}
+
+/// Reads the header of frame `frame`: magic `PF`/`Pf`, width, height and scale, the last followed
+/// by exactly one whitespace byte.
+fn read_header(reader: &mut impl BufRead, name: &Path, frame: i64) -> Result<HeaderRead> {
+    let invalid = |reason: String| Error::InvalidFile {
+        path: name.to_path_buf(),
+        frame: Some(frame),
+        reason,
+    };
+    let mut magic = [0u8; 2];
+    match read_full(reader, &mut magic, name)? {
+        0 => return Ok(HeaderRead::End),
+        2 => {}
+        _ => {
+            return Err(invalid(
+                "the stream ended inside the frame's PFM header".into(),
+            ));
+        }
+    }
+    let grey = match &magic {
+        b"PF" => false,
+        b"Pf" => true,
+        other => {
+            return Err(invalid(format!(
+                "not a PFM frame: it starts with bytes {:02x} {:02x}, not `PF` or `Pf` (for raw \
+                 gbrpf32le give the video size)",
+                other[0], other[1]
+            )));
+        }
+    };
+    let mut field = |what: &str| -> Result<String> {
+        read_token(reader, name)?.ok_or_else(|| {
+            invalid(format!(
+                "the stream ended inside the frame's PFM header (before its {what})"
+            ))
+        })
+    };
+    let (w, h, s) = (field("width")?, field("height")?, field("scale")?);
+    let dim = |v: &str, what: &str| {
+        v.parse::<u32>()
+            .map_err(|_| invalid(format!("PFM {what} `{v}` is not a whole number")))
+    };
+    let (width, height) = (dim(&w, "width")?, dim(&h, "height")?);
+    let scale = s
+        .parse::<f32>()
+        .ok()
+        .filter(|v| v.is_finite() && *v != 0.0)
+        .ok_or_else(|| invalid(format!("PFM scale `{s}` is not a finite non-zero number")))?;
+    checked_texels(name, Some(frame), width, height)?;
+    Ok(HeaderRead::Header(PfmHeader {
+        width,
+        height,
+        grey,
+        scale,
+    }))
+}
+
+/// A stream of concatenated PFM frames from any reader (see the module docs). Frame `k` of the
+/// stream (from 0) gets index `k` and time `k / frame_rate`.
+pub struct PfmStream<R> {
+    reader: BufReader<R>,
+    name: PathBuf,
+    frame_rate: f64,
+    rows: PfmRowOrder,
+    next: i64,
+    size: Option<(u32, u32)>,
+    /// The header of the next frame, read ahead (the first one, by the constructor).
+    pending: Option<PfmHeader>,
+    ended: bool,
+    bytes: Vec<u8>,
+}
+
+impl<R> std::fmt::Debug for PfmStream<R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PfmStream")
+            .field("name", &self.name)
+            .field("next", &self.next)
+            .field("size", &self.size)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<R: Read> PfmStream<R> {
+    /// A PFM stream read from `reader`, which errors call `name`, at `frame_rate` frames per
+    /// second, rows in ffmpeg's order (see [`PfmStream::with_row_order`]). The first frame's
+    /// header is read at once, so the size is known; an empty stream is a stream without frames.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a non-positive frame rate; [`Error::InvalidFile`] naming `name`
+    /// and frame 0 when the stream does not start with a valid PFM header; [`Error::Io`] when
+    /// reading fails.
+    pub fn new(reader: R, name: impl Into<PathBuf>, frame_rate: f64) -> Result<Self> {
+        let frame_rate = checked_rate(frame_rate)?;
+        let mut stream = PfmStream {
+            reader: BufReader::with_capacity(BUFFER_BYTES, reader),
+            name: name.into(),
+            frame_rate,
+            rows: PfmRowOrder::default(),
+            next: 0,
+            size: None,
+            pending: None,
+            ended: false,
+            bytes: Vec::new(),
+        };
+        match read_header(&mut stream.reader, &stream.name, 0)? {
+            HeaderRead::End => stream.ended = true,
+            HeaderRead::Header(h) => {
+                stream.size = Some((h.width, h.height));
+                stream.pending = Some(h);
+            }
+        }
+        Ok(stream)
+    }
+
+    /// The stream with its rows read in `order`.
+    #[must_use]
+    pub fn with_row_order(mut self, order: PfmRowOrder) -> Self {
+        self.rows = order;
+        self
+    }
+
+    /// The name errors give the stream.
+    pub fn name(&self) -> &Path {
+        &self.name
+    }
+
+    /// Reads frame `self.next` (header already read) and converts it.
+    fn read_frame(&mut self, header: PfmHeader) -> Result<EnvFrame> {
+        let frame = self.next;
+        let need = header.data_bytes();
+        self.bytes.resize(need, 0);
+        let got = read_full(&mut self.reader, &mut self.bytes, &self.name)?;
+        if got < need {
+            return Err(Error::InvalidFile {
+                path: self.name.clone(),
+                frame: Some(frame),
+                reason: format!(
+                    "frame cut short: the stream ended after {got} of its {need} bytes of pixel data"
+                ),
+            });
+        }
+        let expected = self.size.unwrap_or((header.width, header.height));
+        if (header.width, header.height) != expected {
+            return Err(Error::SizeMismatch {
+                path: self.name.clone(),
+                frame,
+                expected,
+                actual: (header.width, header.height),
+            });
+        }
+        let (w, h, c) = (
+            header.width as usize,
+            header.height as usize,
+            header.channels(),
+        );
+        let little = header.little_endian();
+        // ffmpeg's decoder reads v = stored / |scale|; 1 leaves the bits untouched.
+        let scale = header.scale.abs();
+        let sample = |k: usize| {
+            let b: [u8; 4] = self.bytes[4 * k..4 * k + 4].try_into().unwrap_or([0; 4]);
+            let v = if little {
+                f32::from_le_bytes(b)
+            } else {
+                f32::from_be_bytes(b)
+            };
+            if scale == 1.0 { v } else { v / scale }
+        };
+        let mut texels = Vec::with_capacity(w * h);
+        for j in 0..h {
+            // Image row j (from the top) is file row j, or h - 1 - j when the file starts at the
+            // bottom.
+            let r = match self.rows {
+                PfmRowOrder::TopToBottom => j,
+                PfmRowOrder::BottomToTop => h - 1 - j,
+            };
+            for i in 0..w {
+                let k = (r * w + i) * c;
+                texels.push(if c == 1 {
+                    Vec3::splat(sample(k))
+                } else {
+                    Vec3::new(sample(k), sample(k + 1), sample(k + 2))
+                });
+            }
+        }
+        Ok(EnvFrame::new(
+            frame,
+            frame as f64 / self.frame_rate,
+            header.width,
+            header.height,
+            texels,
+        ))
+    }
+}
+
+impl<R: Read + Send> EnvSource for PfmStream<R> {
+    fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
+        if self.ended {
+            return Ok(None);
+        }
+        let header = match self.pending.take() {
+            Some(h) => h,
+            None => match read_header(&mut self.reader, &self.name, self.next) {
+                Ok(HeaderRead::Header(h)) => h,
+                Ok(HeaderRead::End) => {
+                    self.ended = true;
+                    return Ok(None);
+                }
+                Err(e) => {
+                    // A broken header leaves no way to find the next frame.
+                    self.ended = true;
+                    return Err(e);
+                }
+            },
+        };
+        let result = self.read_frame(header);
+        match &result {
+            Err(Error::SizeMismatch { .. }) => {}
+            Err(_) => self.ended = true,
+            Ok(_) => {}
+        }
+        self.next += 1;
+        result.map(Some)
+    }
+
+    fn frame_rate(&self) -> f64 {
+        self.frame_rate
+    }
+
+    fn len_hint(&self) -> Option<usize> {
+        self.ended.then_some(0)
+    }
+
+    fn describe(&self) -> String {
+        match self.size {
+            Some((w, h)) => format!(
+                "PFM stream {} ({w}x{h}, {} fps)",
+                self.name.display(),
+                self.frame_rate
+            ),
+            None => format!("PFM stream {} (empty)", self.name.display()),
+        }
+    }
+
+    fn size(&self) -> Option<(u32, u32)> {
+        self.size
+    }
+}
+
+/// A stream of headerless planar `gbrpf32le` frames of a given size from any reader (see the
+/// module docs). Frame `k` of the stream (from 0) gets index `k` and time `k / frame_rate`.
+pub struct RawStream<R> {
+    reader: BufReader<R>,
+    name: PathBuf,
+    width: u32,
+    height: u32,
+    frame_rate: f64,
+    next: i64,
+    ended: bool,
+    bytes: Vec<u8>,
+}
+
+impl<R> std::fmt::Debug for RawStream<R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RawStream")
+            .field("name", &self.name)
+            .field("size", &(self.width, self.height))
+            .field("next", &self.next)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<R: Read> RawStream<R> {
+    /// A raw `gbrpf32le` stream of `width`×`height` frames read from `reader`, which errors
+    /// call `name`, at `frame_rate` frames per second.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a non-positive frame rate; [`Error::InvalidFile`] for a zero or
+    /// huge size.
+    pub fn new(
+        reader: R,
+        name: impl Into<PathBuf>,
+        (width, height): (u32, u32),
+        frame_rate: f64,
+    ) -> Result<Self> {
+        let name = name.into();
+        let frame_rate = checked_rate(frame_rate)?;
+        checked_texels(&name, None, width, height)?;
+        Ok(RawStream {
+            reader: BufReader::with_capacity(BUFFER_BYTES, reader),
+            name,
+            width,
+            height,
+            frame_rate,
+            next: 0,
+            ended: false,
+            bytes: Vec::new(),
+        })
+    }
+
+    /// Bytes of one frame: three planes of `W·H` floats.
+    pub fn frame_bytes(&self) -> usize {
+        self.width as usize * self.height as usize * 12
+    }
+}
+
+impl<R: Read + Send> EnvSource for RawStream<R> {
+    fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
+        if self.ended {
+            return Ok(None);
+        }
+        let need = self.frame_bytes();
+        self.bytes.resize(need, 0);
+        let got = match read_full(&mut self.reader, &mut self.bytes, &self.name) {
+            Ok(n) => n,
+            Err(e) => {
+                self.ended = true;
+                return Err(e);
+            }
+        };
+        let frame = self.next;
+        if got == 0 {
+            self.ended = true;
+            return Ok(None);
+        }
+        self.next += 1;
+        if got < need {
+            self.ended = true;
+            return Err(Error::InvalidFile {
+                path: self.name.clone(),
+                frame: Some(frame),
+                reason: format!(
+                    "frame cut short: the stream ended after {got} of the {need} bytes of a {}x{} \
+                     gbrpf32le frame",
+                    self.width, self.height
+                ),
+            });
+        }
+        let n = self.width as usize * self.height as usize;
+        let plane = |p: usize, k: usize| {
+            let o = 4 * (p * n + k);
+            f32::from_le_bytes([
+                self.bytes[o],
+                self.bytes[o + 1],
+                self.bytes[o + 2],
+                self.bytes[o + 3],
+            ])
+        };
+        // Planes in ffmpeg's gbrp order: G (0), B (1), R (2).
+        let texels = (0..n)
+            .map(|k| Vec3::new(plane(2, k), plane(0, k), plane(1, k)))
+            .collect();
+        Ok(Some(EnvFrame::new(
+            frame,
+            frame as f64 / self.frame_rate,
+            self.width,
+            self.height,
+            texels,
+        )))
+    }
+
+    fn frame_rate(&self) -> f64 {
+        self.frame_rate
+    }
+
+    fn len_hint(&self) -> Option<usize> {
+        self.ended.then_some(0)
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "raw gbrpf32le stream {} ({}x{}, {} fps)",
+            self.name.display(),
+            self.width,
+            self.height,
+            self.frame_rate
+        )
+    }
+
+    fn size(&self) -> Option<(u32, u32)> {
+        Some((self.width, self.height))
+    }
+}
+
+/// Opens a stream read from `reader` (called `name` in errors) with the given layout.
+///
+/// # Errors
+/// As [`PfmStream::new`] and [`RawStream::new`].
+pub fn open_reader<R: Read + Send + 'static>(
+    reader: R,
+    name: impl Into<PathBuf>,
+    layout: StreamLayout,
+    frame_rate: f64,
+) -> Result<Box<dyn EnvSource>> {
+    Ok(match layout {
+        StreamLayout::RawGbrpf32le(w, h) => {
+            Box::new(RawStream::new(reader, name, (w, h), frame_rate)?)
+        }
+        StreamLayout::Pfm(rows) => {
+            Box::new(PfmStream::new(reader, name, frame_rate)?.with_row_order(rows))
+        }
+    })
+}
+
+/// Opens standard input as a stream; see [`open_reader`].
+///
+/// # Errors
+/// As [`open_reader`], naming [`STDIN_NAME`].
+pub fn open_stdin(layout: StreamLayout, frame_rate: f64) -> Result<Box<dyn EnvSource>> {
+    open_reader(std::io::stdin(), STDIN_NAME, layout, frame_rate)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pfm_frame(header: &str, samples: &[f32], little: bool) -> Vec<u8> {
+        let mut out = header.as_bytes().to_vec();
+        for v in samples {
+            out.extend(if little {
+                v.to_le_bytes()
+            } else {
+                v.to_be_bytes()
+            });
+        }
+        out
+    }
+
+    #[test]
+    fn pfm_row_orders_and_byte_orders() {
+        // A 1x2 RGB image whose file rows are (1, 2, 3) then (4, 5, 6).
+        let samples = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let (first, second) = (Vec3::new(1.0, 2.0, 3.0), Vec3::new(4.0, 5.0, 6.0));
+        for (header, little) in [("PF\n1 2\n-1.0\n", true), ("PF\n1 2\n1.0\n", false)] {
+            for (order, top) in [
+                (PfmRowOrder::TopToBottom, first),
+                (PfmRowOrder::BottomToTop, second),
+            ] {
+                let bytes = pfm_frame(header, &samples, little);
+                let mut s = PfmStream::new(std::io::Cursor::new(bytes), "t", 10.0)
+                    .unwrap()
+                    .with_row_order(order);
+                let f = s.next_frame().unwrap().unwrap();
+                assert_eq!(f.texel(0, 0), top, "{order:?}");
+                assert_eq!(f.texel(0, 1), if top == first { second } else { first });
+                assert!(s.next_frame().unwrap().is_none());
+            }
+        }
+    }
+
+    #[test]
+    fn grey_pfm_and_scale() {
+        let bytes = pfm_frame("Pf\n2 1\n-4\n", &[8.0, 2.0], true);
+        let mut s = PfmStream::new(std::io::Cursor::new(bytes), "t", 10.0).unwrap();
+        let f = s.next_frame().unwrap().unwrap();
+        assert_eq!(f.texels(), &[Vec3::splat(2.0), Vec3::splat(0.5)]);
+    }
+
+    #[test]
+    fn truncated_header_names_the_frame() {
+        let mut bytes = pfm_frame("PF\n1 1\n-1.0\n", &[1.0, 2.0, 3.0], true);
+        bytes.extend(b"PF\n1 ");
+        let mut s = PfmStream::new(std::io::Cursor::new(bytes), "<stdin>", 10.0).unwrap();
+        assert!(s.next_frame().unwrap().is_some());
+        let e = s.next_frame().unwrap_err();
+        assert!(
+            matches!(&e, Error::InvalidFile { frame: Some(1), .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("<stdin> (frame 1)"), "{e}");
+        assert!(s.next_frame().unwrap().is_none());
+    }
+}
