@@ -101,7 +101,13 @@ fn run(cmd: &mut Command, stdin: Option<&[u8]>) -> Vec<u8> {
 fn probe(path: &Path) -> (Value, Value) {
     let out = run(
         Command::new("ffprobe")
-            .args(["-v", "error", "-show_streams", "-show_format", "-count_frames"])
+            .args([
+                "-v",
+                "error",
+                "-show_streams",
+                "-show_format",
+                "-count_frames",
+            ])
             .args(["-of", "json"])
             .arg(path),
         None,
@@ -170,7 +176,12 @@ fn fraction(s: &str) -> (i64, i64) {
 fn check_stream(path: &Path, expect: &[(&str, &str)], frames: i64, rate: FrameRate) {
     let (stream, format) = probe(path);
     for &(key, value) in expect {
-        assert_eq!(str_field(&stream, key), value, "{key} of {}", path.display());
+        assert_eq!(
+            str_field(&stream, key),
+            value,
+            "{key} of {}",
+            path.display()
+        );
     }
     assert_eq!(int_field(&stream, "nb_read_frames"), frames);
     let seconds = frames as f64 * rate.den as f64 / rate.num as f64;
@@ -184,11 +195,17 @@ fn check_stream(path: &Path, expect: &[(&str, &str)], frames: i64, rate: FrameRa
             frames * rate.den as i64 * tb_den,
             "stream duration {ts}·{tb_num}/{tb_den} s is not {frames} frames at {rate:?}"
         );
-        assert!((format_duration - seconds).abs() < 1e-6, "{format_duration}");
+        assert!(
+            (format_duration - seconds).abs() < 1e-6,
+            "{format_duration}"
+        );
         let start: f64 = str_field(&format, "start_time").parse().unwrap();
         assert_eq!(start, 0.0);
     } else {
-        assert!((format_duration - seconds).abs() < 1e-3 + 1e-9, "{format_duration}");
+        assert!(
+            (format_duration - seconds).abs() < 1e-3 + 1e-9,
+            "{format_duration}"
+        );
     }
 }
 
@@ -213,7 +230,11 @@ fn fast(codec: VideoCodec, rate: FrameRate) -> VideoSinkOptions {
     }
 }
 
-fn write_video(path: &Path, frames: &[Frame], opts: &VideoSinkOptions) -> Option<ContentLightLevel> {
+fn write_video(
+    path: &Path,
+    frames: &[Frame],
+    opts: &VideoSinkOptions,
+) -> Option<ContentLightLevel> {
     let mut sink = open_sink(path, frames[0].width, frames[0].height, opts).unwrap();
     for f in frames {
         sink.write(f).unwrap();
@@ -278,7 +299,10 @@ fn h264_sdr_mp4_is_bt709_tagged_with_an_exact_duration_and_the_tonemapped_image(
     eprintln!("H.264 tile interiors: worst {worst}, mean {mean:.3} levels");
     // 8-bit limited-range Y′CbCr alone costs up to ±2 levels of R′G′B′ (a chroma code is
     // about 1.6 levels of red); CRF 18 adds a few on some blocks.
-    assert!(worst <= 8 && mean <= 1.5, "decoded sRGB differs by up to {worst} levels, {mean} on average");
+    assert!(
+        worst <= 8 && mean <= 1.5,
+        "decoded sRGB differs by up to {worst} levels, {mean} on average"
+    );
 }
 
 /// MaxCLL/MaxFALL of tile frames computed here independently: BT.2087's Rec. 709 → BT.2020
@@ -351,7 +375,8 @@ fn hevc_hdr10_is_tagged_and_carries_mastering_display_and_measured_light_level()
             assert_eq!(str_field(md, key), value, "{name}: {key}");
         }
         let cl = side_data(&sd, "Content light level metadata");
-        let (max_content, max_average) = (int_field(cl, "max_content"), int_field(cl, "max_average"));
+        let (max_content, max_average) =
+            (int_field(cl, "max_content"), int_field(cl, "max_average"));
         assert_eq!(
             (max_content as u16, max_average as u16),
             (level.max_cll, level.max_fall),
@@ -359,7 +384,10 @@ fn hevc_hdr10_is_tagged_and_carries_mastering_display_and_measured_light_level()
         );
         // Rounded up to whole cd/m² (and never to a multiple of 256, which these are not).
         assert_eq!(max_content, cll.ceil() as i64, "{name}: MaxCLL");
-        assert!((max_average as f64 - fall.ceil()).abs() <= 1.0, "{name}: MaxFALL {fall}");
+        assert!(
+            (max_average as f64 - fall.ceil()).abs() <= 1.0,
+            "{name}: MaxFALL {fall}"
+        );
     }
 }
 
@@ -408,7 +436,11 @@ fn ffv1_is_lossless_16_bit_linear_and_decodes_back_bit_exact() {
             for (i, p) in f.pixels.iter().enumerate() {
                 let at = 2 * ((k * 3 + plane) * n + i);
                 let got = u16::from_le_bytes([raw[at], raw[at + 1]]);
-                assert_eq!(got, code(p[channel]), "frame {k} pixel {i} channel {channel}");
+                assert_eq!(
+                    got,
+                    code(p[channel]),
+                    "frame {k} pixel {i} channel {channel}"
+                );
                 assert_eq!(got, quantise_linear(p[channel], 8.0));
             }
         }
@@ -461,8 +493,15 @@ fn hdr10_output_decodes_back_to_the_rendered_radiance() {
             count += 1;
         }
         let mean = total / count as f64;
-        eprintln!("HDR10 round trip frame {}: mean relative error {mean:.4}", f.index);
-        assert!(mean <= 0.015, "frame {}: mean relative error {mean}", f.index);
+        eprintln!(
+            "HDR10 round trip frame {}: mean relative error {mean:.4}",
+            f.index
+        );
+        assert!(
+            mean <= 0.015,
+            "frame {}: mean relative error {mean}",
+            f.index
+        );
     }
 }
 
@@ -481,6 +520,16 @@ fn raw_gbrpf32(w: u32, h: u32, palette: &[Vec3], frames: usize) -> Vec<u8> {
     out
 }
 
+/// The lossless 10-bit encoder of a test clip.
+#[derive(Clone, Copy, Debug)]
+enum LosslessCodec {
+    /// libx265 with `lossless=1`.
+    Hevc,
+    /// libaom with `lossless=1` (FFmpeg 5.1's `-lossless 1` is not lossless at 10 bits);
+    /// decoded by whichever AV1 decoder FFmpeg prefers (dav1d).
+    Av1,
+}
+
 /// How a test clip's 10-bit codes are made from linear tiles.
 enum ClipMaker {
     /// ffmpeg's `zscale` (zimg), 100 cd/m² per unit, from raw `gbrpf32le`.
@@ -495,6 +544,7 @@ enum ClipMaker {
 /// transfer at each tile's brightest channel.
 fn check_clip(
     maker: ClipMaker,
+    codec: LosslessCodec,
     transfer: &str,
     palette: &[Vec3],
     step: impl Fn(f32) -> f32,
@@ -504,14 +554,23 @@ fn check_clip(
     let path = dir.path().join(format!("{transfer}.mkv"));
     let (w, h) = (128, 64);
     let mut cmd = Command::new("ffmpeg");
-    cmd.args(["-v", "error", "-y", "-f", "rawvideo", "-s", &format!("{w}x{h}")])
-        .args(["-r", "30"]);
+    cmd.args([
+        "-v",
+        "error",
+        "-y",
+        "-f",
+        "rawvideo",
+        "-s",
+        &format!("{w}x{h}"),
+    ])
+    .args(["-r", "30"]);
     let raw = match maker {
         ClipMaker::Zscale => {
-            cmd.args(["-pix_fmt", "gbrpf32le", "-i", "-", "-vf"]).arg(format!(
-                "zscale=tin=linear:pin=bt709:t={transfer}:p=bt2020:m=2020_ncl:r=limited:\
+            cmd.args(["-pix_fmt", "gbrpf32le", "-i", "-", "-vf"])
+                .arg(format!(
+                    "zscale=tin=linear:pin=bt709:t={transfer}:p=bt2020:m=2020_ncl:r=limited:\
                  npl=100,format=yuv420p10le"
-            ));
+                ));
             raw_gbrpf32(w, h, palette, 2)
         }
         ClipMaker::OwnHlgCodes => {
@@ -519,14 +578,26 @@ fn check_clip(
             hlg_yuv420p10(w, h, palette, 2)
         }
     };
+    match codec {
+        LosslessCodec::Hevc => cmd.args(["-c:v", "libx265", "-x265-params", "lossless=1"]),
+        LosslessCodec::Av1 => cmd.args([
+            "-c:v",
+            "libaom-av1",
+            "-aom-params",
+            "lossless=1",
+            "-cpu-used",
+            "8",
+        ]),
+    };
     run(
-        cmd.args(["-c:v", "libx265", "-x265-params", "lossless=1:log-level=error"])
-            .args(["-color_primaries", "bt2020", "-color_trc", transfer])
+        cmd.args(["-color_primaries", "bt2020", "-color_trc", transfer])
             .args(["-colorspace", "bt2020nc", "-color_range", "tv"])
             .arg(&path),
         Some(&raw),
     );
     let mut source = VideoSource::open(&path, VideoSourceOptions::default()).unwrap();
+    let described = source.describe();
+    assert!(described.contains("yuv420p10le"), "{described}");
     let mut count = 0;
     while let Some(e) = source.next_frame().unwrap() {
         count += 1;
@@ -555,15 +626,30 @@ fn hlg_yuv420p10(w: u32, h: u32, palette: &[Vec3], frames: usize) -> Vec<u8> {
     ];
     let (a, b) = (0.178_832_77f64, 1.0 - 4.0 * 0.178_832_77);
     let c = 0.5 - a * (4.0 * a).ln();
-    let oetf = |e: f64| if e <= 1.0 / 12.0 { (3.0 * e).sqrt() } else { a * (12.0 * e - b).ln() + c };
+    let oetf = |e: f64| {
+        if e <= 1.0 / 12.0 {
+            (3.0 * e).sqrt()
+        } else {
+            a * (12.0 * e - b).ln() + c
+        }
+    };
     let codes = |v: Vec3| -> [u16; 3] {
         let v = [v.x as f64, v.y as f64, v.z as f64];
-        let f: Vec<f64> = m.iter().map(|r| 100.0 * (r[0] * v[0] + r[1] * v[1] + r[2] * v[2])).collect();
+        let f: Vec<f64> = m
+            .iter()
+            .map(|r| 100.0 * (r[0] * v[0] + r[1] * v[1] + r[2] * v[2]))
+            .collect();
         let yd = 0.2627 * f[0] + 0.6780 * f[1] + 0.0593 * f[2];
         let ys = (yd / 1000.0).powf(1.0 / 1.2);
         let e: Vec<f64> = f
             .iter()
-            .map(|&fi| if ys > 0.0 { oetf(fi / (1000.0 * ys.powf(0.2))) } else { 0.0 })
+            .map(|&fi| {
+                if ys > 0.0 {
+                    oetf(fi / (1000.0 * ys.powf(0.2)))
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let y = 0.2627 * e[0] + 0.6780 * e[1] + 0.0593 * e[2];
         let (cb, cr) = ((e[2] - y) / 1.8814, (e[0] - y) / 1.4746);
@@ -579,7 +665,9 @@ fn hlg_yuv420p10(w: u32, h: u32, palette: &[Vec3], frames: usize) -> Vec<u8> {
             let s = if plane == 0 { 1 } else { 2 };
             for y in (0..h).step_by(s) {
                 for x in (0..w).step_by(s) {
-                    out.extend_from_slice(&codes(tile_colour(palette, w, x, y))[plane].to_le_bytes());
+                    out.extend_from_slice(
+                        &codes(tile_colour(palette, w, x, y))[plane].to_le_bytes(),
+                    );
                 }
             }
         }
@@ -601,7 +689,7 @@ fn hlg_step(v: f32) -> f32 {
 }
 
 #[test]
-fn pq_clip_made_by_zscale_decodes_to_the_known_radiance() {
+fn pq_hevc_and_av1_clips_made_by_zscale_decode_to_the_known_radiance() {
     let mut palette = vec![
         Vec3::new(0.5, 0.2, 0.1),
         Vec3::new(0.1, 0.4, 0.8),
@@ -611,11 +699,22 @@ fn pq_clip_made_by_zscale_decodes_to_the_known_radiance() {
         Vec3::new(20.0, 15.0, 3.0),
     ];
     // Greys from 0.1 cd/m² to PQ's 10 000 cd/m² ceiling (100.0).
-    for v in [0.001, 0.01, 0.05, 0.18, 0.5, 1.0, 2.0, 5.0, 10.0, 40.0, 100.0] {
+    for v in [
+        0.001, 0.01, 0.05, 0.18, 0.5, 1.0, 2.0, 5.0, 10.0, 40.0, 100.0,
+    ] {
         palette.push(Vec3::splat(v));
     }
     // Luma and two chroma codes each contribute up to half a code per channel.
-    check_clip(ClipMaker::Zscale, "smpte2084", &palette, pq_step, 2.0);
+    for codec in [LosslessCodec::Hevc, LosslessCodec::Av1] {
+        check_clip(
+            ClipMaker::Zscale,
+            codec,
+            "smpte2084",
+            &palette,
+            pq_step,
+            2.0,
+        );
+    }
 }
 
 #[test]
@@ -627,7 +726,14 @@ fn hlg_clips_decode_to_the_known_radiance() {
         .into_iter()
         .map(Vec3::splat)
         .collect();
-    check_clip(ClipMaker::Zscale, "arib-std-b67", &greys, hlg_step, 2.0);
+    check_clip(
+        ClipMaker::Zscale,
+        LosslessCodec::Hevc,
+        "arib-std-b67",
+        &greys,
+        hlg_step,
+        2.0,
+    );
     let mut colours = vec![
         Vec3::new(0.5, 0.2, 0.1),
         Vec3::new(0.1, 0.4, 0.8),
@@ -637,7 +743,14 @@ fn hlg_clips_decode_to_the_known_radiance() {
     ];
     colours.extend_from_slice(&greys);
     // Saturated colours spread a code's error over the OOTF's luminance term: allow three.
-    check_clip(ClipMaker::OwnHlgCodes, "arib-std-b67", &colours, hlg_step, 3.0);
+    check_clip(
+        ClipMaker::OwnHlgCodes,
+        LosslessCodec::Hevc,
+        "arib-std-b67",
+        &colours,
+        hlg_step,
+        3.0,
+    );
 }
 
 #[test]
@@ -671,12 +784,18 @@ fn a_truncated_video_delivers_the_frames_before_the_cut_then_an_error_naming_it(
         }
     }
     eprintln!("truncated FFV1: {delivered} frames, then {errors:?}");
-    assert!((3..12).contains(&delivered), "{delivered} frames before the cut");
+    assert!(
+        (3..12).contains(&delivered),
+        "{delivered} frames before the cut"
+    );
     assert!(!errors.is_empty(), "no error for the truncated file");
     for e in &errors {
         let msg = e.to_string();
         assert!(msg.contains("cut.mkv"), "{msg}");
-        assert!(matches!(e, Error::InvalidFile { frame: Some(_), .. }), "{e:?}");
+        assert!(
+            matches!(e, Error::InvalidFile { frame: Some(_), .. }),
+            "{e:?}"
+        );
     }
     assert!(source.next_frame().unwrap().is_none());
 
@@ -696,13 +815,20 @@ fn non_video_inputs_and_bad_outputs_are_clear_errors() {
     let p = |name: &str| -> PathBuf { dir.path().join(name) };
     let open = |path: &Path| VideoSource::open(path, VideoSourceOptions::default()).unwrap_err();
 
-    std::fs::write(p("notes.mkv"), b"this is not a video, just some text\n".repeat(20)).unwrap();
+    std::fs::write(
+        p("notes.mkv"),
+        b"this is not a video, just some text\n".repeat(20),
+    )
+    .unwrap();
     let e = open(&p("notes.mkv"));
     assert!(matches!(e, Error::InvalidFile { .. }), "{e:?}");
     assert!(e.to_string().contains("notes.mkv"), "{e}");
 
     let e = open(&p("missing.mp4"));
-    assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing.mp4"), "{e}");
+    assert!(
+        matches!(e, Error::Io { .. }) && e.to_string().contains("missing.mp4"),
+        "{e}"
+    );
 
     // Audio only: a valid file without a video stream.
     run(
@@ -712,18 +838,31 @@ fn non_video_inputs_and_bad_outputs_are_clear_errors() {
         None,
     );
     let e = open(&p("tone.mkv"));
-    assert!(e.to_string().contains("tone.mkv") && e.to_string().contains("no video stream"), "{e}");
+    assert!(
+        e.to_string().contains("tone.mkv") && e.to_string().contains("no video stream"),
+        "{e}"
+    );
 
     // Untagged 10-bit Y′CbCr: the transfer is unknown, so the file is refused at open…
     run(
         Command::new("ffmpeg")
-            .args(["-v", "error", "-f", "lavfi", "-i", "testsrc=size=64x32:rate=10"])
+            .args([
+                "-v",
+                "error",
+                "-f",
+                "lavfi",
+                "-i",
+                "testsrc=size=64x32:rate=10",
+            ])
             .args(["-frames:v", "2", "-pix_fmt", "yuv420p10le", "-c:v", "ffv1"])
             .arg(p("untagged.mkv")),
         None,
     );
     let e = open(&p("untagged.mkv"));
-    assert!(matches!(e, Error::NotSupported { .. }) && e.to_string().contains("transfer"), "{e}");
+    assert!(
+        matches!(e, Error::NotSupported { .. }) && e.to_string().contains("transfer"),
+        "{e}"
+    );
     // … unless the caller names it.
     let opts = VideoSourceOptions {
         transfer: Some(dynibl::source::video::Transfer::Pq),
@@ -735,6 +874,30 @@ fn non_video_inputs_and_bad_outputs_are_clear_errors() {
         .collect::<Result<_, _>>()
         .unwrap();
     assert_eq!(frames.len(), 2);
+
+    // A pixel format dynibl does not convert.
+    run(
+        Command::new("ffmpeg")
+            .args([
+                "-v",
+                "error",
+                "-f",
+                "lavfi",
+                "-i",
+                "testsrc=size=64x32:rate=10",
+            ])
+            .args(["-frames:v", "2", "-pix_fmt", "yuv410p", "-c:v", "ffv1"])
+            .args(["-color_trc", "smpte2084"])
+            .arg(p("yuv410p.mkv")),
+        None,
+    );
+    let e = open(&p("yuv410p.mkv"));
+    assert!(matches!(e, Error::NotSupported { .. }), "{e:?}");
+    assert!(
+        e.to_string()
+            .contains("yuv410p.mkv: not supported: pixel format yuv410p"),
+        "{e}"
+    );
 
     // Outputs.
     let o = VideoSinkOptions::default();
@@ -771,7 +934,10 @@ fn an_unfinished_sink_is_finalised_when_dropped_and_opens_through_source_open() 
     check_stream(&path, &[("codec_name", "hevc")], 5, rate);
     let sd = first_frame_side_data(&path);
     assert_ne!(
-        int_field(side_data(&sd, "Content light level metadata"), "max_content"),
+        int_field(
+            side_data(&sd, "Content light level metadata"),
+            "max_content"
+        ),
         0xA5A5,
         "the placeholder level was left in the file"
     );
@@ -780,7 +946,45 @@ fn an_unfinished_sink_is_finalised_when_dropped_and_opens_through_source_open() 
         ..Default::default()
     };
     let source = dynibl::source::open(path.to_str().unwrap(), &opts).unwrap();
-    assert!(source.describe().starts_with("video "), "{}", source.describe());
+    assert!(
+        source.describe().starts_with("video "),
+        "{}",
+        source.describe()
+    );
     let indices: Vec<i64> = source.into_frames().map(|f| f.unwrap().index).collect();
     assert_eq!(indices, [1, 3]);
+    // Frames asked for past the end are missing frames.
+    let opts = VideoSourceOptions {
+        frames: Some(dynibl::source::pattern::FrameRange::new(3, 7, 1).unwrap()),
+        ..Default::default()
+    };
+    let mut source = VideoSource::open(&path, opts).unwrap();
+    assert_eq!(source.next_frame().unwrap().unwrap().index, 3);
+    assert_eq!(source.next_frame().unwrap().unwrap().index, 4);
+    let e = source.next_frame().unwrap_err();
+    assert!(matches!(e, Error::MissingFrame { frame: 5, .. }), "{e:?}");
+    assert!(source.next_frame().unwrap().is_none());
+}
+
+#[test]
+fn single_frame_videos_have_a_valid_timeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let rate = FrameRate::new(24, 1).unwrap();
+    let frames = tile_frames(1, 32, 16, &PALETTE, 24.0);
+    for (codec, name) in [
+        (VideoCodec::H264Sdr, "one.mp4"),
+        (VideoCodec::Hevc10Hdr10, "one_hdr.mp4"),
+    ] {
+        let path = dir.path().join(name);
+        write_video(&path, &frames, &fast(codec, rate));
+        check_stream(&path, &[], 1, rate);
+    }
+    // x265 refuses pictures under 16×16; dynibl says so before trying.
+    let e = open_sink(
+        dir.path().join("tiny.mp4"),
+        8,
+        8,
+        &fast(VideoCodec::Hevc10Hdr10, rate),
+    );
+    assert!(matches!(e, Err(Error::Config { .. })));
 }

@@ -128,16 +128,18 @@ impl RenderOptions {
 ///
 /// The source, the filter and CDF rebuild, the estimator and the encoders run on threads of
 /// their own, joined by bounded queues (--queue frames each), so reading, filtering, rendering
-/// and writing overlap. The options are those of `dynibl render`; besides them:
+/// and writing overlap. The options are those of `dynibl render`, and more:
 ///
-/// * `--env -` reads frames from standard input: concatenated PFM frames (what
-///   `ffmpeg … -c:v pfm -f image2pipe -` writes), or with --video-size headerless planar
-///   `gbrpf32le` (`ffmpeg … -pix_fmt gbrpf32le -f rawvideo -`);
-/// * `-o -` writes the rendered frames to standard output as a PFM stream, for
-///   `ffmpeg -f image2pipe -c:v pfm -i - …`;
-/// * --video writes an H.264 SDR, HEVC HDR10 or FFV1 video alongside (or instead of) the
-///   image sequences;
-/// * --profile prints each stage's busy, starved and blocked time and names the bottleneck.
+/// `--env -` reads frames from standard input: concatenated PFM frames (what
+/// `ffmpeg … -c:v pfm -f image2pipe -` writes), or with --video-size headerless planar
+/// gbrpf32le (`ffmpeg … -pix_fmt gbrpf32le -f rawvideo -`).
+///
+/// `-o -` writes the rendered frames to standard output as a PFM stream, for
+/// `ffmpeg -f image2pipe -c:v pfm -i - …`; --video writes an H.264 SDR, HEVC HDR10 or FFV1
+/// video, finalised even when the run stops on an error.
+///
+/// --profile prints each stage's busy, starved and blocked time and queue occupancy, and names
+/// the bottleneck.
 ///
 /// Example: ffmpeg -i hdr.mkv -pix_fmt gbrpf32le -f rawvideo - | dynibl stream --env -
 ///          --video-size 1024x512 --framerate 30 -o 'out/frame.%04d.exr' --profile
@@ -181,6 +183,10 @@ pub struct StreamArgs {
     /// Frames each queue between two stages holds.
     #[arg(long, default_value_t = PipelineConfig::default().capacity)]
     queue: usize,
+    /// Threads of the pools the source, filter and encode stages each run their parallel work
+    /// on (0: share rayon's global pool with the renderer; default: half the cores).
+    #[arg(long, value_name = "N")]
+    stage_threads: Option<usize>,
 }
 
 /// Advances the progress bar, as the last sink of the encode stage.
@@ -237,6 +243,13 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
             "output",
             "give -o PATTERN (EXR), -o - (PFM on standard output), --png PATTERN and/or \
              --video FILE",
+        )
+        .into());
+    }
+    if a.output.as_deref() == Some("-") && std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+        return Err(Error::config(
+            "-o -",
+            "standard output is a terminal; pipe the PFM stream into a program (or a file)",
         )
         .into());
     }
@@ -307,9 +320,11 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         points: &points,
         bvh: scene.bvh(),
     };
+    let defaults = PipelineConfig::default();
     let config = PipelineConfig {
         capacity: a.queue,
-        ..Default::default()
+        stage_threads: a.stage_threads.unwrap_or(defaults.stage_threads),
+        ..defaults
     };
     let result = pipeline::run(source, prepare, job, sinks, &config);
     bar.finish_and_clear();

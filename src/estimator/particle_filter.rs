@@ -25,7 +25,9 @@
 //!      `w_i = γ_t(x_i) / γ_{t−1}(x_i)` (the SMC-sampler weight of an MCMC move with its reversal
 //!      as backward kernel), capped: `W_i ∝ W_i min(w_i, 1)`. The particles then represent the
 //!      part of the target that persists, `min(γ_t, γ_{t−1})`.
-//!   2. *Births.* `⌈b N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]), half from
+//!   2. *Births.* `⌈max(b, φ_{t−1}) N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]
+//!      `b`, and `φ_{t−1} = D_{t−1}/Ẑ_{t−1}` the share of last frame's mass that was new, so
+//!      that a light moving faster than the particles gets up to `N` births), half from
 //!      `p_env`, half from `p_brdf`, weighted by the balance heuristic for the part that
 //!      appeared, `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`. Particles
 //!      (their weights scaled to their mass `A_t`, below) and births together are properly
@@ -191,12 +193,14 @@ pub struct PfOptions {
     /// into `[0.05, 0.95]`).
     pub target_acceptance: f32,
     /// Visibility-aware mode: the least probability of tracing an independent proposal's shadow
-    /// ray (default 1: every one is traced, about `N/2` rays; lower values save rays at the
-    /// cost of Russian-roulette variance in `Ẑ`; clamped into `[0.01, 1]`; see [`kernel`]).
+    /// ray (default 1: every one is traced, about `N` rays per point and frame in all with
+    /// the default mix; lower values save rays at the cost of Russian-roulette variance in
+    /// `Ẑ`; clamped into `[0.01, 1]`; see [`kernel`]).
     pub trace_floor: f32,
-    /// Births per particle per frame: `⌈fraction · N⌉` fresh directions, half from the
-    /// environment and half from the BRDF, that carry the mass appearing since the last frame
-    /// into the particle system (default 0.375, clamped into `[0, 4]`; 0 disables births, which
+    /// Births per particle per frame: at least `⌈fraction · N⌉` fresh directions (more, up to
+    /// `N`, where much of the last frame's mass was new), half from the environment and half
+    /// from the BRDF, that carry the mass appearing since the last frame into the particle
+    /// system (default 0.375, clamped into `[0, 4]`; 0 disables births, which
     /// leaves new light to the independent moves alone and biases the filter after abrupt
     /// changes).
     pub birth_fraction: f32,
@@ -317,6 +321,8 @@ struct PointState {
     independent_rel_var: f32,
     /// The random walk's cap half-angle, radians.
     walk_angle: f32,
+    /// The share `D / Ẑ` of the last frame's mass that had appeared since the frame before.
+    appearing_share: f32,
 }
 
 /// A BIR candidate of the initialisation.
@@ -833,6 +839,7 @@ impl FrameContext<'_> {
                 z_rel_var: REL_VAR_MAX,
                 independent_rel_var: REL_VAR_MAX,
                 walk_angle: WALK_INITIAL_MIN,
+                appearing_share: 0.0,
             };
             return;
         }
@@ -893,6 +900,7 @@ impl FrameContext<'_> {
             z_rel_var: if z > 0.0 { z_rel_var } else { REL_VAR_MAX },
             independent_rel_var: (s2 / independent).min(REL_VAR_MAX),
             walk_angle: initial_walk_angle(particles),
+            appearing_share: 0.0,
         };
     }
 
@@ -1048,7 +1056,16 @@ impl FrameContext<'_> {
                 counts[kind.index()] += 1;
             }
         }
-        let fresh = fresh_count(n, options.birth_fraction);
+        // Births: ⌈b N⌉, more when much of the last frame's mass was new (a fast-moving light),
+        // up to N; the count depends on past frames only.
+        let fresh = if options.birth_fraction > 0.0 {
+            fresh_count(
+                n,
+                options.birth_fraction.max(state.appearing_share.min(1.0)),
+            )
+        } else {
+            0
+        };
         let fresh_env = fresh.div_ceil(2);
         // Balance-heuristic counts: all independent directions of the frame, and the births'.
         let all = (
@@ -1196,6 +1213,7 @@ impl FrameContext<'_> {
         let old_rel_var =
             ((1.0 - gain) * (1.0 - gain) * predicted_rel_var + gain * gain * r) as f64;
         state.z = z as f32;
+        state.appearing_share = if z > 0.0 { (appearing / z) as f32 } else { 0.0 };
         state.z_rel_var = if z > 0.0 {
             ((old_rel_var * old * old + var_appearing) / (z * z)).min(REL_VAR_MAX as f64) as f32
         } else {

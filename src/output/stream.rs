@@ -28,6 +28,8 @@ pub struct PfmWriter<W: Write> {
     rows: PfmRowOrder,
     frames: u64,
     bytes: Vec<u8>,
+    /// Set once a write failed: the stream is cut, and the error has been reported.
+    broken: bool,
 }
 
 impl PfmWriter<BufWriter<Stdout>> {
@@ -50,6 +52,7 @@ impl<W: Write> PfmWriter<W> {
             rows: PfmRowOrder::default(),
             frames: 0,
             bytes: Vec::new(),
+            broken: false,
         }
     }
 
@@ -99,9 +102,10 @@ impl<W: Write> PfmWriter<W> {
             // The last image row is the first in the file.
             PfmRowOrder::BottomToTop => pixels.chunks_exact(w).rev().for_each(&mut put),
         }
-        self.writer
-            .write_all(&self.bytes)
-            .map_err(|e| Error::io(&self.name, e))?;
+        if let Err(e) = self.writer.write_all(&self.bytes) {
+            self.broken = true;
+            return Err(Error::io(&self.name, e));
+        }
         self.frames += 1;
         Ok(())
     }
@@ -122,12 +126,19 @@ impl<W: Write> PfmWriter<W> {
         self.write_pixels(frame.width(), frame.height(), frame.texels())
     }
 
-    /// Flushes what is buffered to the underlying writer.
+    /// Flushes what is buffered to the underlying writer. After a failed write (a reader that
+    /// closed the pipe, say) there is nothing left to flush, and this does nothing.
     ///
     /// # Errors
     /// [`Error::Io`] naming the stream.
     pub fn flush(&mut self) -> Result<()> {
-        self.writer.flush().map_err(|e| Error::io(&self.name, e))
+        if self.broken {
+            return Ok(());
+        }
+        self.writer.flush().map_err(|e| {
+            self.broken = true;
+            Error::io(&self.name, e)
+        })
     }
 
     /// The underlying writer (not flushed).

@@ -318,6 +318,8 @@ struct Encoding {
     encoder: ffmpeg::encoder::Video,
     encoder_time_base: Rational,
     stream_time_base: Rational,
+    /// The decoding timestamp of the last packet written, in the encoder's time base.
+    last_dts: Option<i64>,
 }
 
 /// A video file being written frame by frame; see the [module docs](self).
@@ -327,6 +329,7 @@ pub struct VideoSink {
     height: u32,
     options: VideoSinkOptions,
     to_bt2020: Mat3,
+    pq: colour::PqEncodeTable,
     encoding: Option<Encoding>,
     frames: i64,
     light: LightStatistics,
@@ -399,10 +402,16 @@ pub fn open_sink(
             format!("{width}x{height} must be between 1x1 and 16384x16384"),
         ));
     }
-    if codec != VideoCodec::Ffv1 && (width % 2 != 0 || height % 2 != 0) {
+    if codec != VideoCodec::Ffv1 && (!width.is_multiple_of(2) || !height.is_multiple_of(2)) {
         return Err(Error::config(
             "video size",
             format!("{width}x{height}: 4:2:0 video needs an even width and height"),
+        ));
+    }
+    if codec == VideoCodec::Hevc10Hdr10 && (width < 16 || height < 16) {
+        return Err(Error::config(
+            "video size",
+            format!("{width}x{height}: x265 needs at least 16x16"),
         ));
     }
     let crf = options.crf.or(codec.default_crf());
@@ -415,26 +424,24 @@ pub fn open_sink(
         ("mastering display peak", options.mastering.max_nits),
     ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(Error::config(name, format!("{v} must be a positive number")));
+            return Err(Error::config(
+                name,
+                format!("{v} must be a positive number"),
+            ));
         }
     }
     let rate = FrameRate::new(options.frame_rate.num, options.frame_rate.den)?;
     ffmpeg::init().map_err(|e| ffmpeg_error(&path, "initialising FFmpeg", e))?;
-    let ff_codec = ffmpeg::encoder::find_by_name(codec.encoder_name()).ok_or_else(|| {
-        Error::NotSupported {
+    let ff_codec =
+        ffmpeg::encoder::find_by_name(codec.encoder_name()).ok_or_else(|| Error::NotSupported {
             path: path.clone(),
             frame: None,
             reason: format!("this FFmpeg has no {} encoder", codec.encoder_name()),
-        }
-    })?;
+        })?;
     let url = ffmpeg_file_url(&path)?;
-    let mut output = ffmpeg::format::output(&url)
-        .map_err(|e| ffmpeg_error(&path, "creating the video file", e))?;
-    let global_header = output
-        .format()
-        .flags()
-        .contains(ffmpeg::format::Flags::GLOBAL_HEADER);
 
+    // The encoder is opened before the file is created, so that settings FFmpeg refuses
+    // leave an existing file alone.
     let mut encoder = ffmpeg::codec::context::Context::new_with_codec(ff_codec)
         .encoder()
         .video()
@@ -445,9 +452,8 @@ pub fn open_sink(
     encoder.set_format(codec.pixel_format());
     encoder.set_time_base(time_base);
     encoder.set_frame_rate(Some(rate.rational()));
-    if global_header {
-        encoder.set_flags(ffmpeg::codec::Flags::GLOBAL_HEADER);
-    }
+    // MP4 and Matroska both keep the codec's headers out of band (AVFMT_GLOBALHEADER).
+    encoder.set_flags(ffmpeg::codec::Flags::GLOBAL_HEADER);
     let mut settings = ffmpeg::Dictionary::new();
     settings.set("threads", "auto");
     let (primaries, transfer, space, range) = match codec {
@@ -483,7 +489,7 @@ pub fn open_sink(
             "x265-params",
             &format!(
                 "hdr10=1:repeat-headers=1:master-display={}:max-cll={max_cll},{max_fall}:\
-                 log-level=warning",
+                 log-level=error",
                 options.mastering.x265_string()
             ),
         );
@@ -492,6 +498,14 @@ pub fn open_sink(
         .open_with(settings)
         .map_err(|e| ffmpeg_error(&path, &format!("opening {}", codec.encoder_name()), e))?;
 
+    let mut output = ffmpeg::format::output(&url)
+        .map_err(|e| ffmpeg_error(&path, "creating the video file", e))?;
+    debug_assert!(
+        output
+            .format()
+            .flags()
+            .contains(ffmpeg::format::Flags::GLOBAL_HEADER)
+    );
     let mut stream = output
         .add_stream(ff_codec)
         .map_err(|e| ffmpeg_error(&path, "adding the video stream", e))?;
@@ -520,21 +534,20 @@ pub fn open_sink(
     output
         .write_header_with(muxer_options)
         .map_err(|e| ffmpeg_error(&path, "writing the video header", e))?;
-    let stream_time_base = output
-        .stream(0)
-        .map(|s| s.time_base())
-        .unwrap_or(time_base);
+    let stream_time_base = output.stream(0).map(|s| s.time_base()).unwrap_or(time_base);
     Ok(VideoSink {
         path,
         width,
         height,
         to_bt2020: colour::BT709.conversion_to(&colour::BT2020),
+        pq: colour::PqEncodeTable::default(),
         options: options.clone(),
         encoding: Some(Encoding {
             output,
             encoder,
             encoder_time_base: time_base,
             stream_time_base,
+            last_dts: None,
         }),
         frames: 0,
         light: LightStatistics::default(),
@@ -619,22 +632,31 @@ impl VideoSink {
             .map_err(|e| ffmpeg_error(&self.path, "writing the video trailer", e));
         drop(encoding); // closes the file
         trailer?;
-        if self.options.codec == VideoCodec::Hevc10Hdr10 {
-            let level = self.light.level();
-            let patched = replace_in_file(
+        let patched = match self.options.codec {
+            VideoCodec::Hevc10Hdr10 => self.write_light_level(),
+            _ => Ok(()),
+        };
+        // A failed flush explains a missing SEI better than the patch would.
+        flushed.and(patched)
+    }
+
+    /// Overwrites the placeholder content light level in the finished file with the measured
+    /// one.
+    fn write_light_level(&mut self) -> Result<()> {
+        let level = self.light.level();
+        let patched = replace_in_file(
+            &self.path,
+            &sei_message(PLACEHOLDER_LEVEL),
+            &sei_message(level),
+        )?;
+        if patched == 0 && self.frames > 0 {
+            return Err(Error::invalid(
                 &self.path,
-                &sei_message(PLACEHOLDER_LEVEL),
-                &sei_message(level),
-            )?;
-            if patched == 0 && self.frames > 0 {
-                return Err(Error::invalid(
-                    &self.path,
-                    "x265 wrote no content-light-level SEI to put MaxCLL/MaxFALL into",
-                ));
-            }
-            self.written_level = Some(level);
+                "x265 wrote no content-light-level SEI to put MaxCLL/MaxFALL into",
+            ));
         }
-        flushed
+        self.written_level = Some(level);
+        Ok(())
     }
 
     fn frame_error(&self, frame: i64, reason: String) -> Error {
@@ -660,14 +682,18 @@ impl VideoSink {
                 }
             }
             VideoCodec::Hevc10Hdr10 => {
-                let (to_bt2020, nits_per_unit) = (self.to_bt2020, self.options.nits_per_unit);
+                let (to_bt2020, nits_per_unit, pq) =
+                    (self.to_bt2020, self.options.nits_per_unit, &self.pq);
                 let (planes, (max_rgb, sum_max_rgb)) = yuv420(&frame.pixels, w, h, 10, |c| {
                     let c = if c.is_finite() { c } else { Vec3::ZERO };
                     // Display light in cd/m², BT.2020 primaries, within PQ's range.
                     let nits = (to_bt2020 * (c * nits_per_unit))
                         .clamp(Vec3::ZERO, Vec3::splat(colour::PQ_PEAK_NITS));
-                    let signal = nits.map(colour::pq_inverse_eotf);
-                    (colour::YCBCR_BT2020_NCL.to_ycbcr(signal), nits.max_element())
+                    let signal = nits.map(|v| pq.encode(v));
+                    (
+                        colour::YCBCR_BT2020_NCL.to_ycbcr(signal),
+                        nits.max_element(),
+                    )
                 });
                 self.light.max_cll = self.light.max_cll.max(max_rgb);
                 self.light.max_fall = self.light.max_fall.max(sum_max_rgb / (w * h) as f64);
@@ -723,6 +749,9 @@ fn drain(encoding: &mut Encoding, path: &Path, frame: i64) -> Result<()> {
         match encoding.encoder.receive_packet(&mut packet) {
             Ok(()) => {
                 packet.set_stream(0);
+                let dts = plausible_dts(packet.pts(), packet.dts(), encoding.last_dts);
+                packet.set_dts(dts);
+                encoding.last_dts = dts;
                 if packet.duration() <= 0 {
                     packet.set_duration(1);
                 }
@@ -735,6 +764,23 @@ fn drain(encoding: &mut Encoding, path: &Path, frame: i64) -> Result<()> {
             Err(ffmpeg::Error::Eof) => return Ok(()),
             Err(e) => return Err(frame_error(path, frame, format!("encoding failed: {e}"))),
         }
+    }
+}
+
+/// The largest B-frame reordering delay, in frames, that a decoding timestamp may trail its
+/// presentation timestamp by (x265 allows at most 16 B-frames).
+const MAX_REORDER_FRAMES: i64 = 64;
+
+/// A packet's decoding timestamp as the muxer needs it: at most its `pts`, after the previous
+/// packet's and within [`MAX_REORDER_FRAMES`] of its `pts`. libx265 in FFmpeg 5.1 returns an
+/// uninitialised `dts` when a stream has a single frame; such a value is replaced by the
+/// smallest one that keeps the order.
+fn plausible_dts(pts: Option<i64>, dts: Option<i64>, last: Option<i64>) -> Option<i64> {
+    let Some(pts) = pts else { return dts };
+    let after_last = |d: i64| last.is_none_or(|l| d > l);
+    match dts {
+        Some(d) if d <= pts && d >= pts - MAX_REORDER_FRAMES && after_last(d) => Some(d),
+        _ => Some(last.map_or(pts, |l| (l + 1).min(pts))),
     }
 }
 
@@ -879,7 +925,9 @@ mod tests {
 
     #[test]
     fn sei_levels_never_need_emulation_prevention() {
-        for nits in [0.0, 0.3, 1.0, 255.2, 256.0, 511.9, 512.0, 1000.0, 9999.5, 1e9] {
+        for nits in [
+            0.0, 0.3, 1.0, 255.2, 256.0, 511.9, 512.0, 1000.0, 9999.5, 1e9,
+        ] {
             let v = sei_level(nits);
             assert!(v as f64 >= nits.min(10_000.0) && v as f64 <= nits.max(1.0).ceil() + 1.0);
             assert_ne!(v & 0xFF, 0, "{nits}");
@@ -894,13 +942,38 @@ mod tests {
     }
 
     #[test]
+    fn implausible_decoding_timestamps_are_replaced() {
+        // Valid ones (B-frame reordering: dts trails pts) are kept.
+        assert_eq!(plausible_dts(Some(3), Some(-2), None), Some(-2));
+        assert_eq!(plausible_dts(Some(1), Some(0), Some(-1)), Some(0));
+        // libx265's uninitialised dts of a one-frame stream.
+        assert_eq!(
+            plausible_dts(Some(0), Some(-140_702_122_727_936), None),
+            Some(0)
+        );
+        // After dts, at most pts; missing dts made up.
+        assert_eq!(plausible_dts(Some(5), Some(9), Some(2)), Some(3));
+        assert_eq!(plausible_dts(Some(5), None, Some(4)), Some(5));
+        assert_eq!(plausible_dts(None, Some(7), None), Some(7));
+    }
+
+    #[test]
     fn frame_rates_are_exact_fractions() {
-        assert_eq!(FrameRate::from_fps(30.0).unwrap(), FrameRate { num: 30, den: 1 });
+        assert_eq!(
+            FrameRate::from_fps(30.0).unwrap(),
+            FrameRate { num: 30, den: 1 }
+        );
         assert_eq!(
             FrameRate::from_fps(30000.0 / 1001.0).unwrap(),
-            FrameRate { num: 30000, den: 1001 }
+            FrameRate {
+                num: 30000,
+                den: 1001
+            }
         );
-        assert_eq!(FrameRate::from_fps(12.5).unwrap(), FrameRate { num: 25, den: 2 });
+        assert_eq!(
+            FrameRate::from_fps(12.5).unwrap(),
+            FrameRate { num: 25, den: 2 }
+        );
         assert!(FrameRate::from_fps(0.0).is_err() && FrameRate::from_fps(f64::NAN).is_err());
     }
 
@@ -915,7 +988,10 @@ mod tests {
         }
         std::fs::write(&p, &data).unwrap();
         let to = [1u8, 2, 3, 4, 5, 6];
-        assert_eq!(replace_in_file(&p, &sei_message(PLACEHOLDER_LEVEL), &to).unwrap(), 3);
+        assert_eq!(
+            replace_in_file(&p, &sei_message(PLACEHOLDER_LEVEL), &to).unwrap(),
+            3
+        );
         let back = std::fs::read(&p).unwrap();
         for &a in &at {
             assert_eq!(&back[a..a + 6], &to);

@@ -113,13 +113,24 @@ pub struct PipelineConfig {
     /// After a failure, how long to wait for a source still blocked reading its input (standard
     /// input from an idle writer, say) before leaving its thread behind (default 2 s).
     pub shutdown_grace: Duration,
+    /// Threads of the rayon pool that each of the source, filter and encode stages runs its
+    /// parallel work on; 0 runs it on rayon's global pool, shared with the render stage.
+    ///
+    /// A stage on the global pool waits behind the render stage's queued tasks every time it
+    /// starts parallel work (rayon workers finish their own tasks before taking injected
+    /// ones), so the stages end up taking turns instead of overlapping; pools of their own let
+    /// the operating system share the cores among all four stages. Default: half the
+    /// available cores, at least 1.
+    pub stage_threads: usize,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         PipelineConfig {
             capacity: 2,
             shutdown_grace: Duration::from_secs(2),
+            stage_threads: (cores / 2).max(1),
         }
     }
 }
@@ -226,18 +237,25 @@ pub fn run<'a, P: Prepare + 'a>(
     let mut outcomes: Vec<(Stage, Outcome)> = Vec::with_capacity(4);
     let mut failures: Vec<(Stage, Failure)> = Vec::new();
 
-    let source_done = match stages::source(source, capacity) {
+    let pool = |stage: Stage| stages::stage_pool(stage, config.stage_threads);
+    let source_done = match stages::source(source, capacity, pool(Stage::Source)) {
         Ok((frames, source_done)) => {
             let (recycle_tx, recycle_rx) = bounded(capacity + 2);
             std::thread::scope(|s| {
                 let spawned = (|| {
-                    let (prepared, filter) =
-                        stages::filter(s, frames, prepare, recycle_rx, capacity)
-                            .map_err(|e| spawn_failure(Stage::Filter, e))?;
+                    let (prepared, filter) = stages::filter(
+                        s,
+                        frames,
+                        prepare,
+                        recycle_rx,
+                        capacity,
+                        pool(Stage::Filter),
+                    )
+                    .map_err(|e| spawn_failure(Stage::Filter, e))?;
                     let (rendered, render) =
                         stages::render(s, prepared, render, recycle_tx, capacity)
                             .map_err(|e| spawn_failure(Stage::Render, e))?;
-                    let encode = stages::encode(s, rendered, sinks)
+                    let encode = stages::encode(s, rendered, sinks, pool(Stage::Encode))
                         .map_err(|e| spawn_failure(Stage::Encode, e))?;
                     Ok([
                         (Stage::Filter, filter),

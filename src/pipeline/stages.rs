@@ -52,6 +52,30 @@ struct Cursor {
     frame: Option<i64>,
 }
 
+/// A rayon pool of `threads` threads for `stage`'s parallel work; `None` (rayon's global pool)
+/// for 0 threads or when the pool cannot be built.
+pub(crate) fn stage_pool(stage: Stage, threads: usize) -> Option<rayon::ThreadPool> {
+    if threads == 0 {
+        return None;
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(move |k| format!("dynibl-{}-{k}", stage.name()))
+        .build()
+        .map_err(|e| {
+            tracing::warn!("no thread pool for the {stage} stage ({e}); sharing the global one")
+        })
+        .ok()
+}
+
+/// Runs `f` on `pool`, or on the calling thread (parallel work going to the global pool).
+fn on_pool<T: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
+}
+
 /// The text of a panic's payload.
 pub(crate) fn panic_message(payload: &(dyn Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
@@ -128,6 +152,7 @@ fn transform<I, O>(
 pub(crate) fn source(
     mut source: Box<dyn EnvSource>,
     capacity: usize,
+    pool: Option<rayon::ThreadPool>,
 ) -> std::io::Result<(Receiver<Item<EnvFrame>>, Receiver<Outcome>)> {
     let (tx, rx) = bounded(capacity);
     let (done_tx, done_rx) = bounded(1);
@@ -139,7 +164,7 @@ pub(crate) fn source(
             let run = catch_unwind(AssertUnwindSafe(|| -> Result<()> {
                 loop {
                     let t = Instant::now();
-                    let next = source.next_frame();
+                    let next = on_pool(pool.as_ref(), || source.next_frame());
                     stats.busy += t.elapsed();
                     let Some(frame) = next? else {
                         return Ok(());
@@ -170,6 +195,7 @@ pub(crate) fn filter<'s, P: Prepare + 's>(
     mut prepare: P,
     recycle: Receiver<EnvDistribution>,
     capacity: usize,
+    pool: Option<rayon::ThreadPool>,
 ) -> std::io::Result<(Receiver<Item<Prepared>>, ScopedJoinHandle<'s, Outcome>)> {
     let (tx, out) = bounded(capacity);
     let handle = thread::Builder::new()
@@ -178,7 +204,8 @@ pub(crate) fn filter<'s, P: Prepare + 's>(
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
                 transform(&mut stats, &mut cursor, &rx, Some(&tx), |item, _| {
-                    let value = prepare.prepare(item.value, recycle.try_recv().ok())?;
+                    let reuse = recycle.try_recv().ok();
+                    let value = on_pool(pool.as_ref(), || prepare.prepare(item.value, reuse))?;
                     Ok(Item {
                         position: item.position,
                         frame: item.frame,
@@ -237,6 +264,7 @@ pub(crate) fn encode<'s, 'a: 's>(
     scope: &'s Scope<'s, '_>,
     rx: Receiver<Item<Frame>>,
     mut sinks: Vec<Box<dyn FrameSink + 'a>>,
+    pool: Option<rayon::ThreadPool>,
 ) -> std::io::Result<ScopedJoinHandle<'s, Outcome>> {
     thread::Builder::new()
         .name(format!("dynibl-{}", Stage::Encode.name()))
@@ -244,9 +272,11 @@ pub(crate) fn encode<'s, 'a: 's>(
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
                 transform::<Frame, Frame>(&mut stats, &mut cursor, &rx, None, |item, _| {
-                    for sink in sinks.iter_mut() {
-                        sink.write(&item.value)?;
-                    }
+                    on_pool(pool.as_ref(), || {
+                        sinks
+                            .iter_mut()
+                            .try_for_each(|sink| sink.write(&item.value))
+                    })?;
                     Ok(item)
                 })
             }));
@@ -254,7 +284,8 @@ pub(crate) fn encode<'s, 'a: 's>(
             let mut result = outcome(stats, cursor, run);
             let t = Instant::now();
             for sink in sinks.iter_mut() {
-                let finished = match catch_unwind(AssertUnwindSafe(|| sink.finish())) {
+                let finish = || on_pool(pool.as_ref(), || sink.finish());
+                let finished = match catch_unwind(AssertUnwindSafe(finish)) {
                     Ok(r) => r.map_err(StageError::Failed),
                     Err(payload) => Err(StageError::Panicked(panic_message(&*payload))),
                 };

@@ -10,7 +10,11 @@
 //!   display light in cd/m², from the stream's primaries to Rec. 709, and divided by
 //!   [`VideoSourceOptions::nits_per_unit`] (default 100, the convention of FFmpeg's `zscale`:
 //!   linear 1.0 is 100 cd/m², so PQ's 10 000 cd/m² peak becomes 100.0). Colours outside the
-//!   Rec. 709 gamut come out with negative channels; the filter stage clamps them.
+//!   Rec. 709 gamut come out with negative channels; the filter stage clamps them. HLG is
+//!   shown as BT.2100 prescribes: the inverse OETF, then the OOTF on luminance with the system
+//!   gamma of a [`VideoSourceOptions::hlg_peak_nits`] display (1.2 at 1000 cd/m²). For greys
+//!   this is what `zscale` gives; `zscale` (zimg) applies the gamma per channel, so its
+//!   saturated HLG colours differ.
 //! * FFV1 and other RGB streams (`gbrpf32le`, `gbrp16le`, `rgb48le`, …) are taken as they are:
 //!   floats unchanged, integers as `value / (2^bits − 1)`, with no transfer unless the stream is
 //!   tagged with one. A stream written by dynibl's own FFV1 encoder carries a
@@ -28,9 +32,9 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use ffmpeg_next as ffmpeg;
 use ffmpeg::color::{Primaries, Range, Space, TransferCharacteristic};
 use ffmpeg::format::Pixel;
+use ffmpeg_next as ffmpeg;
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
@@ -87,7 +91,7 @@ pub mod colour {
     // ARIB STD-B67 / BT.2100 HLG constants: a, b = 1 − 4a, c = 0.5 − a·ln(4a).
     const HLG_A: f32 = 0.178_832_77;
     const HLG_B: f32 = 0.284_668_92;
-    const HLG_C: f32 = 0.559_910_73;
+    const HLG_C: f32 = 0.559_910_7;
 
     /// The HLG OETF: scene-linear `E ∈ [0, 1]` (clamped) to the signal,
     /// `E′ = √(3E)` for `E ≤ 1/12`, else `a · ln(12E − b) + c`.
@@ -137,6 +141,64 @@ pub mod colour {
     #[inline]
     pub fn bt1886_eotf(v: f32) -> f32 {
         v.clamp(0.0, 1.0).powf(2.4)
+    }
+
+    /// A function on [0, 1] tabulated at `n + 1` evenly spaced points and evaluated by linear
+    /// interpolation (inputs are clamped to [0, 1]). With 4096 intervals the PQ EOTF is
+    /// within 3·10⁻⁴ relative error above 0.001 cd/m², and the inverse PQ EOTF, tabulated
+    /// over `s = Y^(1/4)`, within 3·10⁻⁵ of the `f32` curve (whose own rounding dominates):
+    /// a few hundredths of a 10-bit code (1/876).
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct Lut1d {
+        table: Vec<f32>,
+    }
+
+    /// The number of intervals of the transfer-function tables.
+    pub const LUT_INTERVALS: usize = 4096;
+
+    impl Lut1d {
+        /// `f` tabulated at `x = k / n`, `k = 0..=n`.
+        pub fn new(n: usize, f: impl Fn(f32) -> f32) -> Self {
+            let n = n.max(1);
+            Lut1d {
+                table: (0..=n).map(|k| f(k as f32 / n as f32)).collect(),
+            }
+        }
+
+        /// The interpolated value at `x` (clamped to [0, 1]; NaN reads as 0).
+        #[inline]
+        pub fn eval(&self, x: f32) -> f32 {
+            let n = self.table.len() - 1;
+            let t = if x.is_nan() {
+                0.0
+            } else {
+                x.clamp(0.0, 1.0) * n as f32
+            };
+            let i = (t as usize).min(n - 1);
+            let f = t - i as f32;
+            self.table[i] + f * (self.table[i + 1] - self.table[i])
+        }
+    }
+
+    /// The inverse PQ EOTF as a table over `s = (F / 10000)^(1/4)`, where the function is
+    /// smooth enough for linear interpolation; see [`Lut1d`].
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct PqEncodeTable(Lut1d);
+
+    impl Default for PqEncodeTable {
+        fn default() -> Self {
+            PqEncodeTable(Lut1d::new(LUT_INTERVALS, |s| {
+                pq_inverse_eotf(PQ_PEAK_NITS * (s * s) * (s * s))
+            }))
+        }
+    }
+
+    impl PqEncodeTable {
+        /// [`pq_inverse_eotf`] of `nits` (clamped to [0, 10 000]).
+        #[inline]
+        pub fn encode(&self, nits: f32) -> f32 {
+            self.0.eval((nits.max(0.0) / PQ_PEAK_NITS).sqrt().sqrt())
+        }
     }
 
     /// CIE 1931 xy chromaticities of a set of RGB primaries and their white point.
@@ -456,6 +518,9 @@ struct Conversion {
     to_rec709: Mat3,
     luminance_weights: Vec3,
     hlg_peak_nits: f32,
+    /// The transfer's EOTF (PQ: to cd/m²; HLG: the inverse OETF, to scene light), tabulated;
+    /// `None` for linear streams.
+    eotf: Option<colour::Lut1d>,
     /// Applied last: `1 / nits_per_unit` for PQ/HLG, the linear-scale tag for linear streams.
     scale: f32,
 }
@@ -518,7 +583,24 @@ impl Conversion {
             Transfer::Linear => linear_scale,
             Transfer::Bt1886 | Transfer::Srgb => 1.0,
         };
+        let eotf = match transfer {
+            Transfer::Linear => None,
+            Transfer::Pq => Some(colour::Lut1d::new(colour::LUT_INTERVALS, colour::pq_eotf)),
+            Transfer::Hlg => Some(colour::Lut1d::new(
+                colour::LUT_INTERVALS,
+                colour::hlg_inverse_oetf,
+            )),
+            Transfer::Bt1886 => Some(colour::Lut1d::new(
+                colour::LUT_INTERVALS,
+                colour::bt1886_eotf,
+            )),
+            Transfer::Srgb => Some(colour::Lut1d::new(
+                colour::LUT_INTERVALS,
+                crate::output::tonemap::srgb_decode,
+            )),
+        };
         Ok(Conversion {
+            eotf,
             layout,
             full_range,
             ycbcr,
@@ -539,16 +621,14 @@ impl Conversion {
     /// the primaries matrix, the scale.
     #[inline]
     fn radiance(&self, signal: Vec3) -> Vec3 {
-        let light = match self.transfer {
-            Transfer::Linear => signal,
-            Transfer::Pq => signal.map(colour::pq_eotf),
-            Transfer::Hlg => colour::hlg_ootf(
-                signal.map(colour::hlg_inverse_oetf),
+        let light = match (&self.eotf, self.transfer) {
+            (None, _) | (_, Transfer::Linear) => signal,
+            (Some(eotf), Transfer::Hlg) => colour::hlg_ootf(
+                signal.map(|v| eotf.eval(v)),
                 self.luminance_weights,
                 self.hlg_peak_nits,
             ),
-            Transfer::Bt1886 => signal.map(colour::bt1886_eotf),
-            Transfer::Srgb => signal.map(|v| crate::output::tonemap::srgb_decode(v.clamp(0.0, 1.0))),
+            (Some(eotf), _) => signal.map(|v| eotf.eval(v)),
         };
         (self.to_rec709 * light) * self.scale
     }
@@ -576,9 +656,24 @@ impl Conversion {
                     for (i, t) in out.iter_mut().enumerate() {
                         let c = i >> log2_w;
                         let ycc = Vec3::new(
-                            colour::dequantise(int_sample(ry, i, bits), bits, self.full_range, false),
-                            colour::dequantise(int_sample(rcb, c, bits), bits, self.full_range, true),
-                            colour::dequantise(int_sample(rcr, c, bits), bits, self.full_range, true),
+                            colour::dequantise(
+                                int_sample(ry, i, bits),
+                                bits,
+                                self.full_range,
+                                false,
+                            ),
+                            colour::dequantise(
+                                int_sample(rcb, c, bits),
+                                bits,
+                                self.full_range,
+                                true,
+                            ),
+                            colour::dequantise(
+                                int_sample(rcr, c, bits),
+                                bits,
+                                self.full_range,
+                                true,
+                            ),
                         );
                         let mut rgb = self.ycbcr.to_rgb(ycc);
                         if self.transfer != Transfer::Linear {
@@ -612,9 +707,11 @@ impl Conversion {
                     let r = row(0, j);
                     for (i, t) in out.iter_mut().enumerate() {
                         let k = i * components;
-                        let rgb =
-                            Vec3::new(int_sample(r, k, 16), int_sample(r, k + 1, 16), int_sample(r, k + 2, 16))
-                                / 65535.0;
+                        let rgb = Vec3::new(
+                            int_sample(r, k, 16),
+                            int_sample(r, k + 1, 16),
+                            int_sample(r, k + 2, 16),
+                        ) / 65535.0;
                         *t = self.radiance(rgb);
                     }
                 }
@@ -673,6 +770,8 @@ pub struct VideoSource {
     state: State,
     /// A read error to report once the decoder is drained.
     pending: Option<Error>,
+    /// A packet the decoder refused until its pictures are taken.
+    held_packet: Option<ffmpeg::Packet>,
     consecutive_errors: usize,
     linear_scale: f32,
     options: VideoSourceOptions,
@@ -734,7 +833,10 @@ impl VideoSource {
             ("HLG peak luminance", options.hlg_peak_nits),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(Error::config(name, format!("{v} must be a positive number")));
+                return Err(Error::config(
+                    name,
+                    format!("{v} must be a positive number"),
+                ));
             }
         }
         ffmpeg::init().map_err(|e| ffmpeg_error(&path, "initialising FFmpeg", e))?;
@@ -754,7 +856,8 @@ impl VideoSource {
             .map(f64::from)
             .find(|r| r.is_finite() && *r > 0.0);
         let frame_rate = rate.unwrap_or(30.0);
-        let origin = (stream.start_time() != ffmpeg::ffi::AV_NOPTS_VALUE).then(|| stream.start_time());
+        let origin =
+            (stream.start_time() != ffmpeg::ffi::AV_NOPTS_VALUE).then(|| stream.start_time());
         let declared_frames = if stream.frames() > 0 {
             Some(stream.frames() as usize)
         } else if stream.duration() > 0 && time_base > 0.0 {
@@ -775,15 +878,14 @@ impl VideoSource {
         let codec_id = parameters.id();
         let mut context = ffmpeg::codec::context::Context::from_parameters(parameters)
             .map_err(|e| ffmpeg_error(&path, "reading the stream's codec parameters", e))?;
-        context.set_threading(ffmpeg::threading::Config::kind(ffmpeg::threading::Type::Frame));
-        let decoder = context
-            .decoder()
-            .video()
-            .map_err(|e| Error::NotSupported {
-                path: path.clone(),
-                frame: None,
-                reason: format!("no decoder for codec {codec_id:?}: {e}"),
-            })?;
+        context.set_threading(ffmpeg::threading::Config::kind(
+            ffmpeg::threading::Type::Frame,
+        ));
+        let decoder = context.decoder().video().map_err(|e| Error::NotSupported {
+            path: path.clone(),
+            frame: None,
+            reason: format!("no decoder for codec {codec_id:?}: {e}"),
+        })?;
         let (width, height) = (decoder.width(), decoder.height());
         if width == 0 || height == 0 {
             return Err(Error::invalid(&path, "the video stream has no frame size"));
@@ -829,6 +931,7 @@ impl VideoSource {
             last_index: None,
             state: State::Reading,
             pending: None,
+            held_packet: None,
             consecutive_errors: 0,
             linear_scale,
             options,
@@ -866,7 +969,7 @@ impl VideoSource {
     }
 
     /// Converts a decoded picture into an [`EnvFrame`].
-    fn to_env_frame(&mut self, picture: &ffmpeg::frame::Video) -> Result<EnvFrame> {
+    fn convert_picture(&mut self, picture: &ffmpeg::frame::Video) -> Result<EnvFrame> {
         let (index, time) = match picture.timestamp().or(picture.pts()) {
             Some(ts) => {
                 let origin = *self.origin.get_or_insert(ts);
@@ -879,6 +982,12 @@ impl VideoSource {
             }
         };
         self.last_index = Some(index);
+        if picture.is_corrupt() {
+            return Err(self.frame_error(
+                index,
+                "the decoder reports the frame as damaged (concealed errors)".into(),
+            ));
+        }
         let (w, h) = (picture.width(), picture.height());
         if (w, h) != self.size {
             return Err(Error::SizeMismatch {
@@ -933,12 +1042,24 @@ impl VideoSource {
                 Err(ffmpeg::Error::Eof) => return self.end_of_stream(),
                 Err(e) => return Err(self.decode_error(e)),
             }
-            // The decoder needs input: feed it the next packet of our stream.
-            let mut packet = ffmpeg::Packet::empty();
-            match packet.read(&mut self.input) {
+            // The decoder needs input: feed it the next packet of our stream (or the one it
+            // refused while it still had pictures to give).
+            let (packet, read) = match self.held_packet.take() {
+                Some(p) => (p, Ok(())),
+                None => {
+                    let mut p = ffmpeg::Packet::empty();
+                    let r = p.read(&mut self.input);
+                    (p, r)
+                }
+            };
+            match read {
                 Ok(()) if packet.stream() == self.stream_index => {
-                    if let Err(e) = self.decoder.send_packet(&packet) {
-                        return Err(self.decode_error(e));
+                    match self.decoder.send_packet(&packet) {
+                        Ok(()) => {}
+                        Err(ffmpeg::Error::Other { errno }) if errno == ffmpeg::error::EAGAIN => {
+                            self.held_packet = Some(packet);
+                        }
+                        Err(e) => return Err(self.decode_error(e)),
                     }
                 }
                 Ok(()) => {}
@@ -974,8 +1095,21 @@ impl VideoSource {
         if let Some(e) = self.pending.take() {
             return Err(e);
         }
+        if let Some(wanted) = &mut self.wanted {
+            // Frames asked for that the stream never reached.
+            return match wanted.pop_first() {
+                Some(frame) => {
+                    wanted.clear();
+                    Err(Error::MissingFrame {
+                        path: self.path.clone(),
+                        frame,
+                    })
+                }
+                None => Ok(None),
+            };
+        }
         match self.declared_frames {
-            Some(n) if self.decoded < n && self.wanted.is_none() => Err(self.frame_error(
+            Some(n) if self.decoded < n => Err(self.frame_error(
                 self.next_index(),
                 format!(
                     "the stream ends after {} frames but the container declares {n}: \
@@ -998,7 +1132,7 @@ impl EnvSource for VideoSource {
             let Some(picture) = self.next_picture()? else {
                 return Ok(None);
             };
-            let frame = self.to_env_frame(&picture)?;
+            let frame = self.convert_picture(&picture)?;
             match &mut self.wanted {
                 Some(wanted) => {
                     if wanted.remove(&frame.index) {
@@ -1021,9 +1155,7 @@ impl EnvSource for VideoSource {
     fn len_hint(&self) -> Option<usize> {
         match &self.wanted {
             Some(w) => Some(w.len()),
-            None => self
-                .declared_frames
-                .map(|n| n.saturating_sub(self.decoded)),
+            None => self.declared_frames.map(|n| n.saturating_sub(self.decoded)),
         }
     }
 
@@ -1071,6 +1203,33 @@ mod tests {
     }
 
     #[test]
+    fn tables_match_the_exact_curves() {
+        let pq = Lut1d::new(LUT_INTERVALS, pq_eotf);
+        let inv = PqEncodeTable::default();
+        for k in 0..=20_000 {
+            let e = k as f32 / 20_000.0;
+            let exact = pq_eotf(e);
+            if exact > 1e-3 {
+                let rel = (pq.eval(e) - exact).abs() / exact;
+                assert!(rel < 5e-4, "PQ at {e}: {rel}");
+            }
+            let nits = 10_000.0 * e.powi(4);
+            let d = (inv.encode(nits) - pq_inverse_eotf(nits)).abs();
+            assert!(d < 3e-5, "{nits}: {d}");
+        }
+        let hlg = Lut1d::new(LUT_INTERVALS, hlg_inverse_oetf);
+        for k in 0..=1000 {
+            let e = k as f32 / 1000.0;
+            assert!(
+                (hlg.eval(e) - hlg_inverse_oetf(e)).abs() < 1e-6,
+                "HLG at {e}"
+            );
+        }
+        assert_eq!(pq.eval(f32::NAN), 0.0);
+        assert_eq!(pq.eval(2.0), pq_eotf(1.0));
+    }
+
+    #[test]
     fn hlg_anchors_and_round_trip() {
         // E′ = 1/2 is E = 1/12 on both branches; E′ = 1 is E = 1.
         assert!((hlg_inverse_oetf(0.5) - 1.0 / 12.0).abs() < 1e-7);
@@ -1082,7 +1241,12 @@ mod tests {
         // At the 1000 cd/m² reference the system gamma is 1.2 and white is 1000 cd/m².
         let w = BT2020.luminance_weights();
         assert!((hlg_system_gamma(1000.0) - 1.2).abs() < 1e-6);
-        assert!((hlg_ootf(Vec3::ONE, w, 1000.0) - Vec3::splat(1000.0)).abs().max_element() < 0.1);
+        assert!(
+            (hlg_ootf(Vec3::ONE, w, 1000.0) - Vec3::splat(1000.0))
+                .abs()
+                .max_element()
+                < 0.1
+        );
     }
 
     #[test]

@@ -151,15 +151,6 @@ impl Particle {
         }
     }
 
-    /// Re-evaluates the radiance part from `radiance` (the particle's texel in the new frame),
-    /// returning the new unshadowed target.
-    #[inline]
-    pub fn reevaluate(&mut self, radiance: Vec3) -> f32 {
-        self.unshadowed = self.f_cos * radiance;
-        self.target = luminance(self.unshadowed);
-        self.target
-    }
-
     /// The target `γ(ω)` of the given mode: unshadowed, or times the cached `V` when
     /// `visibility_aware`.
     #[inline]
