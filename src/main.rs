@@ -9,6 +9,12 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     cli::init_logging(args.verbose, args.quiet);
+    // FFmpeg's encoders report statistics at info level on every file; keep them to warnings.
+    ffmpeg_next::util::log::set_level(if args.verbose > 1 {
+        ffmpeg_next::util::log::Level::Info
+    } else {
+        ffmpeg_next::util::log::Level::Warning
+    });
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         // A closed stdout pipe (`dynibl info … | head`) is the reader's choice, not a failure.
