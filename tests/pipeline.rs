@@ -598,3 +598,69 @@ fn an_empty_source_finishes_the_sinks() {
     assert!(sink.finished.load(Ordering::SeqCst));
     assert!(sink.frames.lock().unwrap().is_empty());
 }
+
+/// A source that yields `frames` frames, then blocks in its next read for a minute, like an idle
+/// standard input.
+struct Stalling {
+    inner: SyntheticSource,
+    frames: i64,
+}
+
+impl EnvSource for Stalling {
+    fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
+        let f = self.inner.next_frame()?;
+        if f.as_ref().is_some_and(|f| f.index >= self.frames) {
+            std::thread::sleep(Duration::from_secs(60));
+        }
+        Ok(f)
+    }
+    fn frame_rate(&self) -> f64 {
+        self.inner.frame_rate()
+    }
+    fn len_hint(&self) -> Option<usize> {
+        None
+    }
+    fn describe(&self) -> String {
+        "stalling sky".into()
+    }
+    fn size(&self) -> Option<(u32, u32)> {
+        self.inner.size()
+    }
+}
+
+#[test]
+fn a_source_blocked_in_a_read_is_left_behind_after_a_failure() {
+    let start = std::time::Instant::now();
+    let e = within(20, move || {
+        let scene = scene(8, 8);
+        let points = ShadingPoints::build(&scene, 1);
+        let job = RenderJob {
+            estimator: Box::new(PanickingEstimator {
+                inner: estimator::estimator(Method::Env, config()),
+                at: 1,
+            }),
+            points: &points,
+            bvh: scene.bvh(),
+        };
+        pipeline::run(
+            Box::new(Stalling {
+                inner: sky(16, 8, 10),
+                frames: 2,
+            }),
+            EnvPreparer::new(FilterConfig::default(), 0.0, ALIAS).unwrap(),
+            job,
+            vec![Box::new(Collect::default())],
+            &PipelineConfig {
+                shutdown_grace: Duration::from_millis(300),
+                ..Default::default()
+            },
+        )
+        .unwrap_err()
+    });
+    assert!(start.elapsed() < Duration::from_secs(10));
+    assert_eq!((e.stage, e.frame), (Stage::Render, Some(1)), "{e}");
+    assert!(!e.report.stage(Stage::Source).finished);
+    assert!(e.report.stage(Stage::Render).finished);
+    assert_eq!(e.report.frames, 1);
+    assert!(e.report.to_string().contains("(left blocked)"));
+}

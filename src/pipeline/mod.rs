@@ -12,10 +12,15 @@
 //!   input, drops its own sender and ends, and the encode stage finishes its sinks.
 //! * **Failure**: a stage whose work fails (or panics) stops and drops both of its channel ends.
 //!   The stages after it drain the frames already sent and end as at the end of the stream;
-//!   the stages before it find their output closed and end too. Nothing waits forever, every
-//!   frame that reached the encode stage is written completely to every sink, and
-//!   [`FrameSink::finish`] is called on every sink all the same (a video gets its trailer).
-//!   [`run`] then returns a [`PipelineError`] naming the stage and the frame.
+//!   the stages before it find their output closed, or — waiting for input — see the next
+//!   stage's thread end, and end too; a source blocked inside a read (standard input from an
+//!   idle writer) is waited for [`PipelineConfig::shutdown_grace`], then left behind. Nothing
+//!   waits forever, every frame that reached the encode stage is written completely to every
+//!   sink, and [`FrameSink::finish`] is called on every sink all the same (a video gets its
+//!   trailer). [`run`] then returns a [`PipelineError`] naming the stage and the frame.
+//! * **Threads**: the render stage's estimator parallelises over rayon's global pool; the other
+//!   stages run their parallel work on small pools of their own
+//!   ([`PipelineConfig::stage_threads`]).
 //! * **Profiling**: each stage times its work, its waits for input and its waits for room
 //!   downstream, and samples its output channel's length; see [`report`].
 //!
@@ -241,6 +246,7 @@ pub fn run<'a, P: Prepare + 'a>(
     let source_done = match stages::source(source, capacity, pool(Stage::Source)) {
         Ok((frames, source_done)) => {
             let (recycle_tx, recycle_rx) = bounded(capacity + 2);
+            let (render_alive, encode_alive) = (bounded(0), bounded::<()>(0));
             std::thread::scope(|s| {
                 let spawned = (|| {
                     let (prepared, filter) = stages::filter(
@@ -250,13 +256,21 @@ pub fn run<'a, P: Prepare + 'a>(
                         recycle_rx,
                         capacity,
                         pool(Stage::Filter),
+                        render_alive.1,
                     )
                     .map_err(|e| spawn_failure(Stage::Filter, e))?;
-                    let (rendered, render) =
-                        stages::render(s, prepared, render, recycle_tx, capacity)
-                            .map_err(|e| spawn_failure(Stage::Render, e))?;
-                    let encode = stages::encode(s, rendered, sinks, pool(Stage::Encode))
-                        .map_err(|e| spawn_failure(Stage::Encode, e))?;
+                    let (rendered, render) = stages::render(
+                        s,
+                        prepared,
+                        render,
+                        recycle_tx,
+                        capacity,
+                        (render_alive.0, encode_alive.1),
+                    )
+                    .map_err(|e| spawn_failure(Stage::Render, e))?;
+                    let encode =
+                        stages::encode(s, rendered, sinks, pool(Stage::Encode), encode_alive.0)
+                            .map_err(|e| spawn_failure(Stage::Encode, e))?;
                     Ok([
                         (Stage::Filter, filter),
                         (Stage::Render, render),

@@ -9,7 +9,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::thread::{self, Scope, ScopedJoinHandle};
 use std::time::Instant;
 
-use crossbeam_channel::{Receiver, Sender, bounded};
+use crossbeam_channel::{Receiver, Sender, bounded, select};
 
 use super::report::StageStats;
 use super::{FrameSink, Prepare, RenderJob, Stage, StageError};
@@ -116,20 +116,31 @@ fn send_timed<T>(tx: &Sender<Item<T>>, item: Item<T>, stats: &mut StageStats) ->
     sent
 }
 
+/// A stage's sign of life for the stage before it: nothing is ever sent; the channel closes
+/// when the stage's thread ends, which wakes the stage before it even while it waits for input.
+pub(crate) type Alive = (Sender<()>, Receiver<()>);
+
 /// The loop of every stage with an input: `recv` (starved), `work` (busy), `send` (blocked).
-/// Returns `Ok` when either channel closes, the work's error otherwise.
+/// Returns `Ok` when the input closes, when the output closes or the next stage ends (seen
+/// through `downstream`, even while waiting for input), and the work's error otherwise.
 fn transform<I, O>(
     stats: &mut StageStats,
     cursor: &mut Cursor,
     rx: &Receiver<Item<I>>,
-    tx: Option<&Sender<Item<O>>>,
+    tx: Option<(&Sender<Item<O>>, &Receiver<()>)>,
     mut work: impl FnMut(Item<I>, &mut StageStats) -> Result<Item<O>>,
 ) -> Result<()> {
     loop {
         let t = Instant::now();
-        let received = rx.recv();
+        let received = match tx {
+            Some((_, downstream)) => select! {
+                recv(rx) -> item => item.ok(),
+                recv(downstream) -> _ => None,
+            },
+            None => rx.recv().ok(),
+        };
         stats.starved += t.elapsed();
-        let Ok(item) = received else {
+        let Some(item) = received else {
             return Ok(());
         };
         *cursor = Cursor {
@@ -141,7 +152,7 @@ fn transform<I, O>(
         stats.busy += t.elapsed();
         let out = out?;
         match tx {
-            Some(tx) if !send_timed(tx, out, stats) => return Ok(()),
+            Some((tx, _)) if !send_timed(tx, out, stats) => return Ok(()),
             _ => stats.frames += 1,
         }
     }
@@ -196,6 +207,7 @@ pub(crate) fn filter<'s, P: Prepare + 's>(
     recycle: Receiver<EnvDistribution>,
     capacity: usize,
     pool: Option<rayon::ThreadPool>,
+    downstream: Receiver<()>,
 ) -> std::io::Result<(Receiver<Item<Prepared>>, ScopedJoinHandle<'s, Outcome>)> {
     let (tx, out) = bounded(capacity);
     let handle = thread::Builder::new()
@@ -203,15 +215,21 @@ pub(crate) fn filter<'s, P: Prepare + 's>(
         .spawn_scoped(scope, move || {
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
-                transform(&mut stats, &mut cursor, &rx, Some(&tx), |item, _| {
-                    let reuse = recycle.try_recv().ok();
-                    let value = on_pool(pool.as_ref(), || prepare.prepare(item.value, reuse))?;
-                    Ok(Item {
-                        position: item.position,
-                        frame: item.frame,
-                        value,
-                    })
-                })
+                transform(
+                    &mut stats,
+                    &mut cursor,
+                    &rx,
+                    Some((&tx, &downstream)),
+                    |item, _| {
+                        let reuse = recycle.try_recv().ok();
+                        let value = on_pool(pool.as_ref(), || prepare.prepare(item.value, reuse))?;
+                        Ok(Item {
+                            position: item.position,
+                            frame: item.frame,
+                            value,
+                        })
+                    },
+                )
             }));
             outcome(stats, cursor, run)
         })?;
@@ -226,32 +244,40 @@ pub(crate) fn render<'s, 'a: 's>(
     mut job: RenderJob<'a>,
     recycle: Sender<EnvDistribution>,
     capacity: usize,
+    (alive, downstream): Alive,
 ) -> std::io::Result<(Receiver<Item<Frame>>, ScopedJoinHandle<'s, Outcome>)> {
     let (tx, out) = bounded(capacity);
     let handle = thread::Builder::new()
         .name(format!("dynibl-{}", Stage::Render.name()))
         .spawn_scoped(scope, move || {
+            let _alive = alive;
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
-                transform(&mut stats, &mut cursor, &rx, Some(&tx), |item, stats| {
-                    let (env, distribution) = &item.value;
-                    let input = FrameInput {
-                        env,
-                        distribution,
-                        sequence_index: u32::try_from(item.position).unwrap_or(u32::MAX),
-                    };
-                    let (image, work) = job.estimator.render(job.points, job.bvh, &input);
-                    stats.shadow_rays += work.shadow_rays;
-                    stats.shading_samples += work.shading_samples;
-                    let (_, distribution) = item.value;
-                    // A full or closed return channel only costs the filter an allocation.
-                    let _ = recycle.try_send(distribution);
-                    Ok(Item {
-                        position: item.position,
-                        frame: item.frame,
-                        value: image,
-                    })
-                })
+                transform(
+                    &mut stats,
+                    &mut cursor,
+                    &rx,
+                    Some((&tx, &downstream)),
+                    |item, stats| {
+                        let (env, distribution) = &item.value;
+                        let input = FrameInput {
+                            env,
+                            distribution,
+                            sequence_index: u32::try_from(item.position).unwrap_or(u32::MAX),
+                        };
+                        let (image, work) = job.estimator.render(job.points, job.bvh, &input);
+                        stats.shadow_rays += work.shadow_rays;
+                        stats.shading_samples += work.shading_samples;
+                        let (_, distribution) = item.value;
+                        // A full or closed return channel only costs the filter an allocation.
+                        let _ = recycle.try_send(distribution);
+                        Ok(Item {
+                            position: item.position,
+                            frame: item.frame,
+                            value: image,
+                        })
+                    },
+                )
             }));
             outcome(stats, cursor, run)
         })?;
@@ -265,10 +291,12 @@ pub(crate) fn encode<'s, 'a: 's>(
     rx: Receiver<Item<Frame>>,
     mut sinks: Vec<Box<dyn FrameSink + 'a>>,
     pool: Option<rayon::ThreadPool>,
+    alive: Sender<()>,
 ) -> std::io::Result<ScopedJoinHandle<'s, Outcome>> {
     thread::Builder::new()
         .name(format!("dynibl-{}", Stage::Encode.name()))
         .spawn_scoped(scope, move || {
+            let _alive = alive;
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
                 transform::<Frame, Frame>(&mut stats, &mut cursor, &rx, None, |item, _| {
