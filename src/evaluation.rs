@@ -162,6 +162,16 @@ pub enum Budget {
     EqualTime,
 }
 
+impl Budget {
+    /// The comparison's name in tables: `equal-rays` or `equal-time`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Budget::EqualRays => "equal-rays",
+            Budget::EqualTime => "equal-time",
+        }
+    }
+}
+
 /// One row of the evaluation table.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Row {

@@ -6,7 +6,7 @@
 //! References are deterministic quadratures of `∫ f_r L cos θ V dω` over the texels of the
 //! piecewise-constant maps (with shadow rays), so every tolerance is the filter's own spread.
 
-use dynibl::brdf::{Material, ShadingFrame};
+use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::kernel::{self, MoveContext, MoveKind, Particle};
 use dynibl::estimator::particle_filter::resample::{self, ResamplingScheme};
 use dynibl::estimator::particle_filter::{ParticleFilter, PfOptions};
@@ -17,7 +17,7 @@ use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::sampling::latlong;
 use dynibl::sampling::rng::SampleStream;
-use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene};
 use glam::{Vec2, Vec3};
@@ -27,33 +27,10 @@ use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
 // ---------------------------------------------------------------------------------------------
 // Scenes and references
 
-fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
-    let normal = normal.normalize();
-    let frame = ShadingFrame::new(normal);
-    SurfacePoint {
-        origin: offset_ray_origin(position, normal),
-        geometric_normal: normal,
-        frame,
-        wo: frame.to_local(wo_world.normalize()),
-        material,
-    }
-}
-
 /// A UV sphere of `radius` about `centre`.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
     let mut mesh = TriangleMesh::new();
-    let (nu, nv) = (96, 48);
-    let at = |i: u32, j: u32| {
-        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
-        centre + radius * d
-    };
-    for j in 0..nv {
-        for i in 0..nu {
-            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
-            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
-            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
-        }
-    }
+    mesh.add_uv_sphere(centre, radius, 48, 96, 0);
     mesh
 }
 
@@ -230,19 +207,19 @@ impl SeedStats {
 fn test_points() -> (Vec<SurfacePoint>, Bvh) {
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.2, 1.0, 0.3), 0.8));
     let points = vec![
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(-0.5, 1.0, 0.3),
             Material::lambert(Vec3::new(0.8, 0.6, 0.4)),
         ),
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(-0.6, 0.8, 0.2),
             Material::dielectric(Vec3::new(0.7, 0.5, 0.3), 0.35),
         ),
-        point(
+        SurfacePoint::new(
             Vec3::new(0.0, 0.0, -0.5),
             Vec3::new(0.4, 1.0, 0.0),
             Vec3::new(0.0, 1.0, 0.8),
@@ -404,13 +381,13 @@ fn every_mh_kernel_leaves_its_target_invariant() {
         sequence_index: 0,
     };
     let occluder = Bvh::new(sphere_mesh(Vec3::new(0.8, 1.2, 0.0), 0.7));
-    let lambert = point(
+    let lambert = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::Y,
         Vec3::new(0.3, 1.0, 0.2),
         Material::lambert(Vec3::splat(0.7)),
     );
-    let glossy = point(
+    let glossy = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::new(0.2, 1.0, 0.1),
         Vec3::new(-0.7, 0.6, 0.2),
@@ -692,7 +669,7 @@ fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
             } else {
                 Material::dielectric(Vec3::new(0.6, 0.6, 0.6), 0.5)
             };
-            point(
+            SurfacePoint::new(
                 Vec3::new(0.1 * k as f32, 0.0, 0.0),
                 n,
                 Vec3::new(0.2, 1.0, 0.5),

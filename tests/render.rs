@@ -7,7 +7,7 @@ use dynibl::estimator::{EstimatorConfig, FrameInput, PointEstimate, SurfacePoint
 use dynibl::frame::EnvFrame;
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::sampling::latlong;
-use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use glam::{Vec2, Vec3};
 
@@ -76,17 +76,6 @@ fn mean_and_error(
     (mean, (var / n).powf(0.5))
 }
 
-fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
-    let frame = ShadingFrame::new(normal);
-    SurfacePoint {
-        origin: offset_ray_origin(position, normal),
-        geometric_normal: normal,
-        frame,
-        wo: frame.to_local(wo_world.normalize()),
-        material,
-    }
-}
-
 fn empty_bvh() -> Bvh {
     Bvh::new(TriangleMesh::new())
 }
@@ -116,7 +105,7 @@ fn white_furnace_lambert_gives_the_albedo() {
     let albedo = Vec3::new(0.8, 0.5, 0.2);
     let bvh = empty_bvh();
     for normal in [Vec3::Y, Vec3::new(0.3, 0.2, -0.9).normalize()] {
-        let p = point(
+        let p = SurfacePoint::new(
             Vec3::ZERO,
             normal,
             normal + Vec3::X * 0.5,
@@ -196,18 +185,7 @@ fn quadrature_albedo(m: &Material, wo: Vec3) -> f32 {
 /// A UV sphere of `radius` about `centre`, finely tessellated so its silhouette is round.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
     let mut mesh = TriangleMesh::new();
-    let (nu, nv) = (256, 128);
-    let at = |i: u32, j: u32| {
-        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
-        centre + radius * d
-    };
-    for j in 0..nv {
-        for i in 0..nu {
-            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
-            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
-            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
-        }
-    }
+    mesh.add_uv_sphere(centre, radius, 128, 256, 0);
     mesh
 }
 
@@ -229,7 +207,7 @@ fn analytic_occlusion_by_a_sphere_above_a_plane() {
     // The tessellated sphere is slightly smaller than the true one: its silhouette radius
     // lies between r·cos(π/nv) and r, so the expected value has that much slack.
     let expected = a * (1.0 - r * r / (h * h));
-    let p = point(
+    let p = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::Y,
         Vec3::new(1.0, 1.0, 0.0),
@@ -272,13 +250,13 @@ fn estimators_agree_and_are_unbiased_under_a_small_bright_sun() {
     // A glossy dielectric and a diffuse point, each under a sphere that shadows part of the sky.
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
     let points = [
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(-0.5, 1.0, 0.3),
             Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
         ),
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(0.2, 1.0, -0.4),

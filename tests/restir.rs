@@ -7,7 +7,7 @@
 //! Independent replicas are copies of one surface point at different point indices: each has
 //! its own random streams and its own reservoirs, so at any frame their estimates are i.i.d.
 
-use dynibl::brdf::{Material, ShadingFrame};
+use dynibl::brdf::Material;
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::restir::{Restir, RestirOptions};
 use dynibl::estimator::{
@@ -17,7 +17,7 @@ use dynibl::estimator::{
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::latlong;
-use dynibl::scene::bvh::{Bvh, offset_ray_origin};
+use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -34,32 +34,10 @@ fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
     }
 }
 
-fn point(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> SurfacePoint {
-    let frame = ShadingFrame::new(normal);
-    SurfacePoint {
-        origin: offset_ray_origin(position, normal),
-        geometric_normal: normal,
-        frame,
-        wo: frame.to_local(wo_world.normalize()),
-        material,
-    }
-}
-
 /// A UV sphere of `radius` about `centre`.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
     let mut mesh = TriangleMesh::new();
-    let (nu, nv) = (128, 64);
-    let at = |i: u32, j: u32| {
-        let d = latlong::uv_to_direction(Vec2::new(i as f32 / nu as f32, j as f32 / nv as f32));
-        centre + radius * d
-    };
-    for j in 0..nv {
-        for i in 0..nu {
-            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
-            mesh.push([a, d, c], None, [Vec2::ZERO; 3], 0);
-            mesh.push([a, c, b], None, [Vec2::ZERO; 3], 0);
-        }
-    }
+    mesh.add_uv_sphere(centre, radius, 64, 128, 0);
     mesh
 }
 
@@ -173,7 +151,7 @@ fn both_variants_are_unbiased_in_a_white_furnace() {
     let albedo = Vec3::new(0.8, 0.5, 0.2);
     let bvh = Bvh::new(TriangleMesh::new());
     for normal in [Vec3::Y, Vec3::new(0.3, 0.2, -0.9).normalize()] {
-        let p = point(
+        let p = SurfacePoint::new(
             Vec3::ZERO,
             normal,
             normal + Vec3::X * 0.5,
@@ -200,13 +178,13 @@ fn unbiased_variant_matches_mis_under_a_sun_moving_behind_an_occluder() {
     let frames = sequence(51, |t| sun_map(sun_uv(t), true));
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
     let points = [
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(-0.5, 1.0, 0.3),
             Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
         ),
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(0.2, 1.0, -0.4),
@@ -258,7 +236,7 @@ fn over_a_black_sky_only_the_biased_variant_darkens_and_by_the_predicted_factor(
     let sun_uv = |t: usize| Vec2::new(0.1 + 3.0 * t as f32 / 256.0, 0.3);
     let frames = sequence(51, |t| sun_map(sun_uv(t), false));
     let bvh = Bvh::new(TriangleMesh::new());
-    let p = point(
+    let p = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::Y,
         Vec3::new(0.2, 1.0, -0.4),
@@ -304,7 +282,7 @@ fn history_is_capped_and_grows_by_the_candidate_count() {
         sun_map(Vec2::new(0.3 + t as f32 * 0.002, 0.3), true)
     });
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
-    let p = point(
+    let p = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::Y,
         Vec3::new(0.2, 1.0, -0.4),
@@ -400,13 +378,13 @@ fn temporal_reuse_beats_per_frame_bir_at_equal_budget_on_a_slowly_moving_light()
     let frames = sequence(17, |t| blob_map(0.6 * t as f32));
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
     let points = [
-        point(
+        SurfacePoint::new(
             Vec3::ZERO,
             Vec3::Y,
             Vec3::new(-0.5, 1.0, 0.3),
             Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.3),
         ),
-        point(
+        SurfacePoint::new(
             Vec3::new(0.5, 0.0, 0.5),
             Vec3::Y,
             Vec3::new(0.2, 1.0, -0.4),
@@ -585,7 +563,7 @@ fn measurements_on_a_small_moving_sun() {
         sun_map(Vec2::new(0.3 + t as f32 / 1024.0, 0.3), true)
     });
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));
-    let p = point(
+    let p = SurfacePoint::new(
         Vec3::ZERO,
         Vec3::Y,
         Vec3::new(-0.5, 1.0, 0.3),

@@ -276,10 +276,7 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
         "bias ± stderr"
     )?;
     for r in rows {
-        let budget = match r.budget {
-            Budget::EqualRays => "equal-rays",
-            Budget::EqualTime => "equal-time",
-        };
+        let budget = r.budget.name();
         writeln!(
             out,
             "{:<16} {:<10} {:>5} {:>9.2} {:>9.1} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e}",
@@ -303,10 +300,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
         "method,budget,spp,rays_per_point,ms_per_frame,rmse,rel_mse,trmse,bias,bias_stderr\n",
     );
     for r in rows {
-        let budget = match r.budget {
-            Budget::EqualRays => "equal-rays",
-            Budget::EqualTime => "equal-time",
-        };
+        let budget = r.budget.name();
         text += &format!(
             "{},{},{},{},{},{},{},{},{},{}\n",
             r.method,

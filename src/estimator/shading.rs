@@ -28,6 +28,23 @@ pub struct SurfacePoint {
     pub material: Material,
 }
 
+impl SurfacePoint {
+    /// A point at `position` with unit geometric and shading normal `normal`, seen from world
+    /// direction `wo_world` (towards the viewer), shadow rays offset off the surface: how tests
+    /// and tools place a shading point without a camera.
+    pub fn new(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> Self {
+        let normal = normal.normalize();
+        let frame = ShadingFrame::new(normal);
+        SurfacePoint {
+            origin: offset_ray_origin(position, normal),
+            geometric_normal: normal,
+            frame,
+            wo: frame.to_local(wo_world.normalize()),
+            material,
+        }
+    }
+}
+
 /// What a primary ray found.
 #[derive(Clone, Copy, Debug)]
 pub enum ShadingPoint {
