@@ -4,13 +4,12 @@ use super::args::EnvArgs;
 use super::{CliError, parse_size, progress};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
-use dynibl::filter::FrameFilter;
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::output::png::write_png;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
+use dynibl::pipeline::{EnvPreparer, Prepare};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
-use dynibl::source::animated::rotate_about_y;
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::SequencePattern;
 use std::time::{Duration, Instant};
@@ -121,7 +120,6 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         t0.elapsed()
     );
     let mut source = a.env.open()?;
-    let mut filter = FrameFilter::new(a.env.filter())?;
     let mut estimator = estimator::estimator(a.method, config);
     let exr_options = ExrWriteOptions {
         compression: a.compression,
@@ -153,33 +151,22 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         EnvSampler::Alias => SamplerKind::Alias,
         EnvSampler::Binary => SamplerKind::BinarySearch,
     };
-    let mut distribution: Option<EnvDistribution> = None;
+    // The same preparation as the pipeline's filter stage: sanitise, smooth, rotate, and
+    // rebuild the sampling distribution in the buffers of the previous frame's.
+    let mut preparer = EnvPreparer::new(
+        a.env.filter(),
+        a.env.env_rotation,
+        EnvDistributionOptions {
+            sampler,
+            ..Default::default()
+        },
+    )?;
+    let mut spare: Option<EnvDistribution> = None;
     while let Some(frame) = source.next_frame()? {
-        // Sanitise first, so that rotation's resampling never mixes invalid texels into good ones.
-        let (env, _) = filter.process(frame);
-        let env = if a.env.env_rotation != 0.0 {
-            rotate_about_y(&env, a.env.env_rotation.to_radians())
-        } else {
-            env
-        };
-        let sampling = filter.sampling_frame(&env)?;
-        // Rebuilding in place reuses the distribution's buffers from frame to frame.
-        let distribution = match &mut distribution {
-            Some(d) => {
-                d.rebuild(&sampling);
-                d
-            }
-            None => distribution.insert(EnvDistribution::with_options(
-                &sampling,
-                EnvDistributionOptions {
-                    sampler,
-                    ..Default::default()
-                },
-            )),
-        };
+        let (env, distribution) = preparer.prepare(frame, spare.take())?;
         let input = FrameInput {
             env: &env,
-            distribution,
+            distribution: &distribution,
             sequence_index,
         };
         let start = Instant::now();
@@ -192,6 +179,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         if let Some(p) = &png_pattern {
             write_png(&p.path(image.index), &image, &display)?;
         }
+        spare = Some(distribution);
         sequence_index += 1;
         bar.inc(1);
     }
