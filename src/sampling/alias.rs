@@ -18,7 +18,8 @@
 //!   IEEE TSE 17(9), 1991.
 
 use super::distribution::{
-    ONE_MINUS_EPSILON, Sample2D, cell_to_coord, coord_to_cell, in_unit_square, sanitize,
+    ONE_MINUS_EPSILON, Sample2D, cell_to_coord, coord_to_cell, in_unit_square, sanitised_row,
+    sanitize,
 };
 use glam::Vec2;
 use rayon::prelude::*;
@@ -398,13 +399,7 @@ impl AliasTable2D {
         let mut func = std::mem::take(&mut self.func);
         func.resize(width as usize * height as usize, 0.0);
         self.core
-            .rebuild_rows(width, height, &mut func, |j, row, stored| {
-                fill(j, stored);
-                for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
-                    *s = sanitize(*s);
-                    *r = *s;
-                }
-            });
+            .rebuild_rows(width, height, &mut func, sanitised_row(&fill));
         self.func = func;
     }
 

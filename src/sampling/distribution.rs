@@ -19,6 +19,21 @@ use rayon::prelude::*;
 /// The largest `f32` below 1, the upper end of every sampled coordinate in `[0, 1)`.
 pub const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
 
+/// Adapts a row-filling function for the 2-D tables' `rebuild_rows`: fills the stored row,
+/// sanitises it (see [`sanitize`]) and copies it into the row the table is built from.
+pub(crate) fn sanitised_row<F>(fill: &F) -> impl Fn(u32, &mut [f32], &mut [f32]) + Sync + '_
+where
+    F: Fn(u32, &mut [f32]) + Sync,
+{
+    move |j, row, stored| {
+        fill(j, stored);
+        for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
+            *s = sanitize(*s);
+            *r = *s;
+        }
+    }
+}
+
 /// The importance of one function value: the value itself when it is a positive normal float,
 /// else 0 (negative, NaN, infinite and subnormal values carry no importance).
 #[inline]
@@ -496,13 +511,7 @@ impl Distribution2D {
         let mut func = std::mem::take(&mut self.func);
         func.resize(width as usize * height as usize, 0.0);
         self.table
-            .rebuild_rows(width, height, &mut func, |j, row, stored| {
-                fill(j, stored);
-                for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
-                    *s = sanitize(*s);
-                    *r = *s;
-                }
-            });
+            .rebuild_rows(width, height, &mut func, sanitised_row(&fill));
         self.func = func;
     }
 
