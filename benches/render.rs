@@ -129,6 +129,7 @@ fn throughput(quick: bool) {
                 spp,
                 candidates: 8 * spp,
                 seed: 1,
+                ..EstimatorConfig::default()
             },
         );
         let (t, (_, stats)) = best_of(runs, || est.render(&points, bvh, &input));
@@ -181,6 +182,7 @@ fn quality(quick: bool) {
                 spp,
                 candidates: 8 * spp,
                 seed,
+                ..EstimatorConfig::default()
             },
         );
         let t = Instant::now();

@@ -9,7 +9,6 @@
 //! [`crate::metrics`], averaged over seeds in the square), and bias: the mean over frames and
 //! pixels of (mean over seeds of the render − reference), with its standard error across seeds.
 
-use crate::estimator::particle_filter::{ParticleFilter, PfOptions};
 use crate::estimator::{self, Estimator, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use crate::frame::EnvFrame;
 use crate::metrics::{FlickerAccumulator, image_error};
@@ -78,16 +77,14 @@ pub fn named_sequence(name: &str, frames: usize, width: u32, height: u32) -> Res
 /// One method to evaluate: a label and the estimator it builds.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MethodSpec {
-    /// The label in the table (`pf-vis` for the visibility-aware particle filter).
+    /// The label in the table (the method's name).
     pub label: &'static str,
     /// The estimator.
     pub method: Method,
-    /// Whether the particle filter's target includes visibility.
-    pub visibility_aware: bool,
 }
 
 /// Every method `evaluate` runs by default, in table order.
-pub const ALL_METHODS: [&str; 9] = [
+pub const ALL_METHODS: [&str; 8] = [
     "env",
     "brdf",
     "mis",
@@ -95,60 +92,41 @@ pub const ALL_METHODS: [&str; 9] = [
     "restir",
     "restir-unbiased",
     "pf",
-    "pf-vis",
     "bir-env",
 ];
 
 impl MethodSpec {
-    /// The method named `label` (a [`Method`] name, or `pf-vis`).
+    /// The method named `label` (a [`Method`] name).
     ///
     /// # Errors
     /// [`Error::Config`] for an unknown name.
     pub fn parse(label: &str) -> Result<Self> {
-        let (method, visibility_aware) = match label {
-            "pf-vis" => (Method::ParticleFilter, true),
-            other => (
-                other
-                    .parse::<Method>()
-                    .map_err(|e| Error::config("method", e))?,
-                false,
-            ),
-        };
-        // Give the label a 'static lifetime through the method's own name where possible.
-        let label = if visibility_aware {
-            "pf-vis"
-        } else {
-            method.name()
-        };
+        let method = label
+            .parse::<Method>()
+            .map_err(|e| Error::config("method", e))?;
         Ok(MethodSpec {
-            label,
+            label: method.name(),
             method,
-            visibility_aware,
         })
     }
 
-    /// The estimator at `spp` shadow rays per point with `8 × spp` candidates per point: BIR
-    /// and the particle filter's initialisation draw them all for one point, the reservoir
-    /// baseline feeds each of its `spp` reservoirs 8.
-    pub fn build(&self, spp: u32, seed: u32) -> Box<dyn Estimator> {
+    /// The estimator at `spp` with the options of `base` (its candidates when set, else
+    /// `8 × spp` per point for BIR and the particle filter's initialisation, and 8 per
+    /// reservoir for the reservoir method), through the estimator factory.
+    pub fn build(&self, spp: u32, seed: u32, base: &EstimatorConfig) -> Box<dyn Estimator> {
         let candidates = match self.method {
             Method::Restir { .. } => 8,
             _ => (8 * spp).max(8),
         };
-        let config = EstimatorConfig {
-            spp,
-            candidates,
-            seed,
-        };
-        if self.visibility_aware {
-            let options = PfOptions {
-                visibility_aware: true,
-                ..PfOptions::default()
-            };
-            Box::new(ParticleFilter::with_options(config, options))
-        } else {
-            estimator::estimator(self.method, config)
-        }
+        estimator::estimator(
+            self.method,
+            EstimatorConfig {
+                spp,
+                candidates,
+                seed,
+                ..*base
+            },
+        )
     }
 }
 
@@ -213,6 +191,8 @@ pub struct Evaluation<'a> {
     pub reference: &'a [Vec<Vec3>],
     /// Seeds per method.
     pub seeds: u32,
+    /// The options of the stateful methods (its budget fields are ignored).
+    pub base: EstimatorConfig,
 }
 
 /// The distributions the renderer uses by default (alias sampling) for `frames`.
@@ -269,7 +249,7 @@ impl Evaluation<'_> {
         let mut mean_image = vec![vec![Vec3::ZERO; n_pixels]; n_frames];
         let (mut rays, mut surface, mut seconds) = (0u64, 0u64, 0.0f64);
         for seed in 0..self.seeds {
-            let mut est = spec.build(spp, 1000 + seed);
+            let mut est = spec.build(spp, 1000 + seed, &self.base);
             let mut flicker = FlickerAccumulator::default();
             let mut signed = 0.0;
             for k in 0..n_frames {

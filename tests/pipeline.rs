@@ -132,6 +132,7 @@ fn config() -> EstimatorConfig {
         spp: 4,
         candidates: 16,
         seed: 7,
+        ..EstimatorConfig::default()
     }
 }
 

@@ -41,6 +41,7 @@ fn estimate(
         spp,
         candidates: 4 * spp,
         seed,
+        ..EstimatorConfig::default()
     };
     match which {
         Which::Env => per_frame::estimate_point(p, bvh, input, &config, 0, (spp, 0)),

@@ -174,6 +174,27 @@ impl Material {
     pub fn specular_probability(&self, wo: Vec3) -> f32 {
         self.params().specular_probability(wo)
     }
+
+    /// Whether the BRDF is exactly Lambertian, `base_color / π` (no specular layer).
+    #[inline]
+    pub fn is_lambertian(&self) -> bool {
+        !self.params().has_specular
+    }
+
+    /// The constant `k_d` of a Lambertian lobe `k_d` (per unit solid angle) that approximates
+    /// the material's diffuse layer: its value with the half vector along the normal,
+    /// `base_color (1 − metallic)(1 − max F0 · specular_factor) / π`. It equals the BRDF
+    /// exactly for a Lambertian material; for others it is the control variate whose integral
+    /// the particle filter's normaliser computes in closed form, leaving `f − k_d` to sampling.
+    #[inline]
+    pub fn lambertian_part(&self) -> Vec3 {
+        let p = self.params();
+        if !p.has_specular {
+            return p.base_color * FRAC_1_PI;
+        }
+        let f0 = p.f0_dielectric.max_element() * p.specular_factor;
+        p.base_color * (FRAC_1_PI * (1.0 - p.metallic) * (1.0 - f0))
+    }
 }
 
 impl Params {

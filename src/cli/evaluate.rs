@@ -207,6 +207,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         distributions,
         reference: &reference,
         seeds: a.seeds,
+        base: dynibl::estimator::EstimatorConfig::default(),
     };
 
     let mut rows = Vec::new();

@@ -99,6 +99,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         spp: a.spp,
         candidates: a.candidates.unwrap_or(8 * a.spp).max(1),
         seed: a.seed,
+        ..EstimatorConfig::default()
     };
 
     let t0 = Instant::now();

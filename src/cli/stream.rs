@@ -87,6 +87,7 @@ impl RenderOptions {
             spp: self.spp,
             candidates: self.candidates.unwrap_or(8 * self.spp).max(1),
             seed: self.seed,
+            ..EstimatorConfig::default()
         }
     }
 

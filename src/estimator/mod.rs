@@ -163,15 +163,22 @@ impl std::ops::AddAssign for RenderStats {
     }
 }
 
-/// The parameters every estimator shares.
+/// The parameters of an estimator: the budget every method shares, and the options of the
+/// stateful methods (each method reads only its own).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EstimatorConfig {
-    /// Light samples (shadow rays) per shading point per frame.
+    /// Light samples per shading point per frame: shadow rays for the per-frame methods and the
+    /// reservoirs, particles for the particle filter.
     pub spp: u32,
-    /// Candidates per shading point for resampling methods (`M` of BIR).
+    /// Candidates per shading point for resampling methods (`M` of BIR and of the particle
+    /// filter's initialisation; per reservoir for the reservoir method).
     pub candidates: u32,
     /// The seed of every random number.
     pub seed: u32,
+    /// The particle filter's options (`pf`).
+    pub pf: particle_filter::PfOptions,
+    /// The reservoir method's options (`restir`, `restir-unbiased`).
+    pub restir: restir::RestirOptions,
 }
 
 impl Default for EstimatorConfig {
@@ -180,6 +187,8 @@ impl Default for EstimatorConfig {
             spp: 4,
             candidates: 32,
             seed: 0,
+            pf: particle_filter::PfOptions::default(),
+            restir: restir::RestirOptions::default(),
         }
     }
 }
@@ -199,7 +208,7 @@ pub trait Estimator: Send {
     ) -> (Frame, RenderStats);
 }
 
-/// The estimator for `method`.
+/// The estimator for `method`, with the options in `config` that apply to it.
 pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> {
     match method {
         Method::Env | Method::Brdf | Method::Mis => {
@@ -207,7 +216,11 @@ pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> 
         }
         Method::Bir(source) => Box::new(bir::Bir::new(source, config)),
         Method::ParticleFilter => Box::new(particle_filter::ParticleFilter::new(config)),
-        Method::Restir { unbiased } => Box::new(restir::Restir::new(unbiased, config)),
+        Method::Restir { unbiased } => Box::new(restir::Restir::with_options(
+            unbiased,
+            config,
+            config.restir,
+        )),
     }
 }
 

@@ -2,38 +2,46 @@
 //! per shading point `N = spp` direction particles with log-weights, carried from frame to frame
 //! of the environment sequence.
 //!
-//! ## Target
+//! ## Target and estimate
 //! For a shading point with `f_r cos θ` (RGB, 0 below either horizon) and environment frame
-//! `t`, the unnormalised target is
+//! `t`, write `g_c = f_c cos θ L_{t,c}` (channel `c`, unshadowed) and
 //!
 //! ```text
-//! γ_t(ω) = lum( f_r(ω → wo) cos θ · L_t(ω) ) · [V(ω)],      π_t = γ_t / Z_t,  Z_t = ∫ γ_t dω
+//! γ_t(ω) = lum(g(ω)),   π_t = γ_t / ∫ γ_t,   I_c = ∫ g_c V dω = Z_c · R_c,
+//! Z_c = ∫ g_c dω,        R_c = ∫ g_c V dω / ∫ g_c dω.
 //! ```
 //!
-//! with the visibility factor only in the visibility-aware mode ([`PfOptions::visibility_aware`]).
-//! Because scene and camera are static, `V` of a particle never changes: it is cached per
-//! particle and traced only for new or moved particles, in both modes.
+//! The particles target the unshadowed `π_t`. The unshadowed integral `Z_c` needs no rays and
+//! is estimated apart from the particles, unbiased and per channel ([`normaliser`]); the
+//! particles estimate only the visible share `R_c`, by the ratio
+//!
+//! ```text
+//! R̂_c = Σ_i W_i V(x_i) h_c(x_i) / Σ_i W_i h_c(x_i),   h_c = g_c / γ_t,     L̂_c = Ẑ_c · R̂_c.
+//! ```
+//!
+//! Where every particle is visible `R̂_c = 1` exactly, so an unshadowed point carries only the
+//! normaliser's (small) error; in a colourless environment `h_c` is constant and `R̂_c` is the
+//! weighted visible fraction. Because scene and camera are static, `V` of a particle never
+//! changes: it is cached per particle and traced only for new or moved particles.
 //!
 //! ## One frame
-//! * Frame 0 (and a point whose particles and births have all lost their weight): bidirectional
-//!   importance resampling — `M = candidates` directions from the even mixture
-//!   `q = ½ p_env + ½ p_brdf`, weights `γ/q`, `N` of them kept by systematic resampling;
-//!   `Ẑ_0 = Σ (γ/q) / M` (times the visible fraction of the kept ones in the visibility-aware
-//!   mode, which is BIR's unbiased estimate).
+//! * Frame 0 (and a point whose particles and births have all lost their weight):
+//!   bidirectional importance resampling — `M = candidates` directions from the even mixture
+//!   `q = ½ p_env + ½ p_brdf`, weights `γ/q`, `N` of them kept by systematic resampling.
 //! * Every later frame:
 //!   1. *Reweighting.* At each particle `x_i`, before it moves, the incremental weight
 //!      `w_i = γ_t(x_i) / γ_{t−1}(x_i)` (the SMC-sampler weight of an MCMC move with its reversal
-//!      as backward kernel), capped: `W_i ∝ W_i min(w_i, 1)`. The particles then represent the
-//!      part of the target that persists, `min(γ_t, γ_{t−1})`.
+//!      as backward kernel), capped: `W_i ∝ W_i min(w_i, 1)`. Scaled to the mass
+//!      `A_t = Ẑ_{t−1} Σ_i W_i min(w_i, 1)` (with `Ẑ_{t−1} = lum(Ẑ_c)` of the last frame), the
+//!      particles represent the part of the target that persists, `min(γ_t, γ_{t−1})`.
 //!   2. *Births.* `⌈max(b, φ_{t−1}) N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]
-//!      `b`, and `φ_{t−1} = D_{t−1}/Ẑ_{t−1}` the share of last frame's mass that was new, so
-//!      that a light moving faster than the particles gets up to `N` births), half from
-//!      `p_env`, half from `p_brdf`, weighted by the balance heuristic for the part that
-//!      appeared, `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`. Particles
-//!      (their weights scaled to their mass `A_t`, below) and births together are properly
-//!      weighted for `γ_t` = persisting + appearing part. Without births the particles miss new
-//!      light until a move finds it — a bias, not an `O(1/N)` one, that the tests show (a sun
-//!      moving across texels leaves the particle cloud behind it and drifts the estimate).
+//!      `b`, and `φ_{t−1}` the share of last frame's mass that was new, so that a light moving
+//!      faster than the particles gets up to `N` births), half from `p_env`, half from
+//!      `p_brdf`, weighted by the balance heuristic for the part that appeared,
+//!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`; their sum `D_t` is an
+//!      unbiased estimate of `∫ (γ_t − γ_{t−1})⁺`. Particles and births together are weighted
+//!      for `γ_t` = persisting + appearing part. Without births the particles miss new light
+//!      until a move finds it.
 //!   3. *Resampling* ([`ResamplingScheme`]) of `N` offspring from particles ∪ births when births
 //!      carry mass or `ESS = (Σ u)² / Σ u² < τ N`.
 //!   4. *Moves.* `K` Metropolis-Hastings moves ([`kernel`]) per particle, each with a kernel
@@ -44,62 +52,29 @@
 //!      random permutation `σ`: independent of the particle's state (a position-dependent
 //!      choice would correlate with the state through the order resampling leaves, and that
 //!      breaks the mixture's invariance), while the number of independent proposals is fixed.
-//!   5. *Estimate* of each colour channel `c`:
+//!   5. *Estimate* `L̂_c = Ẑ_c R̂_c` as above, tracing the visibility of particles that moved.
 //!
-//! ```text
-//! L_c ≈ Ẑ_t · Σ_i W_i · (f_c L_c cos θ)(x_i) / γ̃_t(x_i) · V(x_i)
-//! ```
-//!
-//! where `γ̃` is the unshadowed luminance target; in the visibility-aware mode `V(x_i) = 1` for
-//! every particle of positive weight and `Ẑ_t` includes visibility.
-//!
-//! ## The normalising constant
-//! `Z_t` is not the SMC ratio chain `Ẑ_{t−1} Σ W w`: with a small sun moving across particles,
-//! the mass appearing at the sun's leading edge lies where `π_{t−1}` has (almost) no particles,
-//! so the chained ratio is low nearly every frame and drifts, and it never sees a light that
-//! switches on away from the particles. Nor is it an independent per-frame estimate alone, which
-//! would throw away the temporal coherence. `Z_t` is split like the target,
-//!
-//! ```text
-//! Z_t = ∫ min(γ_t, γ_{t−1}) dω + ∫ (γ_t − γ_{t−1})⁺ dω,
-//! ```
-//!
-//! and each part is estimated where it is easy:
-//! * `A_t = Ẑ_{t−1} · Σ_i W_i min(w_i, 1)` carries the persisting mass with the particles (the
-//!   integrand is bounded by 1, so a sun that leaves the particles costs no variance spike);
-//! * the births and the independent proposals of the moves, `y_j` drawn with fixed counts `n_e`
-//!   from `p_env` and `n_b` from `p_brdf`, give by the balance heuristic the unbiased estimates
-//!   `B_t = Σ_j min(γ_t, γ_{t−1})(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))` of the persisting
-//!   mass and `D_t = Σ_j (γ_t − γ_{t−1})⁺(y_j) / (…)` of the appearing mass (a light switching on
-//!   counts in the very frame it appears, without shadow rays in the non-aware mode);
-//! * `Ẑ_t = (1 − β_t) A_t + β_t B_t + D_t`, with `β_t` the gain of a scalar Kalman filter (a
-//!   local-level model) whose process noise is the estimated variance of `Σ W min(w, 1)` and
-//!   whose measurement noise is a running average, over past frames only, of the variance of
-//!   `B`. In a static environment `w ≡ 1`, so `Ẑ_t` becomes the running mean of every
-//!   independent estimate so far; when the environment moves, the gain rises with the weight
-//!   degeneracy.
-//!
-//! In the visibility-aware mode the same split holds with `γ V`: the particles carry `V = 1`, the
-//! births are traced, and each independent proposal's `V(y_j)` enters `B` and `D` through its
-//! shadow ray, traced with probability `P ≥ trace_floor` and weighted by `1/P` (Russian
-//! roulette; with the default floor 1 every one is traced), see [`kernel`].
-//!
-//! **Consistency.** `B_t` and `D_t` are unbiased for any counts; `A_t` and the particle mean
-//! are self-normalised importance-sampling estimates over a particle system that is properly
-//! weighted for `π_t` (BIR; capped reweighting plus births; unbiased resampling; `π_t`-invariant
-//! moves each preserve proper weighting), so they converge as `N → ∞` with an `O(1/N)` bias.
-//! `β_t` depends on past frames only, so given the past `Ẑ_t` is a convex combination of two
-//! estimates of the persisting mass plus an unbiased estimate of the new mass; by induction
-//! `Ẑ_t → Z_t`. The weighted particle mean converges to `E_π[f_c L_c cos V / γ̃] = I_c / Z_t`,
-//! hence `L_c → I_c`.
+//! ## Why the estimate is unbiased
+//! `Ẑ_c` is unbiased in every frame on its own (each of its samples is drawn from a density that
+//! covers the integrand, [`normaliser`]) and its random numbers are independent of the
+//! particles', so `E[Ẑ_c R̂_c] = Z_c E[R̂_c]`. `R̂_c` is a self-normalised estimate over a
+//! particle system weighted for `π_t` (BIR; capped reweighting plus births; unbiased
+//! resampling; `π_t`-invariant moves), so its bias is `O(1/N)` and vanishes where `V` or `h_c`
+//! is constant over the support of `π_t` (an unshadowed or fully shadowed point in any
+//! environment). Nothing of the estimate's *scale* is carried from frame to frame: the previous
+//! `Ẑ` only sets the relative mass of particles and births, which changes the particle
+//! distribution's variance, not the scale of `L̂`, so no error accumulates over frames (the
+//! chained SMC ratio `Ẑ_{t−1} Σ W w` and any blend of it with fresh estimates by a
+//! data-dependent gain would: both drift by several percent behind a moving sun). The tests in
+//! `tests/particle_filter.rs` measure the bias on real HDRIs to a resolution they state.
 //!
 //! ## Work per point and frame
 //! `N` radiance lookups (reweighting, batched per chunk of points so that their cache misses
-//! overlap), `⌈b N⌉` births, `N K` proposals, and shadow rays only for particles that moved
-//! (non-aware: typically `≈ N/2`) or for births, independent proposals and random-walk proposals
-//! that pass the unshadowed acceptance test (aware: about `N` with the defaults).
+//! overlap), `⌈b N⌉` births, `N K` proposals, the normaliser (`K_e + K_u` multiply-adds per
+//! channel, shared across a run of points with the same normals, plus a few residual samples at
+//! glossy points), and shadow rays only for particles that moved or are new (typically `≈ N/2`).
 //! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
-//! frequency, ESS and the Kalman gain.
+//! frequency and ESS.
 //!
 //! Random numbers come from [`super::stream`] keyed by (seed, sequence index, point, sample) with
 //! disjoint sample ranges for BIR candidates, births, move rounds, the kernel choice and
@@ -112,15 +87,18 @@
 //! - D. Burke, A. Ghosh, W. Heidrich, "Bidirectional Importance Sampling for Direct
 //!   Illumination", EGSR 2005 (the initialisation).
 //! - E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
-//!   SIGGRAPH 1995 (balance heuristic of the independent terms).
-//! - R. E. Kalman, "A new approach to linear filtering and prediction problems", 1960 (the gain).
+//!   SIGGRAPH 1995 (balance heuristic of the births and the normaliser).
+//! - W. G. Cochran, "Sampling Techniques", 3rd ed., Wiley 1977, ch. 6 (ratio estimators).
 
 #[path = "pf/kernel.rs"]
 pub mod kernel;
+#[path = "pf/normaliser.rs"]
+pub mod normaliser;
 #[path = "pf/resample.rs"]
 pub mod resample;
 
 pub use kernel::{MoveKind, Particle, Visibility};
+pub use normaliser::NormaliserOptions;
 pub use resample::ResamplingScheme;
 
 use super::{
@@ -132,7 +110,8 @@ use crate::frame::{EnvFrame, Frame, luminance};
 use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
-use kernel::{MoveContext, MoveRecord, Texels, f_cos, mh_move};
+use kernel::{MoveContext, Texels, f_cos, mh_move};
+use normaliser::{CosineCache, SharedDirections};
 use rayon::prelude::*;
 
 /// The probabilities with which a move uses each Metropolis-Hastings kernel. Negative values
@@ -178,9 +157,6 @@ impl KernelMix {
 /// The particle filter's options.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PfOptions {
-    /// Target `π_t · V` (visibility cached per particle) instead of the unshadowed `π_t`
-    /// (default false).
-    pub visibility_aware: bool,
     /// Resample when `ESS < τ N`; `τ` in `[0, 1]` (default 0.5).
     pub ess_threshold: f32,
     /// The resampling scheme (default systematic).
@@ -192,31 +168,26 @@ pub struct PfOptions {
     /// The random walk's acceptance rate that its width adapts towards (default 0.4, clamped
     /// into `[0.05, 0.95]`).
     pub target_acceptance: f32,
-    /// Visibility-aware mode: the least probability of tracing an independent proposal's shadow
-    /// ray (default 1: every one is traced, about `N` rays per point and frame in all with
-    /// the default mix; lower values save rays at the cost of Russian-roulette variance in
-    /// `Ẑ`; clamped into `[0.01, 1]`; see [`kernel`]).
-    pub trace_floor: f32,
     /// Births per particle per frame: at least `⌈fraction · N⌉` fresh directions (more, up to
     /// `N`, where much of the last frame's mass was new), half from the environment and half
     /// from the BRDF, that carry the mass appearing since the last frame into the particle
-    /// system (default 0.375, clamped into `[0, 4]`; 0 disables births, which
-    /// leaves new light to the independent moves alone and biases the filter after abrupt
-    /// changes).
+    /// system (default 0.375, clamped into `[0, 4]`; 0 disables births, which leaves new light
+    /// to the independent moves alone).
     pub birth_fraction: f32,
+    /// The sample counts of the unshadowed normaliser `Ẑ_c` ([`normaliser`]).
+    pub normaliser: NormaliserOptions,
 }
 
 impl Default for PfOptions {
     fn default() -> Self {
         PfOptions {
-            visibility_aware: false,
             ess_threshold: 0.5,
             resampling: ResamplingScheme::Systematic,
             moves: 1,
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
-            trace_floor: 1.0,
             birth_fraction: 0.375,
+            normaliser: NormaliserOptions::default(),
         }
     }
 }
@@ -239,8 +210,6 @@ pub struct PfStats {
     pub accepted: [u64; 3],
     /// Mean `ESS / N` after reweighting, over the reweighted points.
     pub mean_ess_fraction: f64,
-    /// Mean Kalman gain `β` given to the independent estimate, over the reweighted points.
-    pub mean_gain: f64,
     /// Mean random-walk half-angle in degrees after adaptation, over surface points.
     pub mean_walk_deg: f64,
 }
@@ -273,7 +242,6 @@ struct Counters {
     proposals: [u64; 3],
     accepted: [u64; 3],
     ess_micro: u64,
-    gain_micro: u64,
     walk_millideg: u64,
 }
 
@@ -288,7 +256,6 @@ impl Counters {
             self.accepted[k] += o.accepted[k];
         }
         self.ess_micro += o.ess_micro;
-        self.gain_micro += o.gain_micro;
         self.walk_millideg += o.walk_millideg;
         self
     }
@@ -303,7 +270,6 @@ impl Counters {
             proposals: self.proposals,
             accepted: self.accepted,
             mean_ess_fraction: self.ess_micro as f64 * 1e-6 / reweighted,
-            mean_gain: self.gain_micro as f64 * 1e-6 / reweighted,
             mean_walk_deg: self.walk_millideg as f64 * 1e-3
                 / self.render.surface_points.max(1) as f64,
         }
@@ -313,15 +279,11 @@ impl Counters {
 /// The filter's state of one shading point besides its particles.
 #[derive(Clone, Copy, Debug, Default)]
 struct PointState {
-    /// `Ẑ_t`.
+    /// `lum(Ẑ_c)` of the last frame: the mass the particles stand for before reweighting.
     z: f32,
-    /// The estimated relative variance of `Ẑ_t`.
-    z_rel_var: f32,
-    /// Running average of the relative variance of the independent estimate `B`.
-    independent_rel_var: f32,
     /// The random walk's cap half-angle, radians.
     walk_angle: f32,
-    /// The share `D / Ẑ` of the last frame's mass that had appeared since the frame before.
+    /// The share `D / (A + D)` of the last frame's mass that had appeared since the frame before.
     appearing_share: f32,
 }
 
@@ -346,21 +308,6 @@ struct Drawn {
     pdf_brdf: f32,
 }
 
-/// An independent proposal's term of `Ẑ`, waiting for its previous-frame radiance (gathered
-/// after all moves of the point, so that the memory accesses overlap).
-#[derive(Clone, Copy, Debug)]
-struct PendingTerm {
-    wi: Vec3,
-    texel: u32,
-    f_cos: Vec3,
-    /// `γ_t` at the proposal.
-    now: f32,
-    /// `V / (n_e p_env + n_b p_brdf)`.
-    scale: f32,
-    /// 0 for the environment kernel, 1 for the BRDF kernel.
-    kernel: u8,
-}
-
 /// Per-worker scratch space.
 #[derive(Default)]
 struct Scratch {
@@ -369,16 +316,10 @@ struct Scratch {
     ancestors: Vec<u32>,
     copy: Vec<Particle>,
     kinds: Vec<MoveKind>,
-    pending: Vec<PendingTerm>,
     births: Vec<Particle>,
+    cache: CosineCache,
 }
 
-/// Relative variances are capped here (an unknown or useless estimate).
-const REL_VAR_MAX: f32 = 1.0e6;
-/// Weight of the newest frame in the running average of the independent estimate's variance.
-const VARIANCE_AVERAGING: f32 = 0.2;
-/// Factor on the i.i.d. variance of `Σ W min(w, 1)`, for the correlation of resampled copies.
-const TRANSPORT_INFLATION: f32 = 2.0;
 /// The random walk's half-angle bounds and the least initial width, radians.
 const WALK_MIN: f32 = 0.01 * std::f32::consts::PI / 180.0;
 const WALK_MAX: f32 = 90.0 * std::f32::consts::PI / 180.0;
@@ -410,8 +351,8 @@ fn sanitised(o: PfOptions) -> PfOptions {
         ess_threshold: unit(o.ess_threshold, 0.0, 1.0, 0.5),
         moves: o.moves.min(MAX_MOVES),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
-        trace_floor: unit(o.trace_floor, 0.01, 1.0, 1.0),
         birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.375),
+        normaliser: o.normaliser.sanitised(),
         ..o
     }
 }
@@ -428,29 +369,35 @@ pub struct ParticleFilter {
     radiance: Vec<Vec3>,
     /// A copy of the previous environment frame (for `γ_{t−1}` at new proposals).
     previous_env: Option<EnvFrame>,
+    /// The normaliser's shared directions of the current frame.
+    shared: SharedDirections,
     last_sequence_index: Option<u32>,
     last_stats: PfStats,
 }
 
 impl ParticleFilter {
-    /// A filter with `config.spp` particles per point and `config.candidates` BIR candidates at
-    /// initialisation, with the default [`PfOptions`].
+    /// A filter with `config.spp` particles per point, `config.candidates` BIR candidates at
+    /// initialisation and the options `config.pf` (clamped into their documented ranges).
     pub fn new(config: EstimatorConfig) -> Self {
-        Self::with_options(config, PfOptions::default())
-    }
-
-    /// A filter with the given options (clamped into their documented ranges).
-    pub fn with_options(config: EstimatorConfig, options: PfOptions) -> Self {
         ParticleFilter {
             config,
-            options: sanitised(options),
+            options: sanitised(config.pf),
             particles: Vec::new(),
             states: Vec::new(),
             radiance: Vec::new(),
             previous_env: None,
+            shared: SharedDirections::default(),
             last_sequence_index: None,
             last_stats: PfStats::default(),
         }
+    }
+
+    /// A filter with the given options instead of `config.pf`.
+    pub fn with_options(config: EstimatorConfig, options: PfOptions) -> Self {
+        Self::new(EstimatorConfig {
+            pf: options,
+            ..config
+        })
     }
 
     /// The options in use.
@@ -471,8 +418,8 @@ impl ParticleFilter {
             .unwrap_or(&[])
     }
 
-    /// The current normalising-constant estimate `Ẑ_t` of point `point` (0 before the first
-    /// frame).
+    /// The last frame's estimate of the unshadowed integral `lum(Ẑ_c)` at point `point` (0
+    /// before the first frame).
     pub fn normalising_constant(&self, point: usize) -> f32 {
         self.states.get(point).map_or(0.0, |s| s.z)
     }
@@ -542,7 +489,14 @@ impl ParticleFilter {
             };
             let same_size =
                 previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
+            self.shared.rebuild(
+                input.env,
+                input.distribution,
+                self.config.seed,
+                &self.options.normaliser,
+            );
             let ctx = FrameContext {
+                shared: &self.shared,
                 config: &self.config,
                 options: &self.options,
                 input,
@@ -676,43 +630,8 @@ struct FrameContext<'a> {
     /// Whether the previous frame had this frame's size (particles' texel indices still hold).
     same_size: bool,
     probabilities: [f32; 3],
-}
-
-/// Sums of the independent proposals' terms of one kernel (environment or BRDF).
-#[derive(Clone, Copy, Debug, Default)]
-struct TermSums {
-    count: u32,
-    persisting: f64,
-    persisting2: f64,
-    appearing: f64,
-    appearing2: f64,
-}
-
-impl TermSums {
-    /// Adds the terms `min(now, before) · scale` and `(now − before)⁺ · scale`.
-    #[inline]
-    fn add(&mut self, now: f32, before: f32, scale: f32) {
-        let scale = scale as f64;
-        let persisting = now.min(before) as f64 * scale;
-        let appearing = (now - before).max(0.0) as f64 * scale;
-        self.persisting += persisting;
-        self.persisting2 += persisting * persisting;
-        self.appearing += appearing;
-        self.appearing2 += appearing * appearing;
-    }
-
-    /// The estimated variance of the sum of `value`s: `n · s²` with the sample variance `s²`
-    /// (the second moment when there is a single term).
-    fn variance_of_sum(count: u32, sum: f64, sum2: f64) -> f64 {
-        match count {
-            0 => 0.0,
-            1 => sum2,
-            n => {
-                let n = n as f64;
-                ((sum2 - sum * sum / n) / (n - 1.0)).max(0.0) * n
-            }
-        }
-    }
+    /// The normaliser's shared directions of this frame.
+    shared: &'a SharedDirections,
 }
 
 impl FrameContext<'_> {
@@ -753,7 +672,7 @@ impl FrameContext<'_> {
             self.initialise(p, index, particles, state, scratch, acc);
         }
         acc.walk_millideg += (state.walk_angle.to_degrees() * 1e3) as u64;
-        self.estimate(p, particles, state, acc)
+        self.estimate(p, index, particles, state, scratch, acc)
     }
 
     /// Frame-0 initialisation by BIR (see the module documentation).
@@ -772,7 +691,7 @@ impl FrameContext<'_> {
         acc.initialised += 1;
         scratch.candidates.clear();
         scratch.weights.clear();
-        let (mut total, mut total2) = (0.0f64, 0.0f64);
+        let mut total = 0.0f64;
         for j in 0..m {
             let mut rng = stream(config, input, index, j);
             let from_env = rng.next_f32() < 0.5;
@@ -800,7 +719,6 @@ impl FrameContext<'_> {
                 continue;
             }
             total += w as f64;
-            total2 += (w as f64) * (w as f64);
             scratch.candidates.push(Candidate {
                 wi,
                 texel,
@@ -836,21 +754,11 @@ impl FrameContext<'_> {
             }
             *state = PointState {
                 z: 0.0,
-                z_rel_var: REL_VAR_MAX,
-                independent_rel_var: REL_VAR_MAX,
                 walk_angle: WALK_INITIAL_MIN,
                 appearing_share: 0.0,
             };
             return;
         }
-        let mf = m as f64;
-        let z = total / mf;
-        // Per-candidate relative variance s² of γ/q.
-        let s2 = if m > 1 {
-            (((total2 / mf - z * z) * mf / (mf - 1.0)).max(0.0) / (z * z)) as f32
-        } else {
-            1.0
-        };
         for (x, &a) in particles.iter_mut().zip(&scratch.ancestors) {
             let c = scratch.candidates[a as usize];
             *x = Particle {
@@ -863,42 +771,9 @@ impl FrameContext<'_> {
                 visibility: Visibility::Unknown,
             };
         }
-        let mut z_rel_var = (s2 / m as f32).min(REL_VAR_MAX);
-        let mut z = z as f32;
-        if self.options.visibility_aware {
-            // BIR's unbiased estimate: Ẑ^V = Ẑ · (1/N) Σ V(y_k); the weights become V.
-            let mut visible_count = 0usize;
-            for i in 0..n {
-                let v = if i > 0 && scratch.ancestors[i] == scratch.ancestors[i - 1] {
-                    particles[i - 1].visibility
-                } else {
-                    acc.render.shadow_rays += 1;
-                    Visibility::from_visible(visible(p, self.bvh, particles[i].wi))
-                };
-                particles[i].visibility = v;
-                if v == Visibility::Visible {
-                    visible_count += 1;
-                } else {
-                    particles[i].log_weight = f32::NEG_INFINITY;
-                }
-            }
-            let rho = visible_count as f32 / n as f32;
-            z *= rho;
-            z_rel_var = if rho > 0.0 {
-                (z_rel_var + (1.0 - rho) / (rho * n as f32)).min(REL_VAR_MAX)
-            } else {
-                REL_VAR_MAX
-            };
-        }
-        let independent = (n as f32
-            * self.options.moves as f32
-            * (self.probabilities[1] + self.probabilities[2])
-            + fresh_count(n, self.options.birth_fraction) as f32)
-            .max(1.0);
         *state = PointState {
-            z,
-            z_rel_var: if z > 0.0 { z_rel_var } else { REL_VAR_MAX },
-            independent_rel_var: (s2 / independent).min(REL_VAR_MAX),
+            // BIR's estimate of ∫ γ; `estimate` replaces it by the normaliser's.
+            z: (total / m as f64) as f32,
             walk_angle: initial_walk_angle(particles),
             appearing_share: 0.0,
         };
@@ -945,9 +820,8 @@ impl FrameContext<'_> {
         }
     }
 
-    /// One frame after the first: reweight, add births, resample, move, update `Ẑ`. Returns
-    /// false when the particles and the births carry no mass at all, so that the point is
-    /// reinitialised.
+    /// One frame after the first: reweight, add births, resample, move. Returns false when the
+    /// particles and the births carry no mass at all, so that the point is reinitialised.
     #[allow(clippy::too_many_arguments)]
     fn advance(
         &self,
@@ -961,7 +835,6 @@ impl FrameContext<'_> {
     ) -> bool {
         let (config, input, options) = (self.config, self.input, self.options);
         let n = particles.len();
-        let aware = options.visibility_aware;
         let max_log = particles
             .iter()
             .map(|x| x.log_weight)
@@ -982,20 +855,16 @@ impl FrameContext<'_> {
         // `unshadowed` already holds f cos L_t (`load_radiance`), `target` still γ_{t−1}.
         scratch.weights.clear();
         for x in particles.iter_mut() {
-            let before = x.mode_target(aware);
-            let v = if aware { x.visibility.factor() } else { 1.0 };
+            let before = x.target;
             x.target = luminance(x.unshadowed);
-            let now = x.target * v;
             scratch.weights.push(if before > 0.0 {
-                (now / before).min(1.0)
+                (x.target / before).min(1.0)
             } else {
                 0.0
             });
         }
         acc.render.shading_samples += n as u64;
-        // With e_i ∝ W_i: a = Σ W_i m_i and its i.i.d. variance Σ W_i² (m_i − a)².
-        let (mut sum_e, mut sum_em, mut sum_e2, mut sum_e2m, mut sum_e2mm) =
-            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let (mut sum_e, mut sum_em) = (0.0f64, 0.0f64);
         for (x, m) in particles.iter_mut().zip(scratch.weights.iter_mut()) {
             // e_i = exp(log W_i − max) and the new log-weight log(e_i m_i), with exact fast paths
             // for the common e_i = 1 and m_i = 1.
@@ -1008,9 +877,6 @@ impl FrameContext<'_> {
             let mf = *m as f64;
             sum_e += e;
             sum_em += e * mf;
-            sum_e2 += e * e;
-            sum_e2m += e * e * mf;
-            sum_e2mm += e * e * mf * mf;
             let e_new = e * mf;
             *m = e_new as f32;
             x.log_weight = if e_new > 0.0 {
@@ -1023,22 +889,14 @@ impl FrameContext<'_> {
                 f32::NEG_INFINITY
             };
         }
-        let a = sum_em / sum_e;
-        let var_a = (sum_e2mm - 2.0 * a * sum_e2m + a * a * sum_e2).max(0.0) / (sum_e * sum_e)
-            * TRANSPORT_INFLATION as f64;
-        let transported = (state.z as f64 * a).max(0.0);
-        let var_a_rel = if a > 0.0 {
-            (var_a / (a * a)).min(REL_VAR_MAX as f64) as f32
-        } else {
-            REL_VAR_MAX
-        };
+        // A_t = Ẑ_{t−1} Σ W m (the weights W normalised to sum 1).
+        let transported = (state.z as f64 * sum_em / sum_e).max(0.0);
 
         // The kernel of every move: stratum σ(i) of [0, 1) for the particle at position i, with a
         // uniformly random permutation σ (Fisher-Yates) independent of the particles' states, so
         // that each particle's kernel is the mixture while the counts per kernel are fixed.
         let rounds = options.moves as usize;
         scratch.kinds.clear();
-        let mut counts = [0u32; 3];
         let mut choice = stream(config, input, index, SAMPLE_COMPONENTS);
         for _ in 0..rounds {
             let o = choice.next_f32();
@@ -1052,12 +910,12 @@ impl FrameContext<'_> {
                 let j = ((choice.next_f32() * (i + 1) as f32) as usize).min(i);
                 scratch.kinds.swap(first + i, first + j);
             }
-            for kind in &scratch.kinds[first..] {
-                counts[kind.index()] += 1;
-            }
         }
+
         // Births: ⌈b N⌉, more when much of the last frame's mass was new (a fast-moving light),
-        // up to N; the count depends on past frames only.
+        // up to N; the count depends on past frames only. They carry the appearing mass
+        // (γ_t − γ_{t−1})⁺ into the particle system, weighted by the balance heuristic over
+        // their own two techniques: Σ_j of the weights is an unbiased estimate D_t.
         let fresh = if options.birth_fraction > 0.0 {
             fresh_count(
                 n,
@@ -1067,44 +925,21 @@ impl FrameContext<'_> {
             0
         };
         let fresh_env = fresh.div_ceil(2);
-        // Balance-heuristic counts: all independent directions of the frame, and the births'.
-        let all = (
-            (counts[1] + fresh_env) as f32,
-            (counts[2] + fresh - fresh_env) as f32,
-        );
         let own = (fresh_env as f32, (fresh - fresh_env) as f32);
-
-        // Births: fresh directions that carry the appearing mass (γ_t − γ_{t−1})⁺ into the
-        // particle system; their terms also join the independent estimates of Ẑ.
-        let mut terms = [TermSums::default(); 2];
         scratch.births.clear();
         let mut birth_total = 0.0f64;
         for j in 0..fresh {
             let from_env = j < fresh_env;
-            let kernel = (!from_env) as usize;
-            terms[kernel].count += 1;
             let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
             let Some(c) = self.draw(p, from_env, &mut rng) else {
                 continue;
             };
-            let mut x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
-            let lit = x.target > 0.0;
-            if !lit {
+            let x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
+            if !(x.target > 0.0) {
                 continue;
             }
-            if aware {
-                acc.render.shadow_rays += 1;
-                x.visibility = Visibility::from_visible(visible(p, self.bvh, c.wi));
-                if x.visibility != Visibility::Visible {
-                    continue;
-                }
-            }
             let before = luminance(c.f_cos * previous_radiance(c.texel, c.wi));
-            let denom_all = all.0 * c.pdf_env + all.1 * c.pdf_brdf;
-            if denom_all > 0.0 {
-                terms[kernel].add(x.target, before, 1.0 / denom_all);
-            }
             let denom_own = own.0 * c.pdf_env + own.1 * c.pdf_brdf;
             let appearing = ((x.target - before).max(0.0) / denom_own) as f64;
             if appearing > 0.0 && appearing.is_finite() {
@@ -1141,17 +976,10 @@ impl FrameContext<'_> {
                 x.log_weight -= log_norm;
             }
         }
+        state.appearing_share = (birth_total / total) as f32;
 
         // Metropolis-Hastings moves.
-        let move_ctx = MoveContext::new(
-            p,
-            input,
-            self.bvh,
-            aware,
-            state.walk_angle,
-            options.trace_floor,
-        );
-        scratch.pending.clear();
+        let move_ctx = MoveContext::new(p, input, self.bvh, false, state.walk_angle, 1.0);
         let (mut walk_proposed, mut walk_accepted) = (0u32, 0u32);
         for (i, x) in particles.iter_mut().enumerate() {
             if rounds == 0 {
@@ -1165,63 +993,11 @@ impl FrameContext<'_> {
                 acc.proposals[k] += 1;
                 acc.accepted[k] += record.accepted as u64;
                 acc.render.shading_samples += record.proposed as u64;
-                acc.render.shadow_rays += record.trace.is_some() as u64;
                 if kind == MoveKind::RandomWalk {
                     walk_proposed += 1;
                     walk_accepted += record.accepted as u32;
-                } else {
-                    terms[k - 1].count += 1;
-                    if let Some(t) = pending_term(&record, all.0, all.1, aware) {
-                        scratch.pending.push(t);
-                    }
                 }
             }
-        }
-        for t in &scratch.pending {
-            let before = luminance(t.f_cos * previous_radiance(t.texel, t.wi));
-            terms[t.kernel as usize].add(t.now, before, t.scale);
-        }
-
-        // The normalising constant: Ẑ_t = (1 − β) A + β B + D (module documentation).
-        let independent_count = counts[1] + counts[2] + fresh;
-        let persisting: f64 = terms.iter().map(|t| t.persisting).sum();
-        let appearing: f64 = terms.iter().map(|t| t.appearing).sum();
-        let var_persisting: f64 = terms
-            .iter()
-            .map(|t| TermSums::variance_of_sum(t.count, t.persisting, t.persisting2))
-            .sum();
-        let var_appearing: f64 = terms
-            .iter()
-            .map(|t| TermSums::variance_of_sum(t.count, t.appearing, t.appearing2))
-            .sum();
-        let predicted_rel_var = (state.z_rel_var + var_a_rel).min(REL_VAR_MAX);
-        let r = state.independent_rel_var;
-        let gain = if independent_count == 0 {
-            0.0
-        } else if transported <= 0.0 {
-            // Nothing transported (`transported` is never NaN): the independent estimate alone.
-            1.0
-        } else if predicted_rel_var + r > 0.0 {
-            predicted_rel_var / (predicted_rel_var + r)
-        } else {
-            0.5
-        };
-        acc.gain_micro += (gain as f64 * 1e6) as u64;
-        let g = gain as f64;
-        let old = (1.0 - g) * transported + g * persisting;
-        let z = old + appearing;
-        let old_rel_var =
-            ((1.0 - gain) * (1.0 - gain) * predicted_rel_var + gain * gain * r) as f64;
-        state.z = z as f32;
-        state.appearing_share = if z > 0.0 { (appearing / z) as f32 } else { 0.0 };
-        state.z_rel_var = if z > 0.0 {
-            ((old_rel_var * old * old + var_appearing) / (z * z)).min(REL_VAR_MAX as f64) as f32
-        } else {
-            REL_VAR_MAX
-        };
-        if independent_count > 0 && old > 0.0 {
-            let now = (var_persisting / (old * old)).min(REL_VAR_MAX as f64) as f32;
-            state.independent_rel_var += VARIANCE_AVERAGING * (now - state.independent_rel_var);
         }
 
         // Adapt the random walk's width towards the target acceptance rate.
@@ -1263,22 +1039,38 @@ impl FrameContext<'_> {
         }
     }
 
-    /// The estimate `Ẑ Σ W_i (f L cos)(x_i)/γ̃(x_i) V(x_i)`, tracing the visibility of particles
-    /// of positive weight that moved (or are new) since their last ray.
+    /// The estimate `L̂_c = Ẑ_c R̂_c` (module documentation), tracing the visibility of
+    /// particles of positive weight that moved (or are new) since their last ray; leaves
+    /// `lum(Ẑ_c)` in `state.z` for the next frame.
     fn estimate(
         &self,
         p: &SurfacePoint,
+        index: u32,
         particles: &mut [Particle],
-        state: &PointState,
+        state: &mut PointState,
+        scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
-        let (mut sum, mut sum_w) = (Vec3::ZERO, 0.0f32);
+        let (z, extra) = normaliser::estimate(
+            p,
+            index,
+            self.input,
+            &self.texels,
+            self.shared,
+            &mut scratch.cache,
+            self.config.seed,
+            self.options.normaliser.residual,
+        );
+        acc.render.shading_samples += extra as u64;
+        state.z = luminance(z).max(0.0);
+        // Σ W (1 − V) h_c and Σ W, with h_c = g_c / γ.
+        let (mut blocked, mut sum_w) = (Vec3::ZERO, 0.0f32);
         for i in 0..particles.len() {
             let w = particles[i].log_weight.exp();
-            sum_w += w;
             if !(w > 0.0 && particles[i].target > 0.0) {
                 continue;
             }
+            sum_w += w;
             if particles[i].visibility == Visibility::Unknown {
                 particles[i].visibility = if i > 0
                     && particles[i - 1].wi == particles[i].wi
@@ -1291,42 +1083,17 @@ impl FrameContext<'_> {
                 };
             }
             let x = &particles[i];
-            if x.visibility == Visibility::Visible {
-                sum += x.unshadowed * (w / x.target);
+            if x.visibility != Visibility::Visible {
+                blocked += x.unshadowed * (w / x.target);
             }
         }
-        if sum_w > 0.0 && state.z > 0.0 {
-            sum * (state.z / sum_w)
+        if sum_w > 0.0 {
+            z - blocked * (state.z / sum_w)
         } else {
-            Vec3::ZERO
+            // No particle carries mass: no light was found to block.
+            z
         }
     }
-}
-
-/// An independent proposal's pending terms `min(γ_t, γ_{t−1}) V / (n_e p_e + n_b p_b)` and
-/// `(γ_t − γ_{t−1})⁺ V / (…)`, with V the Russian-roulette weight `1{traced, visible}/P` in the
-/// visibility-aware mode and 1 otherwise; `None` when both terms are 0.
-fn pending_term(record: &MoveRecord, n_env: f32, n_brdf: f32, aware: bool) -> Option<PendingTerm> {
-    if !(record.proposed && record.target > 0.0) {
-        return None;
-    }
-    let v = if aware {
-        match record.trace {
-            Some(t) if t.visible => 1.0 / t.probability,
-            _ => return None,
-        }
-    } else {
-        1.0
-    };
-    let denom = n_env * record.pdf_env + n_brdf * record.pdf_brdf;
-    (denom > 0.0).then(|| PendingTerm {
-        wi: record.wi,
-        texel: record.texel,
-        f_cos: record.f_cos,
-        now: record.target,
-        scale: v / denom,
-        kernel: (record.kind != MoveKind::Environment) as u8,
-    })
 }
 
 /// The number of births per frame for `n` particles: `⌈fraction · n⌉` (0 for a fraction of 0).
