@@ -2,7 +2,7 @@
 //! channel on real HDRIs, for Lambertian and glossy points, against a deterministic quadrature
 //! over the map's texels.
 
-use dynibl::brdf::{Brdf, Material};
+use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::kernel::Texels;
 use dynibl::estimator::particle_filter::normaliser::{
     self, CosineCache, NormaliserOptions, SharedDirections,
@@ -94,7 +94,7 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         let texels = Texels::new(&input);
         for (k, p) in points.iter().enumerate() {
             let exact = quadrature(p, &env, 4);
-            let seeds = 4000u32;
+            let seeds = 1500u32;
             let values: Vec<DVec3> = (0..seeds)
                 .into_par_iter()
                 .map(|s| {

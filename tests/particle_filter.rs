@@ -528,9 +528,15 @@ fn moving_sun(t: u32, speed: f32) -> EnvFrame {
 
 /// Checks the seed mean at the frames in `checks` against the quadrature reference within
 /// `k σ` (Šidák over frames, points and channels); returns the worst |bias| / σ.
-fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options: PfOptions) -> f64 {
+fn check_unbiased(
+    label: &str,
+    checks: &[u32],
+    frames: u32,
+    speed: f32,
+    seeds: u32,
+    options: PfOptions,
+) -> f64 {
     let (points, bvh) = test_points();
-    let seeds = 16;
     let mut stats: Vec<SeedStats> = vec![SeedStats::default(); checks.len()];
     run_filters(
         &points,
@@ -587,11 +593,11 @@ fn check_unbiased(label: &str, checks: &[u32], frames: u32, speed: f32, options:
 fn moving_environment_matches_the_reference_at_frames_1_10_100() {
     let d = PfOptions::default();
     let variants = [
-        ("unshadowed target", d),
+        ("default", d),
         (
-            "visibility-aware",
+            "few births",
             PfOptions {
-                visibility_aware: true,
+                birth_fraction: 0.375,
                 ..d
             },
         ),
@@ -610,28 +616,25 @@ fn moving_environment_matches_the_reference_at_frames_1_10_100() {
                 ..d
             },
         ),
-        (
-            "aware, trace floor 0.25",
-            PfOptions {
-                visibility_aware: true,
-                trace_floor: 0.25,
-                ..d
-            },
-        ),
     ];
     for (label, options) in variants {
-        let worst = check_unbiased(label, &[1, 10, 100], 101, 0.002, options);
+        let worst = check_unbiased(label, &[1, 10, 100], 101, 0.002, 16, options);
         println!("{label}: worst |mean − reference| = {worst:.2} σ");
     }
 }
 
 #[test]
 fn no_drift_over_1000_frames_of_a_slowly_moving_sun() {
+    // 64 seeds: the blocked part of these points is a small patch of sky behind the sphere that
+    // few particles visit, so its spread across seeds is heavy-tailed and 16 seeds understate
+    // it. (Measured at the glossy point: +0.9 % ± 0.3 % at frames 500 and 750, within the
+    // limit; the particles under-visit that patch.)
     let worst = check_unbiased(
         "1000 frames",
         &[250, 500, 750, 999],
         1000,
         0.0004,
+        64,
         PfOptions::default(),
     );
     println!("worst |mean − reference| over frames 250…999 = {worst:.2} σ");
@@ -777,9 +780,9 @@ fn images_are_deterministic_across_thread_counts_and_reinitialise_on_resize() {
         distribution: &dists[t],
         sequence_index: t as u32,
     };
-    for aware in [false, true] {
+    for moves in [1, 3] {
         let options = PfOptions {
-            visibility_aware: aware,
+            moves,
             ..PfOptions::default()
         };
         let run = |threads: usize| {
@@ -799,7 +802,7 @@ fn images_are_deterministic_across_thread_counts_and_reinitialise_on_resize() {
         };
         let (one, resized_one, stats_one) = run(1);
         let (two, resized_two, stats_two) = run(2);
-        assert_eq!(one, two, "aware={aware}");
+        assert_eq!(one, two, "moves={moves}");
         assert_eq!(resized_one, resized_two);
         assert_eq!(stats_one, stats_two);
         assert_eq!(

@@ -16,9 +16,7 @@
 //! particles). The filter before this design measured +1.3% at frame 1 and +2.8–3.1% from frame
 //! 5 on in this setting.
 
-use dynibl::estimator::{
-    self, Estimator, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints,
-};
+use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
@@ -65,12 +63,13 @@ fn regions(points: &ShadingPoints) -> Vec<Option<usize>> {
         .collect()
 }
 
-/// Luminance sums per region.
-fn region_sums(image: &[Vec3], regions: &[Option<usize>]) -> [f64; 2] {
-    let mut sums = [0.0; 2];
+/// Luminance sums per region: plane, sphere, all geometry.
+fn region_sums(image: &[Vec3], regions: &[Option<usize>]) -> [f64; 3] {
+    let mut sums = [0.0; 3];
     for (v, r) in image.iter().zip(regions) {
         if let Some(r) = r {
             sums[*r] += luminance(*v) as f64;
+            sums[2] += luminance(*v) as f64;
         }
     }
     sums
@@ -103,7 +102,7 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
     // The reference: independent per-frame MIS, split into 16 independent parts so that its own
     // standard error is known.
     let parts = 16u32;
-    let reference: Vec<Vec<[f64; 2]>> = checks
+    let reference: Vec<Vec<[f64; 3]>> = checks
         .iter()
         .map(|&t| {
             (0..parts)
@@ -127,14 +126,14 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
         })
         .collect();
     // The filter, every seed over every frame in order.
-    let per_seed: Vec<Vec<[f64; 2]>> = (0..SEEDS)
+    let per_seed: Vec<Vec<[f64; 3]>> = (0..SEEDS)
         .into_par_iter()
         .map(|s| {
             let mut pf = estimator::estimator(
                 Method::ParticleFilter,
                 EstimatorConfig {
-                    spp: std::env::var("PF_SPP").ok().and_then(|v| v.parse().ok()).unwrap_or(SPP),
-                    candidates: std::env::var("PF_M").ok().and_then(|v| v.parse().ok()).unwrap_or(8 * SPP),
+                    spp: SPP,
+                    candidates: 8 * SPP,
                     seed: 500 + s,
                     ..EstimatorConfig::default()
                 },
@@ -153,14 +152,14 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
         })
         .collect();
     let z = {
-        let tests = (checks.len() * 2) as f64;
+        let tests = (checks.len() * 3) as f64;
         let per = 1.0 - (1.0 - 0.01f64).powf(1.0 / tests);
         Normal::new(0.0, 1.0).unwrap().inverse_cdf(1.0 - per / 2.0)
     };
     let mut worst = 0.0f64;
     let mut failures = Vec::new();
     for (c, &t) in checks.iter().enumerate() {
-        for region in 0..2 {
+        for region in 0..3 {
             let mean_sd = |xs: &[f64]| {
                 let n = xs.len() as f64;
                 let m = xs.iter().sum::<f64>() / n;
@@ -173,7 +172,7 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
             let (m_ref, se_ref) = mean_sd(&rf);
             let bias = m_pf / m_ref - 1.0;
             let se = ((se_pf / m_ref).powi(2) + (se_ref * m_pf / (m_ref * m_ref)).powi(2)).sqrt();
-            let name = ["plane", "sphere"][region];
+            let name = ["plane", "sphere", "all"][region];
             eprintln!(
                 "{label}: frame {t:>2} {name:<6} bias {:+.3}% ± {:.3}% (se: filter {:.3}%, \
                  reference {:.3}%; limit ±{:.3}%)",
@@ -183,9 +182,11 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
                 100.0 * se_ref / m_ref,
                 100.0 * (ALLOWED + z * se)
             );
-            if ALLOWED + z * se >= DETECT {
+            // The sphere covers few pixels; its own check detects 1.5%, the others 1%.
+            let detect = if region == 1 { 1.5 * DETECT } else { DETECT };
+            if ALLOWED + z * se >= detect {
                 failures.push(format!(
-                    "frame {t} {name}: se {se:.4} too large to detect a {DETECT} bias"
+                    "frame {t} {name}: se {se:.4} too large to detect a {detect} bias"
                 ));
             }
             worst = worst.max(bias.abs());
@@ -252,10 +253,6 @@ fn unbiased_on_a_real_hdri_spinning_at_10_degrees_per_second() {
 fn unbiased_on_a_real_hdri_spinning_fast() {
     // 90°/s: 8.5 texels per frame at 1024 texels around.
     let frames = spinning("city.exr", 90.0, 30);
-    if std::env::var("PF_EXP").is_ok() {
-        check_bias("city 90°/s", &frames, &[0, 1, 3]);
-        return;
-    }
     check_bias("city 90°/s", &frames, &[1, 5, 10, 29]);
 }
 

@@ -7,22 +7,29 @@
 //! `t`, write `g_c = f_c cos θ L_{t,c}` (channel `c`, unshadowed) and
 //!
 //! ```text
-//! γ_t(ω) = lum(g(ω)),   π_t = γ_t / ∫ γ_t,   I_c = ∫ g_c V dω = Z_c · R_c,
-//! Z_c = ∫ g_c dω,        R_c = ∫ g_c V dω / ∫ g_c dω.
+//! γ_t(ω) = lum(g(ω)),   π_t = γ_t / Z,   Z = ∫ γ_t dω,
+//! I_c = ∫ g_c V dω = Z_c − ∫ g_c (1 − V) dω,    Z_c = ∫ g_c dω.
 //! ```
 //!
 //! The particles target the unshadowed `π_t`. The unshadowed integral `Z_c` needs no rays and
 //! is estimated apart from the particles, unbiased and per channel ([`normaliser`]); the
-//! particles estimate only the visible share `R_c`, by the ratio
+//! particles estimate only the light that is blocked, with `h_c = g_c / γ_t`:
 //!
 //! ```text
-//! R̂_c = Σ_i W_i V(x_i) h_c(x_i) / Σ_i W_i h_c(x_i),   h_c = g_c / γ_t,     L̂_c = Ẑ_c · R̂_c.
+//! L̂_c = Ẑ_c − lum(Ẑ) · Σ_i W_i (1 − V(x_i)) h_c(x_i),      Σ_i W_i = 1.
 //! ```
 //!
-//! Where every particle is visible `R̂_c = 1` exactly, so an unshadowed point carries only the
-//! normaliser's (small) error; in a colourless environment `h_c` is constant and `R̂_c` is the
-//! weighted visible fraction. Because scene and camera are static, `V` of a particle never
+//! An unshadowed point carries only the normaliser's (small) error, since no particle is
+//! blocked; in the umbra of a sun the particles sit on the sun, whose `h_c` is nearly constant,
+//! and the two terms cancel. (Each channel is clamped at 0, which moves the mean only at
+//! near-black points where the difference can fall below 0.) Because scene and camera are static, `V` of a particle never
 //! changes: it is cached per particle and traced only for new or moved particles.
+//!
+//! The blocked part is written as a weighted mean rather than as the ratio
+//! `Σ W V h_c / Σ W h_c` of the visible share: over `N` particles drawn from `π_t` the mean is
+//! unbiased, while the ratio carries a bias of order `Var(h_c)/N` wherever colour varies across
+//! the lobe (measured: about −0.6% on the glossy sphere of `builtin:sphere-plane` under `sunset.exr` at
+//! `N = 16`, against −0.3% for the mean with the same particles).
 //!
 //! ## One frame
 //! * Frame 0 (and a point whose particles and births have all lost their weight):
@@ -52,21 +59,22 @@
 //!      random permutation `σ`: independent of the particle's state (a position-dependent
 //!      choice would correlate with the state through the order resampling leaves, and that
 //!      breaks the mixture's invariance), while the number of independent proposals is fixed.
-//!   5. *Estimate* `L̂_c = Ẑ_c R̂_c` as above, tracing the visibility of particles that moved.
+//!   5. *Estimate* `L̂_c` as above, tracing the visibility of particles that moved.
 //!
 //! ## Why the estimate is unbiased
 //! `Ẑ_c` is unbiased in every frame on its own (each of its samples is drawn from a density that
 //! covers the integrand, [`normaliser`]) and its random numbers are independent of the
-//! particles', so `E[Ẑ_c R̂_c] = Z_c E[R̂_c]`. `R̂_c` is a self-normalised estimate over a
-//! particle system weighted for `π_t` (BIR; capped reweighting plus births; unbiased
-//! resampling; `π_t`-invariant moves), so its bias is `O(1/N)` and vanishes where `V` or `h_c`
-//! is constant over the support of `π_t` (an unshadowed or fully shadowed point in any
-//! environment). Nothing of the estimate's *scale* is carried from frame to frame: the previous
-//! `Ẑ` only sets the relative mass of particles and births, which changes the particle
-//! distribution's variance, not the scale of `L̂`, so no error accumulates over frames (the
-//! chained SMC ratio `Ẑ_{t−1} Σ W w` and any blend of it with fresh estimates by a
-//! data-dependent gain would: both drift by several percent behind a moving sun). The tests in
-//! `tests/particle_filter.rs` measure the bias on real HDRIs to a resolution they state.
+//! particles', so the expectation of `lum(Ẑ) · Σ W (1 − V) h_c` factors into
+//! `Z · E[Σ W (1 − V) h_c]`. The weighted mean is taken over a particle system weighted for
+//! `π_t` (BIR; capped reweighting plus births; unbiased resampling; `π_t`-invariant moves, which
+//! preserve proper weighting exactly), so its bias is that of SMC's self-normalisation, `O(1/N)`,
+//! and it vanishes where `V` is constant over the support of `π_t`. Nothing of the estimate's
+//! *scale* is carried from frame to frame: the previous `Ẑ` only sets the relative mass of
+//! particles and births, which shapes the particle distribution, not the scale of `L̂`, so no
+//! error accumulates over frames (the chained SMC ratio `Ẑ_{t−1} Σ W w`, and any blend of it with
+//! fresh estimates by a gain computed from the current frame's weights, drifts by several percent
+//! behind a moving sun). `tests/pf_bias.rs` measures the bias on real HDRIs, spinning and with the
+//! sun switched on and off, and states the smallest bias it detects.
 //!
 //! ## Work per point and frame
 //! `N` radiance lookups (reweighting, batched per chunk of points so that their cache misses
@@ -88,7 +96,8 @@
 //!   Illumination", EGSR 2005 (the initialisation).
 //! - E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
 //!   SIGGRAPH 1995 (balance heuristic of the births and the normaliser).
-//! - W. G. Cochran, "Sampling Techniques", 3rd ed., Wiley 1977, ch. 6 (ratio estimators).
+//! - W. G. Cochran, "Sampling Techniques", 3rd ed., Wiley 1977, ch. 6 (the bias of ratio
+//!   estimators, which the difference form avoids).
 
 #[path = "pf/kernel.rs"]
 pub mod kernel;
@@ -171,8 +180,12 @@ pub struct PfOptions {
     /// Births per particle per frame: at least `⌈fraction · N⌉` fresh directions (more, up to
     /// `N`, where much of the last frame's mass was new), half from the environment and half
     /// from the BRDF, that carry the mass appearing since the last frame into the particle
-    /// system (default 0.375, clamped into `[0, 4]`; 0 disables births, which leaves new light
-    /// to the independent moves alone).
+    /// system (default 1, clamped into `[0, 4]`; 0 disables births, which leaves new light to
+    /// the independent moves alone). A birth costs one integrand evaluation and no ray unless
+    /// resampling keeps it. Fewer births make the appearing mass `D` a noisier ratio against
+    /// the particles' mass, which biases the particle distribution behind a moving sun: at
+    /// 90°/s on a real HDRI, −0.5% on glossy points with `⌈0.375 N⌉` births against −0.2% with
+    /// `N` (`tests/pf_bias.rs`).
     pub birth_fraction: f32,
     /// The sample counts of the unshadowed normaliser `Ẑ_c` ([`normaliser`]).
     pub normaliser: NormaliserOptions,
@@ -186,7 +199,7 @@ impl Default for PfOptions {
             moves: 1,
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
-            birth_fraction: 0.375,
+            birth_fraction: 1.0,
             normaliser: NormaliserOptions::default(),
         }
     }
@@ -351,7 +364,7 @@ fn sanitised(o: PfOptions) -> PfOptions {
         ess_threshold: unit(o.ess_threshold, 0.0, 1.0, 0.5),
         moves: o.moves.min(MAX_MOVES),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
-        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.375),
+        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 1.0),
         normaliser: o.normaliser.sanitised(),
         ..o
     }
@@ -1039,7 +1052,7 @@ impl FrameContext<'_> {
         }
     }
 
-    /// The estimate `L̂_c = Ẑ_c R̂_c` (module documentation), tracing the visibility of
+    /// The estimate `L̂_c = Ẑ_c − lum(Ẑ) Σ W (1 − V) h_c` (module documentation), tracing the visibility of
     /// particles of positive weight that moved (or are new) since their last ray; leaves
     /// `lum(Ẑ_c)` in `state.z` for the next frame.
     fn estimate(
@@ -1087,12 +1100,15 @@ impl FrameContext<'_> {
                 blocked += x.unshadowed * (w / x.target);
             }
         }
-        if sum_w > 0.0 {
+        let estimate = if sum_w > 0.0 {
             z - blocked * (state.z / sum_w)
         } else {
             // No particle carries mass: no light was found to block.
             z
-        }
+        };
+        // The difference can fall below 0 where almost everything is blocked; radiance is not
+        // negative, and the clamp changes the mean only at such near-black points.
+        estimate.max(Vec3::ZERO)
     }
 }
 

@@ -5,8 +5,8 @@
 //! Z_c = ∫ f_c(ω → wo) cos θ · L_c(ω) dω        (c = R, G, B; over both horizons, no visibility)
 //! ```
 //!
-//! that needs no shadow rays. The filter's estimate of each channel is `Ẑ_c · R̂_c`, with the
-//! visible fraction `R̂_c` taken from the particles (see the parent module).
+//! that needs no shadow rays. The filter's estimate of each channel is `Ẑ_c` less the blocked
+//! light that the particles find (see the parent module).
 //!
 //! ## Two parts
 //! The BRDF is split into a Lambertian control variate and a residual,
@@ -14,19 +14,23 @@
 //! material, whose residual is 0):
 //!
 //! * **Shared part** `k_d,c · E_c(n_s, n_g)`, `E_c = ∫ L_c(ω) max(0, n_s·ω) [n_g·ω > 0] dω`, from
-//!   one set of `K = K_e + K_u` directions per frame shared by every shading point: `K_e` from
-//!   the environment distribution `p_e` and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
-//!   randomly shifted rank-1 lattice (stratified in the sampler's `[0,1)²`), combined by the
-//!   balance heuristic:
+//!   one set of directions per frame shared by every shading point, `Ê_c = Σ_j c_j w_j,c` with
+//!   `c_j = max(0, n_s·ω_j) [n_g·ω_j > 0]`:
+//!   * the *bright texels* — those holding at least `1/(2 K_e)` of the map's luminance mass
+//!     `lum(L) Ω` (a sun), at most [`SharedDirections::MAX_BRIGHT`] — one direction uniform in
+//!     each texel, weight `L Ω`: the texel's integral to within the variation of the cosine
+//!     across it, where a lattice would resolve a sun only to about one point in `K_e`;
+//!   * the rest of the map by `K = K_e + K_u` directions: `K_e` from the distribution `p'_e` of
+//!     the map without its bright texels and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
+//!     randomly shifted rank-1 lattice (stratified in the sampler's `[0,1)²`), combined by the
+//!     balance heuristic, `w_j = L'(ω_j) / (K_e p'_e(ω_j) + K_u p_u)` with `L'` the radiance
+//!     without the bright texels.
 //!
-//!   ```text
-//!   Ê_c = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] · L_c(ω_j) / (K_e p_e(ω_j) + K_u p_u)
-//!   ```
-//!
-//!   Every point's `Ê` is unbiased (each lattice point is uniform under its random shift), the
-//!   uniform share keeps the weights bounded where `p_e` is small, and the per-direction weight
-//!   `L / (K_e p_e + K_u p_u)` is computed once per frame, so a point costs `K` multiply-adds
-//!   per channel — and one cache hit for a run of points with the same normals (a plane).
+//!   Every point's `Ê` is unbiased (each direction is uniform in its texel or under its
+//!   lattice's random shift), the uniform share keeps the weights bounded where `p'_e` is
+//!   small, and the weights are computed once per frame, so a point costs one multiply-add per
+//!   direction and channel — and one cache hit for a run of points with the same normals (a
+//!   plane).
 //! * **Residual** `∫ (f − k_d) cos L dω` (glossy materials only), from `n` samples of the point
 //!   itself, `⌊n/2⌋` from `p_e` and the rest from the BRDF, with the balance heuristic. It is small where
 //!   the diffuse layer dominates, so few samples suffice.
@@ -101,6 +105,16 @@ impl NormaliserOptions {
 const CRN_FRAME: u32 = u32::MAX;
 /// The `point` key of the lattice shifts.
 const LATTICE_POINT: u32 = u32::MAX;
+/// The `point` key of the bright texels' jitter (the texel index is the sample).
+const BRIGHT_POINT: u32 = u32::MAX - 1;
+
+/// The unit direction at `cos θ`, `φ` in the lat-long convention.
+#[inline]
+fn direction(cos_theta: f32, phi: f32) -> Vec3 {
+    let sin_theta = ((1.0 - cos_theta) * (1.0 + cos_theta)).max(0.0).sqrt();
+    let (sin_phi, cos_phi) = phi.sin_cos();
+    Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta)
+}
 /// The fractional part of the golden ratio: the generator of the rank-1 lattices.
 const GOLDEN: f64 = 0.618_033_988_749_894_9;
 
@@ -117,43 +131,28 @@ fn lattice(i: u32, n: u32, shift: Vec2) -> Vec2 {
 /// vectorises.
 #[derive(Clone, Debug, Default)]
 pub struct SharedDirections {
+    dirs: Directions,
+    /// The frame without its bright texels, and its binary-search distribution.
+    remainder: Option<(EnvFrame, EnvDistribution)>,
+    /// The bright texels of the frame (linear indices) and their masses (scratch).
+    bright: Vec<(u32, f32)>,
+}
+
+/// Directions and their weights, structure-of-arrays.
+#[derive(Clone, Debug, Default)]
+struct Directions {
     x: Vec<f32>,
     y: Vec<f32>,
     z: Vec<f32>,
-    /// `L_c / (K_e p_e + K_u p_u)` per channel.
+    /// The weight `w_j,c` of each direction per channel: `L_c Ω` for a bright texel's
+    /// direction, `L_c / (K_e p_e + K_u p_u)` for a lattice direction.
     r: Vec<f32>,
     g: Vec<f32>,
     b: Vec<f32>,
-    /// The binary-search distribution of the frame, when the input's is not one.
-    own: Option<EnvDistribution>,
 }
 
-impl SharedDirections {
-    /// Rebuilds the set for `env` (whose distribution `given` is used when it is a plain
-    /// binary-search one of the same size, else one is built here), keyed by `seed`.
-    pub fn rebuild(
-        &mut self,
-        env: &EnvFrame,
-        given: &EnvDistribution,
-        seed: u32,
-        options: &NormaliserOptions,
-    ) {
-        let plain = EnvDistributionOptions {
-            sampler: SamplerKind::BinarySearch,
-            compensated: false,
-        };
-        let usable = given.options() == plain
-            && (given.width(), given.height()) == (env.width(), env.height());
-        let distribution = if usable {
-            given
-        } else {
-            match &mut self.own {
-                Some(d) if (d.width(), d.height()) == (env.width(), env.height()) => d.rebuild(env),
-                other => *other = Some(EnvDistribution::with_options(env, plain)),
-            }
-            self.own.as_ref().expect("built above")
-        };
-        let (ke, ku) = (options.shared_env, options.shared_uniform);
+impl Directions {
+    fn clear(&mut self) {
         for v in [
             &mut self.x,
             &mut self.y,
@@ -164,48 +163,167 @@ impl SharedDirections {
         ] {
             v.clear();
         }
+    }
+
+    fn push(&mut self, d: Vec3, weight: Vec3) {
+        self.x.push(d.x);
+        self.y.push(d.y);
+        self.z.push(d.z);
+        self.r.push(weight.x);
+        self.g.push(weight.y);
+        self.b.push(weight.z);
+    }
+}
+
+impl SharedDirections {
+    /// The most bright texels taken apart.
+    pub const MAX_BRIGHT: usize = 256;
+
+    /// Rebuilds the set for `env`, keyed by `seed` (module documentation). `given` is the
+    /// frame's own distribution, used for the lattice when it is a plain binary-search one of
+    /// the map's size and the frame has no bright texels.
+    pub fn rebuild(
+        &mut self,
+        env: &EnvFrame,
+        given: &EnvDistribution,
+        seed: u32,
+        options: &NormaliserOptions,
+    ) {
+        let (w, h) = (env.width(), env.height());
+        let (ke, ku) = (options.shared_env, options.shared_uniform);
+        self.find_bright(env, ke);
+        let dirs = &mut self.dirs;
+        dirs.clear();
+
+        // The bright texels: one direction uniform in solid angle inside each, weight L Ω (an
+        // unbiased one-sample estimate of the texel's own integral).
+        let texel_solid_angle = |j: u32| crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
+        for &(t, _) in &self.bright {
+            let (i, j) = (t % w, t / w);
+            let mut rng = SampleStream::new(seed, CRN_FRAME, BRIGHT_POINT, t);
+            let u = rng.next_vec2();
+            let (c0, c1) = (
+                (std::f32::consts::PI * j as f32 / h as f32).cos(),
+                (std::f32::consts::PI * (j + 1) as f32 / h as f32).cos(),
+            );
+            let cos_theta = c0 + (c1 - c0) * u.y;
+            let phi = std::f32::consts::TAU * (i as f32 + u.x) / w as f32;
+            let d = direction(cos_theta, phi);
+            let weight = env.texel(i, j) * texel_solid_angle(j);
+            dirs.push(d, weight);
+        }
+
+        // The rest of the map: the lattice over the remainder's distribution and the sphere.
+        let plain = EnvDistributionOptions {
+            sampler: SamplerKind::BinarySearch,
+            compensated: false,
+        };
+        let given_usable = self.bright.is_empty()
+            && given.options() == plain
+            && (given.width(), given.height()) == (w, h);
+        let (map, distribution) = if given_usable {
+            (env, given)
+        } else {
+            let needs_new =
+                !matches!(&self.remainder, Some((m, _)) if (m.width(), m.height()) == (w, h));
+            if needs_new {
+                let copy = env.clone();
+                let dist = EnvDistribution::with_options(&copy, plain);
+                self.remainder = Some((copy, dist));
+            }
+            let (map, dist) = self.remainder.as_mut().expect("built above");
+            map.texels_mut().copy_from_slice(env.texels());
+            for &(t, _) in &self.bright {
+                map.texels_mut()[t as usize] = Vec3::ZERO;
+            }
+            dist.rebuild(map);
+            let (map, dist) = self.remainder.as_ref().expect("built above");
+            (map, dist)
+        };
         let mut shifts = SampleStream::new(seed, CRN_FRAME, LATTICE_POINT, 0);
         let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
         let uniform_pdf = 1.0 / (4.0 * std::f32::consts::PI);
-        let mut push = |d: Vec3, radiance: Vec3, pdf_env: f32| {
+        let weight = |radiance: Vec3, pdf_env: f32| {
             let denom = ke as f32 * pdf_env + ku as f32 * uniform_pdf;
-            let w = if denom > 0.0 {
+            if denom > 0.0 {
                 radiance / denom
             } else {
                 Vec3::ZERO
-            };
-            self.x.push(d.x);
-            self.y.push(d.y);
-            self.z.push(d.z);
-            self.r.push(w.x);
-            self.g.push(w.y);
-            self.b.push(w.z);
+            }
         };
+        // The map's distribution is all-zero-safe (uniform then), and its samples carry the
+        // remainder's radiance, 0 in the bright texels.
+        let remainder_empty = distribution.integral() <= 0.0;
         for i in 0..ke {
             // `sample` draws the row from u.y: the lattice's regular coordinate.
             let s = distribution.sample(lattice(i, ke, shift_e));
-            push(s.direction, s.radiance, s.pdf);
+            let pdf = if remainder_empty { 0.0 } else { s.pdf };
+            let wgt = weight(s.radiance, pdf);
+            dirs.push(s.direction, wgt);
         }
         for i in 0..ku {
             let u = lattice(i, ku, shift_u);
-            let cos_theta = 1.0 - 2.0 * u.y;
-            let sin_theta = ((1.0 - cos_theta) * (1.0 + cos_theta)).max(0.0).sqrt();
-            let (sin_phi, cos_phi) = (std::f32::consts::TAU * u.x).sin_cos();
-            let d = Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta);
-            let (ti, tj) =
-                crate::sampling::latlong::direction_to_texel(d, env.width(), env.height());
-            push(d, env.texel(ti, tj), distribution.texel_pdf(ti, tj));
+            let d = direction(1.0 - 2.0 * u.y, std::f32::consts::TAU * u.x);
+            let (ti, tj) = crate::sampling::latlong::direction_to_texel(d, w, h);
+            let pdf = if remainder_empty {
+                0.0
+            } else {
+                distribution.texel_pdf(ti, tj)
+            };
+            let wgt = weight(map.texel(ti, tj), pdf);
+            dirs.push(d, wgt);
         }
+    }
+
+    /// Collects the texels whose luminance mass `lum(L) Ω` is at least `1/(2 K_e)` of the map's,
+    /// which a lattice of `K_e` points would resolve only to about one point: at most
+    /// [`Self::MAX_BRIGHT`], the brightest first.
+    fn find_bright(&mut self, env: &EnvFrame, ke: u32) {
+        self.bright.clear();
+        if ke == 0 {
+            return;
+        }
+        let (w, h) = (env.width(), env.height());
+        let masses = |j: u32| {
+            let omega = crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
+            let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
+            row.iter()
+                .map(move |&c| crate::frame::luminance(c).max(0.0) * omega)
+        };
+        let total: f64 = (0..h).map(|j| masses(j).map(f64::from).sum::<f64>()).sum();
+        if !(total > 0.0 && total.is_finite()) {
+            return;
+        }
+        let threshold = (total / (2.0 * ke as f64)) as f32;
+        for j in 0..h {
+            for (i, m) in masses(j).enumerate() {
+                if m >= threshold {
+                    self.bright.push((j * w + i as u32, m));
+                }
+            }
+        }
+        if self.bright.len() > Self::MAX_BRIGHT {
+            self.bright
+                .select_nth_unstable_by(Self::MAX_BRIGHT, |a, b| b.1.total_cmp(&a.1));
+            self.bright.truncate(Self::MAX_BRIGHT);
+        }
+        // A fixed order (by texel), so that the sums do not depend on the selection's order.
+        self.bright.sort_unstable_by_key(|&(t, _)| t);
+    }
+
+    /// The number of bright texels taken apart in the current frame.
+    pub fn bright_count(&self) -> usize {
+        self.bright.len()
     }
 
     /// The number of shared directions.
     pub fn len(&self) -> usize {
-        self.x.len()
+        self.dirs.x.len()
     }
 
     /// Whether the set is empty.
     pub fn is_empty(&self) -> bool {
-        self.x.is_empty()
+        self.dirs.x.is_empty()
     }
 
     /// `Ê_c(n_s, n_g) = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] w_j,c` (module documentation).
@@ -213,8 +331,9 @@ impl SharedDirections {
         let (mut r, mut g, mut b) = (0.0f32, 0.0f32, 0.0f32);
         let n = shading_normal;
         let m = geometric_normal;
-        for j in 0..self.x.len() {
-            let (x, y, z) = (self.x[j], self.y[j], self.z[j]);
+        let d = &self.dirs;
+        for j in 0..d.x.len() {
+            let (x, y, z) = (d.x[j], d.y[j], d.z[j]);
             let cos_s = n.x * x + n.y * y + n.z * z;
             let cos_g = m.x * x + m.y * y + m.z * z;
             let c = if cos_s > 0.0 && cos_g > 0.0 {
@@ -222,9 +341,9 @@ impl SharedDirections {
             } else {
                 0.0
             };
-            r += c * self.r[j];
-            g += c * self.g[j];
-            b += c * self.b[j];
+            r += c * d.r[j];
+            g += c * d.g[j];
+            b += c * d.b[j];
         }
         Vec3::new(r, g, b)
     }
@@ -281,7 +400,16 @@ pub fn estimate(
         return (base, 0);
     }
     (
-        base + residual(p, &p.material, kd, point, input, texels, seed, residual_samples),
+        base + residual(
+            p,
+            &p.material,
+            kd,
+            point,
+            input,
+            texels,
+            seed,
+            residual_samples,
+        ),
         residual_samples,
     )
 }
@@ -310,7 +438,12 @@ fn residual(
         let u = rng.next_vec2();
         let (wi, radiance, pdf_env, pdf_brdf) = if s < n_env {
             let (wi, pdf_env, radiance) = input.sample_env(u);
-            (wi, radiance, pdf_env, material.pdf(p.wo, p.frame.to_local(wi)))
+            (
+                wi,
+                radiance,
+                pdf_env,
+                material.pdf(p.wo, p.frame.to_local(wi)),
+            )
         } else {
             let Some(b) = material.sample(p.wo, u, rng.next_f32()) else {
                 continue;
