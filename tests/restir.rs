@@ -11,8 +11,8 @@ use dynibl::brdf::Material;
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::restir::{Restir, RestirOptions};
 use dynibl::estimator::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, ShadingPoints, SurfacePoint,
-    per_frame,
+    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, ShadingPoint, ShadingPoints,
+    SurfacePoint, per_frame,
 };
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
@@ -450,8 +450,11 @@ fn renders_through_the_estimator_contract_deterministically_and_reinitialises() 
             assert_eq!(fa.pixels, fb.pixels, "frame {t} is not deterministic");
             assert_eq!(sa, sb);
             assert_eq!(sa.surface_points, one.surface_count() as u64);
-            // One shadow ray per reservoir that holds a sample: the budget, no more.
-            assert!(sa.shadow_rays <= 3 * sa.surface_points);
+            // One shadow ray per reservoir that holds a sample (the budget), plus, unbiased
+            // with spatial reuse, at most one visibility check per neighbour for its sample.
+            let k = RestirOptions::default().spatial_neighbours as u64;
+            let per_reservoir = if unbiased { 1 + k } else { 1 };
+            assert!(sa.shadow_rays <= 3 * per_reservoir * sa.surface_points);
             assert!(sa.shadow_rays >= 3 * sa.surface_points * 9 / 10);
             assert!(fa.pixels.iter().all(|p| p.is_finite()));
             last = Some(fa);
@@ -596,4 +599,331 @@ fn measurements_on_a_small_moving_sun() {
         });
         println!("small sun, unbiased={unbiased}, mean/ref - 1:{line}");
     }
+}
+
+/// The surface points of `points` with their indices.
+fn surfaces(points: &ShadingPoints) -> Vec<(usize, SurfacePoint)> {
+    points
+        .points()
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| match p {
+            ShadingPoint::Surface(s) => Some((i, *s)),
+            ShadingPoint::Background(_) => None,
+        })
+        .collect()
+}
+
+/// Per surface point: the MIS reference luminance over `seeds` seeds of `spp` samples (mean,
+/// standard error), and the fraction of its unshadowed environment-sampled integrand that is
+/// visible (1 lit, 0 umbra, between: partial shadow).
+fn grid_reference(
+    surface: &[(usize, SurfacePoint)],
+    bvh: &Bvh,
+    input: &FrameInput<'_>,
+    (seeds, spp): (u32, u32),
+) -> Vec<(f64, f64, f64)> {
+    use rayon::prelude::*;
+    let empty = Bvh::new(TriangleMesh::new());
+    surface
+        .par_iter()
+        .map(|(i, p)| {
+            let (mean, err) = mean_and_error((0..seeds).map(|seed| {
+                let cfg = config(spp, 0, 5000 + seed);
+                per_frame::estimate_point(p, bvh, input, &cfg, *i as u32, (spp / 2, spp / 2))
+                    .radiance
+            }));
+            let cfg = config(512, 0, 77);
+            let lit = per_frame::estimate_point(p, bvh, input, &cfg, *i as u32, (512, 0));
+            let all = per_frame::estimate_point(p, &empty, input, &cfg, *i as u32, (512, 0));
+            let fraction =
+                luminance(lit.radiance) as f64 / (luminance(all.radiance) as f64).max(1e-12);
+            (luminance(mean) as f64, luminance(err) as f64, fraction)
+        })
+        .collect()
+}
+
+/// Renders `frames` with a fresh estimator per seed; returns, per seed, the luminance of the
+/// surface points (in `surface` order) at frame `at`.
+#[allow(clippy::too_many_arguments)] // a test helper: the set-up travels as is.
+fn grid_runs(
+    unbiased: bool,
+    options: RestirOptions,
+    (spp, m): (u32, u32),
+    seeds: std::ops::Range<u32>,
+    scene: &Scene,
+    points: &ShadingPoints,
+    surface: &[(usize, SurfacePoint)],
+    frames: &[(EnvFrame, EnvDistribution)],
+    at: &[usize],
+) -> Vec<Vec<Vec<f64>>> {
+    let per_pixel = points.per_pixel() as usize;
+    assert_eq!(per_pixel, 1);
+    seeds
+        .map(|seed| {
+            let mut restir = Restir::with_options(unbiased, config(spp, m, seed), options);
+            let mut out = Vec::new();
+            for t in 0..frames.len() {
+                let (frame, stats) = restir.render(points, scene.bvh(), &input(frames, t));
+                let k = options
+                    .spatial_neighbours
+                    .min(dynibl::estimator::restir::MAX_SPATIAL_NEIGHBOURS as u32)
+                    as u64;
+                let extra = if unbiased && options.visibility_reuse {
+                    k
+                } else {
+                    0
+                };
+                assert!(stats.shadow_rays <= spp as u64 * (1 + extra) * stats.surface_points);
+                if at.contains(&t) {
+                    out.push(
+                        surface
+                            .iter()
+                            .map(|(i, _)| luminance(frame.pixels[*i]) as f64)
+                            .collect(),
+                    );
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// Mean and standard error over seeds of `f(run)`.
+fn over_seeds(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = values.collect();
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// The sphere-plane scene at `size`², one shading point per pixel, under a soft light from +X
+/// 40° up whose shadow (umbra and a wide penumbra) falls on the ground in view.
+fn shadow_setup(
+    size: u32,
+    frames: usize,
+    degrees_per_frame: f32,
+) -> (Scene, ShadingPoints, Vec<(EnvFrame, EnvDistribution)>) {
+    let scene = small_scene(size);
+    let points = ShadingPoints::build(&scene, 1);
+    let frames = sequence(frames, |t| {
+        blob_map(-90.0 + 30.0 + degrees_per_frame * t as f32)
+    });
+    (scene, points, frames)
+}
+
+#[test]
+fn unbiased_spatiotemporal_matches_mis_in_and_around_a_shadow() {
+    // 24×24 pixels of sphere-plane, a soft light moving 1° per frame; frame 3 (after three
+    // temporal and four spatial passes) of 256 independent seeds against a per-point MIS
+    // reference (64 seeds × 256 samples). Checked: (a) every pixel, |z| < 5 (Bonferroni over
+    // ~400 points: a false failure about 2·10⁻⁴); (b) the mean over the partial-shadow points
+    // (visible fraction of the light in (0.05, 0.95)) and over the lit and umbra points, each
+    // within 4.5 combined standard errors. The standard errors are printed: with 256 seeds
+    // the partial-shadow mean is known to about 0.3 %, so a relative bias of about 1.5 % there
+    // fails (b), and a bias of ~20 % of one pixel's value fails (a).
+    let (scene, points, frames) = shadow_setup(24, 4, 1.0);
+    let surface = surfaces(&points);
+    let checked = 3usize;
+    let reference = grid_reference(&surface, scene.bvh(), &input(&frames, checked), (64, 256));
+    let partial: Vec<usize> = (0..surface.len())
+        .filter(|&j| (0.05..0.95).contains(&reference[j].2))
+        .collect();
+    let umbra: Vec<usize> = (0..surface.len())
+        .filter(|&j| reference[j].2 <= 0.05)
+        .collect();
+    let lit: Vec<usize> = (0..surface.len())
+        .filter(|&j| reference[j].2 >= 0.95)
+        .collect();
+    println!(
+        "{} surface points: {} partial shadow, {} umbra, {} lit",
+        surface.len(),
+        partial.len(),
+        umbra.len(),
+        lit.len()
+    );
+    assert!(
+        partial.len() >= 30 && lit.len() >= 30,
+        "the shadow must be in view"
+    );
+    for (unbiased, label) in [(true, "unbiased"), (false, "biased")] {
+        let runs = grid_runs(
+            unbiased,
+            RestirOptions::default(),
+            (2, 8),
+            0..256,
+            &scene,
+            &points,
+            &surface,
+            &frames,
+            &[checked],
+        );
+        let mut worst = 0.0f64;
+        for j in 0..surface.len() {
+            let (mean, err) = over_seeds(runs.iter().map(|r| r[0][j]));
+            let z = (mean - reference[j].0) / (err * err + reference[j].1.powi(2)).sqrt().max(1e-9);
+            worst = worst.max(z.abs());
+        }
+        let mut region_z = Vec::new();
+        for (name, region) in [("partial", &partial), ("umbra", &umbra), ("lit", &lit)] {
+            if region.len() < 10 {
+                continue;
+            }
+            let (mean, err) = over_seeds(
+                runs.iter()
+                    .map(|r| region.iter().map(|&j| r[0][j]).sum::<f64>() / region.len() as f64),
+            );
+            let expected =
+                region.iter().map(|&j| reference[j].0).sum::<f64>() / region.len() as f64;
+            let ref_err = region
+                .iter()
+                .map(|&j| reference[j].1.powi(2))
+                .sum::<f64>()
+                .sqrt()
+                / region.len() as f64;
+            let combined = (err * err + ref_err * ref_err).sqrt();
+            let z = (mean - expected) / combined;
+            println!(
+                "{label}: {name}: mean/reference - 1 = {:+.4} (σ {:.4}), z = {z:+.2}",
+                mean / expected - 1.0,
+                combined / expected
+            );
+            region_z.push((name, z));
+        }
+        println!("{label}: worst per-point |z| = {worst:.2}");
+        if unbiased {
+            assert!(
+                worst < 5.0,
+                "a point deviates from the reference: |z| = {worst}"
+            );
+            for (name, z) in region_z {
+                assert!(z.abs() < 4.5, "{name}: mean deviates, z = {z}");
+            }
+        }
+    }
+}
+
+#[test]
+fn spatial_reuse_reduces_error_against_temporal_only_at_equal_spp() {
+    // A smooth environment (the soft light over the sky, static) over sphere-plane at 32²: from
+    // frame 2 on, the RMSE over the lit ground plane
+    // against a MIS reference with spatial reuse (default options) must be well below
+    // temporal-only reuse's (spatial_neighbours = 0), both with spp = 1 reservoir of M = 8
+    // candidates, for both variants. (The unbiased variant spends up to k extra visibility
+    // rays per reservoir on the MIS weights; the biased one none.)
+    let scene = small_scene(32);
+    let points = ShadingPoints::build(&scene, 1);
+    let frames = sequence(8, |_| blob_map(-60.0));
+    let surface = surfaces(&points);
+    let reference = grid_reference(&surface, scene.bvh(), &input(&frames, 0), (32, 256));
+    // The lit ground plane in view (the sphere's glossy, curved points have few similar
+    // neighbours at this resolution, and in the penumbra the unbiased variant's visibility
+    // MIS gives back most of what it gains).
+    let ground: Vec<usize> = (0..surface.len())
+        .filter(|&j| surface[j].1.frame.normal.y > 0.99 && reference[j].2 >= 0.95)
+        .collect();
+    assert!(ground.len() > 150, "{}", ground.len());
+    let at: Vec<usize> = (2..frames.len()).collect();
+    for unbiased in [true, false] {
+        let mut rmse = [0.0f64; 2];
+        for (v, k) in [RestirOptions::default().spatial_neighbours, 0]
+            .into_iter()
+            .enumerate()
+        {
+            let options = RestirOptions {
+                spatial_neighbours: k,
+                ..Default::default()
+            };
+            let runs = grid_runs(
+                unbiased,
+                options,
+                (1, 8),
+                0..16,
+                &scene,
+                &points,
+                &surface,
+                &frames,
+                &at,
+            );
+            let (mut sum, mut n) = (0.0f64, 0.0f64);
+            for run in &runs {
+                for frame in run {
+                    for &j in &ground {
+                        sum += (frame[j] - reference[j].0).powi(2);
+                        n += 1.0;
+                    }
+                }
+            }
+            rmse[v] = (sum / n).sqrt();
+        }
+        let ratio = rmse[0] / rmse[1];
+        println!(
+            "unbiased={unbiased}: RMSE spatiotemporal {:.4}, temporal only {:.4}, ratio {ratio:.3}",
+            rmse[0], rmse[1]
+        );
+        // Measured (16 seeds): about 0.87 unbiased, see the report for the biased value.
+        let bound = if unbiased { 0.93 } else { 0.8 };
+        assert!(ratio < bound, "spatial reuse does not help: {ratio}");
+    }
+}
+
+/// Measurements behind the option defaults (run with `cargo test --release --test restir --
+/// measurements_of_the_spatial_options --ignored --nocapture`): surface RMSE of sphere-plane at
+/// 32² under a static sky for history caps, neighbour counts and radii, spp 1, M 8.
+#[test]
+#[ignore]
+fn measurements_of_the_spatial_options() {
+    let scene = small_scene(32);
+    let points = ShadingPoints::build(&scene, 1);
+    let frames = sequence(8, |_| sky_map());
+    let surface = surfaces(&points);
+    let reference = grid_reference(&surface, scene.bvh(), &input(&frames, 0), (32, 256));
+    let at: Vec<usize> = (2..frames.len()).collect();
+    for unbiased in [true, false] {
+        for cap in [1u32, 4, 20] {
+            for (k, r) in [(0u32, 5.0f32), (3, 3.0), (3, 6.0), (3, 10.0), (5, 6.0)] {
+                let options = RestirOptions {
+                    history_cap: cap,
+                    spatial_neighbours: k,
+                    spatial_radius: r,
+                    ..Default::default()
+                };
+                let runs = grid_runs(
+                    unbiased,
+                    options,
+                    (1, 8),
+                    0..6,
+                    &scene,
+                    &points,
+                    &surface,
+                    &frames,
+                    &at,
+                );
+                let (mut sum, mut n) = (0.0f64, 0.0f64);
+                for run in &runs {
+                    for frame in run {
+                        for (j, value) in frame.iter().enumerate() {
+                            sum += (value - reference[j].0).powi(2);
+                            n += 1.0;
+                        }
+                    }
+                }
+                println!(
+                    "unbiased={unbiased} cap {cap} k {k} r {r}: rmse {:.4}",
+                    (sum / n).sqrt()
+                );
+            }
+        }
+    }
+}
+
+/// A 128×64 sky gradient from blue-white at the zenith to darker at the nadir: smooth, low
+/// dynamic range.
+fn sky_map() -> EnvFrame {
+    let (w, h) = (128u32, 64u32);
+    let texels = (0..w * h)
+        .map(|p| Vec3::new(0.4, 0.6, 1.0) * (1.0 - (p / w) as f32 / h as f32 * 0.7))
+        .collect();
+    EnvFrame::new(0, 0.0, w, h, texels)
 }

@@ -1,7 +1,10 @@
-//! Temporal weighted-reservoir resampling (ReSTIR-style), the reservoir baseline of the
+//! Spatiotemporal weighted-reservoir resampling (ReSTIR-style), the reservoir baseline of the
 //! particle filter: per shading point `spp` reservoirs, each fed every frame by fresh candidates
-//! from the environment and the BRDF and merged with its own reservoir of the previous frame,
-//! whose sample is re-weighted under the current frame's target.
+//! from the environment and the BRDF, merged with its own reservoir of the previous frame
+//! (whose sample is re-weighted under the current frame's target), and then, in
+//! [`Estimator::render`], resampled together with the temporal results of `k` neighbour points
+//! on the image grid (the spatial pass). [`Restir::render_surface_points`] has no image grid and
+//! stays temporal-only.
 //!
 //! ## Notation
 //! Shading point `x` (static: the camera and scene do not move), frame `t`, direction `ω`:
@@ -75,7 +78,54 @@
 //!   changes nothing that is counted. The unbiased variant therefore traces exactly as many
 //!   shadow rays as the biased one (no Z counting with visibility checks is needed).
 //!
-//! **3. Shading.** One shadow ray for `y` (if the reservoir holds a sample); each channel's
+//! **3. Spatial pass** (`k = spatial_neighbours > 0`, [`Estimator::render`] only). The temporal
+//! results of all points are computed first into a read-only buffer; then each reservoir of
+//! point `x_0` draws `k` neighbour pixels uniformly in a disk of `spatial_radius` pixels (a
+//! random shading point of each), skipping points off the image, background, duplicates, and
+//! points whose shading normal is more than about 25° off or whose roughness or metalness
+//! differs by more than 0.1 (a test of geometry and material only, never of the samples, so
+//! it keeps the unbiased variant unbiased). Inputs `l = 0..n` (the point itself and the
+//! accepted neighbours, slot `k` of each) hold `(y_l, W_l, c_l, p̂_l(y_l))` with the temporal
+//! confidence `c_l = M + H_l`. Every `y_l` is a world direction and the environment is
+//! distant, so it is valid at `x_0`; it is re-weighted under `x_0`'s target `p̂_0` (its BRDF,
+//! normal and `wo`):
+//!
+//! ```text
+//! w_l = m̃_l(y_l) · p̂_0(y_l) · W_l,        select s ∝ w_l,        W = Σ_l w_l / p̂_0(y_s)
+//! ```
+//!
+//! * **biased**: `m̃_l = c_l / Σ_j c_j` (constant; it darkens where a neighbour's domain lacks
+//!   directions lit at `x_0`, e.g. near shadow edges, and with visibility reuse that deficit
+//!   compounds over frames: measured −17 % in a penumbra and −4.5 % on lit points near it in
+//!   `tests/restir.rs`).
+//! * **unbiased**: the generalised balance heuristic `m̃_l(y) = c_l p̂_l(y) / Σ_j c_j p̂_j(y)`
+//!   (Lin et al. 2022; Bitterli et al. 2020, Sec. 4), `p̂_j` the unshadowed target of point
+//!   `j`. With visibility reuse (default) the inputs do not cover the same domain: a
+//!   neighbour's temporal reservoir lost, through its previous reservoir, the directions
+//!   occluded *at the neighbour*, so it only estimates `∫ g` for `g` vanishing where `V_j = 0`.
+//!   The contribution weight of the selected input is therefore taken with visibility,
+//!   `m_s(y) = c_s p̂_s(y) V_s(y) / Σ_j c_j p̂_j(y) V_j(y)`: since `w_s = m̃_s p̂_0 W_s`, setting
+//!   `W = m_s(y_s) W_s Σ_l w_l / w_s` gives
+//!
+//!   ```text
+//!   W = Σ_l w_l / p̂_0(y_s) · V_s(y_s) · Σ_j c_j p̂_j(y_s) / Σ_j c_j p̂_j(y_s) V_j(y_s)
+//!   ```
+//!
+//!   and `E[g(Y) W] = Σ_s E[g(y_s) m_s(y_s) W_s] = Σ_s ∫ g m_s = ∫ g` for every `g` vanishing
+//!   where `p̂_0 V_0 = 0` (the ratio `w_s / Σ w` of the selection cancels; the argument needs
+//!   only the marginal of each input, so the correlation between neighbours' reservoirs does
+//!   not matter, and `m_s` vanishes wherever input `s` cannot produce `y`). `V_0(y_s)` is the
+//!   shading ray; `V_j(y_s)` costs one shadow ray from each neighbour with `c_j p̂_j(y_s) > 0`,
+//!   traced only when `V_0(y_s) = 1` (otherwise the contribution and, with visibility reuse,
+//!   the stored weight are 0), and counted in [`RenderStats::shadow_rays`]. Without
+//!   visibility reuse every reservoir covers its whole `supp p̂` (by induction over frames:
+//!   the candidates do, `m_c + m_p = 1` in the temporal merge, `m̃` sums to 1 in the spatial
+//!   one), so then `m_s = m̃_s`, the ratio is 1 and no extra rays are traced.
+//!
+//! The result is shaded (step 4) and stored for the next frame's temporal merge, its `p̂_0(y)`
+//! as the stored target and its confidence `min(Σ_l c_l, cap · M)`.
+//!
+//! **4. Shading.** One shadow ray for `y` (if the reservoir holds a sample); each channel's
 //! estimate is `f̃_t(y) V(y) W`, averaged over the `spp` reservoirs of the point. With
 //! visibility reuse (default, as in the paper) a reservoir whose sample is occluded keeps its
 //! confidence but `W = 0` for the next frame, so occluded samples are not carried forward:
@@ -90,11 +140,26 @@
 //! soft light it is well below (both measured in `tests/restir.rs`).
 //!
 //! ## Cost per point and frame
-//! `spp` shadow rays; `spp · M` candidate evaluations plus one re-evaluation of the previous
-//! sample per reservoir (plus one lookup of the previous environment in the unbiased
-//! variant). Randomness: candidate `j` of reservoir `k` uses the stream of sample
-//! `k (M + 1) + j` (its dimension 3 decides the reservoir update), the merge uses sample
-//! `k (M + 1) + M`.
+//! Temporal: `spp · M` candidate evaluations plus one re-evaluation of the previous sample per
+//! reservoir (plus one lookup of the previous environment in the unbiased variant). Spatial,
+//! per reservoir with `n − 1 ≤ k` accepted neighbours: `n` environment lookups and BRDF
+//! evaluations at `x_0`, and in the unbiased variant `n (n − 1)` more BRDF evaluations for
+//! `p̂_j(y_l)`. Shadow rays: `spp` (biased, or unbiased without visibility reuse); unbiased
+//! with visibility reuse and spatial reuse at most `spp (1 + k)`. Without spatial reuse
+//! (`k = 0` or [`Restir::render_surface_points`]) exactly `spp`.
+//!
+//! Randomness: candidate `j` of reservoir `k` uses the stream of sample `k (M + 1) + j` (its
+//! dimension 3 decides the reservoir update), the merge uses sample `k (M + 1) + M`, and the
+//! spatial pass of reservoir `k` sample `2³¹ + k` (neighbour offsets, then the selection), so
+//! images do not depend on thread scheduling.
+//!
+//! ## Defaults
+//! `spatial_neighbours = 3`, `spatial_radius = 3` px, `history_cap = 20`, from
+//! `measurements_of_the_spatial_options` in `tests/restir.rs` (sphere-plane at 32², static
+//! sky, spp 1, M 8; surface RMSE): the radius 3 beat 6 and 10 in every case, and with spatial
+//! reuse cap 20 beat caps 4 and 1 on that static scene (unbiased 0.053 vs 0.058 and 0.068).
+//! On moving lights a small cap is far better (see the limits above): lower `history_cap`
+//! for fast-changing environments.
 //!
 //! ## References
 //! B. Bitterli, C. Wyman, M. Pharr, P. Shirley, A. Lefohn, W. Jarosz, "Spatiotemporal
@@ -114,6 +179,10 @@ use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
 
+#[path = "restir_spatial.rs"]
+mod spatial;
+pub use spatial::MAX_SPATIAL_NEIGHBOURS;
+
 /// Options of the reservoir estimator.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RestirOptions {
@@ -124,6 +193,14 @@ pub struct RestirOptions {
     /// Visibility reuse: a reservoir whose sample is found occluded carries no weight into the
     /// next frame (default true, as the paper does).
     pub visibility_reuse: bool,
+    /// Spatial reuse: how many neighbour points `k` each reservoir is resampled with after the
+    /// temporal pass (default 3; 0 disables the spatial pass, leaving temporal-only reuse; at
+    /// most [`MAX_SPATIAL_NEIGHBOURS`]). Only [`Estimator::render`] has neighbours: points
+    /// given to [`Restir::render_surface_points`] are never combined.
+    pub spatial_neighbours: u32,
+    /// The radius, in pixels, of the disk on the image grid that neighbours are drawn from
+    /// uniformly (default 10).
+    pub spatial_radius: f32,
 }
 
 impl Default for RestirOptions {
@@ -131,6 +208,8 @@ impl Default for RestirOptions {
         RestirOptions {
             history_cap: 20,
             visibility_reuse: true,
+            spatial_neighbours: 3,
+            spatial_radius: 3.0,
         }
     }
 }
@@ -179,7 +258,7 @@ fn reflectance(p: &SurfacePoint, wi_world: Vec3) -> Option<Vec3> {
     (wi.z > 0.0).then(|| p.material.eval(p.wo, wi) * wi.z)
 }
 
-/// The temporal weighted-reservoir estimator, biased or unbiased (see the module docs). Its
+/// The spatiotemporal weighted-reservoir estimator, biased or unbiased (see the module docs). Its
 /// state is one flat array of `spp` reservoirs per shading point, kept across frames.
 ///
 /// Frames are expected in increasing `sequence_index`. A frame whose index does not exceed the
@@ -247,7 +326,9 @@ impl Restir {
 
     /// Renders one frame at free-standing surface points, point `i` keyed (for the random
     /// numbers and the reservoirs) as shading point `i`; state is kept across calls as in
-    /// [`Estimator::render`]. For analyses and tests that need no camera.
+    /// [`Estimator::render`]. For analyses and tests that need no camera. The points have no
+    /// image grid, so there is no spatial pass: this is temporal-only reuse whatever
+    /// `spatial_neighbours` says.
     pub fn render_surface_points(
         &mut self,
         points: &[SurfacePoint],
@@ -346,9 +427,39 @@ impl Restir {
         r: &mut Reservoir,
         out: &mut PointEstimate,
     ) -> Vec3 {
+        let t = self.temporal(at, k, r, out);
+        let m = self.config.candidates.max(1);
+        let cap = self.options.history_cap.saturating_mul(m);
+        // Stored confidence min(M + H, cap·M): the next frame's H never exceeds the cap.
+        r.confidence = t.confidence.min(cap);
+
+        // 3. Shading: one shadow ray for y, estimate f̃_t(y) V(y) W.
+        let Some(y) = t.chosen else {
+            r.contribution_weight = 0.0;
+            r.target = 0.0;
+            return Vec3::ZERO;
+        };
+        let weight = t.total / y.target;
+        r.wi_world = y.wi_world;
+        r.target = y.target;
+        r.contribution_weight = weight;
+        out.shadow_rays += 1;
+        if visible(at.p, at.bvh, y.wi_world) {
+            y.unshadowed * weight
+        } else {
+            if self.options.visibility_reuse {
+                r.contribution_weight = 0.0;
+            }
+            Vec3::ZERO
+        }
+    }
+
+    /// Steps 1 and 2 of one reservoir: streaming RIS over this frame's candidates and the
+    /// temporal merge with the previous frame's reservoir `r` (read only).
+    fn temporal(&self, at: &At<'_>, k: u32, r: &Reservoir, out: &mut PointEstimate) -> Temporal {
         let At {
             p,
-            bvh,
+            bvh: _,
             input,
             point,
         } = *at;
@@ -466,27 +577,39 @@ impl Restir {
                 }
             }
         }
-        // Stored confidence min(M + H, cap·M): the next frame's H never exceeds the cap.
-        r.confidence = m.saturating_add(history).min(cap);
+        Temporal {
+            chosen: chosen.filter(|_| total > 0.0 && total.is_finite()),
+            total,
+            confidence: m.saturating_add(history),
+        }
+    }
+}
 
-        // 3. Shading: one shadow ray for y, estimate f̃_t(y) V(y) W.
-        let Some(y) = chosen.filter(|_| total > 0.0 && total.is_finite()) else {
-            r.contribution_weight = 0.0;
-            r.target = 0.0;
-            return Vec3::ZERO;
-        };
-        let weight = total / y.target;
-        r.wi_world = y.wi_world;
-        r.target = y.target;
-        r.contribution_weight = weight;
-        out.shadow_rays += 1;
-        if visible(p, bvh, y.wi_world) {
-            y.unshadowed * weight
-        } else {
-            if self.options.visibility_reuse {
-                r.contribution_weight = 0.0;
-            }
-            Vec3::ZERO
+/// The outcome of the temporal pass of one reservoir (steps 1 and 2).
+#[derive(Clone, Copy, Debug)]
+struct Temporal {
+    /// The selected sample, `None` if the reservoir is empty.
+    chosen: Option<Selected>,
+    /// `Σ w` of the merge: `W = total / p̂_t(y)`.
+    total: f32,
+    /// The confidence this frame, `M + H` (before the clamp to `cap · M`).
+    confidence: u32,
+}
+
+impl Temporal {
+    /// As a reservoir (its confidence the unclamped `M + H`), for the spatial pass.
+    fn reservoir(&self) -> Reservoir {
+        match self.chosen {
+            Some(y) => Reservoir {
+                wi_world: y.wi_world,
+                contribution_weight: self.total / y.target,
+                target: y.target,
+                confidence: self.confidence,
+            },
+            None => Reservoir {
+                confidence: self.confidence,
+                ..Reservoir::default()
+            },
         }
     }
 }
@@ -516,6 +639,11 @@ impl Estimator for Restir {
         if w == 0 || h == 0 {
             self.end_frame(state, input);
             return (frame, RenderStats::default());
+        }
+        if self.options.spatial_neighbours > 0 && self.config.spp > 0 {
+            let stats = self.render_spatiotemporal(points, bvh, input, &mut state, &mut frame);
+            self.end_frame(state, input);
+            return (frame, stats);
         }
         let this = &*self;
         let row_points = w * per_pixel;
