@@ -1,8 +1,11 @@
-//! Option groups shared by several commands: the synthetic sky's parameters and the environment
-//! source with its filtering.
+//! Option groups shared by several commands: the synthetic sky's parameters, the environment
+//! source with its filtering, and the options of the stateful estimators.
 
 use super::{parse_frames, parse_size};
 use dynibl::Result;
+use dynibl::estimator::EstimatorConfig;
+use dynibl::estimator::particle_filter::{KernelMix, NormaliserOptions, PfOptions, ResamplingScheme};
+use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
 use dynibl::filter::FilterConfig;
 use dynibl::source::pattern::FrameRange;
 use dynibl::source::synthetic::SyntheticConfig;
@@ -127,6 +130,172 @@ impl EnvArgs {
         FilterConfig {
             ema: self.ema,
             sampling_size: self.sampling_size,
+        }
+    }
+}
+
+/// The options of the stateful estimators: the particle filter (`--method pf`) and the
+/// reservoir method (`restir`, `restir-unbiased`). Each method reads only its own.
+#[derive(Debug, Clone, clap::Args)]
+#[command(next_help_heading = "Particle filter (--method pf)")]
+pub struct EstimatorArgs {
+    /// Resample when the effective sample size falls below this fraction of the particles.
+    #[arg(long, value_name = "FRACTION", default_value_t = PfOptions::default().ess_threshold)]
+    pub pf_ess_threshold: f32,
+    /// Resampling scheme: systematic, stratified or residual.
+    #[arg(long, value_name = "SCHEME", default_value = "systematic")]
+    pub pf_resampling: ResamplingScheme,
+    /// Metropolis-Hastings moves per particle per frame (at most 64).
+    #[arg(long, value_name = "K", default_value_t = PfOptions::default().moves)]
+    pub pf_moves: u32,
+    /// Kernel mix of the moves, `WALK:ENV:BRDF` (relative probabilities of the random walk and
+    /// of independent proposals from the environment and from the BRDF).
+    #[arg(long, value_name = "WALK:ENV:BRDF", value_parser = parse_kernel_mix, default_value = "0.5:0.25:0.25")]
+    pub pf_kernel: KernelMix,
+    /// Acceptance rate the random walk's width adapts towards.
+    #[arg(long, value_name = "RATE", default_value_t = PfOptions::default().target_acceptance)]
+    pub pf_target_acceptance: f32,
+    /// Births per particle per frame: fresh directions that carry newly appearing light (0
+    /// disables them).
+    #[arg(long, value_name = "FRACTION", default_value_t = PfOptions::default().birth_fraction)]
+    pub pf_births: f32,
+    /// Normaliser: shared directions per frame from the environment distribution.
+    #[arg(long, value_name = "N", default_value_t = NormaliserOptions::default().shared_env)]
+    pub pf_shared_env: u32,
+    /// Normaliser: shared directions per frame uniform on the sphere.
+    #[arg(long, value_name = "N", default_value_t = NormaliserOptions::default().shared_uniform)]
+    pub pf_shared_uniform: u32,
+    /// Normaliser: samples per glossy point and frame for the non-Lambertian residual.
+    #[arg(long, value_name = "N", default_value_t = NormaliserOptions::default().residual)]
+    pub pf_residual: u32,
+    /// Reservoirs: history cap, in multiples of the candidates (0: no temporal reuse).
+    #[arg(long, value_name = "CAP", default_value_t = RestirOptions::default().history_cap, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
+    pub restir_history_cap: u32,
+    /// Reservoirs: spatial neighbours merged per reservoir and frame (0: temporal only).
+    #[arg(long, value_name = "K", default_value_t = RestirOptions::default().spatial_neighbours, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
+    pub restir_neighbours: u32,
+    /// Reservoirs: radius in pixels within which spatial neighbours are drawn.
+    #[arg(long, value_name = "PIXELS", default_value_t = RestirOptions::default().spatial_radius, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
+    pub restir_radius: f32,
+    /// Reservoirs: keep occluded samples' weight for the next frame (no visibility reuse).
+    #[arg(long, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
+    pub restir_no_visibility_reuse: bool,
+}
+
+fn parse_kernel_mix(s: &str) -> Result<KernelMix, String> {
+    let parts: Vec<&str> = s.split(':').collect();
+    let values: Vec<f32> = parts
+        .iter()
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| format!("`{s}` is not WALK:ENV:BRDF with three numbers (e.g. 0.5:0.25:0.25)"))?;
+    match values[..] {
+        [a, b, c] if [a, b, c].iter().all(|x| x.is_finite() && *x >= 0.0) && a + b + c > 0.0 => {
+            Ok(KernelMix {
+                random_walk: a,
+                environment: b,
+                brdf: c,
+            })
+        }
+        _ => Err(format!(
+            "`{s}`: give three non-negative numbers WALK:ENV:BRDF, not all 0"
+        )),
+    }
+}
+
+impl EstimatorArgs {
+    /// Checks the values that have a range.
+    ///
+    /// # Errors
+    /// [`dynibl::Error::Config`] naming the flag.
+    pub fn validate(&self) -> Result<()> {
+        let unit = |name: &'static str, x: f32| {
+            if (0.0..=1.0).contains(&x) {
+                Ok(())
+            } else {
+                Err(dynibl::Error::config(name, format!("{x} is not in [0, 1]")))
+            }
+        };
+        unit("--pf-ess-threshold", self.pf_ess_threshold)?;
+        unit("--pf-target-acceptance", self.pf_target_acceptance)?;
+        if !(0.0..=4.0).contains(&self.pf_births) {
+            return Err(dynibl::Error::config(
+                "--pf-births",
+                format!("{} is not in [0, 4]", self.pf_births),
+            ));
+        }
+        if self.pf_moves > 64 {
+            return Err(dynibl::Error::config(
+                "--pf-moves",
+                format!("{} is more than 64", self.pf_moves),
+            ));
+        }
+        if self.pf_shared_env + self.pf_shared_uniform == 0 {
+            return Err(dynibl::Error::config(
+                "--pf-shared-env",
+                "--pf-shared-env and --pf-shared-uniform cannot both be 0",
+            ));
+        }
+        let max = NormaliserOptions::MAX_SHARED;
+        for (name, v) in [
+            ("--pf-shared-env", self.pf_shared_env),
+            ("--pf-shared-uniform", self.pf_shared_uniform),
+        ] {
+            if v > max {
+                return Err(dynibl::Error::config(name, format!("{v} is more than {max}")));
+            }
+        }
+        if self.pf_residual > NormaliserOptions::MAX_RESIDUAL {
+            return Err(dynibl::Error::config(
+                "--pf-residual",
+                format!(
+                    "{} is more than {}",
+                    self.pf_residual,
+                    NormaliserOptions::MAX_RESIDUAL
+                ),
+            ));
+        }
+        if self.restir_neighbours as usize > MAX_SPATIAL_NEIGHBOURS {
+            return Err(dynibl::Error::config(
+                "--restir-neighbours",
+                format!(
+                    "{} is more than {MAX_SPATIAL_NEIGHBOURS}",
+                    self.restir_neighbours
+                ),
+            ));
+        }
+        if !(self.restir_radius.is_finite() && self.restir_radius >= 0.0) {
+            return Err(dynibl::Error::config(
+                "--restir-radius",
+                format!("{} is not a radius in pixels", self.restir_radius),
+            ));
+        }
+        Ok(())
+    }
+
+    /// `base` with these options (its budget fields kept).
+    pub fn apply(&self, base: EstimatorConfig) -> EstimatorConfig {
+        EstimatorConfig {
+            pf: PfOptions {
+                ess_threshold: self.pf_ess_threshold,
+                resampling: self.pf_resampling,
+                moves: self.pf_moves,
+                kernel: self.pf_kernel,
+                target_acceptance: self.pf_target_acceptance,
+                birth_fraction: self.pf_births,
+                normaliser: NormaliserOptions {
+                    shared_env: self.pf_shared_env,
+                    shared_uniform: self.pf_shared_uniform,
+                    residual: self.pf_residual,
+                },
+            },
+            restir: RestirOptions {
+                history_cap: self.restir_history_cap,
+                visibility_reuse: !self.restir_no_visibility_reuse,
+                spatial_neighbours: self.restir_neighbours,
+                spatial_radius: self.restir_radius,
+            },
+            ..base
         }
     }
 }

@@ -1,6 +1,6 @@
 //! `dynibl render`: renders a scene under an environment stream, frame by frame.
 
-use super::args::EnvArgs;
+use super::args::{EnvArgs, EstimatorArgs};
 use super::{CliError, parse_size, progress};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
@@ -72,6 +72,8 @@ pub struct RenderArgs {
     #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
     env_sampler: EnvSampler,
     #[command(flatten)]
+    estimator: EstimatorArgs,
+    #[command(flatten)]
     env: EnvArgs,
 }
 
@@ -95,12 +97,13 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         .map(SequencePattern::parse)
         .transpose()?;
     let png_pattern = a.png.as_deref().map(SequencePattern::parse).transpose()?;
-    let config = EstimatorConfig {
+    a.estimator.validate()?;
+    let config = a.estimator.apply(EstimatorConfig {
         spp: a.spp,
         candidates: a.candidates.unwrap_or(8 * a.spp).max(1),
         seed: a.seed,
         ..EstimatorConfig::default()
-    };
+    });
 
     let t0 = Instant::now();
     let scene = Scene::load(

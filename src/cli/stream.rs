@@ -2,7 +2,7 @@
 //! (source → filter + CDF → render → encode on their own threads), with stage profiling, PFM or
 //! raw `gbrpf32le` frames on standard input and a PFM stream on standard output.
 
-use super::args::EnvArgs;
+use super::args::{EnvArgs, EstimatorArgs};
 use super::{CliError, parse_size, progress};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
@@ -70,6 +70,8 @@ pub struct RenderOptions {
     #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
     pub(crate) env_sampler: EnvSampler,
     #[command(flatten)]
+    pub(crate) estimator: EstimatorArgs,
+    #[command(flatten)]
     pub(crate) env: EnvArgs,
 }
 
@@ -83,12 +85,12 @@ pub(crate) enum EnvSampler {
 impl RenderOptions {
     /// The estimator's parameters.
     fn estimator_config(&self) -> EstimatorConfig {
-        EstimatorConfig {
+        self.estimator.apply(EstimatorConfig {
             spp: self.spp,
             candidates: self.candidates.unwrap_or(8 * self.spp).max(1),
             seed: self.seed,
             ..EstimatorConfig::default()
-        }
+        })
     }
 
     /// The EXR encoding, with the run's parameters as header attributes.
@@ -236,6 +238,7 @@ fn is_closed_stdout(e: &PipelineError) -> bool {
 
 pub fn run(a: StreamArgs) -> Result<(), CliError> {
     let r = &a.render;
+    r.estimator.validate()?;
     if r.spp == 0 {
         return Err(Error::config("--spp", "must be at least 1").into());
     }
