@@ -1,13 +1,22 @@
 //! The quality benchmark behind `dynibl evaluate`: every method on one scene and environment
-//! sequence, at equal shadow rays per shading point per frame and at equal wall time, against a
-//! reference of independent per-frame high-budget MIS renders.
+//! sequence, at equal shadow rays and at equal wall time, against a reference of independent
+//! per-frame high-budget MIS renders.
 //!
 //! For each method and seed the sequence is rendered in frame order (stateful methods carry
 //! their state), and per frame the error against the reference is taken. Reported per method:
-//! shadow rays per shading point per frame actually traced, ms per frame, RMSE (the root of the
-//! MSE averaged over frames and seeds), relMSE (likewise), tRMSE (the flicker metric of
-//! [`crate::metrics`], averaged over seeds in the square), and bias: the mean over frames and
-//! pixels of (mean over seeds of the render − reference), with its standard error across seeds.
+//! shadow rays per shading point per frame actually traced, ms per frame (the least over the
+//! seeds of each seed's mean: a min of `seeds` timed runs), its ratio to per-frame MIS's, RMSE
+//! (the root of the MSE averaged over frames and seeds), relMSE (likewise), tRMSE (the flicker
+//! metric of [`crate::metrics`], averaged over seeds in the square), and bias: the mean over
+//! frames and pixels of (mean over seeds of the render − reference), with its standard error
+//! across seeds.
+//!
+//! **Budgets.** [`Evaluation::calibrate`] adjusts each method's budget [`Knob`] until the
+//! measured quantity — rays actually traced per point and frame, or ms per frame — is within
+//! ±5% of MIS's at the base budget (or as close as whole sample counts allow; the table shows
+//! the ratio). The knob is the sample count `spp` (with `8 spp` candidates for the resampling
+//! methods), except for the reservoir method at equal time, which keeps its reservoirs and scales
+//! its candidates `M`, as a real-time renderer would.
 
 use crate::estimator::{self, Estimator, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use crate::frame::EnvFrame;
@@ -51,11 +60,16 @@ pub fn named_sky(name: &str) -> Option<SyntheticConfig> {
     })
 }
 
-/// Frames `0..frames` of a named sequence at `width`×`height`.
+/// The frames `indices` of a named sequence at `width`×`height`.
 ///
 /// # Errors
 /// [`Error::Config`] for an unknown name or invalid sizes.
-pub fn named_sequence(name: &str, frames: usize, width: u32, height: u32) -> Result<Vec<EnvFrame>> {
+pub fn named_sequence(
+    name: &str,
+    indices: &[i64],
+    width: u32,
+    height: u32,
+) -> Result<Vec<EnvFrame>> {
     let sky = named_sky(name).ok_or_else(|| {
         Error::config(
             "sequence",
@@ -65,13 +79,18 @@ pub fn named_sequence(name: &str, frames: usize, width: u32, height: u32) -> Res
             ),
         )
     })?;
+    let frames = indices
+        .iter()
+        .map(|&i| i.max(0) as usize + 1)
+        .max()
+        .unwrap_or(1);
     let source = SyntheticSource::new(SyntheticConfig {
         width,
         height,
         frames,
         ..sky
     })?;
-    Ok((0..frames as i64).map(|i| source.frame_at(i)).collect())
+    Ok(indices.iter().map(|&i| source.frame_at(i)).collect())
 }
 
 /// One method to evaluate: a label and the estimator it builds.
@@ -110,24 +129,60 @@ impl MethodSpec {
         })
     }
 
-    /// The estimator at `spp` with the options of `base` (its candidates when set, else
-    /// `8 × spp` per point for BIR and the particle filter's initialisation, and 8 per
-    /// reservoir for the reservoir method), through the estimator factory.
-    pub fn build(&self, spp: u32, seed: u32, base: &EstimatorConfig) -> Box<dyn Estimator> {
-        let candidates = match self.method {
-            Method::Restir { .. } => 8,
-            _ => (8 * spp).max(8),
-        };
+    /// The budget at `level` for `budget`, with `base_spp` the equal-rays base (module
+    /// documentation).
+    pub fn knob(&self, budget: Budget, level: u32, base_spp: u32) -> Knob {
+        let level = level.max(1);
+        match (self.method, budget) {
+            (Method::Restir { .. }, Budget::EqualTime) => Knob {
+                spp: base_spp.max(1),
+                candidates: level,
+            },
+            (Method::Restir { .. }, Budget::EqualRays) => Knob {
+                spp: level,
+                candidates: RESTIR_CANDIDATES,
+            },
+            _ => Knob {
+                spp: level,
+                candidates: (8 * level).max(8),
+            },
+        }
+    }
+
+    /// The level of `knob` (the inverse of [`Self::knob`]).
+    fn level(&self, budget: Budget, knob: Knob) -> u32 {
+        match (self.method, budget) {
+            (Method::Restir { .. }, Budget::EqualTime) => knob.candidates,
+            _ => knob.spp,
+        }
+    }
+
+    /// The estimator with budget `knob` and the options of `base`, through the estimator
+    /// factory.
+    pub fn build(&self, knob: Knob, seed: u32, base: &EstimatorConfig) -> Box<dyn Estimator> {
         estimator::estimator(
             self.method,
             EstimatorConfig {
-                spp,
-                candidates,
+                spp: knob.spp,
+                candidates: knob.candidates,
                 seed,
                 ..*base
             },
         )
     }
+}
+
+/// Candidates per reservoir of the reservoir method at equal rays (Bitterli et al. use 32 for
+/// lights; 8 suits an environment, whose samples carry their radiance).
+pub const RESTIR_CANDIDATES: u32 = 8;
+
+/// A method's budget: samples per point (particles, reservoirs, rays) and candidates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Knob {
+    /// `spp` of the estimator.
+    pub spp: u32,
+    /// `candidates` of the estimator.
+    pub candidates: u32,
 }
 
 /// Which comparison a row belongs to.
@@ -159,10 +214,15 @@ pub struct Row {
     pub budget: Budget,
     /// The `spp` the method ran with.
     pub spp: u32,
+    /// The candidates per point (per reservoir for the reservoir method) it ran with.
+    pub candidates: u32,
     /// Shadow rays actually traced per shading point per frame.
     pub rays_per_point: f64,
-    /// Wall time per frame, mean over frames and seeds, in milliseconds.
+    /// Wall time per frame in milliseconds: the least over seeds of each seed's mean over
+    /// frames.
     pub ms_per_frame: f64,
+    /// `ms_per_frame` over MIS's at the base budget (filled in by the caller; 0 if unknown).
+    pub time_ratio: f64,
     /// RMSE over frames and seeds.
     pub rmse: f64,
     /// relMSE over frames and seeds.
@@ -195,6 +255,11 @@ pub struct Evaluation<'a> {
     pub base: EstimatorConfig,
 }
 
+/// How close a calibrated budget must come to its target, relative.
+pub const CALIBRATION_TOLERANCE: f64 = 0.05;
+/// The most runs calibration spends on one method.
+const CALIBRATION_RUNS: usize = 6;
+
 /// The distributions the renderer uses by default (alias sampling) for `frames`.
 pub fn distributions(frames: &[EnvFrame]) -> Vec<EnvDistribution> {
     let options = EnvDistributionOptions {
@@ -215,6 +280,7 @@ pub fn render_reference(
     frames: &[EnvFrame],
     distributions: &[EnvDistribution],
     spp: u32,
+    mut on_frame: impl FnMut(usize),
 ) -> Vec<Vec<Vec3>> {
     let config = EstimatorConfig {
         spp,
@@ -232,14 +298,16 @@ pub fn render_reference(
                 distribution,
                 sequence_index: k as u32,
             };
-            mis.render(points, bvh, &input).0.pixels
+            let pixels = mis.render(points, bvh, &input).0.pixels;
+            on_frame(k);
+            pixels
         })
         .collect()
 }
 
 impl Evaluation<'_> {
-    /// Runs `spec` at `spp` over every seed and frame.
-    pub fn run(&self, spec: &MethodSpec, spp: u32, budget: Budget) -> Row {
+    /// Runs `spec` with budget `knob` over every seed and frame.
+    pub fn run(&self, spec: &MethodSpec, knob: Knob, budget: Budget) -> Row {
         let n_frames = self.frames.len();
         let n_pixels = self.reference.first().map_or(0, Vec::len);
         let mut mse_per_frame = vec![0.0f64; n_frames];
@@ -247,9 +315,11 @@ impl Evaluation<'_> {
         let mut trmse_sq = 0.0;
         let mut seed_bias = Vec::with_capacity(self.seeds as usize);
         let mut mean_image = vec![vec![Vec3::ZERO; n_pixels]; n_frames];
-        let (mut rays, mut surface, mut seconds) = (0u64, 0u64, 0.0f64);
+        let (mut rays, mut surface) = (0u64, 0u64);
+        let mut fastest = f64::INFINITY;
         for seed in 0..self.seeds {
-            let mut est = spec.build(spp, 1000 + seed, &self.base);
+            let mut est = spec.build(knob, 1000 + seed, &self.base);
+            let mut seconds = 0.0f64;
             let mut flicker = FlickerAccumulator::default();
             let mut signed = 0.0;
             for k in 0..n_frames {
@@ -272,6 +342,7 @@ impl Evaluation<'_> {
                     *m += *p;
                 }
             }
+            fastest = fastest.min(seconds);
             trmse_sq += flicker.trmse().map_or(0.0, |t| t * t);
             seed_bias.push(signed / n_frames.max(1) as f64);
         }
@@ -293,9 +364,11 @@ impl Evaluation<'_> {
         Row {
             method: spec.label.to_string(),
             budget,
-            spp,
+            spp: knob.spp,
+            candidates: knob.candidates,
             rays_per_point: rays as f64 / surface.max(1) as f64,
-            ms_per_frame: 1e3 * seconds / (s * nf),
+            ms_per_frame: 1e3 * fastest / nf,
+            time_ratio: 0.0,
             rmse: (mse_per_frame.iter().sum::<f64>() / (s * nf)).sqrt(),
             rel_mse: rel_mse / (s * nf),
             trmse: (trmse_sq / s).sqrt(),
@@ -303,5 +376,50 @@ impl Evaluation<'_> {
             bias_stderr: (var / s).sqrt(),
             rmse_per_frame: mse_per_frame.iter().map(|m| (m / s).sqrt()).collect(),
         }
+    }
+
+    /// Runs `spec` with its budget adjusted until `measure(row)` is within
+    /// [`CALIBRATION_TOLERANCE`] of `target` (module documentation), starting from `start`;
+    /// returns the run closest to the target. `measure` must grow with the budget (rays or
+    /// time per frame).
+    pub fn calibrate(
+        &self,
+        spec: &MethodSpec,
+        budget: Budget,
+        start: Knob,
+        base_spp: u32,
+        target: f64,
+        measure: impl Fn(&Row) -> f64,
+    ) -> Row {
+        let mut level = spec.level(budget, start).max(1);
+        let mut tried: Vec<(u32, Row)> = Vec::new();
+        for _ in 0..CALIBRATION_RUNS {
+            let row = self.run(spec, spec.knob(budget, level, base_spp), budget);
+            let value = measure(&row);
+            tried.push((level, row));
+            let ratio = value / target;
+            if !(ratio.is_finite() && ratio > 0.0) || (ratio - 1.0).abs() <= CALIBRATION_TOLERANCE {
+                break;
+            }
+            // The next level by proportion, at least one step in the right direction.
+            let mut next = ((level as f64 / ratio).round() as u32).max(1);
+            if next == level {
+                next = if ratio > 1.0 {
+                    level.saturating_sub(1).max(1)
+                } else {
+                    level + 1
+                };
+            }
+            if next == level || tried.iter().any(|(l, _)| *l == next) {
+                break;
+            }
+            level = next;
+        }
+        let error = |r: &Row| (measure(r) / target - 1.0).abs();
+        tried
+            .into_iter()
+            .map(|(_, r)| r)
+            .min_by(|a, b| error(a).total_cmp(&error(b)))
+            .expect("at least one run")
     }
 }

@@ -5,7 +5,7 @@
 use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::kernel::Texels;
 use dynibl::estimator::particle_filter::normaliser::{
-    self, CosineCache, NormaliserOptions, SharedDirections,
+    CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
 };
 use dynibl::estimator::{FrameInput, SurfacePoint};
 use dynibl::frame::EnvFrame;
@@ -100,20 +100,16 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
                 .map(|s| {
                     let mut shared = SharedDirections::default();
                     let options = NormaliserOptions::default();
-                    shared.rebuild(&env, &dist, s, &options);
+                    shared.rebuild(&env, s, &options);
                     let mut cache = CosineCache::default();
-                    normaliser::estimate(
-                        p,
-                        k as u32,
-                        &input,
-                        &texels,
-                        &shared,
-                        &mut cache,
-                        s,
-                        options.residual,
-                    )
-                    .0
-                    .as_dvec3()
+                    let normaliser = FrameNormaliser {
+                        input: &input,
+                        texels,
+                        shared: &shared,
+                        seed: s,
+                        residual: options.residual,
+                    };
+                    normaliser.estimate(p, k as u32, &mut cache).0.as_dvec3()
                 })
                 .collect();
             let n = seeds as f64;

@@ -4,7 +4,9 @@
 use super::{parse_frames, parse_size};
 use dynibl::Result;
 use dynibl::estimator::EstimatorConfig;
-use dynibl::estimator::particle_filter::{KernelMix, NormaliserOptions, PfOptions, ResamplingScheme};
+use dynibl::estimator::particle_filter::{
+    KernelMix, NormaliserOptions, PfOptions, ResamplingScheme,
+};
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
 use dynibl::filter::FilterConfig;
 use dynibl::source::pattern::FrameRange;
@@ -188,7 +190,9 @@ fn parse_kernel_mix(s: &str) -> Result<KernelMix, String> {
         .iter()
         .map(|p| p.trim().parse::<f32>())
         .collect::<std::result::Result<_, _>>()
-        .map_err(|_| format!("`{s}` is not WALK:ENV:BRDF with three numbers (e.g. 0.5:0.25:0.25)"))?;
+        .map_err(|_| {
+            format!("`{s}` is not WALK:ENV:BRDF with three numbers (e.g. 0.5:0.25:0.25)")
+        })?;
     match values[..] {
         [a, b, c] if [a, b, c].iter().all(|x| x.is_finite() && *x >= 0.0) && a + b + c > 0.0 => {
             Ok(KernelMix {
@@ -242,7 +246,10 @@ impl EstimatorArgs {
             ("--pf-shared-uniform", self.pf_shared_uniform),
         ] {
             if v > max {
-                return Err(dynibl::Error::config(name, format!("{v} is more than {max}")));
+                return Err(dynibl::Error::config(
+                    name,
+                    format!("{v} is more than {max}"),
+                ));
             }
         }
         if self.pf_residual > NormaliserOptions::MAX_RESIDUAL {

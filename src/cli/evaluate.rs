@@ -1,15 +1,16 @@
 //! `dynibl evaluate`: every method against a cached high-budget reference, at equal shadow rays
 //! and at equal wall time, as a table, CSV, JSON and a PNG plot of error per frame.
 
-use super::{CliError, parse_size};
+use super::args::EstimatorArgs;
+use super::{CliError, parse_frames, parse_size};
 use dynibl::Error;
-use dynibl::estimator::ShadingPoints;
+use dynibl::estimator::{EstimatorConfig, ShadingPoints};
 use dynibl::evaluation::{self, ALL_METHODS, Budget, Evaluation, MethodSpec, Row};
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::exr_io::{ExrWriteOptions, read_exr, write_exr};
-use dynibl::source::pattern::SequencePattern;
+use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::{self, SourceOptions};
 use glam::Vec3;
 use std::io::Write;
@@ -18,44 +19,51 @@ use std::path::{Path, PathBuf};
 /// Evaluate every method on a scene and an environment sequence.
 ///
 /// A reference is rendered first — independent per-frame MIS at --reference-spp — and cached
-/// under the output folder, keyed by scene, sequence, sizes, frame count and budget. Then each
-/// method renders the sequence in frame order with --seeds seeds, at --spp shadow rays per
-/// shading point per frame ("equal-rays"), and again with its --spp scaled so that its time per
-/// frame matches MIS at --spp ("equal-time"). The table gives rays/pt/frame, ms/frame, RMSE,
-/// relMSE, tRMSE (flicker) and the bias (mean signed error of the seed-averaged renders, with
-/// its standard error); it is also written as CSV and JSON, with a PNG plot of RMSE per frame.
+/// under the output folder, keyed by scene, sequence, sizes, frames and budget. Then each
+/// method renders the sequence in frame order with --seeds seeds, twice: with its budget
+/// adjusted until it traces as many shadow rays per shading point and frame as MIS at --spp
+/// ("equal-rays"), and until its time per frame (the least over the seeds) is within ±5% of
+/// MIS's ("equal-time"; the reservoir method scales its candidates there). The table gives the
+/// budget, rays/pt/frame, ms/frame and its ratio to MIS, RMSE, relMSE, tRMSE (flicker) and the
+/// bias (mean signed error of the seed-averaged renders, with its standard error); it is also
+/// written as CSV and JSON, with a PNG plot of RMSE per frame.
 ///
-/// Sequences: sun-slow, sun-fast, cloud, lights (the synthetic sky), or hdri:FILE — an EXR or
-/// .hdr image spinning at --spin degrees per second.
+/// Sequences: sun-slow, sun-fast, cloud, lights (the synthetic sky), hdri:FILE (an EXR or .hdr
+/// image spinning at --spin degrees per second), or any environment `render` accepts (an EXR
+/// sequence pattern, a video file, `synthetic`).
 ///
-/// Example: dynibl evaluate --sequence sun-slow --frames 30 --size 256x256 -o out/eval
+/// Example: dynibl evaluate --sequence sun-slow --frames 0-29 --size 128x128 -o out/eval
 #[derive(Debug, clap::Args)]
 pub struct EvaluateArgs {
     /// The scene.
     #[arg(long, default_value = "builtin:sphere-plane")]
     scene: String,
-    /// The environment sequence: sun-slow, sun-fast, cloud, lights, or hdri:FILE.
+    /// The environment sequence: sun-slow, sun-fast, cloud, lights, hdri:FILE, or any
+    /// environment source `render` accepts.
     #[arg(long, default_value = "sun-slow")]
     sequence: String,
-    /// Number of frames.
-    #[arg(long, default_value_t = 30)]
-    frames: usize,
+    /// Frames to evaluate (oiiotool syntax: `0-29`, `1-100x2`, `3,4,10-20`); at least 2.
+    #[arg(long, value_parser = parse_frames, default_value = "0-29")]
+    frames: FrameRange,
     /// Image size.
     #[arg(long, value_parser = parse_size, default_value = "256x256")]
     size: (u32, u32),
     /// Size of synthetic environment frames.
     #[arg(long, value_parser = parse_size, default_value = "512x256")]
     env_size: (u32, u32),
-    /// Spin of an hdri: sequence, degrees per second (at 30 frames per second).
+    /// Spin of an hdri: sequence or an animated image, degrees per second.
     #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     spin: f64,
-    /// Shadow rays per shading point per frame of the equal-rays comparison.
+    /// Frames per second of the environment.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Shadow rays per shading point per frame of MIS, which sets both budgets.
     #[arg(long, default_value_t = 8)]
     spp: u32,
-    /// Shadow rays per shading point of the reference.
-    #[arg(long, default_value_t = 512)]
+    /// Samples per shading point of the reference (its noise floors the tRMSE ratios).
+    #[arg(long, default_value_t = 4096)]
     reference_spp: u32,
-    /// Seeds per method.
+    /// Seeds per method (also the timed runs whose minimum is the time per frame).
     #[arg(long, default_value_t = 4)]
     seeds: u32,
     /// Methods, comma-separated (default: all).
@@ -67,31 +75,50 @@ pub struct EvaluateArgs {
     /// Output folder for the table, the plot and the cached reference.
     #[arg(short, long, default_value = "out/evaluate")]
     output: PathBuf,
+    #[command(flatten)]
+    estimator: EstimatorArgs,
 }
 
 fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
-    let mut frames = if let Some(path) = a.sequence.strip_prefix("hdri:") {
-        if SequencePattern::looks_like_pattern(path) {
+    let indices = a.frames.to_vec();
+    let mut frames = if evaluation::named_sky(&a.sequence).is_some() {
+        evaluation::named_sequence(&a.sequence, &indices, a.env_size.0, a.env_size.1)?
+    } else {
+        let spec = a.sequence.strip_prefix("hdri:").unwrap_or(&a.sequence);
+        if a.sequence.starts_with("hdri:") && SequencePattern::looks_like_pattern(spec) {
             return Err(Error::config(
                 "sequence",
-                "hdri: takes a single EXR or .hdr image, not a pattern",
+                "hdri: takes a single EXR or .hdr image; give a pattern without `hdri:`",
             )
             .into());
         }
         let opts = SourceOptions {
-            frame_count: a.frames,
+            frames: Some(a.frames.clone()),
+            frame_rate: a.fps,
+            frame_count: indices.len(),
+            size: a.env_size,
             rotation_deg_per_s: a.spin,
             ..Default::default()
         };
-        let mut src = source::open(path, &opts)?;
-        let mut frames = Vec::with_capacity(a.frames);
+        let mut src = source::open(spec, &opts)?;
+        let mut frames = Vec::with_capacity(indices.len());
         while let Some(f) = src.next_frame()? {
             frames.push(f);
         }
         frames
-    } else {
-        evaluation::named_sequence(&a.sequence, a.frames, a.env_size.0, a.env_size.1)?
     };
+    if frames.len() < 2 {
+        return Err(Error::config(
+            "--frames",
+            format!(
+                "{} gives {} frame(s) of {}; evaluate needs at least 2",
+                a.frames.as_str(),
+                frames.len(),
+                a.sequence
+            ),
+        )
+        .into());
+    }
     // The same sanitising as `render`: non-finite and negative texels become 0, counted.
     let mut filter = FrameFilter::new(FilterConfig::default())?;
     for f in &mut frames {
@@ -105,16 +132,17 @@ fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
 /// The cached reference's folder name: every parameter the reference depends on.
 fn reference_key(a: &EvaluateArgs) -> String {
     let raw = format!(
-        "{}_{}_{}x{}_{}x{}_f{}_r{}_s{}",
+        "{}_{}_{}x{}_{}x{}_f{}_r{}_s{}_fps{}",
         a.scene,
         a.sequence,
         a.size.0,
         a.size.1,
         a.env_size.0,
         a.env_size.1,
-        a.frames,
+        a.frames.as_str(),
         a.reference_spp,
-        a.spin
+        a.spin,
+        a.fps
     );
     raw.chars()
         .map(|c| {
@@ -146,10 +174,9 @@ fn load_or_render_reference(
             })
             .collect();
     }
-    eprintln!(
-        "reference: MIS at {} spp, {} frames ...",
-        a.reference_spp,
-        frames.len()
+    let bar = super::progress::frames(
+        Some(frames.len()),
+        &format!("reference: MIS at {} spp", a.reference_spp),
     );
     let t = std::time::Instant::now();
     let reference = evaluation::render_reference(
@@ -158,7 +185,9 @@ fn load_or_render_reference(
         frames,
         distributions,
         a.reference_spp,
+        |_| bar.inc(1),
     );
+    bar.finish_and_clear();
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     for (k, img) in reference.iter().enumerate() {
         let f = EnvFrame::new(k as i64, 0.0, a.size.0, a.size.1, img.clone());
@@ -173,13 +202,14 @@ fn load_or_render_reference(
 }
 
 pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
-    if a.spp == 0 || a.seeds == 0 || a.frames < 2 {
+    if a.spp == 0 || a.seeds == 0 || a.reference_spp == 0 {
         return Err(Error::config(
             "evaluate",
-            "--spp and --seeds must be at least 1, --frames at least 2",
+            "--spp, --seeds and --reference-spp must be at least 1",
         )
         .into());
     }
+    a.estimator.validate()?;
     let labels: Vec<String> = if a.methods.is_empty() {
         ALL_METHODS.iter().map(|s| s.to_string()).collect()
     } else {
@@ -207,44 +237,96 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         distributions,
         reference: &reference,
         seeds: a.seeds,
-        base: dynibl::estimator::EstimatorConfig::default(),
+        base: a.estimator.apply(EstimatorConfig::default()),
     };
 
+    // The budgets: MIS at --spp sets the rays and the time per frame to match.
+    let mis = MethodSpec::parse("mis")?;
+    let mis_row = eval.run(
+        &mis,
+        mis.knob(Budget::EqualRays, a.spp, a.spp),
+        Budget::EqualRays,
+    );
+    let (target_rays, target_ms) = (mis_row.rays_per_point, mis_row.ms_per_frame);
+    eprintln!(
+        "budget: MIS at {} spp, {target_rays:.2} rays/pt/frame, {target_ms:.1} ms/frame",
+        a.spp
+    );
+    let bar = super::progress::frames(
+        Some(specs.len() * if a.no_equal_time { 1 } else { 2 }),
+        "methods",
+    );
     let mut rows = Vec::new();
     for spec in &specs {
-        let row = eval.run(spec, a.spp, Budget::EqualRays);
-        eprintln!(
-            "  {:<16} equal-rays  {:>8.1} ms/frame  RMSE {:.4e}",
-            row.method, row.ms_per_frame, row.rmse
-        );
+        let start = spec.knob(Budget::EqualRays, a.spp, a.spp);
+        let row = if spec.method == mis.method {
+            mis_row.clone()
+        } else {
+            eval.calibrate(spec, Budget::EqualRays, start, a.spp, target_rays, |r| {
+                r.rays_per_point
+            })
+        };
+        bar.inc(1);
+        bar.println(format!(
+            "  {:<16} equal-rays  spp {:>3}  {:>6.2} rays/pt  {:>8.1} ms/frame  RMSE {:.4e}",
+            row.method, row.spp, row.rays_per_point, row.ms_per_frame, row.rmse
+        ));
         rows.push(row);
     }
     if !a.no_equal_time {
-        // The time budget: MIS at the base spp (measured now if it was not among the methods).
-        let mis_ms = match rows.iter().find(|r| r.method == "mis") {
-            Some(r) => r.ms_per_frame,
-            None => {
-                eval.run(&MethodSpec::parse("mis")?, a.spp, Budget::EqualRays)
-                    .ms_per_frame
-            }
-        };
         let equal_rays = rows.clone();
-        for (spec, base) in specs.iter().zip(&equal_rays) {
-            let spp = ((a.spp as f64 * mis_ms / base.ms_per_frame.max(1e-6)).round() as u32).max(1);
-            let row = eval.run(spec, spp, Budget::EqualTime);
-            eprintln!(
-                "  {:<16} equal-time  {:>8.1} ms/frame  RMSE {:.4e}",
-                row.method, row.ms_per_frame, row.rmse
-            );
+        for (spec, rays_row) in specs.iter().zip(&equal_rays) {
+            // Start from the equal-rays budget scaled by the time it took.
+            let scale = target_ms / rays_row.ms_per_frame.max(1e-9);
+            let start_level = match spec.method {
+                dynibl::estimator::Method::Restir { .. } => rays_row.candidates,
+                _ => rays_row.spp,
+            };
+            let level = ((start_level as f64 * scale).round() as u32).max(1);
+            let row = if spec.method == mis.method {
+                Row {
+                    budget: Budget::EqualTime,
+                    ..mis_row.clone()
+                }
+            } else {
+                eval.calibrate(
+                    spec,
+                    Budget::EqualTime,
+                    spec.knob(Budget::EqualTime, level, rays_row.spp),
+                    rays_row.spp,
+                    target_ms,
+                    |r| r.ms_per_frame,
+                )
+            };
+            bar.inc(1);
+            bar.println(format!(
+                "  {:<16} equal-time  spp {:>3} M {:>3}  {:>8.1} ms/frame ({:.2}× MIS)  RMSE {:.4e}",
+                row.method,
+                row.spp,
+                row.candidates,
+                row.ms_per_frame,
+                row.ms_per_frame / target_ms,
+                row.rmse
+            ));
             rows.push(row);
         }
     }
+    bar.finish_and_clear();
+    for r in &mut rows {
+        r.time_ratio = r.ms_per_frame / target_ms;
+    }
 
     std::fs::create_dir_all(&a.output).map_err(|e| Error::io(&a.output, e))?;
-    let stem = a.sequence.replace(['/', ':', '\\'], "-");
+    let stem = output_stem(&a.sequence);
     let title = format!(
-        "{} under {} ({} frames, {}x{}, {} seeds, reference MIS {} spp)",
-        a.scene, a.sequence, a.frames, a.size.0, a.size.1, a.seeds, a.reference_spp
+        "{} under {} (frames {}, {}x{}, {} seeds, reference MIS {} spp)",
+        a.scene,
+        a.sequence,
+        a.frames.as_str(),
+        a.size.0,
+        a.size.1,
+        a.seeds,
+        a.reference_spp
     );
     print_table(&title, &rows)?;
     write_csv(&a.output.join(format!("{stem}.csv")), &rows)?;
@@ -260,17 +342,37 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+/// The file stem of the outputs: the sequence's name, or its file's stem.
+fn output_stem(sequence: &str) -> String {
+    let spec = sequence.strip_prefix("hdri:").unwrap_or(sequence);
+    let name = Path::new(spec)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(spec);
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
+}
+
 fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
     let mut out = std::io::stdout().lock();
     writeln!(out, "{title}")?;
     writeln!(
         out,
-        "{:<16} {:<10} {:>5} {:>9} {:>9} {:>11} {:>11} {:>11} {:>20}",
+        "{:<16} {:<10} {:>5} {:>5} {:>9} {:>9} {:>7} {:>11} {:>11} {:>11} {:>20}",
         "method",
         "budget",
         "spp",
+        "M",
         "rays/pt",
         "ms/frame",
+        "×time",
         "RMSE",
         "relMSE",
         "tRMSE",
@@ -280,12 +382,14 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
         let budget = r.budget.name();
         writeln!(
             out,
-            "{:<16} {:<10} {:>5} {:>9.2} {:>9.1} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e}",
+            "{:<16} {:<10} {:>5} {:>5} {:>9.2} {:>9.1} {:>7.2} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e}",
             r.method,
             budget,
             r.spp,
+            r.candidates,
             r.rays_per_point,
             r.ms_per_frame,
+            r.time_ratio,
             r.rmse,
             r.rel_mse,
             r.trmse,
@@ -298,17 +402,19 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
 
 fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
     let mut text = String::from(
-        "method,budget,spp,rays_per_point,ms_per_frame,rmse,rel_mse,trmse,bias,bias_stderr\n",
+        "method,budget,spp,candidates,rays_per_point,ms_per_frame,time_ratio,rmse,rel_mse,trmse,bias,bias_stderr\n",
     );
     for r in rows {
         let budget = r.budget.name();
         text += &format!(
-            "{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.method,
             budget,
             r.spp,
+            r.candidates,
             r.rays_per_point,
             r.ms_per_frame,
+            r.time_ratio,
             r.rmse,
             r.rel_mse,
             r.trmse,

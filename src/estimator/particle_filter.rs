@@ -120,7 +120,7 @@ use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use kernel::{MoveContext, Texels, f_cos, mh_move};
-use normaliser::{CosineCache, SharedDirections};
+use normaliser::{CosineCache, FrameNormaliser, SharedDirections};
 use rayon::prelude::*;
 
 /// The probabilities with which a move uses each Metropolis-Hastings kernel. Negative values
@@ -502,12 +502,8 @@ impl ParticleFilter {
             };
             let same_size =
                 previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
-            self.shared.rebuild(
-                input.env,
-                input.distribution,
-                self.config.seed,
-                &self.options.normaliser,
-            );
+            self.shared
+                .rebuild(input.env, self.config.seed, &self.options.normaliser);
             let ctx = FrameContext {
                 shared: &self.shared,
                 config: &self.config,
@@ -949,7 +945,7 @@ impl FrameContext<'_> {
                 continue;
             };
             let x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
-            if !(x.target > 0.0) {
+            if x.target <= 0.0 || x.target.is_nan() {
                 continue;
             }
             let before = luminance(c.f_cos * previous_radiance(c.texel, c.wi));
@@ -1064,16 +1060,14 @@ impl FrameContext<'_> {
         scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
-        let (z, extra) = normaliser::estimate(
-            p,
-            index,
-            self.input,
-            &self.texels,
-            self.shared,
-            &mut scratch.cache,
-            self.config.seed,
-            self.options.normaliser.residual,
-        );
+        let normaliser = FrameNormaliser {
+            input: self.input,
+            texels: self.texels,
+            shared: self.shared,
+            seed: self.config.seed,
+            residual: self.options.normaliser.residual,
+        };
+        let (z, extra) = normaliser.estimate(p, index, &mut scratch.cache);
         acc.render.shading_samples += extra as u64;
         state.z = luminance(z).max(0.0);
         // Σ W (1 − V) h_c and Σ W, with h_c = g_c / γ.

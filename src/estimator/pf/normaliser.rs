@@ -10,7 +10,7 @@
 //!
 //! ## Two parts
 //! The BRDF is split into a Lambertian control variate and a residual,
-//! `f = k_d + (f − k_d)` with `k_d` = [`Material::lambertian_part`] (exactly `f` for a Lambertian
+//! `f = k_d + (f − k_d)` with `k_d` = [`crate::brdf::Material::lambertian_part`] (exactly `f` for a Lambertian
 //! material, whose residual is 0):
 //!
 //! * **Shared part** `k_d,c · E_c(n_s, n_g)`, `E_c = ∫ L_c(ω) max(0, n_s·ω) [n_g·ω > 0] dω`, from
@@ -21,7 +21,8 @@
 //!     each texel, weight `L Ω`: the texel's integral to within the variation of the cosine
 //!     across it, where a lattice would resolve a sun only to about one point in `K_e`;
 //!   * the rest of the map by `K = K_e + K_u` directions: `K_e` from the distribution `p'_e` of
-//!     the map without its bright texels and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
+//!     the map without its bright texels (texel probability ∝ `lum(L) Ω`, a direction uniform in
+//!     solid angle inside its texel), and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
 //!     randomly shifted rank-1 lattice (stratified in the sampler's `[0,1)²`), combined by the
 //!     balance heuristic, `w_j = L'(ω_j) / (K_e p'_e(ω_j) + K_u p_u)` with `L'` the radiance
 //!     without the bright texels.
@@ -39,8 +40,8 @@
 //! The lattice shift and the residual's samples depend on the seed and the point but not on the
 //! frame. Each frame's estimate is still unbiased on its own, while consecutive frames of a
 //! slowly changing environment make nearly the same error: the normaliser adds little flicker.
-//! The environment lattice is mapped through the binary-search (monotone) sampler, so a lattice
-//! point moves continuously with the map.
+//! The environment lattice is mapped through the inverse CDFs (monotone), so a lattice point
+//! moves continuously with the map.
 //!
 //! ## References
 //! - E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
@@ -49,10 +50,10 @@
 //!   integration", SIAM J. Numer. Anal. 13, 1976 (randomly shifted lattices).
 
 use super::kernel::{Texels, f_cos};
-use crate::brdf::{Brdf, Material};
+use crate::brdf::Brdf;
 use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
-use crate::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
+use crate::sampling::distribution::Distribution2D;
 use crate::sampling::rng::SampleStream;
 use glam::{Vec2, Vec3};
 
@@ -132,11 +133,17 @@ fn lattice(i: u32, n: u32, shift: Vec2) -> Vec2 {
 #[derive(Clone, Debug, Default)]
 pub struct SharedDirections {
     dirs: Directions,
-    /// The frame without its bright texels, and its binary-search distribution.
-    remainder: Option<(EnvFrame, EnvDistribution)>,
-    /// The bright texels of the frame (linear indices) and their masses (scratch).
+    /// The bright texels of the frame (linear indices, ascending) and their masses.
     bright: Vec<(u32, f32)>,
+    /// The luminance mass of each cell of [`CELL`]² texels (row-major): where to look for bright
+    /// texels.
+    cell_mass: Vec<f32>,
+    /// The distribution of the map without its bright texels, texel probability ∝ `lum(L) Ω`.
+    rest: Option<Distribution2D>,
 }
+
+/// The side of the cells, in texels, over which the bright texels are searched.
+const CELL: u32 = 4;
 
 /// Directions and their weights, structure-of-arrays.
 #[derive(Clone, Debug, Default)]
@@ -179,136 +186,149 @@ impl SharedDirections {
     /// The most bright texels taken apart.
     pub const MAX_BRIGHT: usize = 256;
 
-    /// Rebuilds the set for `env`, keyed by `seed` (module documentation). `given` is the
-    /// frame's own distribution, used for the lattice when it is a plain binary-search one of
-    /// the map's size and the frame has no bright texels.
-    pub fn rebuild(
-        &mut self,
-        env: &EnvFrame,
-        given: &EnvDistribution,
-        seed: u32,
-        options: &NormaliserOptions,
-    ) {
+    /// Rebuilds the set for `env`, keyed by `seed` (module documentation).
+    pub fn rebuild(&mut self, env: &EnvFrame, seed: u32, options: &NormaliserOptions) {
         let (w, h) = (env.width(), env.height());
         let (ke, ku) = (options.shared_env, options.shared_uniform);
-        self.find_bright(env, ke);
+        let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
+        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
+        let texel_solid_angle = |j: u32| crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
+
+        // One pass: the cells' masses and the total; then the bright texels, found among the
+        // cells heavy enough to hold one, taken out of their cells.
+        self.cell_mass.clear();
+        self.cell_mass.resize((cw * ch) as usize, 0.0);
+        let mut total = 0.0f64;
+        for j in 0..h {
+            let omega = texel_solid_angle(j);
+            let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
+            let cells =
+                &mut self.cell_mass[((j / CELL) * cw) as usize..((j / CELL + 1) * cw) as usize];
+            let mut row_total = 0.0f64;
+            for (i, &c) in row.iter().enumerate() {
+                let m = crate::frame::luminance(c).max(0.0) * omega;
+                cells[i / CELL as usize] += m;
+                row_total += m as f64;
+            }
+            total += row_total;
+        }
+        self.bright.clear();
+        if ke > 0 && total > 0.0 && total.is_finite() {
+            let threshold = (total / (2.0 * ke as f64)) as f32;
+            for (k, &cell) in self.cell_mass.iter().enumerate() {
+                if cell < threshold {
+                    continue;
+                }
+                let (ci, cj) = (k as u32 % cw, k as u32 / cw);
+                for j in cj * CELL..((cj + 1) * CELL).min(h) {
+                    let omega = texel_solid_angle(j);
+                    for i in ci * CELL..((ci + 1) * CELL).min(w) {
+                        let m = crate::frame::luminance(env.texel(i, j)).max(0.0) * omega;
+                        if m >= threshold {
+                            self.bright.push((j * w + i, m));
+                        }
+                    }
+                }
+            }
+            if self.bright.len() > Self::MAX_BRIGHT {
+                self.bright
+                    .select_nth_unstable_by(Self::MAX_BRIGHT, |a, b| b.1.total_cmp(&a.1));
+                self.bright.truncate(Self::MAX_BRIGHT);
+            }
+            // A fixed order (by texel), so that the sums do not depend on the selection's order.
+            self.bright.sort_unstable_by_key(|&(t, _)| t);
+            for &(t, m) in &self.bright {
+                let cell = ((t / w / CELL) * cw + (t % w) / CELL) as usize;
+                self.cell_mass[cell] = (self.cell_mass[cell] - m).max(0.0);
+            }
+        }
+        // The rest of the map, texel weights lum(L) Ω with the bright texels zeroed.
+        let bright = &self.bright;
+        let is_bright = |i: u32, j: u32| {
+            bright
+                .binary_search_by_key(&(j * w + i), |&(t, _)| t)
+                .is_ok()
+        };
+        let fill = |j: u32, row: &mut [f32]| {
+            let omega = texel_solid_angle(j);
+            let texels = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
+            for (f, &c) in row.iter_mut().zip(texels) {
+                *f = crate::frame::luminance(c).max(0.0) * omega;
+            }
+            let first = bright.partition_point(|&(t, _)| t < j * w);
+            for &(t, _) in bright[first..]
+                .iter()
+                .take_while(|&&(t, _)| t < (j + 1) * w)
+            {
+                row[(t - j * w) as usize] = 0.0;
+            }
+        };
+        match &mut self.rest {
+            Some(d) => d.rebuild_from_row_fn(w, h, fill),
+            None => self.rest = Some(Distribution2D::from_row_fn(w, h, fill)),
+        }
+        let rest = self.rest.as_ref().expect("built above");
+        let rest_empty = rest.integral() <= 0.0;
+        let texel_count = (w * h) as f32;
+        // p'_e of a direction in texel (i, j): the texel's probability over its solid angle.
+        let pdf_rest = |i: u32, j: u32| {
+            if rest_empty {
+                return 0.0;
+            }
+            let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32);
+            rest.pdf(uv) / texel_count / texel_solid_angle(j)
+        };
+        let rest_radiance = |i: u32, j: u32| {
+            if is_bright(i, j) {
+                Vec3::ZERO
+            } else {
+                env.texel(i, j)
+            }
+        };
+
         let dirs = &mut self.dirs;
         dirs.clear();
-
         // The bright texels: one direction uniform in solid angle inside each, weight L Ω (an
         // unbiased one-sample estimate of the texel's own integral).
-        let texel_solid_angle = |j: u32| crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
-        for &(t, _) in &self.bright {
+        for &(t, _) in bright {
             let (i, j) = (t % w, t / w);
             let mut rng = SampleStream::new(seed, CRN_FRAME, BRIGHT_POINT, t);
             let u = rng.next_vec2();
-            let (c0, c1) = (
-                (std::f32::consts::PI * j as f32 / h as f32).cos(),
-                (std::f32::consts::PI * (j + 1) as f32 / h as f32).cos(),
-            );
-            let cos_theta = c0 + (c1 - c0) * u.y;
+            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * u.y;
             let phi = std::f32::consts::TAU * (i as f32 + u.x) / w as f32;
-            let d = direction(cos_theta, phi);
-            let weight = env.texel(i, j) * texel_solid_angle(j);
-            dirs.push(d, weight);
+            dirs.push(
+                direction(cos_theta, phi),
+                env.texel(i, j) * texel_solid_angle(j),
+            );
         }
 
-        // The rest of the map: the lattice over the remainder's distribution and the sphere.
-        let plain = EnvDistributionOptions {
-            sampler: SamplerKind::BinarySearch,
-            compensated: false,
-        };
-        let given_usable = self.bright.is_empty()
-            && given.options() == plain
-            && (given.width(), given.height()) == (w, h);
-        let (map, distribution) = if given_usable {
-            (env, given)
-        } else {
-            let needs_new =
-                !matches!(&self.remainder, Some((m, _)) if (m.width(), m.height()) == (w, h));
-            if needs_new {
-                let copy = env.clone();
-                let dist = EnvDistribution::with_options(&copy, plain);
-                self.remainder = Some((copy, dist));
-            }
-            let (map, dist) = self.remainder.as_mut().expect("built above");
-            map.texels_mut().copy_from_slice(env.texels());
-            for &(t, _) in &self.bright {
-                map.texels_mut()[t as usize] = Vec3::ZERO;
-            }
-            dist.rebuild(map);
-            let (map, dist) = self.remainder.as_ref().expect("built above");
-            (map, dist)
-        };
+        // The rest of the map: the lattice over the cells and the lattice on the sphere.
         let mut shifts = SampleStream::new(seed, CRN_FRAME, LATTICE_POINT, 0);
         let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
         let uniform_pdf = 1.0 / (4.0 * std::f32::consts::PI);
-        let weight = |radiance: Vec3, pdf_env: f32| {
-            let denom = ke as f32 * pdf_env + ku as f32 * uniform_pdf;
-            if denom > 0.0 {
-                radiance / denom
+        let mut push_rest = |d: Vec3| {
+            let (i, j) = crate::sampling::latlong::direction_to_texel(d, w, h);
+            let denom = ke as f32 * pdf_rest(i, j) + ku as f32 * uniform_pdf;
+            let weight = if denom > 0.0 {
+                rest_radiance(i, j) / denom
             } else {
                 Vec3::ZERO
-            }
-        };
-        // The map's distribution is all-zero-safe (uniform then), and its samples carry the
-        // remainder's radiance, 0 in the bright texels.
-        let remainder_empty = distribution.integral() <= 0.0;
-        for i in 0..ke {
-            // `sample` draws the row from u.y: the lattice's regular coordinate.
-            let s = distribution.sample(lattice(i, ke, shift_e));
-            let pdf = if remainder_empty { 0.0 } else { s.pdf };
-            let wgt = weight(s.radiance, pdf);
-            dirs.push(s.direction, wgt);
-        }
-        for i in 0..ku {
-            let u = lattice(i, ku, shift_u);
-            let d = direction(1.0 - 2.0 * u.y, std::f32::consts::TAU * u.x);
-            let (ti, tj) = crate::sampling::latlong::direction_to_texel(d, w, h);
-            let pdf = if remainder_empty {
-                0.0
-            } else {
-                distribution.texel_pdf(ti, tj)
             };
-            let wgt = weight(map.texel(ti, tj), pdf);
-            dirs.push(d, wgt);
-        }
-    }
-
-    /// Collects the texels whose luminance mass `lum(L) Ω` is at least `1/(2 K_e)` of the map's,
-    /// which a lattice of `K_e` points would resolve only to about one point: at most
-    /// [`Self::MAX_BRIGHT`], the brightest first.
-    fn find_bright(&mut self, env: &EnvFrame, ke: u32) {
-        self.bright.clear();
-        if ke == 0 {
-            return;
-        }
-        let (w, h) = (env.width(), env.height());
-        let masses = |j: u32| {
-            let omega = crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
-            let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
-            row.iter()
-                .map(move |&c| crate::frame::luminance(c).max(0.0) * omega)
+            dirs.push(d, weight);
         };
-        let total: f64 = (0..h).map(|j| masses(j).map(f64::from).sum::<f64>()).sum();
-        if !(total > 0.0 && total.is_finite()) {
-            return;
+        for n in 0..ke {
+            // The texel from the lattice point (rows from u.y, its regular coordinate), the
+            // direction uniform in solid angle inside it.
+            let t = rest.sample(lattice(n, ke, shift_e));
+            let (i, j) = t.texel;
+            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * t.frac.y;
+            let phi = std::f32::consts::TAU * (i as f32 + t.frac.x) / w as f32;
+            push_rest(direction(cos_theta, phi));
         }
-        let threshold = (total / (2.0 * ke as f64)) as f32;
-        for j in 0..h {
-            for (i, m) in masses(j).enumerate() {
-                if m >= threshold {
-                    self.bright.push((j * w + i as u32, m));
-                }
-            }
+        for n in 0..ku {
+            let u = lattice(n, ku, shift_u);
+            push_rest(direction(1.0 - 2.0 * u.y, std::f32::consts::TAU * u.x));
         }
-        if self.bright.len() > Self::MAX_BRIGHT {
-            self.bright
-                .select_nth_unstable_by(Self::MAX_BRIGHT, |a, b| b.1.total_cmp(&a.1));
-            self.bright.truncate(Self::MAX_BRIGHT);
-        }
-        // A fixed order (by texel), so that the sums do not depend on the selection's order.
-        self.bright.sort_unstable_by_key(|&(t, _)| t);
     }
 
     /// The number of bright texels taken apart in the current frame.
@@ -375,93 +395,81 @@ impl CosineCache {
     }
 }
 
-/// `Ẑ_c` at surface point `p` with index `point` (module documentation), and the number of
-/// integrand evaluations it made beyond the shared set.
-pub fn estimate(
-    p: &SurfacePoint,
-    point: u32,
-    input: &FrameInput<'_>,
-    texels: &Texels<'_>,
-    shared: &SharedDirections,
-    cache: &mut CosineCache,
-    seed: u32,
-    residual_samples: u32,
-) -> (Vec3, u32) {
-    if p.wo.z <= 0.0 {
-        return (Vec3::ZERO, 0);
-    }
-    let kd = p.material.lambertian_part();
-    let base = if kd == Vec3::ZERO {
-        Vec3::ZERO
-    } else {
-        kd * cache.get(shared, p.frame.normal, p.geometric_normal)
-    };
-    if p.material.is_lambertian() || residual_samples == 0 {
-        return (base, 0);
-    }
-    (
-        base + residual(
-            p,
-            &p.material,
-            kd,
-            point,
-            input,
-            texels,
-            seed,
-            residual_samples,
-        ),
-        residual_samples,
-    )
+/// What the normaliser reads in one frame.
+#[derive(Clone, Copy)]
+pub struct FrameNormaliser<'a> {
+    /// The frame.
+    pub input: &'a FrameInput<'a>,
+    /// Its texel lookups.
+    pub texels: Texels<'a>,
+    /// Its shared directions.
+    pub shared: &'a SharedDirections,
+    /// The seed of the residual's samples.
+    pub seed: u32,
+    /// Residual samples per glossy point.
+    pub residual: u32,
 }
 
-/// The balance-heuristic estimate of `∫ (f − k_d) cos θ L dω` from `n` samples: the first
-/// `⌊n/2⌋` from the environment distribution, the rest from the BRDF (which covers every
-/// direction the BRDF reflects into, so one sample is enough even for a compensated
-/// environment distribution).
-#[allow(clippy::too_many_arguments)]
-fn residual(
-    p: &SurfacePoint,
-    material: &Material,
-    kd: Vec3,
-    point: u32,
-    input: &FrameInput<'_>,
-    texels: &Texels<'_>,
-    seed: u32,
-    n: u32,
-) -> Vec3 {
-    let n_env = n / 2;
-    let n_brdf = n - n_env;
-    let (ne, nb) = (n_env as f32, n_brdf as f32);
-    let mut sum = Vec3::ZERO;
-    for s in 0..n {
-        let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
-        let u = rng.next_vec2();
-        let (wi, radiance, pdf_env, pdf_brdf) = if s < n_env {
-            let (wi, pdf_env, radiance) = input.sample_env(u);
-            (
-                wi,
-                radiance,
-                pdf_env,
-                material.pdf(p.wo, p.frame.to_local(wi)),
-            )
+impl FrameNormaliser<'_> {
+    /// `Ẑ_c` at surface point `p` with index `point` (module documentation), and the number of
+    /// integrand evaluations it made beyond the shared set.
+    pub fn estimate(&self, p: &SurfacePoint, point: u32, cache: &mut CosineCache) -> (Vec3, u32) {
+        if p.wo.z <= 0.0 {
+            return (Vec3::ZERO, 0);
+        }
+        let kd = p.material.lambertian_part();
+        let base = if kd == Vec3::ZERO {
+            Vec3::ZERO
         } else {
-            let Some(b) = material.sample(p.wo, u, rng.next_f32()) else {
-                continue;
-            };
-            let wi = p.frame.to_world(b.wi);
-            let t = texels.index(wi);
-            (wi, texels.radiance(t), texels.pdf(t, wi), b.pdf)
+            kd * cache.get(self.shared, p.frame.normal, p.geometric_normal)
         };
-        let f = f_cos(p, wi);
-        if f == Vec3::ZERO {
-            continue;
+        if p.material.is_lambertian() || self.residual == 0 {
+            return (base, 0);
         }
-        let cos_s = p.frame.normal.dot(wi);
-        let r = (f - kd * cos_s) * radiance;
-        let denom = ne * pdf_env + nb * pdf_brdf;
-        if denom > 0.0 {
-            sum += r / denom;
-        }
+        (base + self.residual(p, kd, point), self.residual)
     }
-    sum
+
+    /// The balance-heuristic estimate of `∫ (f − k_d) cos θ L dω` from `n` samples: the first
+    /// `⌊n/2⌋` from the environment distribution, the rest from the BRDF (which covers every
+    /// direction the BRDF reflects into, so one sample is enough even for a compensated
+    /// environment distribution).
+    fn residual(&self, p: &SurfacePoint, kd: Vec3, point: u32) -> Vec3 {
+        let (input, texels, seed, n) = (self.input, &self.texels, self.seed, self.residual);
+        let material = &p.material;
+        let n_env = n / 2;
+        let n_brdf = n - n_env;
+        let (ne, nb) = (n_env as f32, n_brdf as f32);
+        let mut sum = Vec3::ZERO;
+        for s in 0..n {
+            let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
+            let u = rng.next_vec2();
+            let (wi, radiance, pdf_env, pdf_brdf) = if s < n_env {
+                let (wi, pdf_env, radiance) = input.sample_env(u);
+                (
+                    wi,
+                    radiance,
+                    pdf_env,
+                    material.pdf(p.wo, p.frame.to_local(wi)),
+                )
+            } else {
+                let Some(b) = material.sample(p.wo, u, rng.next_f32()) else {
+                    continue;
+                };
+                let wi = p.frame.to_world(b.wi);
+                let t = texels.index(wi);
+                (wi, texels.radiance(t), texels.pdf(t, wi), b.pdf)
+            };
+            let f = f_cos(p, wi);
+            if f == Vec3::ZERO {
+                continue;
+            }
+            let cos_s = p.frame.normal.dot(wi);
+            let r = (f - kd * cos_s) * radiance;
+            let denom = ne * pdf_env + nb * pdf_brdf;
+            if denom > 0.0 {
+                sum += r / denom;
+            }
+        }
+        sum
+    }
 }
