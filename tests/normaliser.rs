@@ -3,7 +3,6 @@
 //! over the map's texels.
 
 use dynibl::brdf::Material;
-use dynibl::estimator::particle_filter::kernel::Texels;
 use dynibl::estimator::particle_filter::normaliser::{
     CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
 };
@@ -91,7 +90,6 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             distribution: &dist,
             sequence_index: 0,
         };
-        let texels = Texels::new(&input);
         for (k, p) in points.iter().enumerate() {
             let exact = quadrature(p, &env, 4);
             let seeds = 1500u32;
@@ -104,7 +102,6 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
                     let mut cache = CosineCache::default();
                     let normaliser = FrameNormaliser {
                         input: &input,
-                        texels,
                         shared: &shared,
                         seed: s,
                         residual: options.residual,

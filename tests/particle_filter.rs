@@ -649,9 +649,11 @@ fn error_recovers_within_a_few_frames_after_a_light_switches_on() {
     // sphere hides the light from some points and not from others, so the particles must reach
     // the light (its colour and visibility) for the estimate to be right. The relative RMSE over
     // seeds and points must come back, and stay, within 1.5× its post-switch steady level
-    // (frames 40–59) from frame 20 + RECOVERY_FRAMES on. (Measured: 2 frames with the default
-    // births, 5 without births.)
-    const RECOVERY_FRAMES: u32 = 3;
+    // (frames 40–59) from frame 20 + RECOVERY_FRAMES on. (Measured: 4 frames with the defaults,
+    // which move a quarter of the particles per frame and give half as many births as
+    // particles — more where the last frame's new light asks for them; 2 frames with every
+    // particle moving and 3N/8 births; 5 without births.)
+    const RECOVERY_FRAMES: u32 = 4;
     let on_at = 20;
     let sun_uv = Vec2::new(0.62, 0.3);
     let light_uv = Vec2::new(0.12, 0.38);

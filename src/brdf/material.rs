@@ -175,6 +175,15 @@ impl Material {
         self.params().specular_probability(wo)
     }
 
+    /// `(eval(wo, wi), pdf(wo, wi))` of [`Brdf`] in one evaluation of the microfacet terms;
+    /// `(0, 0)` when either direction is below the horizon.
+    #[inline]
+    pub fn eval_pdf(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
+        let p = self.params();
+        p.eval_pdf(p.specular_probability(wo), wo, wi)
+            .unwrap_or((Vec3::ZERO, 0.0))
+    }
+
     /// Whether the BRDF is exactly Lambertian, `base_color / π` (no specular layer).
     #[inline]
     pub fn is_lambertian(&self) -> bool {

@@ -150,6 +150,9 @@ pub struct EstimatorArgs {
     /// Metropolis-Hastings moves per particle per frame (at most 64).
     #[arg(long, value_name = "K", default_value_t = PfOptions::default().moves)]
     pub pf_moves: u32,
+    /// Share of the particles that move in each round of moves, (0, 1]; the others stay.
+    #[arg(long, value_name = "FRACTION", default_value_t = PfOptions::default().move_fraction)]
+    pub pf_move_fraction: f32,
     /// Kernel mix of the moves, `WALK:ENV:BRDF` (relative probabilities of the random walk and
     /// of independent proposals from the environment and from the BRDF).
     #[arg(long, value_name = "WALK:ENV:BRDF", value_parser = parse_kernel_mix, default_value = "0.5:0.25:0.25")]
@@ -222,6 +225,7 @@ impl EstimatorArgs {
         };
         unit("--pf-ess-threshold", self.pf_ess_threshold)?;
         unit("--pf-target-acceptance", self.pf_target_acceptance)?;
+        unit("--pf-move-fraction", self.pf_move_fraction)?;
         if !(0.0..=4.0).contains(&self.pf_births) {
             return Err(dynibl::Error::config(
                 "--pf-births",
@@ -287,6 +291,7 @@ impl EstimatorArgs {
                 ess_threshold: self.pf_ess_threshold,
                 resampling: self.pf_resampling,
                 moves: self.pf_moves,
+                move_fraction: self.pf_move_fraction,
                 kernel: self.pf_kernel,
                 target_acceptance: self.pf_target_acceptance,
                 birth_fraction: self.pf_births,

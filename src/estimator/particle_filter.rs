@@ -43,8 +43,9 @@
 //!      particles represent the part of the target that persists, `min(γ_t, γ_{t−1})`.
 //!   2. *Births.* `⌈max(b, φ_{t−1}) N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]
 //!      `b`, and `φ_{t−1}` the share of last frame's mass that was new, so that a light moving
-//!      faster than the particles gets up to `N` births), half from `p_env`, half from
-//!      `p_brdf`, weighted by the balance heuristic for the part that appeared,
+//!      faster than the particles gets up to `N` births), from `p_env` (which covers every
+//!      direction lit now; half from `p_brdf` by the balance heuristic when the distribution is
+//!      MIS-compensated and does not), weighted for the part that appeared,
 //!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`; their sum `D_t` is an
 //!      unbiased estimate of `∫ (γ_t − γ_{t−1})⁺`. Particles and births together are weighted
 //!      for `γ_t` = persisting + appearing part. Without births the particles miss new light
@@ -170,22 +171,28 @@ pub struct PfOptions {
     pub ess_threshold: f32,
     /// The resampling scheme (default systematic).
     pub resampling: ResamplingScheme,
-    /// Metropolis-Hastings moves per particle per frame, `K` (default 1, at most 64).
+    /// Rounds of Metropolis-Hastings moves per frame, `K` (default 1, at most 64).
     pub moves: u32,
+    /// The share of the particles that move in each round (default 0.25, clamped into `[0, 1]`;
+    /// the others stay, which the identity kernel, invariant for any target, allows). Moving
+    /// fewer saves their proposals and the shadow rays of the moved ones, and keeps more of
+    /// each frame's estimate the same as the last one's (less flicker), at the price of slower
+    /// mixing.
+    pub move_fraction: f32,
     /// The probabilities of the move kernels.
     pub kernel: KernelMix,
     /// The random walk's acceptance rate that its width adapts towards (default 0.4, clamped
     /// into `[0.05, 0.95]`).
     pub target_acceptance: f32,
     /// Births per particle per frame: at least `⌈fraction · N⌉` fresh directions (more, up to
-    /// `N`, where much of the last frame's mass was new), half from the environment and half
-    /// from the BRDF, that carry the mass appearing since the last frame into the particle
-    /// system (default 1, clamped into `[0, 4]`; 0 disables births, which leaves new light to
-    /// the independent moves alone). A birth costs one integrand evaluation and no ray unless
-    /// resampling keeps it. Fewer births make the appearing mass `D` a noisier ratio against
-    /// the particles' mass, which biases the particle distribution behind a moving sun: at
-    /// 90°/s on a real HDRI, −0.5% on glossy points with `⌈0.375 N⌉` births against −0.2% with
-    /// `N` (`tests/pf_bias.rs`).
+    /// `N`, where much of the last frame's mass was new) from the environment, that carry the
+    /// mass appearing since the last frame into the particle system (default 0.5, clamped into
+    /// `[0, 4]`; 0 disables births, which leaves new light to the independent moves alone). A
+    /// birth costs one environment sample and no ray unless resampling keeps it. Fewer births
+    /// make the appearing mass `D` a noisier ratio against the particles' mass, which biases the
+    /// particle distribution behind a fast sun (`tests/pf_bias.rs`, a real HDRI at 90°/s:
+    /// about −0.1% at 0.375, within ±0.07% at 1; and −0.2% to −0.5% on glossy points when half
+    /// the births came from the BRDF).
     pub birth_fraction: f32,
     /// The sample counts of the unshadowed normaliser `Ẑ_c` ([`normaliser`]).
     pub normaliser: NormaliserOptions,
@@ -197,9 +204,10 @@ impl Default for PfOptions {
             ess_threshold: 0.5,
             resampling: ResamplingScheme::Systematic,
             moves: 1,
+            move_fraction: 0.25,
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
-            birth_fraction: 1.0,
+            birth_fraction: 0.5,
             normaliser: NormaliserOptions::default(),
         }
     }
@@ -328,7 +336,7 @@ struct Scratch {
     weights: Vec<f32>,
     ancestors: Vec<u32>,
     copy: Vec<Particle>,
-    kinds: Vec<MoveKind>,
+    kinds: Vec<Option<MoveKind>>,
     births: Vec<Particle>,
     cache: CosineCache,
 }
@@ -363,8 +371,9 @@ fn sanitised(o: PfOptions) -> PfOptions {
     PfOptions {
         ess_threshold: unit(o.ess_threshold, 0.0, 1.0, 0.5),
         moves: o.moves.min(MAX_MOVES),
+        move_fraction: unit(o.move_fraction, 0.0, 1.0, 0.25),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
-        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 1.0),
+        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.5),
         normaliser: o.normaliser.sanitised(),
         ..o
     }
@@ -829,6 +838,34 @@ impl FrameContext<'_> {
         }
     }
 
+    /// One direction from the environment distribution, without its BRDF pdf (births that use
+    /// the environment alone); `None` below the horizons.
+    fn draw_env_only(&self, p: &SurfacePoint, rng: &mut SampleStream) -> Option<Drawn> {
+        let s = self.input.distribution.sample(rng.next_vec2());
+        let f = f_cos(p, s.direction);
+        if f == Vec3::ZERO {
+            return None;
+        }
+        let (w, _) = self.texels.size();
+        let texel = if (
+            self.input.distribution.width(),
+            self.input.distribution.height(),
+        ) == self.texels.size()
+        {
+            s.texel.1 * w + s.texel.0
+        } else {
+            self.texels.index(s.direction)
+        };
+        Some(Drawn {
+            wi: s.direction,
+            texel,
+            f_cos: f,
+            radiance: self.texels.radiance(texel),
+            pdf_env: s.pdf,
+            pdf_brdf: 0.0,
+        })
+    }
+
     /// One frame after the first: reweight, add births, resample, move. Returns false when the
     /// particles and the births carry no mass at all, so that the point is reinitialised.
     #[allow(clippy::too_many_arguments)]
@@ -905,15 +942,18 @@ impl FrameContext<'_> {
         // uniformly random permutation σ (Fisher-Yates) independent of the particles' states, so
         // that each particle's kernel is the mixture while the counts per kernel are fixed.
         let rounds = options.moves as usize;
+        let fraction = options.move_fraction;
         scratch.kinds.clear();
         let mut choice = stream(config, input, index, SAMPLE_COMPONENTS);
         for _ in 0..rounds {
             let o = choice.next_f32();
             let first = scratch.kinds.len();
             for s in 0..n {
-                scratch
-                    .kinds
-                    .push(pick_kind(&self.probabilities, (s as f32 + o) / n as f32));
+                scratch.kinds.push(pick_kind(
+                    &self.probabilities,
+                    fraction,
+                    (s as f32 + o) / n as f32,
+                ));
             }
             for i in (1..n).rev() {
                 let j = ((choice.next_f32() * (i + 1) as f32) as usize).min(i);
@@ -933,7 +973,14 @@ impl FrameContext<'_> {
         } else {
             0
         };
-        let fresh_env = fresh.div_ceil(2);
+        // From the environment alone (which covers every direction lit now, so every direction
+        // where light appeared), except with a compensated distribution, which does not: then
+        // half from the BRDF, by the balance heuristic.
+        let fresh_env = if input.distribution.is_compensated() {
+            fresh.div_ceil(2)
+        } else {
+            fresh
+        };
         let own = (fresh_env as f32, (fresh - fresh_env) as f32);
         scratch.births.clear();
         let mut birth_total = 0.0f64;
@@ -941,7 +988,12 @@ impl FrameContext<'_> {
             let from_env = j < fresh_env;
             let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
-            let Some(c) = self.draw(p, from_env, &mut rng) else {
+            let c = if from_env && own.1 == 0.0 {
+                self.draw_env_only(p, &mut rng)
+            } else {
+                self.draw(p, from_env, &mut rng)
+            };
+            let Some(c) = c else {
                 continue;
             };
             let x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
@@ -996,7 +1048,9 @@ impl FrameContext<'_> {
             }
             let mut rng = stream(config, input, index, SAMPLE_MOVES + i as u32);
             for r in 0..rounds {
-                let kind = scratch.kinds[r * n + i];
+                let Some(kind) = scratch.kinds[r * n + i] else {
+                    continue;
+                };
                 let record = mh_move(kind, &move_ctx, x, &mut rng);
                 let k = kind.index();
                 acc.proposals[k] += 1;
@@ -1062,7 +1116,6 @@ impl FrameContext<'_> {
     ) -> Vec3 {
         let normaliser = FrameNormaliser {
             input: self.input,
-            texels: self.texels,
             shared: self.shared,
             seed: self.config.seed,
             residual: self.options.normaliser.residual,
@@ -1115,16 +1168,21 @@ fn fresh_count(n: usize, fraction: f32) -> u32 {
     }
 }
 
-/// The kernel for a uniform `u` under the cumulative probabilities of `p`.
+/// The kernel for a uniform `u`: none (the particle stays) for `u ≥ fraction`, else by the
+/// cumulative probabilities of `p` at `u / fraction`.
 #[inline]
-fn pick_kind(p: &[f32; 3], u: f32) -> MoveKind {
-    if u < p[0] {
+fn pick_kind(p: &[f32; 3], fraction: f32, u: f32) -> Option<MoveKind> {
+    if u >= fraction {
+        return None;
+    }
+    let u = u / fraction;
+    Some(if u < p[0] {
         MoveKind::RandomWalk
     } else if u < p[0] + p[1] || p[2] <= 0.0 {
         MoveKind::Environment
     } else {
         MoveKind::Brdf
-    }
+    })
 }
 
 /// The random walk's initial half-angle: the RMS angle of the live particles about their mean

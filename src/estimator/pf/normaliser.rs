@@ -32,9 +32,12 @@
 //!   small, and the weights are computed once per frame, so a point costs one multiply-add per
 //!   direction and channel — and one cache hit for a run of points with the same normals (a
 //!   plane).
-//! * **Residual** `∫ (f − k_d) cos L dω` (glossy materials only), from `n` samples of the point
-//!   itself, `⌊n/2⌋` from `p_e` and the rest from the BRDF, with the balance heuristic. It is small where
-//!   the diffuse layer dominates, so few samples suffice.
+//! * **Residual** `∫ (f − k_d) cos L dω` (glossy materials only): on the bright texels, from
+//!   their shared directions as above (one BRDF evaluation each, so a sun's highlight is nearly
+//!   exact); on the rest of the map from `n` samples of the point itself, `⌊n/2⌋` from `p'_e`
+//!   and the rest from the BRDF, with the balance heuristic (a BRDF sample in a bright texel
+//!   counts 0 there, since that texel is already counted). It is small where the diffuse layer
+//!   dominates, so few samples suffice.
 //!
 //! ## Common random numbers
 //! The lattice shift and the residual's samples depend on the seed and the point but not on the
@@ -49,7 +52,6 @@
 //! - R. Cranley, T. Patterson, "Randomization of number theoretic methods for multiple
 //!   integration", SIAM J. Numer. Anal. 13, 1976 (randomly shifted lattices).
 
-use super::kernel::{Texels, f_cos};
 use crate::brdf::Brdf;
 use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
@@ -65,7 +67,7 @@ pub struct NormaliserOptions {
     /// `K_u`: shared directions per frame uniform on the sphere (default 64).
     pub shared_uniform: u32,
     /// Residual samples per glossy point and frame, half from the environment and half from the
-    /// BRDF (default 8; unused at Lambertian points).
+    /// BRDF (default 4; unused at Lambertian points).
     pub residual: u32,
 }
 
@@ -74,7 +76,7 @@ impl Default for NormaliserOptions {
         NormaliserOptions {
             shared_env: 192,
             shared_uniform: 64,
-            residual: 8,
+            residual: 4,
         }
     }
 }
@@ -336,6 +338,56 @@ impl SharedDirections {
         self.bright.len()
     }
 
+    /// The bright texels' directions with their weights `L Ω` (one direction each).
+    fn bright_directions(&self) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
+        let d = &self.dirs;
+        (0..self.bright.len()).map(move |j| {
+            (
+                Vec3::new(d.x[j], d.y[j], d.z[j]),
+                Vec3::new(d.r[j], d.g[j], d.b[j]),
+            )
+        })
+    }
+
+    /// Whether texel `(i, j)` of a `w`-wide map is one of the bright texels.
+    fn is_bright(&self, i: u32, j: u32, w: u32) -> bool {
+        self.bright
+            .binary_search_by_key(&(j * w + i), |&(t, _)| t)
+            .is_ok()
+    }
+
+    /// The density `p'_e` of the distribution of the map without its bright texels at texel
+    /// `(i, j)` of `env`, and the radiance `L'` there (0 in a bright texel).
+    fn rest_at(&self, env: &EnvFrame, i: u32, j: u32) -> (Vec3, f32) {
+        let (w, h) = (env.width(), env.height());
+        let Some(rest) = self.rest.as_ref().filter(|r| r.integral() > 0.0) else {
+            return (Vec3::ZERO, 0.0);
+        };
+        let radiance = if self.is_bright(i, j, w) {
+            Vec3::ZERO
+        } else {
+            env.texel(i, j)
+        };
+        let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32);
+        let omega = crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
+        (radiance, rest.pdf(uv) / (w * h) as f32 / omega)
+    }
+
+    /// A direction from `p'_e` (uniform in solid angle inside its texel) with `L'` and `p'_e`;
+    /// `None` when the rest of the map is black.
+    fn sample_rest(&self, env: &EnvFrame, u: Vec2, v: Vec2) -> Option<(Vec3, Vec3, f32)> {
+        let rest = self.rest.as_ref().filter(|r| r.integral() > 0.0)?;
+        let (w, h) = (env.width(), env.height());
+        let (i, j) = rest.sample(u).texel;
+        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
+        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * v.y;
+        let phi = std::f32::consts::TAU * (i as f32 + v.x) / w as f32;
+        let d = direction(cos_theta, phi);
+        let (ti, tj) = crate::sampling::latlong::direction_to_texel(d, w, h);
+        let (radiance, pdf) = self.rest_at(env, ti, tj);
+        Some((d, radiance, pdf))
+    }
+
     /// The number of shared directions.
     pub fn len(&self) -> usize {
         self.dirs.x.len()
@@ -348,24 +400,41 @@ impl SharedDirections {
 
     /// `Ê_c(n_s, n_g) = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] w_j,c` (module documentation).
     pub fn cosine_sum(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
-        let (mut r, mut g, mut b) = (0.0f32, 0.0f32, 0.0f32);
-        let n = shading_normal;
-        let m = geometric_normal;
+        // LANES independent partial sums, so that the loop vectorises (a single running sum
+        // would fix the order of the additions); the lanes are added in a fixed order.
+        const LANES: usize = 8;
+        let (n, m) = (shading_normal, geometric_normal);
         let d = &self.dirs;
-        for j in 0..d.x.len() {
+        let len = d.x.len();
+        let (mut r, mut g, mut b) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+        let term = |j: usize| {
             let (x, y, z) = (d.x[j], d.y[j], d.z[j]);
             let cos_s = n.x * x + n.y * y + n.z * z;
             let cos_g = m.x * x + m.y * y + m.z * z;
-            let c = if cos_s > 0.0 && cos_g > 0.0 {
+            if cos_s > 0.0 && cos_g > 0.0 {
                 cos_s
             } else {
                 0.0
-            };
-            r += c * d.r[j];
-            g += c * d.g[j];
-            b += c * d.b[j];
+            }
+        };
+        let whole = len - len % LANES;
+        for base in (0..whole).step_by(LANES) {
+            for k in 0..LANES {
+                let j = base + k;
+                let c = term(j);
+                r[k] += c * d.r[j];
+                g[k] += c * d.g[j];
+                b[k] += c * d.b[j];
+            }
         }
-        Vec3::new(r, g, b)
+        for j in whole..len {
+            let c = term(j);
+            r[0] += c * d.r[j];
+            g[0] += c * d.g[j];
+            b[0] += c * d.b[j];
+        }
+        let sum = |a: [f32; LANES]| a.iter().sum::<f32>();
+        Vec3::new(sum(r), sum(g), sum(b))
     }
 }
 
@@ -400,8 +469,6 @@ impl CosineCache {
 pub struct FrameNormaliser<'a> {
     /// The frame.
     pub input: &'a FrameInput<'a>,
-    /// Its texel lookups.
-    pub texels: Texels<'a>,
     /// Its shared directions.
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
@@ -429,45 +496,59 @@ impl FrameNormaliser<'_> {
         (base + self.residual(p, kd, point), self.residual)
     }
 
-    /// The balance-heuristic estimate of `∫ (f − k_d) cos θ L dω` from `n` samples: the first
-    /// `⌊n/2⌋` from the environment distribution, the rest from the BRDF (which covers every
-    /// direction the BRDF reflects into, so one sample is enough even for a compensated
-    /// environment distribution).
+    /// The estimate of `∫ (f − k_d) cos θ L dω`: per direction on the bright texels, and by the
+    /// balance heuristic over the rest from `n` samples, `⌊n/2⌋` from `p'_e` and the rest from
+    /// the BRDF (which covers every direction the BRDF reflects into, so one sample suffices).
     fn residual(&self, p: &SurfacePoint, kd: Vec3, point: u32) -> Vec3 {
-        let (input, texels, seed, n) = (self.input, &self.texels, self.seed, self.residual);
+        let (env, seed, n) = (self.input.env, self.seed, self.residual);
+        let (w, h) = (env.width(), env.height());
         let material = &p.material;
+        // (f − k_d) cos θ at a world direction, 0 below either horizon.
+        let residual_at = |wi: Vec3, f_pdf: Option<(Vec3, f32)>| {
+            let local = p.frame.to_local(wi);
+            if local.z <= 0.0 || wi.dot(p.geometric_normal) <= 0.0 {
+                return None;
+            }
+            let (f, pdf) = f_pdf.unwrap_or_else(|| material.eval_pdf(p.wo, local));
+            Some(((f - kd) * local.z, pdf))
+        };
+        // The bright texels, one direction each (as in the shared part).
+        let mut sum = Vec3::ZERO;
+        for (wi, weight) in self.shared.bright_directions() {
+            if let Some((r, _)) = residual_at(wi, None) {
+                sum += r * weight;
+            }
+        }
+        // The rest by the balance heuristic over p'_e and the BRDF.
         let n_env = n / 2;
         let n_brdf = n - n_env;
         let (ne, nb) = (n_env as f32, n_brdf as f32);
-        let mut sum = Vec3::ZERO;
         for s in 0..n {
             let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
-            let u = rng.next_vec2();
-            let (wi, radiance, pdf_env, pdf_brdf) = if s < n_env {
-                let (wi, pdf_env, radiance) = input.sample_env(u);
-                (
-                    wi,
-                    radiance,
-                    pdf_env,
-                    material.pdf(p.wo, p.frame.to_local(wi)),
-                )
+            let (u, v) = (rng.next_vec2(), rng.next_vec2());
+            let (term, radiance, pdf_env, pdf_brdf) = if s < n_env {
+                let Some((wi, radiance, pdf_env)) = self.shared.sample_rest(env, u, v) else {
+                    continue;
+                };
+                let Some((r, pdf_brdf)) = residual_at(wi, None) else {
+                    continue;
+                };
+                (r, radiance, pdf_env, pdf_brdf)
             } else {
-                let Some(b) = material.sample(p.wo, u, rng.next_f32()) else {
+                let Some(b) = material.sample(p.wo, u, v.x) else {
                     continue;
                 };
                 let wi = p.frame.to_world(b.wi);
-                let t = texels.index(wi);
-                (wi, texels.radiance(t), texels.pdf(t, wi), b.pdf)
+                let Some((r, pdf_brdf)) = residual_at(wi, Some((b.f, b.pdf))) else {
+                    continue;
+                };
+                let (ti, tj) = crate::sampling::latlong::direction_to_texel(wi, w, h);
+                let (radiance, pdf_env) = self.shared.rest_at(env, ti, tj);
+                (r, radiance, pdf_env, pdf_brdf)
             };
-            let f = f_cos(p, wi);
-            if f == Vec3::ZERO {
-                continue;
-            }
-            let cos_s = p.frame.normal.dot(wi);
-            let r = (f - kd * cos_s) * radiance;
             let denom = ne * pdf_env + nb * pdf_brdf;
             if denom > 0.0 {
-                sum += r / denom;
+                sum += term * radiance / denom;
             }
         }
         sum
