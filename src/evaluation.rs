@@ -16,7 +16,8 @@
 //! ±5% of MIS's at the base budget (or as close as whole sample counts allow; the table shows
 //! the ratio). The knob is the sample count `spp` (with `8 spp` candidates for the resampling
 //! methods), except for the reservoir method at equal time, which keeps its reservoirs and scales
-//! its candidates `M`, as a real-time renderer would.
+//! its candidates `M`, as a real-time renderer would (and when one candidate per reservoir is
+//! still too slow, keeps fewer reservoirs).
 
 use crate::estimator::{self, Estimator, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use crate::frame::EnvFrame;
@@ -134,9 +135,15 @@ impl MethodSpec {
     pub fn knob(&self, budget: Budget, level: u32, base_spp: u32) -> Knob {
         let level = level.max(1);
         match (self.method, budget) {
+            // Levels 1..=base: fewer reservoirs with one candidate each; above: every reservoir
+            // with more candidates. Cost grows with the level either way.
+            (Method::Restir { .. }, Budget::EqualTime) if level <= base_spp => Knob {
+                spp: level,
+                candidates: 1,
+            },
             (Method::Restir { .. }, Budget::EqualTime) => Knob {
                 spp: base_spp.max(1),
-                candidates: level,
+                candidates: level - base_spp + 1,
             },
             (Method::Restir { .. }, Budget::EqualRays) => Knob {
                 spp: level,
@@ -150,9 +157,10 @@ impl MethodSpec {
     }
 
     /// The level of `knob` (the inverse of [`Self::knob`]).
-    fn level(&self, budget: Budget, knob: Knob) -> u32 {
+    fn level(&self, budget: Budget, knob: Knob, base_spp: u32) -> u32 {
         match (self.method, budget) {
-            (Method::Restir { .. }, Budget::EqualTime) => knob.candidates,
+            (Method::Restir { .. }, Budget::EqualTime) if knob.candidates <= 1 => knob.spp,
+            (Method::Restir { .. }, Budget::EqualTime) => base_spp + knob.candidates - 1,
             _ => knob.spp,
         }
     }
@@ -391,7 +399,7 @@ impl Evaluation<'_> {
         target: f64,
         measure: impl Fn(&Row) -> f64,
     ) -> Row {
-        let mut level = spec.level(budget, start).max(1);
+        let mut level = spec.level(budget, start, base_spp).max(1);
         let mut tried: Vec<(u32, Row)> = Vec::new();
         for _ in 0..CALIBRATION_RUNS {
             let row = self.run(spec, spec.knob(budget, level, base_spp), budget);

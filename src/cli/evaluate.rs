@@ -278,11 +278,21 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         for (spec, rays_row) in specs.iter().zip(&equal_rays) {
             // Start from the equal-rays budget scaled by the time it took.
             let scale = target_ms / rays_row.ms_per_frame.max(1e-9);
-            let start_level = match spec.method {
-                dynibl::estimator::Method::Restir { .. } => rays_row.candidates,
-                _ => rays_row.spp,
+            let start = match spec.method {
+                dynibl::estimator::Method::Restir { .. } => {
+                    let m = ((rays_row.candidates as f64 * scale).round() as u32).max(1);
+                    if m > 1 {
+                        spec.knob(Budget::EqualTime, rays_row.spp + m - 1, rays_row.spp)
+                    } else {
+                        let spp = ((rays_row.spp as f64 * scale).round() as u32).max(1);
+                        spec.knob(Budget::EqualTime, spp.min(rays_row.spp), rays_row.spp)
+                    }
+                }
+                _ => {
+                    let level = ((rays_row.spp as f64 * scale).round() as u32).max(1);
+                    spec.knob(Budget::EqualTime, level, rays_row.spp)
+                }
             };
-            let level = ((start_level as f64 * scale).round() as u32).max(1);
             let row = if spec.method == mis.method {
                 Row {
                     budget: Budget::EqualTime,
@@ -292,7 +302,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
                 eval.calibrate(
                     spec,
                     Budget::EqualTime,
-                    spec.knob(Budget::EqualTime, level, rays_row.spp),
+                    start,
                     rays_row.spp,
                     target_ms,
                     |r| r.ms_per_frame,
@@ -342,22 +352,35 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The file stem of the outputs: the sequence's name, or its file's stem.
+/// The file stem of the outputs: the sequence's name, or its file's stem without a frame-number
+/// token (`env.%04d.exr` → `env`).
 fn output_stem(sequence: &str) -> String {
     let spec = sequence.strip_prefix("hdri:").unwrap_or(sequence);
     let name = Path::new(spec)
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or(spec);
-    name.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "._-".contains(c) {
+    let mut stem = String::new();
+    let mut chars = name.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c == '%' {
+            // A printf frame token: %d, %4d, %04d.
+            while chars.next_if(|d| d.is_ascii_digit()).is_some() {}
+            chars.next_if_eq(&'d');
+        } else if c != '#' {
+            stem.push(if c.is_ascii_alphanumeric() || "._-".contains(c) {
                 c
             } else {
                 '-'
-            }
-        })
-        .collect()
+            });
+        }
+    }
+    let stem = stem.trim_matches(|c| "._-".contains(c));
+    if stem.is_empty() {
+        "evaluate".to_string()
+    } else {
+        stem.to_string()
+    }
 }
 
 fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {

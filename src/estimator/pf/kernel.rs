@@ -10,6 +10,9 @@
 //!
 //! where `f_r cos θ` includes the geometric horizon (0 below either the shading or the geometric
 //! normal) and the factor `V` (binary visibility) is present only in the visibility-aware mode.
+//! The particle filter targets the unshadowed `γ_t` (its estimate needs the particles' blocked
+//! share, which a `V`-weighted target cannot show); the visibility-aware kernels serve targets
+//! that include `V` and are tested for invariance like the others.
 //!
 //! Each move kind is on its own a valid Metropolis-Hastings kernel for `π_t` (detailed balance
 //! with the acceptance `α = min(1, γ(y) q(x | y) / (γ(x) q(y | x)))`, densities in solid

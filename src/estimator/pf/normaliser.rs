@@ -67,7 +67,7 @@ pub struct NormaliserOptions {
     /// `K_u`: shared directions per frame uniform on the sphere (default 64).
     pub shared_uniform: u32,
     /// Residual samples per glossy point and frame, half from the environment and half from the
-    /// BRDF (default 4; unused at Lambertian points).
+    /// BRDF (default 8; unused at Lambertian points).
     pub residual: u32,
 }
 
@@ -76,7 +76,7 @@ impl Default for NormaliserOptions {
         NormaliserOptions {
             shared_env: 192,
             shared_uniform: 64,
-            residual: 4,
+            residual: 8,
         }
     }
 }
