@@ -3,6 +3,7 @@
 //! over the map's texels.
 
 use dynibl::brdf::Material;
+use dynibl::estimator::particle_filter::kernel::Texels;
 use dynibl::estimator::particle_filter::normaliser::{
     CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
 };
@@ -102,6 +103,7 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
                     let mut cache = CosineCache::default();
                     let normaliser = FrameNormaliser {
                         input: &input,
+                        texels: Texels::new(&input),
                         shared: &shared,
                         seed: s,
                         residual: options.residual,

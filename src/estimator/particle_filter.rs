@@ -1116,6 +1116,7 @@ impl FrameContext<'_> {
     ) -> Vec3 {
         let normaliser = FrameNormaliser {
             input: self.input,
+            texels: self.texels,
             shared: self.shared,
             seed: self.config.seed,
             residual: self.options.normaliser.residual,

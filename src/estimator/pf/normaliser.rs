@@ -34,9 +34,9 @@
 //!   plane).
 //! * **Residual** `∫ (f − k_d) cos L dω` (glossy materials only): on the bright texels, from
 //!   their shared directions as above (one BRDF evaluation each, so a sun's highlight is nearly
-//!   exact); on the rest of the map from `n` samples of the point itself, `⌊n/2⌋` from `p'_e`
-//!   and the rest from the BRDF, with the balance heuristic (a BRDF sample in a bright texel
-//!   counts 0 there, since that texel is already counted). It is small where the diffuse layer
+//!   exact); on the rest of the map from `n` samples of the point itself, `⌊n/2⌋` from the
+//!   frame's environment distribution and the rest from the BRDF, with the balance heuristic (a
+//!   sample in a bright texel counts 0 there, since that texel is already counted). It is small where the diffuse layer
 //!   dominates, so few samples suffice.
 //!
 //! ## Common random numbers
@@ -52,12 +52,14 @@
 //! - R. Cranley, T. Patterson, "Randomization of number theoretic methods for multiple
 //!   integration", SIAM J. Numer. Anal. 13, 1976 (randomly shifted lattices).
 
+use super::kernel::Texels;
 use crate::brdf::Brdf;
 use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
 use crate::sampling::distribution::Distribution2D;
 use crate::sampling::rng::SampleStream;
 use glam::{Vec2, Vec3};
+use rayon::prelude::*;
 
 /// The sample counts of the normaliser.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -200,20 +202,28 @@ impl SharedDirections {
         // cells heavy enough to hold one, taken out of their cells.
         self.cell_mass.clear();
         self.cell_mass.resize((cw * ch) as usize, 0.0);
-        let mut total = 0.0f64;
-        for j in 0..h {
-            let omega = texel_solid_angle(j);
-            let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
-            let cells =
-                &mut self.cell_mass[((j / CELL) * cw) as usize..((j / CELL + 1) * cw) as usize];
-            let mut row_total = 0.0f64;
-            for (i, &c) in row.iter().enumerate() {
-                let m = crate::frame::luminance(c).max(0.0) * omega;
-                cells[i / CELL as usize] += m;
-                row_total += m as f64;
-            }
-            total += row_total;
-        }
+        let total: f64 = self
+            .cell_mass
+            .par_chunks_mut(cw as usize)
+            .enumerate()
+            .map(|(cj, cells)| {
+                let mut band = 0.0f64;
+                for j in (cj as u32 * CELL)..((cj as u32 + 1) * CELL).min(h) {
+                    let omega = texel_solid_angle(j);
+                    let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
+                    let mut row_total = 0.0f64;
+                    for (i, &c) in row.iter().enumerate() {
+                        let m = crate::frame::luminance(c).max(0.0) * omega;
+                        cells[i / CELL as usize] += m;
+                        row_total += m as f64;
+                    }
+                    band += row_total;
+                }
+                band
+            })
+            .collect::<Vec<f64>>()
+            .iter()
+            .sum();
         self.bright.clear();
         if ke > 0 && total > 0.0 && total.is_finite() {
             let threshold = (total / (2.0 * ke as f64)) as f32;
@@ -356,38 +366,6 @@ impl SharedDirections {
             .is_ok()
     }
 
-    /// The density `p'_e` of the distribution of the map without its bright texels at texel
-    /// `(i, j)` of `env`, and the radiance `L'` there (0 in a bright texel).
-    fn rest_at(&self, env: &EnvFrame, i: u32, j: u32) -> (Vec3, f32) {
-        let (w, h) = (env.width(), env.height());
-        let Some(rest) = self.rest.as_ref().filter(|r| r.integral() > 0.0) else {
-            return (Vec3::ZERO, 0.0);
-        };
-        let radiance = if self.is_bright(i, j, w) {
-            Vec3::ZERO
-        } else {
-            env.texel(i, j)
-        };
-        let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32);
-        let omega = crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
-        (radiance, rest.pdf(uv) / (w * h) as f32 / omega)
-    }
-
-    /// A direction from `p'_e` (uniform in solid angle inside its texel) with `L'` and `p'_e`;
-    /// `None` when the rest of the map is black.
-    fn sample_rest(&self, env: &EnvFrame, u: Vec2, v: Vec2) -> Option<(Vec3, Vec3, f32)> {
-        let rest = self.rest.as_ref().filter(|r| r.integral() > 0.0)?;
-        let (w, h) = (env.width(), env.height());
-        let (i, j) = rest.sample(u).texel;
-        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
-        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * v.y;
-        let phi = std::f32::consts::TAU * (i as f32 + v.x) / w as f32;
-        let d = direction(cos_theta, phi);
-        let (ti, tj) = crate::sampling::latlong::direction_to_texel(d, w, h);
-        let (radiance, pdf) = self.rest_at(env, ti, tj);
-        Some((d, radiance, pdf))
-    }
-
     /// The number of shared directions.
     pub fn len(&self) -> usize {
         self.dirs.x.len()
@@ -469,6 +447,8 @@ impl CosineCache {
 pub struct FrameNormaliser<'a> {
     /// The frame.
     pub input: &'a FrameInput<'a>,
+    /// Its texel lookups.
+    pub texels: Texels<'a>,
     /// Its shared directions.
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
@@ -497,11 +477,11 @@ impl FrameNormaliser<'_> {
     }
 
     /// The estimate of `∫ (f − k_d) cos θ L dω`: per direction on the bright texels, and by the
-    /// balance heuristic over the rest from `n` samples, `⌊n/2⌋` from `p'_e` and the rest from
-    /// the BRDF (which covers every direction the BRDF reflects into, so one sample suffices).
+    /// balance heuristic over the rest from `n` samples, `⌊n/2⌋` from the frame's environment
+    /// distribution and the rest from the BRDF (which covers every direction the BRDF reflects
+    /// into, so one sample suffices even with a compensated environment distribution).
     fn residual(&self, p: &SurfacePoint, kd: Vec3, point: u32) -> Vec3 {
-        let (env, seed, n) = (self.input.env, self.seed, self.residual);
-        let (w, h) = (env.width(), env.height());
+        let (seed, n) = (self.seed, self.residual);
         let material = &p.material;
         // (f − k_d) cos θ at a world direction, 0 below either horizon.
         let residual_at = |wi: Vec3, f_pdf: Option<(Vec3, f32)>| {
@@ -519,36 +499,45 @@ impl FrameNormaliser<'_> {
                 sum += r * weight;
             }
         }
-        // The rest by the balance heuristic over p'_e and the BRDF.
+        // The rest by the balance heuristic over the frame's environment distribution and the
+        // BRDF; a direction in a bright texel counts 0 here (it is counted above).
+        let texels = &self.texels;
+        let (tw, _) = texels.size();
         let n_env = n / 2;
         let n_brdf = n - n_env;
         let (ne, nb) = (n_env as f32, n_brdf as f32);
+        let same_size = (
+            self.input.distribution.width(),
+            self.input.distribution.height(),
+        ) == texels.size();
         for s in 0..n {
             let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
             let (u, v) = (rng.next_vec2(), rng.next_vec2());
-            let (term, radiance, pdf_env, pdf_brdf) = if s < n_env {
-                let Some((wi, radiance, pdf_env)) = self.shared.sample_rest(env, u, v) else {
-                    continue;
+            let (wi, texel, f_pdf, pdf_env) = if s < n_env {
+                let e = self.input.distribution.sample(u);
+                let texel = if same_size {
+                    e.texel.1 * tw + e.texel.0
+                } else {
+                    texels.index(e.direction)
                 };
-                let Some((r, pdf_brdf)) = residual_at(wi, None) else {
-                    continue;
-                };
-                (r, radiance, pdf_env, pdf_brdf)
+                (e.direction, texel, None, e.pdf)
             } else {
                 let Some(b) = material.sample(p.wo, u, v.x) else {
                     continue;
                 };
                 let wi = p.frame.to_world(b.wi);
-                let Some((r, pdf_brdf)) = residual_at(wi, Some((b.f, b.pdf))) else {
-                    continue;
-                };
-                let (ti, tj) = crate::sampling::latlong::direction_to_texel(wi, w, h);
-                let (radiance, pdf_env) = self.shared.rest_at(env, ti, tj);
-                (r, radiance, pdf_env, pdf_brdf)
+                let texel = texels.index(wi);
+                (wi, texel, Some((b.f, b.pdf)), texels.pdf(texel, wi))
+            };
+            if self.shared.is_bright(texel % tw, texel / tw, tw) {
+                continue;
+            }
+            let Some((term, pdf_brdf)) = residual_at(wi, f_pdf) else {
+                continue;
             };
             let denom = ne * pdf_env + nb * pdf_brdf;
             if denom > 0.0 {
-                sum += term * radiance / denom;
+                sum += term * texels.radiance(texel) / denom;
             }
         }
         sum
