@@ -174,7 +174,7 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
             let se = ((se_pf / m_ref).powi(2) + (se_ref * m_pf / (m_ref * m_ref)).powi(2)).sqrt();
             let name = ["plane", "sphere", "all"][region];
             eprintln!(
-                "{label}: frame {t:>2} {name:<6} bias {:+.3}% ± {:.3}% (se: filter {:.3}%, \
+                "{label}: frame {t:>2} {name:<6} bias {:+.4}% ± {:.3}% (se: filter {:.3}%, \
                  reference {:.3}%; limit ±{:.3}%)",
                 100.0 * bias,
                 100.0 * se,
