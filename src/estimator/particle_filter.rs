@@ -52,14 +52,17 @@
 //!      until a move finds it.
 //!   3. *Resampling* ([`ResamplingScheme`]) of `N` offspring from particles ∪ births when births
 //!      carry mass or `ESS = (Σ u)² / Σ u² < τ N`.
-//!   4. *Moves.* `K` Metropolis-Hastings moves ([`kernel`]) per particle, each with a kernel
-//!      drawn from the mixture [`KernelMix`]: a random walk on the sphere (uniform cap, its width
+//!   4. *Moves.* `K` rounds of Metropolis-Hastings moves ([`kernel`]); in each round the share
+//!      [`PfOptions::move_fraction`] of the particles moves (the others take the identity
+//!      kernel), each with a kernel drawn from the mixture [`KernelMix`]: a random walk on the
+//!      sphere (uniform cap, its width
 //!      adapted per point towards the target acceptance rate from the previous frames) and
 //!      independent proposals from the frame's environment distribution and from the BRDF.
-//!      The kernel of the particle at position `i` is stratum `σ(i)` of `[0, 1)` under a uniform
-//!      random permutation `σ`: independent of the particle's state (a position-dependent
-//!      choice would correlate with the state through the order resampling leaves, and that
-//!      breaks the mixture's invariance), while the number of independent proposals is fixed.
+//!      The kernel of the particle at position `i` (or none) is stratum `σ(i)` of `[0, 1)` under
+//!      a uniform random permutation `σ`: independent of the particle's state (a
+//!      position-dependent choice would correlate with the state through the order resampling
+//!      leaves, and that breaks the mixture's invariance), while the number of moves of each
+//!      kind is fixed.
 //!   5. *Estimate* `L̂_c` as above, tracing the visibility of particles that moved.
 //!
 //! ## Why the estimate is unbiased
@@ -79,9 +82,12 @@
 //!
 //! ## Work per point and frame
 //! `N` radiance lookups (reweighting, batched per chunk of points so that their cache misses
-//! overlap), `⌈b N⌉` births, `N K` proposals, the normaliser (`K_e + K_u` multiply-adds per
-//! channel, shared across a run of points with the same normals, plus a few residual samples at
-//! glossy points), and shadow rays only for particles that moved or are new (typically `≈ N/2`).
+//! overlap), `⌈b N⌉` births (environment samples), `⌈f N⌉ K` proposals for the move fraction
+//! `f`, the normaliser (one multiply-add per shared direction and channel, shared across a run
+//! of points with the same normals, plus the residual's samples and one BRDF evaluation per
+//! bright texel at glossy points), and shadow rays only for particles that moved or are new
+//! (about `f N / 2` with the defaults). Per frame, not per point: the normaliser's shared set
+//! (one pass over the map, its distribution rebuilt) and a copy of the frame.
 //! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
 //! frequency and ESS.
 //!
