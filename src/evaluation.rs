@@ -156,6 +156,25 @@ impl MethodSpec {
         }
     }
 
+    /// Where the equal-time search starts: the equal-rays budget `rays` scaled by `scale`, the
+    /// ratio of MIS's time to the method's at `rays`. The reservoir method scales its candidates,
+    /// and keeps fewer reservoirs when one candidate each is still too many.
+    pub fn equal_time_start(&self, rays: Knob, scale: f64) -> Knob {
+        let scaled = |x: u32| ((x as f64 * scale).round() as u32).max(1);
+        match self.method {
+            Method::Restir { .. } => {
+                let m = scaled(rays.candidates);
+                let level = if m > 1 {
+                    rays.spp + m - 1
+                } else {
+                    scaled(rays.spp).min(rays.spp)
+                };
+                self.knob(Budget::EqualTime, level, rays.spp)
+            }
+            _ => self.knob(Budget::EqualTime, scaled(rays.spp), rays.spp),
+        }
+    }
+
     /// The level of `knob` (the inverse of [`Self::knob`]).
     fn level(&self, budget: Budget, knob: Knob, base_spp: u32) -> u32 {
         match (self.method, budget) {

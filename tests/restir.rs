@@ -690,6 +690,19 @@ fn grid_runs(
 }
 
 /// Mean and standard error over seeds of `f(run)`.
+/// The RMSE of `runs` (seed × frame × surface point) against `reference` over the surface
+/// points `at`.
+fn runs_rmse(runs: &[Vec<Vec<f64>>], reference: &[(f64, f64, f64)], at: &[usize]) -> f64 {
+    let (mut sum, mut n) = (0.0f64, 0.0f64);
+    for frame in runs.iter().flatten() {
+        for &j in at {
+            sum += (frame[j] - reference[j].0).powi(2);
+            n += 1.0;
+        }
+    }
+    (sum / n).sqrt()
+}
+
 fn over_seeds(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let v: Vec<f64> = values.collect();
     let n = v.len() as f64;
@@ -846,16 +859,7 @@ fn spatial_reuse_reduces_error_against_temporal_only_at_equal_spp() {
                 &frames,
                 &at,
             );
-            let (mut sum, mut n) = (0.0f64, 0.0f64);
-            for run in &runs {
-                for frame in run {
-                    for &j in &ground {
-                        sum += (frame[j] - reference[j].0).powi(2);
-                        n += 1.0;
-                    }
-                }
-            }
-            rmse[v] = (sum / n).sqrt();
+            rmse[v] = runs_rmse(&runs, &reference, &ground);
         }
         let ratio = rmse[0] / rmse[1];
         println!(
@@ -900,18 +904,10 @@ fn measurements_of_the_spatial_options() {
                     &frames,
                     &at,
                 );
-                let (mut sum, mut n) = (0.0f64, 0.0f64);
-                for run in &runs {
-                    for frame in run {
-                        for (j, value) in frame.iter().enumerate() {
-                            sum += (value - reference[j].0).powi(2);
-                            n += 1.0;
-                        }
-                    }
-                }
+                let all: Vec<usize> = (0..reference.len()).collect();
                 println!(
                     "unbiased={unbiased} cap {cap} k {k} r {r}: rmse {:.4}",
-                    (sum / n).sqrt()
+                    runs_rmse(&runs, &reference, &all)
                 );
             }
         }

@@ -5,7 +5,7 @@ use super::args::EstimatorArgs;
 use super::{CliError, parse_frames, parse_size};
 use dynibl::Error;
 use dynibl::estimator::{EstimatorConfig, ShadingPoints};
-use dynibl::evaluation::{self, ALL_METHODS, Budget, Evaluation, MethodSpec, Row};
+use dynibl::evaluation::{self, ALL_METHODS, Budget, Evaluation, Knob, MethodSpec, Row};
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
 use dynibl::scene::{LoadOptions, Scene};
@@ -278,21 +278,13 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         for (spec, rays_row) in specs.iter().zip(&equal_rays) {
             // Start from the equal-rays budget scaled by the time it took.
             let scale = target_ms / rays_row.ms_per_frame.max(1e-9);
-            let start = match spec.method {
-                dynibl::estimator::Method::Restir { .. } => {
-                    let m = ((rays_row.candidates as f64 * scale).round() as u32).max(1);
-                    if m > 1 {
-                        spec.knob(Budget::EqualTime, rays_row.spp + m - 1, rays_row.spp)
-                    } else {
-                        let spp = ((rays_row.spp as f64 * scale).round() as u32).max(1);
-                        spec.knob(Budget::EqualTime, spp.min(rays_row.spp), rays_row.spp)
-                    }
-                }
-                _ => {
-                    let level = ((rays_row.spp as f64 * scale).round() as u32).max(1);
-                    spec.knob(Budget::EqualTime, level, rays_row.spp)
-                }
-            };
+            let start = spec.equal_time_start(
+                Knob {
+                    spp: rays_row.spp,
+                    candidates: rays_row.candidates,
+                },
+                scale,
+            );
             let row = if spec.method == mis.method {
                 Row {
                     budget: Budget::EqualTime,

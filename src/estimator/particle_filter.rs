@@ -719,7 +719,7 @@ impl FrameContext<'_> {
         for j in 0..m {
             let mut rng = stream(config, input, index, j);
             let from_env = rng.next_f32() < 0.5;
-            let drawn = self.draw(p, from_env, &mut rng);
+            let drawn = self.draw(p, from_env, true, &mut rng);
             acc.render.shading_samples += 1;
             let Some(Drawn {
                 wi,
@@ -804,23 +804,32 @@ impl FrameContext<'_> {
     }
 
     /// Draws one independent direction from the environment distribution (`from_env`) or from
-    /// the BRDF; `None` when the BRDF draw fails.
-    fn draw(&self, p: &SurfacePoint, from_env: bool, rng: &mut SampleStream) -> Option<Drawn> {
+    /// the BRDF; `None` when the BRDF draw fails. An environment draw evaluates the BRDF's pdf
+    /// only when `brdf_pdf` asks for it (0 otherwise).
+    fn draw(
+        &self,
+        p: &SurfacePoint,
+        from_env: bool,
+        brdf_pdf: bool,
+        rng: &mut SampleStream,
+    ) -> Option<Drawn> {
         let texels = &self.texels;
         let u = rng.next_vec2();
         if from_env {
             let s = self.input.distribution.sample(u);
             let f = f_cos(p, s.direction);
-            let pdf_brdf = if f == Vec3::ZERO {
+            let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
                 0.0
             } else {
                 p.material.pdf(p.wo, p.frame.to_local(s.direction))
             };
+            let texel = texels.of_sample(&s);
             Some(Drawn {
                 wi: s.direction,
-                texel: texels.index(s.direction),
+                texel,
                 f_cos: f,
-                radiance: s.radiance,
+                // The map's own radiance, as every particle's (the sample's when the sizes agree).
+                radiance: texels.radiance(texel),
                 pdf_env: s.pdf,
                 pdf_brdf,
             })
@@ -842,34 +851,6 @@ impl FrameContext<'_> {
                 pdf_brdf: s.pdf,
             })
         }
-    }
-
-    /// One direction from the environment distribution, without its BRDF pdf (births that use
-    /// the environment alone); `None` below the horizons.
-    fn draw_env_only(&self, p: &SurfacePoint, rng: &mut SampleStream) -> Option<Drawn> {
-        let s = self.input.distribution.sample(rng.next_vec2());
-        let f = f_cos(p, s.direction);
-        if f == Vec3::ZERO {
-            return None;
-        }
-        let (w, _) = self.texels.size();
-        let texel = if (
-            self.input.distribution.width(),
-            self.input.distribution.height(),
-        ) == self.texels.size()
-        {
-            s.texel.1 * w + s.texel.0
-        } else {
-            self.texels.index(s.direction)
-        };
-        Some(Drawn {
-            wi: s.direction,
-            texel,
-            f_cos: f,
-            radiance: self.texels.radiance(texel),
-            pdf_env: s.pdf,
-            pdf_brdf: 0.0,
-        })
     }
 
     /// One frame after the first: reweight, add births, resample, move. Returns false when the
@@ -994,12 +975,7 @@ impl FrameContext<'_> {
             let from_env = j < fresh_env;
             let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
-            let c = if from_env && own.1 == 0.0 {
-                self.draw_env_only(p, &mut rng)
-            } else {
-                self.draw(p, from_env, &mut rng)
-            };
-            let Some(c) = c else {
+            let Some(c) = self.draw(p, from_env, own.1 > 0.0, &mut rng) else {
                 continue;
             };
             let x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);

@@ -36,7 +36,7 @@
 
 use super::alias::AliasCore2D;
 use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitize};
-use super::latlong::{direction_to_texel, direction_to_uv, uv_to_texel};
+use super::latlong::{direction_at, direction_to_texel, direction_to_uv, uv_to_texel};
 use crate::frame::{EnvFrame, luminance};
 use glam::{Vec2, Vec3};
 use std::f64::consts::PI as PI_F64;
@@ -432,11 +432,8 @@ impl EnvDistribution {
     fn direction_in_texel(&self, i: usize, j: usize, frac: Vec2) -> (Vec3, bool) {
         let (c0, c1) = (self.rows.cos_theta[j], self.rows.cos_theta[j + 1]);
         let cos_theta = c0 + (c1 - c0) * frac.y;
-        // sin²θ = (1 − cos θ)(1 + cos θ), free of cancellation near the poles.
-        let sin_theta = ((1.0 - cos_theta) * (1.0 + cos_theta)).max(0.0).sqrt();
         let phi = std::f32::consts::TAU * ((i as f32 + frac.x) / self.width as f32);
-        let (sin_phi, cos_phi) = phi.sin_cos();
-        let d = Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta);
+        let d = direction_at(cos_theta, phi);
         let m = self.margin_frac_u;
         let safe = frac.x > m
             && frac.x < 1.0 - m

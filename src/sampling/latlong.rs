@@ -38,6 +38,15 @@ pub fn uv_to_direction(uv: Vec2) -> Vec3 {
     Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta)
 }
 
+/// The unit direction at polar cosine `cos θ` and azimuth `φ`: `(sin φ sin θ, cos θ, −cos φ sin θ)`,
+/// with `sin θ = √((1 − cos θ)(1 + cos θ))`, free of cancellation near the poles.
+#[inline]
+pub fn direction_at(cos_theta: f32, phi: f32) -> Vec3 {
+    let sin_theta = ((1.0 - cos_theta) * (1.0 + cos_theta)).max(0.0).sqrt();
+    let (sin_phi, cos_phi) = phi.sin_cos();
+    Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta)
+}
+
 /// The texel `(i, j)` of a `width`×`height` map that contains lat-long coordinates `uv`.
 #[inline]
 pub fn uv_to_texel(uv: Vec2, width: u32, height: u32) -> (u32, u32) {

@@ -43,7 +43,7 @@
 use crate::brdf::{Brdf, ShadingFrame};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
-use crate::sampling::env::EnvDistribution;
+use crate::sampling::env::{EnvDistribution, EnvSample};
 use crate::sampling::latlong::direction_to_texel;
 use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
@@ -224,6 +224,17 @@ impl<'a> Texels<'a> {
         j * self.width + i
     }
 
+    /// The linear index of the texel an environment sample of this frame lies in: the sample's
+    /// own texel when the distribution has the map's size, else a lookup of its direction.
+    #[inline]
+    pub fn of_sample(&self, s: &EnvSample) -> u32 {
+        if self.same_size {
+            s.texel.1 * self.width + s.texel.0
+        } else {
+            self.index(s.direction)
+        }
+    }
+
     /// The radiance of texel `texel`.
     #[inline]
     pub fn radiance(&self, texel: u32) -> Vec3 {
@@ -387,11 +398,7 @@ pub fn mh_move(
             } else {
                 p.material.pdf(p.wo, p.frame.to_local(s.direction))
             };
-            let texel = if texels.same_size {
-                s.texel.1 * texels.width + s.texel.0
-            } else {
-                texels.index(s.direction)
-            };
+            let texel = texels.of_sample(&s);
             let pdf_env_x = texels.pdf(x.texel, x.wi);
             (s.direction, texel, f, s.radiance, pdf_env_x / s.pdf)
         }

@@ -57,6 +57,7 @@ use crate::brdf::Brdf;
 use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
 use crate::sampling::distribution::Distribution2D;
+use crate::sampling::latlong;
 use crate::sampling::rng::SampleStream;
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
@@ -113,13 +114,6 @@ const LATTICE_POINT: u32 = u32::MAX;
 /// The `point` key of the bright texels' jitter (the texel index is the sample).
 const BRIGHT_POINT: u32 = u32::MAX - 1;
 
-/// The unit direction at `cos θ`, `φ` in the lat-long convention.
-#[inline]
-fn direction(cos_theta: f32, phi: f32) -> Vec3 {
-    let sin_theta = ((1.0 - cos_theta) * (1.0 + cos_theta)).max(0.0).sqrt();
-    let (sin_phi, cos_phi) = phi.sin_cos();
-    Vec3::new(sin_phi * sin_theta, cos_theta, -cos_phi * sin_theta)
-}
 /// The fractional part of the golden ratio: the generator of the rank-1 lattices.
 const GOLDEN: f64 = 0.618_033_988_749_894_9;
 
@@ -196,7 +190,17 @@ impl SharedDirections {
         let (ke, ku) = (options.shared_env, options.shared_uniform);
         let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
         let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
-        let texel_solid_angle = |j: u32| crate::sampling::latlong::row_solid_angle(j, h) / w as f32;
+        let texel_solid_angle = |j: u32| latlong::row_solid_angle(j, h) / w as f32;
+        // The luminance mass lum(L) Ω of a texel of row j with radiance c.
+        let mass = |c: Vec3, omega: f32| crate::frame::luminance(c).max(0.0) * omega;
+        // The direction at position `frac` inside texel (i, j), uniform in solid angle.
+        let in_texel = |i: u32, j: u32, frac: Vec2| {
+            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * frac.y;
+            latlong::direction_at(
+                cos_theta,
+                std::f32::consts::TAU * (i as f32 + frac.x) / w as f32,
+            )
+        };
 
         // One pass: the cells' masses and the total; then the bright texels, found among the
         // cells heavy enough to hold one, taken out of their cells.
@@ -213,7 +217,7 @@ impl SharedDirections {
                     let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
                     let mut row_total = 0.0f64;
                     for (i, &c) in row.iter().enumerate() {
-                        let m = crate::frame::luminance(c).max(0.0) * omega;
+                        let m = mass(c, omega);
                         cells[i / CELL as usize] += m;
                         row_total += m as f64;
                     }
@@ -235,7 +239,7 @@ impl SharedDirections {
                 for j in cj * CELL..((cj + 1) * CELL).min(h) {
                     let omega = texel_solid_angle(j);
                     for i in ci * CELL..((ci + 1) * CELL).min(w) {
-                        let m = crate::frame::luminance(env.texel(i, j)).max(0.0) * omega;
+                        let m = mass(env.texel(i, j), omega);
                         if m >= threshold {
                             self.bright.push((j * w + i, m));
                         }
@@ -256,16 +260,11 @@ impl SharedDirections {
         }
         // The rest of the map, texel weights lum(L) Ω with the bright texels zeroed.
         let bright = &self.bright;
-        let is_bright = |i: u32, j: u32| {
-            bright
-                .binary_search_by_key(&(j * w + i), |&(t, _)| t)
-                .is_ok()
-        };
         let fill = |j: u32, row: &mut [f32]| {
             let omega = texel_solid_angle(j);
             let texels = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
             for (f, &c) in row.iter_mut().zip(texels) {
-                *f = crate::frame::luminance(c).max(0.0) * omega;
+                *f = mass(c, omega);
             }
             let first = bright.partition_point(|&(t, _)| t < j * w);
             for &(t, _) in bright[first..]
@@ -291,7 +290,7 @@ impl SharedDirections {
             rest.pdf(uv) / texel_count / texel_solid_angle(j)
         };
         let rest_radiance = |i: u32, j: u32| {
-            if is_bright(i, j) {
+            if contains_texel(bright, j * w + i) {
                 Vec3::ZERO
             } else {
                 env.texel(i, j)
@@ -304,22 +303,16 @@ impl SharedDirections {
         // unbiased one-sample estimate of the texel's own integral).
         for &(t, _) in bright {
             let (i, j) = (t % w, t / w);
-            let mut rng = SampleStream::new(seed, CRN_FRAME, BRIGHT_POINT, t);
-            let u = rng.next_vec2();
-            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * u.y;
-            let phi = std::f32::consts::TAU * (i as f32 + u.x) / w as f32;
-            dirs.push(
-                direction(cos_theta, phi),
-                env.texel(i, j) * texel_solid_angle(j),
-            );
+            let u = SampleStream::new(seed, CRN_FRAME, BRIGHT_POINT, t).next_vec2();
+            dirs.push(in_texel(i, j, u), env.texel(i, j) * texel_solid_angle(j));
         }
 
-        // The rest of the map: the lattice over the cells and the lattice on the sphere.
+        // The rest of the map: the lattice over its distribution and the lattice on the sphere.
         let mut shifts = SampleStream::new(seed, CRN_FRAME, LATTICE_POINT, 0);
         let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
         let uniform_pdf = 1.0 / (4.0 * std::f32::consts::PI);
         let mut push_rest = |d: Vec3| {
-            let (i, j) = crate::sampling::latlong::direction_to_texel(d, w, h);
+            let (i, j) = latlong::direction_to_texel(d, w, h);
             let denom = ke as f32 * pdf_rest(i, j) + ku as f32 * uniform_pdf;
             let weight = if denom > 0.0 {
                 rest_radiance(i, j) / denom
@@ -332,14 +325,14 @@ impl SharedDirections {
             // The texel from the lattice point (rows from u.y, its regular coordinate), the
             // direction uniform in solid angle inside it.
             let t = rest.sample(lattice(n, ke, shift_e));
-            let (i, j) = t.texel;
-            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * t.frac.y;
-            let phi = std::f32::consts::TAU * (i as f32 + t.frac.x) / w as f32;
-            push_rest(direction(cos_theta, phi));
+            push_rest(in_texel(t.texel.0, t.texel.1, t.frac));
         }
         for n in 0..ku {
             let u = lattice(n, ku, shift_u);
-            push_rest(direction(1.0 - 2.0 * u.y, std::f32::consts::TAU * u.x));
+            push_rest(latlong::direction_at(
+                1.0 - 2.0 * u.y,
+                std::f32::consts::TAU * u.x,
+            ));
         }
     }
 
@@ -359,11 +352,9 @@ impl SharedDirections {
         })
     }
 
-    /// Whether texel `(i, j)` of a `w`-wide map is one of the bright texels.
-    fn is_bright(&self, i: u32, j: u32, w: u32) -> bool {
-        self.bright
-            .binary_search_by_key(&(j * w + i), |&(t, _)| t)
-            .is_ok()
+    /// Whether linear texel `t` is one of the bright texels.
+    fn is_bright(&self, t: u32) -> bool {
+        contains_texel(&self.bright, t)
     }
 
     /// The number of shared directions.
@@ -414,6 +405,11 @@ impl SharedDirections {
         let sum = |a: [f32; LANES]| a.iter().sum::<f32>();
         Vec3::new(sum(r), sum(g), sum(b))
     }
+}
+
+/// Whether linear texel `t` is among `bright` (sorted by texel).
+fn contains_texel(bright: &[(u32, f32)], t: u32) -> bool {
+    bright.binary_search_by_key(&t, |&(texel, _)| texel).is_ok()
 }
 
 /// A per-worker cache of the shared part for the last normals seen: points of one flat
@@ -502,25 +498,15 @@ impl FrameNormaliser<'_> {
         // The rest by the balance heuristic over the frame's environment distribution and the
         // BRDF; a direction in a bright texel counts 0 here (it is counted above).
         let texels = &self.texels;
-        let (tw, _) = texels.size();
         let n_env = n / 2;
         let n_brdf = n - n_env;
         let (ne, nb) = (n_env as f32, n_brdf as f32);
-        let same_size = (
-            self.input.distribution.width(),
-            self.input.distribution.height(),
-        ) == texels.size();
         for s in 0..n {
             let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
             let (u, v) = (rng.next_vec2(), rng.next_vec2());
             let (wi, texel, f_pdf, pdf_env) = if s < n_env {
                 let e = self.input.distribution.sample(u);
-                let texel = if same_size {
-                    e.texel.1 * tw + e.texel.0
-                } else {
-                    texels.index(e.direction)
-                };
-                (e.direction, texel, None, e.pdf)
+                (e.direction, texels.of_sample(&e), None, e.pdf)
             } else {
                 let Some(b) = material.sample(p.wo, u, v.x) else {
                     continue;
@@ -529,7 +515,7 @@ impl FrameNormaliser<'_> {
                 let texel = texels.index(wi);
                 (wi, texel, Some((b.f, b.pdf)), texels.pdf(texel, wi))
             };
-            if self.shared.is_bright(texel % tw, texel / tw, tw) {
+            if self.shared.is_bright(texel) {
                 continue;
             }
             let Some((term, pdf_brdf)) = residual_at(wi, f_pdf) else {
