@@ -29,6 +29,58 @@ use crate::{Error, Result};
 use glam::Vec3;
 use std::time::Instant;
 
+/// What "time" means at equal time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Clock {
+    /// Wall-clock time of each frame's render (default): what a user waits for.
+    #[default]
+    Wall,
+    /// CPU time of the whole process during each frame's render, summed over its threads: much
+    /// less disturbed by other work on a shared machine, and equal to wall time × threads where
+    /// a method keeps every core busy.
+    Cpu,
+}
+
+impl Clock {
+    /// Seconds since an arbitrary origin, by this clock.
+    pub fn now(self) -> f64 {
+        match self {
+            Clock::Wall => {
+                static ORIGIN: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+                ORIGIN.get_or_init(Instant::now).elapsed().as_secs_f64()
+            }
+            Clock::Cpu => process_cpu_seconds(),
+        }
+    }
+}
+
+impl std::str::FromStr for Clock {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "wall" => Ok(Clock::Wall),
+            "cpu" => Ok(Clock::Cpu),
+            other => Err(format!("unknown clock `{other}`: use `wall` or `cpu`")),
+        }
+    }
+}
+
+impl std::fmt::Display for Clock {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Clock::Wall => "wall",
+            Clock::Cpu => "cpu",
+        })
+    }
+}
+
+/// CPU time consumed by this process, all threads, in seconds (0 where the system cannot say).
+fn process_cpu_seconds() -> f64 {
+    cpu_time::ProcessTime::try_now()
+        .map(|t| t.as_duration().as_secs_f64())
+        .unwrap_or(0.0)
+}
+
 /// The environment sequences `evaluate` knows by name.
 pub const NAMED_SEQUENCES: [&str; 4] = ["sun-slow", "sun-fast", "cloud", "lights"];
 
@@ -280,6 +332,8 @@ pub struct Evaluation<'a> {
     pub seeds: u32,
     /// The options of the stateful methods (its budget fields are ignored).
     pub base: EstimatorConfig,
+    /// The clock of the time per frame.
+    pub clock: Clock,
 }
 
 /// How close a calibrated budget must come to its target, relative.
@@ -355,9 +409,9 @@ impl Evaluation<'_> {
                     distribution: &self.distributions[k],
                     sequence_index: k as u32,
                 };
-                let t = Instant::now();
+                let t = self.clock.now();
                 let (image, stats) = est.render(self.points, self.bvh, &input);
-                seconds += t.elapsed().as_secs_f64();
+                seconds += self.clock.now() - t;
                 rays += stats.shadow_rays;
                 surface += stats.surface_points;
                 let e = image_error(&image.pixels, &self.reference[k]);

@@ -3,7 +3,6 @@
 //! over the map's texels.
 
 use dynibl::brdf::Material;
-use dynibl::estimator::particle_filter::kernel::Texels;
 use dynibl::estimator::particle_filter::normaliser::{
     CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
 };
@@ -91,7 +90,11 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             distribution: &dist,
             sequence_index: 0,
         };
-        for (k, p) in points.iter().enumerate() {
+        for ((k, p), include_bright) in points
+            .iter()
+            .enumerate()
+            .flat_map(|kp| [(kp, true), (kp, false)])
+        {
             let exact = quadrature(p, &env, 4);
             let seeds = 1500u32;
             let values: Vec<DVec3> = (0..seeds)
@@ -103,12 +106,17 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
                     let mut cache = CosineCache::default();
                     let normaliser = FrameNormaliser {
                         input: &input,
-                        texels: Texels::new(&input),
                         shared: &shared,
                         seed: s,
                         residual: options.residual,
+                        include_bright,
                     };
-                    normaliser.estimate(p, k as u32, &mut cache).0.as_dvec3()
+                    let mut z = normaliser.estimate(p, k as u32, &mut cache).0;
+                    if !include_bright {
+                        // The rest of the map, plus the bright texels' own terms.
+                        z += shared.bright_terms(p, &mut Vec::new());
+                    }
+                    z.as_dvec3()
                 })
                 .collect();
             let n = seeds as f64;
@@ -121,13 +129,13 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             let se = (var / n).map(f64::sqrt);
             let rel = (mean - exact) / exact;
             eprintln!(
-                "{name} point {k}: exact {exact:.4} mean {mean:.4} rel {rel:.4} rel sd/sample {:.4}",
+                "{name} point {k} (bright texels in Ẑ: {include_bright}): exact {exact:.4} mean {mean:.4} rel {rel:.4} rel sd/sample {:.4}",
                 var.map(f64::sqrt) / exact
             );
             for c in 0..3 {
                 assert!(
                     (mean[c] - exact[c]).abs() < 4.5 * se[c] + 1e-3 * exact[c],
-                    "{name} point {k} channel {c}: mean {} vs exact {} (se {})",
+                    "{name} point {k} channel {c} (bright in Ẑ: {include_bright}): mean {} vs exact {} (se {})",
                     mean[c],
                     exact[c],
                     se[c]

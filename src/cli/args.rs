@@ -173,6 +173,10 @@ pub struct EstimatorArgs {
     /// Normaliser: samples per glossy point and frame for the non-Lambertian residual.
     #[arg(long, value_name = "N", default_value_t = NormaliserOptions::default().residual)]
     pub pf_residual: u32,
+    /// Shadow rays per point and frame towards the bright texels (a sun), which then leave the
+    /// particles' target (0: the particles cover the whole map).
+    #[arg(long, value_name = "N", default_value_t = PfOptions::default().bright_rays)]
+    pub pf_bright_rays: u32,
     /// Reservoirs: history cap, in multiples of the candidates (0: no temporal reuse).
     #[arg(long, value_name = "CAP", default_value_t = RestirOptions::default().history_cap, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
     pub restir_history_cap: u32,
@@ -238,6 +242,16 @@ impl EstimatorArgs {
                 format!("{} is more than 64", self.pf_moves),
             ));
         }
+        if self.pf_bright_rays > PfOptions::MAX_BRIGHT_RAYS {
+            return Err(dynibl::Error::config(
+                "--pf-bright-rays",
+                format!(
+                    "{} is more than {}",
+                    self.pf_bright_rays,
+                    PfOptions::MAX_BRIGHT_RAYS
+                ),
+            ));
+        }
         if self.pf_shared_env + self.pf_shared_uniform == 0 {
             return Err(dynibl::Error::config(
                 "--pf-shared-env",
@@ -300,6 +314,7 @@ impl EstimatorArgs {
                     shared_uniform: self.pf_shared_uniform,
                     residual: self.pf_residual,
                 },
+                bright_rays: self.pf_bright_rays,
             },
             restir: RestirOptions {
                 history_cap: self.restir_history_cap,

@@ -5,7 +5,7 @@ use super::args::EstimatorArgs;
 use super::{CliError, parse_frames, parse_size};
 use dynibl::Error;
 use dynibl::estimator::{EstimatorConfig, ShadingPoints};
-use dynibl::evaluation::{self, ALL_METHODS, Budget, Evaluation, Knob, MethodSpec, Row};
+use dynibl::evaluation::{self, ALL_METHODS, Budget, Clock, Evaluation, Knob, MethodSpec, Row};
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
 use dynibl::scene::{LoadOptions, Scene};
@@ -72,6 +72,10 @@ pub struct EvaluateArgs {
     /// Skip the equal-time comparison.
     #[arg(long)]
     no_equal_time: bool,
+    /// The clock of equal time: `wall`, or `cpu` (the process's CPU time, steadier on a shared
+    /// machine).
+    #[arg(long, default_value_t = Clock::Wall)]
+    clock: Clock,
     /// Output folder for the table, the plot and the cached reference.
     #[arg(short, long, default_value = "out/evaluate")]
     output: PathBuf,
@@ -238,6 +242,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         reference: &reference,
         seeds: a.seeds,
         base: a.estimator.apply(EstimatorConfig::default()),
+        clock: a.clock,
     };
 
     // The budgets: MIS at --spp sets the rays and the time per frame to match.

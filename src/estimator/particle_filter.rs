@@ -25,6 +25,28 @@
 //! near-black points where the difference can fall below 0.) Because scene and camera are static, `V` of a particle never
 //! changes: it is cached per particle and traced only for new or moved particles.
 //!
+//! ## The bright texels apart
+//! The normaliser already takes a sun apart: its *bright texels* `B` (those holding at least
+//! `1/(2 K_e)` of the map's luminance mass) get one direction `ω_k` each, whose term
+//! `g_k = f cos θ · L_k Ω_k` is the texel's integral to within the cosine's variation across it.
+//! With [`PfOptions::bright_rays`] `R > 0` (the default) they leave the particles' target too:
+//!
+//! ```text
+//! L̂_c = [Ẑ'_c − lum(Ẑ') · Σ_i W_i (1 − V(x_i)) h'_c(x_i)]  +  [G_c − B̂_c],   G = Σ_{k∈B} g_k,
+//! B̂_c = (lum(G) / R) · Σ_{s=1..R} (1 − V(ω_{k_s})) g_{k_s,c} / lum(g_{k_s}),
+//! ```
+//!
+//! where `Ẑ'`, `γ'`, `h'` are the normaliser, target and ratio of the map without `B` (its
+//! texels read as black, births and environment moves drawn from the rest distribution `p'_e`),
+//! and the `R` texels `k_s` are picked with probability `lum(g_k)/lum(G)` by systematic sampling
+//! (one uniform per point, common to all frames, so a still sun is probed at the same places).
+//! `B̂` is unbiased, and exact wherever the sun is wholly visible or wholly blocked: only the
+//! penumbra is left to chance. Without the split, a sun of share `p` of `γ` draws a random number
+//! of the `N` particles (binomial, relative spread `√((1 − p)/(p N))`), and in its umbra the
+//! blocked estimate carries that spread; with it, every particle serves the sky.
+//! The previous frame's target left out the previous frame's bright texels, which is what the
+//! reweighting and the births' `γ_{t−1}` use.
+//!
 //! The blocked part is written as a weighted mean rather than as the ratio
 //! `Σ W V h_c / Σ W h_c` of the visible share: over `N` particles drawn from `π_t` the mean is
 //! unbiased, while the ratio carries a bias of order `Var(h_c)/N` wherever colour varies across
@@ -202,6 +224,16 @@ pub struct PfOptions {
     pub birth_fraction: f32,
     /// The sample counts of the unshadowed normaliser `Ẑ_c` ([`normaliser`]).
     pub normaliser: NormaliserOptions,
+    /// Shadow rays per point and frame towards the bright texels (a sun) that the normaliser
+    /// takes apart, which then leave the particles' target (default 1, at most 64; 0 keeps the
+    /// bright texels in the particles' target). See "The bright texels apart" in the module
+    /// documentation.
+    pub bright_rays: u32,
+}
+
+impl PfOptions {
+    /// The most shadow rays towards the bright texels per point and frame.
+    pub const MAX_BRIGHT_RAYS: u32 = 64;
 }
 
 impl Default for PfOptions {
@@ -215,6 +247,7 @@ impl Default for PfOptions {
             target_acceptance: 0.4,
             birth_fraction: 0.5,
             normaliser: NormaliserOptions::default(),
+            bright_rays: 1,
         }
     }
 }
@@ -345,6 +378,8 @@ struct Scratch {
     kinds: Vec<Option<MoveKind>>,
     births: Vec<Particle>,
     cache: CosineCache,
+    /// The bright texels' directions and terms at the current point.
+    bright: Vec<(Vec3, Vec3)>,
 }
 
 /// The random walk's half-angle bounds and the least initial width, radians.
@@ -355,6 +390,9 @@ const WALK_INITIAL_MIN: f32 = 0.5 * std::f32::consts::PI / 180.0;
 const WALK_ADAPTATION: f32 = 1.0;
 /// The most moves per particle per frame.
 const MAX_MOVES: u32 = 64;
+/// The `frame` key of the bright texels' selection: outside any sequence index, so that a
+/// point picks the same place on a still sun in every frame (common random numbers).
+const CRN_FRAME: u32 = u32::MAX;
 /// Points per parallel task.
 const CHUNK: usize = 32;
 /// Sample indices of the random streams: BIR candidates use `0..M`, move rounds
@@ -364,6 +402,7 @@ const SAMPLE_FRESH: u32 = 1 << 31;
 const SAMPLE_INIT_RESAMPLE: u32 = u32::MAX;
 const SAMPLE_RESAMPLE: u32 = u32::MAX - 1;
 const SAMPLE_COMPONENTS: u32 = u32::MAX - 2;
+const SAMPLE_BRIGHT: u32 = u32::MAX - 3;
 
 /// The options with every field clamped into its documented range.
 fn sanitised(o: PfOptions) -> PfOptions {
@@ -381,6 +420,7 @@ fn sanitised(o: PfOptions) -> PfOptions {
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
         birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.5),
         normaliser: o.normaliser.sanitised(),
+        bright_rays: o.bright_rays.min(PfOptions::MAX_BRIGHT_RAYS),
         ..o
     }
 }
@@ -399,6 +439,8 @@ pub struct ParticleFilter {
     previous_env: Option<EnvFrame>,
     /// The normaliser's shared directions of the current frame.
     shared: SharedDirections,
+    /// Those of the previous frame (its bright texels, which its targets left out).
+    previous_shared: SharedDirections,
     last_sequence_index: Option<u32>,
     last_stats: PfStats,
 }
@@ -415,6 +457,7 @@ impl ParticleFilter {
             radiance: Vec::new(),
             previous_env: None,
             shared: SharedDirections::default(),
+            previous_shared: SharedDirections::default(),
             last_sequence_index: None,
             last_stats: PfStats::default(),
         }
@@ -509,18 +552,25 @@ impl ParticleFilter {
                 ..Counters::default()
             }
         } else {
-            let texels = Texels::new(input);
             let previous_env = if fresh {
                 None
             } else {
                 self.previous_env.as_ref()
             };
-            let same_size =
-                previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
+            std::mem::swap(&mut self.shared, &mut self.previous_shared);
             self.shared
                 .rebuild(input.env, self.config.seed, &self.options.normaliser);
+            let split = self.options.bright_rays > 0;
+            let texels = if split {
+                Texels::rest(input.env, &self.shared)
+            } else {
+                Texels::new(input)
+            };
+            let same_size =
+                previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
             let ctx = FrameContext {
                 shared: &self.shared,
+                previous_bright: (split && previous_env.is_some()).then_some(&self.previous_shared),
                 config: &self.config,
                 options: &self.options,
                 input,
@@ -656,6 +706,9 @@ struct FrameContext<'a> {
     probabilities: [f32; 3],
     /// The normaliser's shared directions of this frame.
     shared: &'a SharedDirections,
+    /// With the bright texels apart: the previous frame's set, whose bright texels its target
+    /// left out.
+    previous_bright: Option<&'a SharedDirections>,
 }
 
 impl FrameContext<'_> {
@@ -816,20 +869,18 @@ impl FrameContext<'_> {
         let texels = &self.texels;
         let u = rng.next_vec2();
         if from_env {
-            let s = self.input.distribution.sample(u);
+            let s = texels.sample(u)?;
             let f = f_cos(p, s.direction);
             let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
                 0.0
             } else {
                 p.material.pdf(p.wo, p.frame.to_local(s.direction))
             };
-            let texel = texels.of_sample(&s);
             Some(Drawn {
                 wi: s.direction,
-                texel,
+                texel: s.texel,
                 f_cos: f,
-                // The map's own radiance, as every particle's (the sample's when the sizes agree).
-                radiance: texels.radiance(texel),
+                radiance: s.radiance,
                 pdf_env: s.pdf,
                 pdf_brdf,
             })
@@ -875,11 +926,22 @@ impl FrameContext<'_> {
         if max_log == f32::NEG_INFINITY {
             return false;
         }
+        // L_{t−1} as the previous target saw it (without its bright texels, when they are apart).
         let previous_radiance = |texel: u32, wi: Vec3| {
-            if self.same_size {
-                previous.texels()[texel as usize]
+            let texel = if self.same_size {
+                texel
             } else {
-                previous.radiance(wi)
+                let (i, j) = crate::sampling::latlong::direction_to_texel(
+                    wi,
+                    previous.width(),
+                    previous.height(),
+                );
+                j * previous.width() + i
+            };
+            if self.previous_bright.is_some_and(|b| b.is_bright(texel)) {
+                Vec3::ZERO
+            } else {
+                previous.texels()[texel as usize]
             }
         };
 
@@ -963,7 +1025,7 @@ impl FrameContext<'_> {
         // From the environment alone (which covers every direction lit now, so every direction
         // where light appeared), except with a compensated distribution, which does not: then
         // half from the BRDF, by the balance heuristic.
-        let fresh_env = if input.distribution.is_compensated() {
+        let fresh_env = if self.texels.is_compensated() {
             fresh.div_ceil(2)
         } else {
             fresh
@@ -1022,7 +1084,8 @@ impl FrameContext<'_> {
         state.appearing_share = (birth_total / total) as f32;
 
         // Metropolis-Hastings moves.
-        let move_ctx = MoveContext::new(p, input, self.bvh, false, state.walk_angle, 1.0);
+        let move_ctx = MoveContext::new(p, input, self.bvh, false, state.walk_angle, 1.0)
+            .with_texels(self.texels);
         let (mut walk_proposed, mut walk_accepted) = (0u32, 0u32);
         for (i, x) in particles.iter_mut().enumerate() {
             if rounds == 0 {
@@ -1096,12 +1159,13 @@ impl FrameContext<'_> {
         scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
+        let split = self.options.bright_rays > 0;
         let normaliser = FrameNormaliser {
             input: self.input,
-            texels: self.texels,
             shared: self.shared,
             seed: self.config.seed,
             residual: self.options.normaliser.residual,
+            include_bright: !split,
         };
         let (z, extra) = normaliser.estimate(p, index, &mut scratch.cache);
         acc.render.shading_samples += extra as u64;
@@ -1130,15 +1194,64 @@ impl FrameContext<'_> {
                 blocked += x.unshadowed * (w / x.target);
             }
         }
-        let estimate = if sum_w > 0.0 {
+        let mut estimate = if sum_w > 0.0 {
             z - blocked * (state.z / sum_w)
         } else {
             // No particle carries mass: no light was found to block.
             z
         };
+        if split {
+            estimate += self.bright_estimate(p, index, scratch, acc);
+        }
         // The difference can fall below 0 where almost everything is blocked; radiance is not
         // negative, and the clamp changes the mean only at such near-black points.
         estimate.max(Vec3::ZERO)
+    }
+}
+
+impl FrameContext<'_> {
+    /// The bright texels' light that reaches `p`, `Σ_k g_k V(ω_k)`: their unshadowed sum `G`
+    /// less an estimate of the blocked part from `R` shadow rays towards texels picked with
+    /// probability `q_k = lum(g_k) / lum(G)` by systematic sampling,
+    /// `(lum(G) / R) Σ_s (1 − V(ω_{k_s})) g_{k_s} / lum(g_{k_s})` (unbiased; exact where the
+    /// bright texels are all visible or all blocked).
+    fn bright_estimate(
+        &self,
+        p: &SurfacePoint,
+        index: u32,
+        scratch: &mut Scratch,
+        acc: &mut Counters,
+    ) -> Vec3 {
+        let total = self.shared.bright_terms(p, &mut scratch.bright);
+        let lum_total = luminance(total);
+        if lum_total.is_nan() || lum_total <= 0.0 {
+            return total.max(Vec3::ZERO);
+        }
+        let rays = self.options.bright_rays;
+        let offset =
+            SampleStream::new(self.config.seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
+        let step = lum_total / rays as f32;
+        let mut blocked = Vec3::ZERO;
+        let (mut k, mut cumulative) = (0usize, 0.0f32);
+        for s in 0..rays {
+            let target = (s as f32 + offset) * step;
+            while k + 1 < scratch.bright.len()
+                && cumulative + luminance(scratch.bright[k].1) <= target
+            {
+                cumulative += luminance(scratch.bright[k].1);
+                k += 1;
+            }
+            let (wi, g) = scratch.bright[k];
+            let lum = luminance(g);
+            if lum.is_nan() || lum <= 0.0 {
+                continue;
+            }
+            acc.render.shadow_rays += 1;
+            if !visible(p, self.bvh, wi) {
+                blocked += g * (step / lum);
+            }
+        }
+        total - blocked
     }
 }
 

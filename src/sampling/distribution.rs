@@ -541,6 +541,13 @@ impl Distribution2D {
         self.texel_pdf_uv(j * self.table.width as usize + i)
     }
 
+    /// The density of cell `(i, j)` (the value [`Self::pdf`] has inside it), without the
+    /// coordinate arithmetic; `i < width`, `j < height`.
+    #[inline]
+    pub fn cell_pdf(&self, i: u32, j: u32) -> f32 {
+        self.texel_pdf_uv(j as usize * self.table.width as usize + i as usize)
+    }
+
     /// The `u` that [`Self::sample`] maps to `uv`.
     #[inline]
     pub fn invert(&self, uv: Vec2) -> Vec2 {

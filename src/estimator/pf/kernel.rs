@@ -40,10 +40,11 @@
 //! C. Fox, "Markov chain Monte Carlo using an approximation", JCGS 14(4), 2005 (delayed
 //! acceptance).
 
+use super::normaliser::SharedDirections;
 use crate::brdf::{Brdf, ShadingFrame};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
-use crate::sampling::env::{EnvDistribution, EnvSample};
+use crate::sampling::env::EnvDistribution;
 use crate::sampling::latlong::direction_to_texel;
 use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
@@ -180,7 +181,11 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
     point.material.eval(point.wo, local) * local.z
 }
 
-/// Texel lookups in one frame's map and distribution by linear texel index `j W + i`.
+/// Texel lookups in one frame's map and sampling distribution by linear texel index `j W + i`.
+///
+/// Two kinds: the whole map with the frame's [`EnvDistribution`] ([`Texels::new`]), or the map
+/// without the bright texels that the normaliser takes apart, with their radiance read as 0 and
+/// the rest distribution `p'_e` ([`Texels::rest`]).
 ///
 /// When the distribution has the map's size it was built from the map itself (the renderer
 /// only resamples the sampling frame when the sizes differ), so radiance is read from the
@@ -189,15 +194,38 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
 #[derive(Clone, Copy, Debug)]
 pub struct Texels<'a> {
     env: &'a EnvFrame,
-    distribution: &'a EnvDistribution,
     width: u32,
     height: u32,
-    /// Whether the distribution has the map's size, so that texel indices agree.
-    same_size: bool,
+    source: Source<'a>,
+}
+
+/// Where a [`Texels`]' density comes from.
+#[derive(Clone, Copy, Debug)]
+enum Source<'a> {
+    /// The frame's distribution; `same_size` when it has the map's size, so texel indices agree.
+    Full {
+        distribution: &'a EnvDistribution,
+        same_size: bool,
+    },
+    /// The map without its bright texels.
+    Rest(&'a SharedDirections),
+}
+
+/// A direction drawn from a [`Texels`]' distribution.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TexelSample {
+    /// The unit direction.
+    pub direction: Vec3,
+    /// Its linear texel.
+    pub texel: u32,
+    /// Its density in solid angle.
+    pub pdf: f32,
+    /// The texel's radiance as the lookups read it.
+    pub radiance: Vec3,
 }
 
 impl<'a> Texels<'a> {
-    /// The lookups of `input`.
+    /// The lookups of `input`: the whole map and its distribution.
     #[inline]
     pub fn new(input: &FrameInput<'a>) -> Self {
         let distribution = input.distribution;
@@ -210,10 +238,25 @@ impl<'a> Texels<'a> {
         };
         Texels {
             env,
-            distribution,
             width: env.width(),
             height: env.height(),
-            same_size,
+            source: Source::Full {
+                distribution,
+                same_size,
+            },
+        }
+    }
+
+    /// The lookups of `env` without the bright texels of `shared`, which must have been built
+    /// from `env`.
+    #[inline]
+    pub fn rest(env: &'a EnvFrame, shared: &'a SharedDirections) -> Self {
+        debug_assert_eq!(shared.size(), (env.width(), env.height()));
+        Texels {
+            env,
+            width: env.width(),
+            height: env.height(),
+            source: Source::Rest(shared),
         }
     }
 
@@ -224,31 +267,64 @@ impl<'a> Texels<'a> {
         j * self.width + i
     }
 
-    /// The linear index of the texel an environment sample of this frame lies in: the sample's
-    /// own texel when the distribution has the map's size, else a lookup of its direction.
-    #[inline]
-    pub fn of_sample(&self, s: &EnvSample) -> u32 {
-        if self.same_size {
-            s.texel.1 * self.width + s.texel.0
-        } else {
-            self.index(s.direction)
-        }
-    }
-
-    /// The radiance of texel `texel`.
+    /// The radiance of texel `texel` (0 for a bright texel of the rest lookups).
     #[inline]
     pub fn radiance(&self, texel: u32) -> Vec3 {
+        if let Source::Rest(shared) = self.source
+            && shared.is_bright(texel)
+        {
+            return Vec3::ZERO;
+        }
         self.env.texels()[texel as usize]
     }
 
-    /// The environment pdf (solid angle) of `wi`, which lies in texel `texel`.
+    /// The density (solid angle) of the distribution at `wi`, which lies in texel `texel`.
     #[inline]
     pub fn pdf(&self, texel: u32, wi: Vec3) -> f32 {
-        if self.same_size {
-            self.distribution
-                .texel_pdf(texel % self.width, texel / self.width)
-        } else {
-            self.distribution.pdf(wi)
+        match self.source {
+            Source::Full {
+                distribution,
+                same_size: true,
+            } => distribution.texel_pdf(texel % self.width, texel / self.width),
+            Source::Full { distribution, .. } => distribution.pdf(wi),
+            Source::Rest(shared) => shared.rest_pdf(texel),
+        }
+    }
+
+    /// A direction from the distribution for `u ∈ [0,1)²`; `None` when it is empty (the rest
+    /// of a map that is all bright texels or black).
+    #[inline]
+    pub fn sample(&self, u: Vec2) -> Option<TexelSample> {
+        let (direction, texel, pdf) = match self.source {
+            Source::Full {
+                distribution,
+                same_size,
+            } => {
+                let s = distribution.sample(u);
+                let texel = if same_size {
+                    s.texel.1 * self.width + s.texel.0
+                } else {
+                    self.index(s.direction)
+                };
+                (s.direction, texel, s.pdf)
+            }
+            Source::Rest(shared) => shared.sample_rest(u)?,
+        };
+        Some(TexelSample {
+            direction,
+            texel,
+            pdf,
+            // The map's own radiance, as every particle's (the sample's when the sizes agree).
+            radiance: self.radiance(texel),
+        })
+    }
+
+    /// Whether the density is MIS-compensated (valid only together with a BRDF technique).
+    #[inline]
+    pub fn is_compensated(&self) -> bool {
+        match self.source {
+            Source::Full { distribution, .. } => distribution.is_compensated(),
+            Source::Rest(_) => false,
         }
     }
 
@@ -316,6 +392,11 @@ impl<'a> MoveContext<'a> {
             trace_floor,
         }
     }
+
+    /// The same context with other texel lookups (the rest of the map, [`Texels::rest`]).
+    pub fn with_texels(self, texels: Texels<'a>) -> Self {
+        MoveContext { texels, ..self }
+    }
 }
 
 /// A shadow ray traced towards a proposal.
@@ -362,7 +443,6 @@ pub fn mh_move(
     rng: &mut SampleStream,
 ) -> MoveRecord {
     let p = ctx.point;
-    let input = ctx.input;
     let texels = &ctx.texels;
     let mut record = MoveRecord {
         kind,
@@ -390,7 +470,11 @@ pub fn mh_move(
             (y, t, f, l, 1.0)
         }
         MoveKind::Environment => {
-            let s = input.distribution.sample(rng.next_vec2());
+            let Some(s) = texels.sample(rng.next_vec2()) else {
+                // Nothing to propose from: the chain stays at x.
+                rng.next_f32();
+                return record;
+            };
             let f = f_cos(p, s.direction);
             record.pdf_env = s.pdf;
             record.pdf_brdf = if f == Vec3::ZERO {
@@ -398,9 +482,8 @@ pub fn mh_move(
             } else {
                 p.material.pdf(p.wo, p.frame.to_local(s.direction))
             };
-            let texel = texels.of_sample(&s);
             let pdf_env_x = texels.pdf(x.texel, x.wi);
-            (s.direction, texel, f, s.radiance, pdf_env_x / s.pdf)
+            (s.direction, s.texel, f, s.radiance, pdf_env_x / s.pdf)
         }
         MoveKind::Brdf => {
             let u = rng.next_vec2();

@@ -138,6 +138,15 @@ pub struct SharedDirections {
     cell_mass: Vec<f32>,
     /// The distribution of the map without its bright texels, texel probability ∝ `lum(L) Ω`.
     rest: Option<Distribution2D>,
+    /// The bright texels as a bit per texel (`j W + i`), for O(1) lookups.
+    mask: Vec<u64>,
+    /// The map's size.
+    width: u32,
+    height: u32,
+    /// Per row, `1 / (W H Ω_j)`: the rest distribution's density in `[0,1)²` to solid angle.
+    pdf_scale: Vec<f32>,
+    /// Whether the rest of the map carries no light.
+    rest_empty: bool,
 }
 
 /// The side of the cells, in texels, over which the bright texels are searched.
@@ -258,6 +267,17 @@ impl SharedDirections {
                 self.cell_mass[cell] = (self.cell_mass[cell] - m).max(0.0);
             }
         }
+        self.width = w;
+        self.height = h;
+        self.mask.clear();
+        self.mask
+            .resize(((w as usize) * (h as usize)).div_ceil(64), 0);
+        for &(t, _) in &self.bright {
+            self.mask[(t / 64) as usize] |= 1 << (t % 64);
+        }
+        self.pdf_scale.clear();
+        self.pdf_scale
+            .extend((0..h).map(|j| 1.0 / ((w * h) as f32 * texel_solid_angle(j))));
         // The rest of the map, texel weights lum(L) Ω with the bright texels zeroed.
         let bright = &self.bright;
         let fill = |j: u32, row: &mut [f32]| {
@@ -279,7 +299,8 @@ impl SharedDirections {
             None => self.rest = Some(Distribution2D::from_row_fn(w, h, fill)),
         }
         let rest = self.rest.as_ref().expect("built above");
-        let rest_empty = rest.integral() <= 0.0;
+        let rest_empty = rest.integral().is_nan() || rest.integral() <= 0.0;
+        self.rest_empty = rest_empty;
         let texel_count = (w * h) as f32;
         // p'_e of a direction in texel (i, j): the texel's probability over its solid angle.
         let pdf_rest = |i: u32, j: u32| {
@@ -353,8 +374,72 @@ impl SharedDirections {
     }
 
     /// Whether linear texel `t` is one of the bright texels.
-    fn is_bright(&self, t: u32) -> bool {
-        contains_texel(&self.bright, t)
+    #[inline]
+    pub fn is_bright(&self, t: u32) -> bool {
+        self.mask
+            .get((t / 64) as usize)
+            .is_some_and(|bits| bits & (1 << (t % 64)) != 0)
+    }
+
+    /// The size of the map the set was built from.
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// The density in solid angle of the rest distribution `p'_e` (the map without its bright
+    /// texels, texel probability ∝ `lum(L) Ω`, uniform in solid angle inside a texel) at a
+    /// direction in linear texel `t`; 0 on a bright texel or where the rest carries no light.
+    #[inline]
+    pub fn rest_pdf(&self, t: u32) -> f32 {
+        let Some(rest) = &self.rest else {
+            return 0.0;
+        };
+        if self.rest_empty || self.is_bright(t) {
+            return 0.0;
+        }
+        let (i, j) = (t % self.width, t / self.width);
+        rest.cell_pdf(i, j) * self.pdf_scale[j as usize]
+    }
+
+    /// A direction from `p'_e` for `u ∈ [0,1)²`, with its linear texel and density in solid
+    /// angle; `None` when the rest of the map carries no light.
+    #[inline]
+    pub fn sample_rest(&self, u: Vec2) -> Option<(Vec3, u32, f32)> {
+        let rest = self.rest.as_ref()?;
+        if self.rest_empty {
+            return None;
+        }
+        let s = rest.sample(u);
+        let (i, j) = s.texel;
+        let (w, h) = (self.width, self.height);
+        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
+        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * s.frac.y;
+        let d = latlong::direction_at(
+            cos_theta,
+            std::f32::consts::TAU * (i as f32 + s.frac.x) / w as f32,
+        );
+        // The texel the direction maps back to (rounding can move a direction on a texel's
+        // edge into its neighbour; the density is that texel's, so the pair stays consistent).
+        let (ti, tj) = latlong::direction_to_texel(d, w, h);
+        let t = tj * w + ti;
+        let pdf = self.rest_pdf(t);
+        if pdf > 0.0 { Some((d, t, pdf)) } else { None }
+    }
+
+    /// The bright texels' terms at `p`, `g_k = f_r cos θ · L_k Ω_k` (RGB, one direction each,
+    /// 0 below either horizon), into `out` (cleared first), with their directions; returns
+    /// their sum `G`.
+    pub fn bright_terms(&self, p: &SurfacePoint, out: &mut Vec<(Vec3, Vec3)>) -> Vec3 {
+        out.clear();
+        let mut sum = Vec3::ZERO;
+        for (wi, weight) in self.bright_directions() {
+            let g = super::kernel::f_cos(p, wi) * weight;
+            if g != Vec3::ZERO {
+                sum += g;
+                out.push((wi, g));
+            }
+        }
+        sum
     }
 
     /// The number of shared directions.
@@ -369,12 +454,22 @@ impl SharedDirections {
 
     /// `Ê_c(n_s, n_g) = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] w_j,c` (module documentation).
     pub fn cosine_sum(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
+        self.cosine_sum_from(0, shading_normal, geometric_normal)
+    }
+
+    /// `Ê_c` without the bright texels' directions: the rest of the map alone.
+    pub fn cosine_sum_rest(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
+        self.cosine_sum_from(self.bright.len(), shading_normal, geometric_normal)
+    }
+
+    /// The cosine-weighted sum over the directions from index `start` on.
+    fn cosine_sum_from(&self, start: usize, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
         // LANES independent partial sums, so that the loop vectorises (a single running sum
         // would fix the order of the additions); the lanes are added in a fixed order.
         const LANES: usize = 8;
         let (n, m) = (shading_normal, geometric_normal);
         let d = &self.dirs;
-        let len = d.x.len();
+        let len = d.x.len() - start;
         let (mut r, mut g, mut b) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
         let term = |j: usize| {
             let (x, y, z) = (d.x[j], d.y[j], d.z[j]);
@@ -387,7 +482,7 @@ impl SharedDirections {
             }
         };
         let whole = len - len % LANES;
-        for base in (0..whole).step_by(LANES) {
+        for base in (start..start + whole).step_by(LANES) {
             for k in 0..LANES {
                 let j = base + k;
                 let c = term(j);
@@ -396,7 +491,7 @@ impl SharedDirections {
                 b[k] += c * d.b[j];
             }
         }
-        for j in whole..len {
+        for j in start + whole..start + len {
             let c = term(j);
             r[0] += c * d.r[j];
             g[0] += c * d.g[j];
@@ -416,18 +511,29 @@ fn contains_texel(bright: &[(u32, f32)], t: u32) -> bool {
 /// surface share it exactly.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CosineCache {
-    key: Option<(Vec3, Vec3)>,
+    key: Option<(Vec3, Vec3, bool)>,
     value: Vec3,
 }
 
 impl CosineCache {
-    /// `shared.cosine_sum(n_s, n_g)`, from the cache when the normals are bit-for-bit the last
-    /// ones.
+    /// `shared.cosine_sum(n_s, n_g)` (`include_bright`) or `shared.cosine_sum_rest(n_s, n_g)`,
+    /// from the cache when the normals are bit-for-bit the last ones.
     #[inline]
-    pub fn get(&mut self, shared: &SharedDirections, n_s: Vec3, n_g: Vec3) -> Vec3 {
-        if self.key != Some((n_s, n_g)) {
-            self.value = shared.cosine_sum(n_s, n_g);
-            self.key = Some((n_s, n_g));
+    pub fn get(
+        &mut self,
+        shared: &SharedDirections,
+        n_s: Vec3,
+        n_g: Vec3,
+        include_bright: bool,
+    ) -> Vec3 {
+        let key = Some((n_s, n_g, include_bright));
+        if self.key != key {
+            self.value = if include_bright {
+                shared.cosine_sum(n_s, n_g)
+            } else {
+                shared.cosine_sum_rest(n_s, n_g)
+            };
+            self.key = key;
         }
         self.value
     }
@@ -443,14 +549,15 @@ impl CosineCache {
 pub struct FrameNormaliser<'a> {
     /// The frame.
     pub input: &'a FrameInput<'a>,
-    /// Its texel lookups.
-    pub texels: Texels<'a>,
     /// Its shared directions.
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
     pub seed: u32,
     /// Residual samples per glossy point.
     pub residual: u32,
+    /// Whether `Ẑ_c` includes the bright texels (the whole map); without, it is the integral
+    /// over the rest of the map alone.
+    pub include_bright: bool,
 }
 
 impl FrameNormaliser<'_> {
@@ -464,7 +571,12 @@ impl FrameNormaliser<'_> {
         let base = if kd == Vec3::ZERO {
             Vec3::ZERO
         } else {
-            kd * cache.get(self.shared, p.frame.normal, p.geometric_normal)
+            kd * cache.get(
+                self.shared,
+                p.frame.normal,
+                p.geometric_normal,
+                self.include_bright,
+            )
         };
         if p.material.is_lambertian() || self.residual == 0 {
             return (base, 0);
@@ -490,14 +602,17 @@ impl FrameNormaliser<'_> {
         };
         // The bright texels, one direction each (as in the shared part).
         let mut sum = Vec3::ZERO;
-        for (wi, weight) in self.shared.bright_directions() {
-            if let Some((r, _)) = residual_at(wi, None) {
-                sum += r * weight;
+        if self.include_bright {
+            for (wi, weight) in self.shared.bright_directions() {
+                if let Some((r, _)) = residual_at(wi, None) {
+                    sum += r * weight;
+                }
             }
         }
-        // The rest by the balance heuristic over the frame's environment distribution and the
-        // BRDF; a direction in a bright texel counts 0 here (it is counted above).
-        let texels = &self.texels;
+        // The rest by the balance heuristic over the rest distribution p'_e and the BRDF; a
+        // direction in a bright texel counts 0 here (it is counted above).
+        let shared = self.shared;
+        let texels = Texels::rest(self.input.env, shared);
         let n_env = n / 2;
         let n_brdf = n - n_env;
         let (ne, nb) = (n_env as f32, n_brdf as f32);
@@ -505,8 +620,10 @@ impl FrameNormaliser<'_> {
             let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
             let (u, v) = (rng.next_vec2(), rng.next_vec2());
             let (wi, texel, f_pdf, pdf_env) = if s < n_env {
-                let e = self.input.distribution.sample(u);
-                (e.direction, texels.of_sample(&e), None, e.pdf)
+                let Some(e) = texels.sample(u) else {
+                    continue;
+                };
+                (e.direction, e.texel, None, e.pdf)
             } else {
                 let Some(b) = material.sample(p.wo, u, v.x) else {
                     continue;
@@ -515,7 +632,7 @@ impl FrameNormaliser<'_> {
                 let texel = texels.index(wi);
                 (wi, texel, Some((b.f, b.pdf)), texels.pdf(texel, wi))
             };
-            if self.shared.is_bright(texel) {
+            if shared.is_bright(texel) {
                 continue;
             }
             let Some((term, pdf_brdf)) = residual_at(wi, f_pdf) else {
