@@ -50,6 +50,50 @@ pub enum Error {
         frame: i64,
     },
 
+    /// A sequence found on disk (no frame range given) has a hole: a sparse sequence must be
+    /// asked for frame by frame, so that a lost file is never skipped unnoticed.
+    #[error(
+        "sequence `{pattern}`: frame {missing} is missing (the files go from frame {before} to \
+         frame {after}); restore it, or give the frames to read with --frames (e.g. \
+         `--frames {},{}`) for a sparse sequence",
+        span(*first, *before), span(*after, *last)
+    )]
+    SequenceGap {
+        /// The sequence's pattern, as given.
+        pattern: String,
+        /// The first missing frame number.
+        missing: i64,
+        /// The frame before the gap.
+        before: i64,
+        /// The frame after the gap.
+        after: i64,
+        /// The sequence's first frame on disk.
+        first: i64,
+        /// The sequence's last frame on disk.
+        last: i64,
+    },
+
+    /// An output that cannot be written as asked: it would overwrite an input or another
+    /// output, its folder cannot be made or written, or another run is writing it.
+    #[error("{}: {reason}", path.display())]
+    Output {
+        /// The output file, pattern or folder at fault.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+
+    /// The memory a run needs could not be had.
+    #[error("not enough memory for {what}: about {} MiB needed; {advice}", bytes.div_ceil(1 << 20))]
+    OutOfMemory {
+        /// What the memory is for (naming the size).
+        what: String,
+        /// How many bytes were asked for.
+        bytes: u64,
+        /// What to do.
+        advice: String,
+    },
+
     /// A frame's size differs from the first frame of its stream.
     #[error(
         "{} (frame {frame}): size {}x{} differs from the stream's {}x{}",
@@ -94,6 +138,15 @@ pub enum Error {
     },
 }
 
+/// `a-b`, or `a` alone when the span is one frame.
+fn span(a: i64, b: i64) -> String {
+    if a == b {
+        a.to_string()
+    } else {
+        format!("{a}-{b}")
+    }
+}
+
 fn frame_suffix(frame: Option<i64>) -> String {
     frame.map(|f| format!(" (frame {f})")).unwrap_or_default()
 }
@@ -112,6 +165,14 @@ impl Error {
         Error::InvalidFile {
             path: path.into(),
             frame: None,
+            reason: reason.into(),
+        }
+    }
+
+    /// An [`Error::Output`] for `path`.
+    pub fn output(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Error::Output {
+            path: path.into(),
             reason: reason.into(),
         }
     }

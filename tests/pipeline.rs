@@ -382,7 +382,7 @@ fn a_failure_in_any_stage_stops_the_pipeline_cleanly() {
             // The source had not produced the frame; the cause names it.
             Inject::Source => {
                 assert_eq!(e.frame, None);
-                assert!(message.contains("stream frame 5"), "{message}");
+                assert!(!message.contains("stream frame"), "{message}");
                 assert!(message.contains("injected.exr (frame 5)"), "{message}");
             }
             _ => {

@@ -234,11 +234,9 @@ fn a_missing_frame_in_the_range_is_reported_before_the_first_frame() {
     }
     assert_names(&e, &dir.path().join("env.1004.exr"));
     assert!(e.to_string().contains("1004"));
-    // Without a range the gap is simply not part of the sequence.
-    assert_eq!(
-        ExrSequence::open(&pattern, None, 30.0).unwrap().frames(),
-        [1001, 1002, 1003, 1005, 1006]
-    );
+    // Without a range the gap is an error naming the missing frame.
+    let e = ExrSequence::open(&pattern, None, 30.0).unwrap_err();
+    assert!(matches!(e, Error::SequenceGap { missing: 1004, .. }), "{e}");
 }
 
 #[test]

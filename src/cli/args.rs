@@ -1,7 +1,10 @@
 //! Option groups shared by several commands: the synthetic sky's parameters, the environment
 //! source with its filtering, and the options of the stateful estimators.
 
-use super::{parse_frames, parse_size};
+use super::{
+    f32_in, f32_positive_up_to, parse_finite_f32, parse_finite_f64, parse_frames,
+    parse_positive_f64, parse_size,
+};
 use dynibl::Result;
 use dynibl::estimator::EstimatorConfig;
 use dynibl::estimator::particle_filter::{
@@ -9,31 +12,33 @@ use dynibl::estimator::particle_filter::{
 };
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
 use dynibl::filter::FilterConfig;
-use dynibl::source::pattern::FrameRange;
+use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::SyntheticConfig;
 use dynibl::source::{self, EnvSource, SourceOptions};
+use std::path::PathBuf;
 
 /// Parameters of the built-in synthetic sky.
 #[derive(Debug, Clone, clap::Args)]
 #[command(next_help_heading = "Synthetic sky")]
 pub struct SkyArgs {
     /// Speed of the sun along its arc, degrees per second.
-    #[arg(long, default_value_t = SyntheticConfig::default().sun_speed)]
+    #[arg(long, default_value_t = SyntheticConfig::default().sun_speed, value_parser = parse_finite_f32, allow_negative_numbers = true)]
     pub sun_speed: f32,
-    /// Sun luminance relative to the clear zenith sky (10⁴–10⁵ is a real sun).
-    #[arg(long, default_value_t = SyntheticConfig::default().sun_intensity)]
+    /// Sun luminance relative to the clear zenith sky (10⁴–10⁵ is a real sun; more than 0, at
+    /// most 1e9).
+    #[arg(long, default_value_t = SyntheticConfig::default().sun_intensity, value_parser = f32_positive_up_to(1.0e9))]
     pub sun_intensity: f32,
-    /// Angular radius of the sun disk, degrees.
-    #[arg(long, default_value_t = SyntheticConfig::default().sun_radius_deg)]
+    /// Angular radius of the sun disk, degrees (0.001 to 45).
+    #[arg(long, default_value_t = SyntheticConfig::default().sun_radius_deg, value_parser = f32_in(1.0e-3, 45.0))]
     pub sun_radius: f32,
     /// Where the sun starts on its arc, degrees from sunrise (90 = highest).
-    #[arg(long, default_value_t = SyntheticConfig::default().sun_start_deg)]
+    #[arg(long, default_value_t = SyntheticConfig::default().sun_start_deg, value_parser = parse_finite_f32, allow_negative_numbers = true)]
     pub sun_start: f32,
     /// Fraction of the sky covered by cloud, 0 to 1 (0: a clear sky).
-    #[arg(long, default_value_t = SyntheticConfig::default().cloud_cover)]
+    #[arg(long, default_value_t = SyntheticConfig::default().cloud_cover, value_parser = f32_in(0.0, 1.0))]
     pub cloud_cover: f32,
     /// Wind speed of the clouds, cloud sizes per second.
-    #[arg(long, default_value_t = SyntheticConfig::default().cloud_speed)]
+    #[arg(long, default_value_t = SyntheticConfig::default().cloud_speed, value_parser = parse_finite_f32, allow_negative_numbers = true)]
     pub cloud_speed: f32,
     /// Leave out the coloured area lights that switch on and off.
     #[arg(long)]
@@ -74,25 +79,25 @@ pub struct EnvArgs {
     #[arg(long, default_value_t = 24)]
     pub frame_count: usize,
     /// Frames per second of the environment stream.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = parse_positive_f64)]
     pub fps: f64,
-    /// Size of synthetic environment frames, WIDTHxHEIGHT.
+    /// Size of synthetic environment frames, WIDTHxHEIGHT (at most 2²⁸ texels).
     #[arg(long, value_parser = parse_size, default_value = "1024x512")]
     pub env_size: (u32, u32),
     /// Seed of the synthetic sky's clouds and lights.
     #[arg(long, default_value_t = 0)]
     pub sky_seed: u32,
     /// Spin of an animated image about +Y, degrees per second.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f64)]
     pub spin: f64,
     /// Exposure ramp of an animated image, `START:END` in EV over the frames.
     #[arg(long, value_parser = parse_ev_ramp, default_value = "0:0", allow_hyphen_values = true)]
     pub exposure_ramp: (f32, f32),
     /// Fixed rotation of the environment about +Y, degrees.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f64)]
     pub env_rotation: f64,
     /// Temporal smoothing: weight of each new frame in an exponential moving average, (0, 1].
-    #[arg(long)]
+    #[arg(long, value_parser = f32_positive_up_to(1.0))]
     pub ema: Option<f32>,
     /// Resolution the sampling distributions are built at, WIDTHxHEIGHT (default: the frame's).
     #[arg(long, value_parser = parse_size)]
@@ -112,6 +117,63 @@ fn parse_ev_ramp(s: &str) -> Result<(f32, f32), String> {
 }
 
 impl EnvArgs {
+    /// The frame numbers the run will write, where they are known before the source is read:
+    /// --frames, the files of a sequence on disk, or 0 to --frame-count − 1 for a generated
+    /// source; `None` for a video or standard input.
+    pub fn planned_frames(&self) -> Option<Vec<i64>> {
+        if let Some(r) = &self.frames {
+            return Some(r.to_vec());
+        }
+        let spec = self.env.trim();
+        if spec == "-" || source::video::has_video_extension(std::path::Path::new(spec)) {
+            return None;
+        }
+        if SequencePattern::looks_like_pattern(&self.env) {
+            return SequencePattern::parse(&self.env).ok()?.discover().ok();
+        }
+        Some((0..self.frame_count as i64).collect())
+    }
+
+    /// The files the source reads (none for `synthetic` and standard input).
+    pub fn input_files(&self) -> Vec<PathBuf> {
+        let spec = self.env.trim();
+        if spec == "-" || spec.eq_ignore_ascii_case(source::SYNTHETIC_SPEC) || spec.is_empty() {
+            return Vec::new();
+        }
+        if SequencePattern::looks_like_pattern(&self.env) {
+            let Ok(pattern) = SequencePattern::parse(&self.env) else {
+                return Vec::new();
+            };
+            let frames = match &self.frames {
+                Some(r) => r.to_vec(),
+                None => pattern.discover().unwrap_or_default(),
+            };
+            return frames.into_iter().map(|n| pattern.path(n)).collect();
+        }
+        vec![PathBuf::from(spec)]
+    }
+
+    /// Refuses a frame listed twice when each frame is written to a file of its own.
+    ///
+    /// # Errors
+    /// [`dynibl::Error::Config`] naming --frames and the repeated frame.
+    pub fn check_no_repeats(&self) -> Result<()> {
+        match self
+            .frames
+            .as_ref()
+            .and_then(|r| r.first_repeat().map(|f| (r, f)))
+        {
+            Some((range, frame)) => Err(dynibl::Error::config(
+                "--frames",
+                format!(
+                    "`{range}` lists frame {frame} more than once, and each frame is written to \
+                     a file of its own; list every frame once"
+                ),
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// Opens the source.
     pub fn open(&self) -> Result<Box<dyn EnvSource>> {
         let opts = SourceOptions {

@@ -5,9 +5,12 @@ mod args;
 mod compare;
 mod evaluate;
 mod info;
+mod limits;
+mod outputs;
 mod plot;
 mod progress;
 mod render;
+mod signals;
 mod stream;
 mod synth;
 
@@ -57,7 +60,14 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
-/// Sets up `tracing` output on stderr: warnings by default, more with `-v`, `RUST_LOG` wins.
+/// Whether log output may be coloured: only on a terminal, and not when `NO_COLOR` is set to
+/// anything but the empty string (<https://no-color.org>).
+fn colour_allowed(stderr_is_terminal: bool, no_color: Option<std::ffi::OsString>) -> bool {
+    stderr_is_terminal && no_color.is_none_or(|v| v.is_empty())
+}
+
+/// Sets up `tracing` output on stderr: warnings by default, more with `-v`, `RUST_LOG` wins;
+/// coloured only on a terminal without `NO_COLOR`.
 pub fn init_logging(verbose: u8, quiet: bool) {
     let level = match (quiet, verbose) {
         (true, _) => "error",
@@ -71,6 +81,10 @@ pub fn init_logging(verbose: u8, quiet: bool) {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(colour_allowed(
+            std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            std::env::var_os("NO_COLOR"),
+        ))
         .with_target(false)
         .init();
 }
@@ -82,6 +96,13 @@ pub enum CliError {
     Dynibl(dynibl::Error),
     /// Writing the command's output failed.
     Output(std::io::Error),
+    /// A signal stopped the run after `frames` frames, every output finished.
+    Interrupted {
+        /// The signal.
+        signal: signals::Signal,
+        /// Frames written to every output before it.
+        frames: u64,
+    },
 }
 
 impl From<dynibl::Error> for CliError {
@@ -101,6 +122,12 @@ impl fmt::Display for CliError {
         match self {
             CliError::Dynibl(e) => e.fmt(f),
             CliError::Output(e) => write!(f, "writing output: {e}"),
+            CliError::Interrupted { signal, frames } => write!(
+                f,
+                "interrupted by {}: stopped reading input; the {frames} frames rendered were \
+                 written and every output was finished",
+                signal.name()
+            ),
         }
     }
 }
@@ -111,12 +138,22 @@ impl CliError {
         matches!(self, CliError::Output(e) if e.kind() == std::io::ErrorKind::BrokenPipe)
     }
 
+    /// The exit status the command ends with: 128 + the signal's number when a signal stopped
+    /// it (130 for SIGINT, 143 for SIGTERM), else 1.
+    pub fn exit_status(&self) -> u8 {
+        match self {
+            CliError::Interrupted { signal, .. } => signal.exit_status(),
+            _ => 1,
+        }
+    }
+
     /// Prints the error and its whole `source()` chain to stderr.
     pub fn print(&self) {
         eprintln!("error: {self}");
         let mut source = match self {
             CliError::Dynibl(e) => e.source(),
             CliError::Output(e) => e.source(),
+            CliError::Interrupted { .. } => None,
         };
         while let Some(s) = source {
             eprintln!("  caused by: {s}");
@@ -125,7 +162,7 @@ impl CliError {
     }
 }
 
-/// Parses `WxH` (e.g. `1024x512`).
+/// Parses `WxH` (e.g. `1024x512`), each side from 1 to 32768.
 pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
@@ -136,6 +173,93 @@ pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
         _ => Err(format!(
             "`{s}`: width and height must be whole numbers from 1 to 32768"
         )),
+    }
+}
+
+/// Parses the size of a rendered image: `WxH` with at most [`limits::MAX_IMAGE_PIXELS`] pixels.
+pub fn parse_image_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = parse_size(s)?;
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > limits::MAX_IMAGE_PIXELS {
+        return Err(format!(
+            "`{s}` is {pixels} pixels, more than the limit of {} ({}); render a smaller image",
+            limits::MAX_IMAGE_PIXELS,
+            limits::MAX_IMAGE_PIXELS_EXAMPLE
+        ));
+    }
+    Ok((w, h))
+}
+
+/// Parses a finite number (not NaN, not infinite).
+pub fn parse_finite_f32(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("`{v}` is not a finite number")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
+}
+
+/// Parses a finite number (not NaN, not infinite), in double precision.
+pub fn parse_finite_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("`{v}` is not a finite number")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
+}
+
+/// Parses a positive finite number (frames per second, say).
+pub fn parse_positive_f64(s: &str) -> Result<f64, String> {
+    match parse_finite_f64(s)? {
+        v if v > 0.0 => Ok(v),
+        v => Err(format!("`{v}` must be more than 0")),
+    }
+}
+
+/// A clap parser of a finite `f32` within `[lo, hi]`, with the bounds in messages as written.
+pub fn f32_in(lo: f32, hi: f32) -> impl Fn(&str) -> Result<f32, String> + Clone + Send + Sync {
+    move |s| match parse_finite_f32(s)? {
+        v if (lo..=hi).contains(&v) => Ok(v),
+        v => Err(format!("`{v}` is outside [{lo}, {}]", readable(hi))),
+    }
+}
+
+/// A clap parser of a finite `f32` more than 0 and at most `hi`.
+pub fn f32_positive_up_to(hi: f32) -> impl Fn(&str) -> Result<f32, String> + Clone + Send + Sync {
+    move |s| match parse_finite_f32(s)? {
+        v if v > 0.0 && v <= hi => Ok(v),
+        v => Err(format!(
+            "`{v}` must be more than 0 and at most {}",
+            readable(hi)
+        )),
+    }
+}
+
+/// A clap parser of a whole number from `lo` to `hi`.
+pub fn u32_in(lo: u32, hi: u32) -> impl Fn(&str) -> Result<u32, String> + Clone + Send + Sync {
+    move |s| match s.trim().parse::<u32>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` must be a whole number from {lo} to {hi}")),
+    }
+}
+
+/// A clap parser of a count from `lo` to `hi`.
+pub fn usize_in(
+    lo: usize,
+    hi: usize,
+) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync {
+    move |s| match s.trim().parse::<usize>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` must be a whole number from {lo} to {hi}")),
+    }
+}
+
+/// A bound as a person writes it: `1e9` rather than `1000000000`.
+fn readable(v: f32) -> String {
+    if v.abs() >= 1.0e6 {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -152,6 +276,25 @@ mod tests {
     #[test]
     fn cli_definition_is_consistent() {
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn colour_only_on_a_terminal_without_no_color() {
+        assert!(colour_allowed(true, None));
+        assert!(colour_allowed(true, Some("".into())));
+        assert!(!colour_allowed(true, Some("1".into())));
+        assert!(!colour_allowed(false, None));
+    }
+
+    #[test]
+    fn number_parsers_refuse_nan_and_infinity() {
+        assert!(parse_finite_f32("NaN").is_err() && parse_finite_f32("inf").is_err());
+        assert_eq!(parse_finite_f32("-1.5"), Ok(-1.5));
+        let e = f32_positive_up_to(1.0e9)("inf").unwrap_err();
+        assert!(e.contains("finite"), "{e}");
+        let e = f32_positive_up_to(1.0e9)("0").unwrap_err();
+        assert_eq!(e, "`0` must be more than 0 and at most 1e9");
+        assert!(u32_in(1, 256)("0").is_err() && u32_in(1, 256)("4").is_ok());
     }
 
     #[test]

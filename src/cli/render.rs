@@ -1,15 +1,19 @@
 //! `dynibl render`: renders a scene under an environment stream, frame by frame.
 
 use super::args::{EnvArgs, EstimatorArgs};
-use super::{CliError, parse_size, progress};
+use super::limits::{self, MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP, RenderMemory};
+use super::outputs::{self, Output};
+use super::signals::Interrupt;
+use super::{CliError, parse_finite_f32, parse_image_size, progress, u32_in};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::output::png::write_png;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
-use dynibl::pipeline::{EnvPreparer, Prepare};
+use dynibl::pipeline::{EnvPreparer, Prepare, StopOnFlag};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
+use dynibl::source::EnvSource;
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::SequencePattern;
 use std::time::{Duration, Instant};
@@ -34,20 +38,23 @@ pub struct RenderArgs {
     /// restir-unbiased.
     #[arg(long, default_value = "mis")]
     method: Method,
-    /// Light samples (shadow rays) per shading point per frame.
-    #[arg(long, default_value_t = 4)]
+    /// Light samples (shadow rays) per shading point per frame (1 to 65536).
+    #[arg(long, default_value_t = 4, value_parser = u32_in(1, MAX_SPP))]
     spp: u32,
-    /// Candidates per shading point for `bir` (default: 8 × --spp).
-    #[arg(long)]
+    /// Candidates per shading point for `bir` (default: 8 × --spp; 1 to 2²⁰).
+    #[arg(long, value_parser = u32_in(1, MAX_CANDIDATES))]
     candidates: Option<u32>,
     /// Seed of every random number.
     #[arg(long, default_value_t = 0)]
     seed: u32,
-    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide).
-    #[arg(long, value_parser = parse_size)]
+    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide): each side
+    /// at most 32768, at most 2²⁶ pixels (e.g. 8192x8192). A run that needs more memory than
+    /// the system grants stops before rendering.
+    #[arg(long, value_parser = parse_image_size)]
     size: Option<(u32, u32)>,
-    /// Fixed shading points per pixel (stratified; 1 = the pixel centre).
-    #[arg(long, default_value_t = 1)]
+    /// Fixed shading points per pixel (stratified; 1 = the pixel centre; at most 256, and at
+    /// most 2²⁶ shading points in all).
+    #[arg(long, default_value_t = 1, value_parser = u32_in(1, MAX_PIXEL_SAMPLES))]
     pixel_samples: u32,
     /// Output EXR sequence pattern.
     #[arg(short, long, value_name = "PATTERN")]
@@ -56,7 +63,7 @@ pub struct RenderArgs {
     #[arg(long, value_name = "PATTERN")]
     png: Option<String>,
     /// Exposure of the PNGs in stops.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f32)]
     exposure: f32,
     /// Tone curve of the PNGs: aces, reinhard or clamp.
     #[arg(long, default_value = "aces")]
@@ -85,9 +92,6 @@ enum EnvSampler {
 }
 
 pub fn run(a: RenderArgs) -> Result<(), CliError> {
-    if a.spp == 0 {
-        return Err(Error::config("--spp", "must be at least 1").into());
-    }
     if a.output.is_none() && a.png.is_none() {
         return Err(Error::config("output", "give -o PATTERN (EXR) and/or --png PATTERN").into());
     }
@@ -98,12 +102,14 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         .transpose()?;
     let png_pattern = a.png.as_deref().map(SequencePattern::parse).transpose()?;
     a.estimator.validate()?;
+    a.env.check_no_repeats()?;
     let config = a.estimator.apply(EstimatorConfig {
         spp: a.spp,
         candidates: a.candidates.unwrap_or(8 * a.spp).max(1),
         seed: a.seed,
         ..EstimatorConfig::default()
     });
+    let interrupt = Interrupt::install();
 
     let t0 = Instant::now();
     let scene = Scene::load(
@@ -112,6 +118,32 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             size: a.size,
             ..Default::default()
         },
+    )?;
+    let size = (scene.camera().width(), scene.camera().height());
+    limits::check_render_size(size, a.pixel_samples)?;
+    let source = a.env.open()?;
+    let mut outputs = Vec::new();
+    outputs.extend(exr_pattern.iter().map(|p| Output::sequence("-o", p)));
+    outputs.extend(png_pattern.iter().map(|p| Output::sequence("--png", p)));
+    let mut inputs = a.env.input_files();
+    inputs.extend(scene_file(&a.scene));
+    let _locks = outputs::prepare(&outputs, &inputs, a.env.planned_frames().as_deref())?;
+    let memory = RenderMemory {
+        size,
+        pixel_samples: a.pixel_samples,
+        spp: a.spp,
+        method: a.method,
+        env_texels: source.size().map(|(w, h)| u64::from(w) * u64::from(h)),
+        frames_in_flight: 1,
+    };
+    limits::ensure_memory(
+        &format!(
+            "a {}x{} render with {} shading points",
+            size.0,
+            size.1,
+            memory.points()
+        ),
+        memory.bytes(),
     )?;
     let points = ShadingPoints::build(&scene, a.pixel_samples);
     tracing::info!(
@@ -123,7 +155,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         points.surface_count(),
         t0.elapsed()
     );
-    let mut source = a.env.open()?;
+    let mut source = StopOnFlag::new(source, interrupt.flag());
     let mut estimator = estimator::estimator(a.method, config);
     let exr_options = ExrWriteOptions {
         compression: a.compression,
@@ -165,29 +197,45 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             ..Default::default()
         },
     )?;
+    let invalid = preparer.invalid_texels();
     let mut spare: Option<EnvDistribution> = None;
-    while let Some(frame) = source.next_frame()? {
-        let (env, distribution) = preparer.prepare(frame, spare.take())?;
-        let input = FrameInput {
-            env: &env,
-            distribution: &distribution,
-            sequence_index,
-        };
-        let start = Instant::now();
-        let (image, stats) = estimator.render(&points, scene.bvh(), &input);
-        render_time += start.elapsed();
-        totals += stats;
-        if let Some(p) = &exr_pattern {
-            write_exr(p.path(image.index), &as_env_frame(&image), &exr_options)?;
+    let rendered = (|| -> Result<(), Error> {
+        while let Some(frame) = source.next_frame()? {
+            let (env, distribution) = preparer.prepare(frame, spare.take())?;
+            let input = FrameInput {
+                env: &env,
+                distribution: &distribution,
+                sequence_index,
+            };
+            let start = Instant::now();
+            let (image, stats) = estimator.render(&points, scene.bvh(), &input);
+            render_time += start.elapsed();
+            totals += stats;
+            if let Some(p) = &exr_pattern {
+                write_exr(p.path(image.index), &as_env_frame(&image), &exr_options)
+                    .map_err(|e| e.in_frame(image.index))?;
+            }
+            if let Some(p) = &png_pattern {
+                write_png(&p.path(image.index), &image, &display)
+                    .map_err(|e| e.in_frame(image.index))?;
+            }
+            spare = Some(distribution);
+            sequence_index += 1;
+            bar.inc(1);
         }
-        if let Some(p) = &png_pattern {
-            write_png(&p.path(image.index), &image, &display)?;
-        }
-        spare = Some(distribution);
-        sequence_index += 1;
-        bar.inc(1);
-    }
+        Ok(())
+    })();
     bar.finish_and_clear();
+    if let Some(summary) = invalid.summary() {
+        tracing::warn!("{summary}");
+    }
+    rendered?;
+    if let Some(signal) = interrupt.received() {
+        return Err(CliError::Interrupted {
+            signal,
+            frames: u64::from(sequence_index),
+        });
+    }
     let frames = sequence_index.max(1) as f64;
     let secs = render_time.as_secs_f64().max(1e-9);
     eprintln!(
@@ -201,6 +249,11 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         t0.elapsed()
     );
     Ok(())
+}
+
+/// The scene's file, when the scene is one (an input no output may overwrite).
+pub(crate) fn scene_file(scene: &str) -> Option<std::path::PathBuf> {
+    (!scene.starts_with("builtin:")).then(|| std::path::PathBuf::from(scene))
 }
 
 /// A rendered frame in the layout the EXR writer takes.

@@ -3,7 +3,14 @@
 //! raw `gbrpf32le` frames on standard input and a PFM stream on standard output.
 
 use super::args::{EnvArgs, EstimatorArgs};
-use super::{CliError, parse_size, progress};
+use super::limits::{self, MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP, RenderMemory};
+use super::outputs::{self, Output};
+use super::render::scene_file;
+use super::signals::Interrupt;
+use super::{
+    CliError, f32_in, parse_finite_f32, parse_image_size, parse_positive_f64, parse_size, progress,
+    u32_in, usize_in,
+};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 use dynibl::frame::Frame;
@@ -11,8 +18,8 @@ use dynibl::output::stream::{PfmWriter, STDOUT_NAME};
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
 use dynibl::pipeline::{
-    self, EnvPreparer, ExrSequenceSink, FrameSink, PipelineConfig, PipelineError, PngSequenceSink,
-    RenderJob, StageError,
+    self, EnvPreparer, ExrSequenceSink, FrameSink, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig,
+    PipelineError, PngSequenceSink, RenderJob, StageError, StopOnFlag,
 };
 use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
@@ -35,26 +42,29 @@ pub struct RenderOptions {
     /// restir-unbiased.
     #[arg(long, default_value = "mis")]
     pub(crate) method: Method,
-    /// Light samples (shadow rays) per shading point per frame.
-    #[arg(long, default_value_t = 4)]
+    /// Light samples (shadow rays) per shading point per frame (1 to 65536).
+    #[arg(long, default_value_t = 4, value_parser = u32_in(1, MAX_SPP))]
     pub(crate) spp: u32,
-    /// Candidates per shading point for `bir` (default: 8 × --spp).
-    #[arg(long)]
+    /// Candidates per shading point for `bir` (default: 8 × --spp; 1 to 2²⁰).
+    #[arg(long, value_parser = u32_in(1, MAX_CANDIDATES))]
     pub(crate) candidates: Option<u32>,
     /// Seed of every random number.
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u32,
-    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide).
-    #[arg(long, value_parser = parse_size)]
+    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide): each side
+    /// at most 32768, at most 2²⁶ pixels (e.g. 8192x8192). A run that needs more memory than
+    /// the system grants stops before rendering.
+    #[arg(long, value_parser = parse_image_size)]
     pub(crate) size: Option<(u32, u32)>,
-    /// Fixed shading points per pixel (stratified; 1 = the pixel centre).
-    #[arg(long, default_value_t = 1)]
+    /// Fixed shading points per pixel (stratified; 1 = the pixel centre; at most 256, and at
+    /// most 2²⁶ shading points in all).
+    #[arg(long, default_value_t = 1, value_parser = u32_in(1, MAX_PIXEL_SAMPLES))]
     pub(crate) pixel_samples: u32,
     /// Tonemapped PNG sequence pattern.
     #[arg(long, value_name = "PATTERN")]
     pub(crate) png: Option<String>,
     /// Exposure of the PNGs in stops.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f32)]
     pub(crate) exposure: f32,
     /// Tone curve of the PNGs: aces, reinhard or clamp.
     #[arg(long, default_value = "aces")]
@@ -165,7 +175,7 @@ pub struct StreamArgs {
     #[arg(long, value_parser = parse_size)]
     video_size: Option<(u32, u32)>,
     /// With `--env -`: frames per second of the stream on standard input (default: --fps).
-    #[arg(long)]
+    #[arg(long, value_parser = parse_positive_f64)]
     framerate: Option<f64>,
     /// Row order of PFM frames on standard input and output: `top-down` (ffmpeg's and
     /// Photoshop's) or `bottom-up` (Netpbm's and GIMP's).
@@ -181,14 +191,15 @@ pub struct StreamArgs {
     video_codec: VideoCodec,
     /// Constant rate factor of --video for h264/hevc, 0–51, lower is better (default 18 for
     /// h264, 20 for hevc).
-    #[arg(long, value_name = "CRF")]
+    #[arg(long, value_name = "CRF", value_parser = f32_in(0.0, 51.0))]
     video_crf: Option<f32>,
-    /// Frames each queue between two stages holds.
-    #[arg(long, default_value_t = PipelineConfig::default().capacity)]
+    /// Frames each queue between two stages holds (0 to 64; each frame held costs its memory).
+    #[arg(long, default_value_t = PipelineConfig::default().capacity, value_parser = usize_in(0, MAX_CAPACITY))]
     queue: usize,
     /// Threads of the pools the source, filter and encode stages each run their parallel work
-    /// on (0: share rayon's global pool with the renderer; default: half the cores).
-    #[arg(long, value_name = "N")]
+    /// on (0: share rayon's global pool with the renderer; default: half the cores; at most
+    /// 256).
+    #[arg(long, value_name = "N", value_parser = usize_in(0, MAX_STAGE_THREADS))]
     stage_threads: Option<usize>,
 }
 
@@ -239,9 +250,6 @@ fn is_closed_stdout(e: &PipelineError) -> bool {
 pub fn run(a: StreamArgs) -> Result<(), CliError> {
     let r = &a.render;
     r.estimator.validate()?;
-    if r.spp == 0 {
-        return Err(Error::config("--spp", "must be at least 1").into());
-    }
     if a.output.is_none() && r.png.is_none() && a.video.is_none() {
         return Err(Error::config(
             "output",
@@ -262,6 +270,17 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         Some(p) => Some(SequencePattern::parse(p)?),
     };
     let png_pattern = r.png.as_deref().map(SequencePattern::parse).transpose()?;
+    if exr_pattern.is_some() || png_pattern.is_some() {
+        r.env.check_no_repeats()?;
+    }
+    let defaults = PipelineConfig::default();
+    let config = PipelineConfig {
+        capacity: a.queue,
+        stage_threads: a.stage_threads.unwrap_or(defaults.stage_threads),
+        ..defaults
+    };
+    config.validate()?;
+    let interrupt = Interrupt::install();
 
     let t0 = Instant::now();
     let scene = Scene::load(
@@ -270,6 +289,47 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
             size: r.size,
             ..Default::default()
         },
+    )?;
+    let size = (scene.camera().width(), scene.camera().height());
+    limits::check_render_size(size, r.pixel_samples)?;
+    let source = open_source(&a)?;
+    tracing::info!("environment: {}", source.describe());
+
+    let mut outputs = Vec::new();
+    outputs.extend(exr_pattern.iter().map(|p| Output::sequence("-o", p)));
+    outputs.extend(png_pattern.iter().map(|p| Output::sequence("--png", p)));
+    outputs.extend(a.video.iter().map(|v| Output::file("--video", v)));
+    let reads_stdin = r.env.env.trim() == "-";
+    let mut inputs = if reads_stdin {
+        Vec::new()
+    } else {
+        r.env.input_files()
+    };
+    inputs.extend(scene_file(&r.scene));
+    let frames = if reads_stdin {
+        None
+    } else {
+        r.env.planned_frames()
+    };
+    let _locks = outputs::prepare(&outputs, &inputs, frames.as_deref())?;
+    let memory = RenderMemory {
+        size,
+        pixel_samples: r.pixel_samples,
+        spp: r.spp,
+        method: r.method,
+        env_texels: source.size().map(|(w, h)| u64::from(w) * u64::from(h)),
+        // Every queue full, a frame in each stage, and the recycled distributions.
+        frames_in_flight: 3 * a.queue as u64 + 6,
+    };
+    limits::ensure_memory(
+        &format!(
+            "a {}x{} render with {} shading points and queues of {} frames",
+            size.0,
+            size.1,
+            memory.points(),
+            a.queue
+        ),
+        memory.bytes(),
     )?;
     let points = ShadingPoints::build(&scene, r.pixel_samples);
     tracing::info!(
@@ -281,9 +341,8 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         points.surface_count(),
         t0.elapsed()
     );
-    let source = open_source(&a)?;
-    tracing::info!("environment: {}", source.describe());
     let prepare = EnvPreparer::new(r.env.filter(), r.env.env_rotation, r.distribution_options())?;
+    let invalid = prepare.invalid_texels();
     let estimator = estimator::estimator(r.method, r.estimator_config());
     let method = estimator.name();
 
@@ -316,6 +375,7 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         let sink = video::open_sink(path, points.width(), points.height(), &options)?;
         sinks.push(Box::new(sink));
     }
+    let source = Box::new(StopOnFlag::new(source, interrupt.flag()));
     let bar = progress::frames(source.len_hint(), "stream");
     sinks.push(Box::new(ProgressSink(bar.clone())));
 
@@ -324,14 +384,11 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         points: &points,
         bvh: scene.bvh(),
     };
-    let defaults = PipelineConfig::default();
-    let config = PipelineConfig {
-        capacity: a.queue,
-        stage_threads: a.stage_threads.unwrap_or(defaults.stage_threads),
-        ..defaults
-    };
     let result = pipeline::run(source, prepare, job, sinks, &config);
     bar.finish_and_clear();
+    if let Some(summary) = invalid.summary() {
+        tracing::warn!("{summary}");
+    }
     let report = match &result {
         Ok(report) => report,
         Err(e) => &*e.report,
@@ -341,6 +398,12 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
     }
     if a.profile {
         eprintln!("{report}");
+    }
+    if let (Ok(report), Some(signal)) = (&result, interrupt.received()) {
+        return Err(CliError::Interrupted {
+            signal,
+            frames: report.frames,
+        });
     }
     match result {
         Ok(report) => {

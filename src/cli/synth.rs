@@ -1,6 +1,7 @@
 //! `dynibl synth`: writes the synthetic HDR sky as an EXR sequence.
 
-use super::{CliError, parse_frames, parse_size, progress};
+use super::outputs::{self, Output};
+use super::{CliError, parse_frames, parse_positive_f64, parse_size, progress};
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::{self, SourceOptions};
@@ -28,7 +29,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 0)]
     seed: u32,
     /// Frames per second.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = parse_positive_f64)]
     fps: f64,
     /// EXR compression: none, rle, zip, zips, piz, pxr24, b44, b44a, dwaa, dwab.
     #[arg(long, default_value = "zip")]
@@ -40,6 +41,22 @@ pub struct SynthArgs {
 
 pub fn run(a: SynthArgs) -> Result<(), CliError> {
     let pattern = SequencePattern::parse(&a.output)?;
+    if let Some(frame) = a.frames.first_repeat() {
+        return Err(dynibl::Error::config(
+            "--frames",
+            format!(
+                "`{}` lists frame {frame} more than once, and each frame is written to a file of \
+                 its own; list every frame once",
+                a.frames
+            ),
+        )
+        .into());
+    }
+    let _locks = outputs::prepare(
+        &[Output::sequence("-o", &pattern)],
+        &[],
+        Some(&a.frames.to_vec()),
+    )?;
     let opts = SourceOptions {
         frames: Some(a.frames),
         frame_rate: a.fps,

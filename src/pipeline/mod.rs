@@ -59,10 +59,12 @@ pub mod prepare;
 pub mod report;
 pub mod sink;
 mod stages;
+pub mod stop;
 
-pub use prepare::{EnvPreparer, Prepare, RenderJob};
+pub use prepare::{EnvPreparer, InvalidTexels, Prepare, RenderJob};
 pub use report::{PipelineReport, QueueReport, StageReport};
 pub use sink::{ExrSequenceSink, FrameSink, PngSequenceSink};
+pub use stop::StopOnFlag;
 
 use std::fmt;
 use std::time::{Duration, Instant};
@@ -109,11 +111,18 @@ impl fmt::Display for Stage {
     }
 }
 
+/// The most frames a channel between two stages may hold ([`PipelineConfig::capacity`]).
+pub const MAX_CAPACITY: usize = 64;
+
+/// The most threads of a stage's own pool ([`PipelineConfig::stage_threads`]).
+pub const MAX_STAGE_THREADS: usize = 256;
+
 /// How a pipeline runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PipelineConfig {
     /// Frames each channel between two stages holds (default 2; 0 makes every hand-over a
-    /// rendezvous).
+    /// rendezvous; at most [`MAX_CAPACITY`]). Each frame held costs its memory: an environment
+    /// frame, its distribution or a rendered image.
     pub capacity: usize,
     /// After a failure, how long to wait for a source still blocked reading its input (standard
     /// input from an idle writer, say) before leaving its thread behind (default 2 s).
@@ -125,8 +134,37 @@ pub struct PipelineConfig {
     /// starts parallel work (rayon workers finish their own tasks before taking injected
     /// ones), so the stages end up taking turns instead of overlapping; pools of their own let
     /// the operating system share the cores among all four stages. Default: half the
-    /// available cores, at least 1.
+    /// available cores, at least 1; at most [`MAX_STAGE_THREADS`].
     pub stage_threads: usize,
+}
+
+impl PipelineConfig {
+    /// Checks the values that have a limit.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a capacity above [`MAX_CAPACITY`] or more stage threads than
+    /// [`MAX_STAGE_THREADS`].
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.capacity > MAX_CAPACITY {
+            return Err(Error::config(
+                "queue capacity",
+                format!(
+                    "{} frames is more than the limit of {MAX_CAPACITY}",
+                    self.capacity
+                ),
+            ));
+        }
+        if self.stage_threads > MAX_STAGE_THREADS {
+            return Err(Error::config(
+                "stage threads",
+                format!(
+                    "{} threads is more than the limit of {MAX_STAGE_THREADS}",
+                    self.stage_threads
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for PipelineConfig {
@@ -177,19 +215,18 @@ pub struct PipelineError {
 }
 
 impl PipelineError {
-    /// The message without its cause: stage, frame and how many frames were written.
+    /// The message without its cause: stage, frame and how many frames were written. Frames
+    /// are named by their own number (the sequence's), never by their position in the stream;
+    /// a source failure leaves the frame to its cause, which names it where there is one.
     pub fn summary(&self) -> String {
         let written = self.report.frames;
         match (self.stage, self.frame) {
-            (Stage::Source, _) => format!(
-                "the source stage failed reading stream frame {} ({written} frames written)",
-                self.position
-            ),
-            (stage, Some(frame)) => format!(
-                "the {stage} stage failed at frame {frame} (stream frame {}; {written} frames \
-                 written)",
-                self.position
-            ),
+            (Stage::Source, _) => {
+                format!("the source stage failed reading a frame ({written} frames written)")
+            }
+            (stage, Some(frame)) => {
+                format!("the {stage} stage failed at frame {frame} ({written} frames written)")
+            }
             (stage, None) => {
                 format!("the {stage} stage failed finishing its outputs ({written} frames written)")
             }
@@ -218,7 +255,8 @@ impl std::error::Error for PipelineError {
 /// [`PipelineError`] naming the first stage that failed (the failure earliest in the stream;
 /// upstream first among equals) and the frame; the frames before it were written to every sink
 /// and every sink was finished. A thread that cannot be started is reported as an
-/// [`Error::Io`] of that stage.
+/// [`Error::Io`] of that stage; a configuration over its limits ([`PipelineConfig::validate`])
+/// or a stage pool that cannot be built as an [`Error::Config`], before any frame is read.
 pub fn run<'a, P: Prepare + 'a>(
     source: Box<dyn EnvSource>,
     prepare: P,
@@ -242,8 +280,26 @@ pub fn run<'a, P: Prepare + 'a>(
     let mut outcomes: Vec<(Stage, Outcome)> = Vec::with_capacity(4);
     let mut failures: Vec<(Stage, Failure)> = Vec::new();
 
-    let pool = |stage: Stage| stages::stage_pool(stage, config.stage_threads);
-    let source_done = match stages::source(source, capacity, pool(Stage::Source)) {
+    // Limits and thread pools first: a pipeline that cannot start runs nothing, but its sinks
+    // are finished all the same.
+    let pools = config
+        .validate()
+        .map_err(|e| (Stage::Source, e))
+        .and_then(|()| {
+            let pool = |stage: Stage| {
+                stages::stage_pool(stage, config.stage_threads).map_err(|e| (stage, e))
+            };
+            Ok([
+                pool(Stage::Source)?,
+                pool(Stage::Filter)?,
+                pool(Stage::Encode)?,
+            ])
+        });
+    let [source_pool, filter_pool, encode_pool] = match pools {
+        Ok(pools) => pools,
+        Err((stage, e)) => return Err(not_started(stage, e, sinks, capacity)),
+    };
+    let source_done = match stages::source(source, capacity, source_pool) {
         Ok((frames, source_done)) => {
             let (recycle_tx, recycle_rx) = bounded(capacity + 2);
             let (render_alive, encode_alive) = (bounded(0), bounded::<()>(0));
@@ -255,7 +311,7 @@ pub fn run<'a, P: Prepare + 'a>(
                         prepare,
                         recycle_rx,
                         capacity,
-                        pool(Stage::Filter),
+                        filter_pool,
                         render_alive.1,
                     )
                     .map_err(|e| spawn_failure(Stage::Filter, e))?;
@@ -268,9 +324,8 @@ pub fn run<'a, P: Prepare + 'a>(
                         (render_alive.0, encode_alive.1),
                     )
                     .map_err(|e| spawn_failure(Stage::Render, e))?;
-                    let encode =
-                        stages::encode(s, rendered, sinks, pool(Stage::Encode), encode_alive.0)
-                            .map_err(|e| spawn_failure(Stage::Encode, e))?;
+                    let encode = stages::encode(s, rendered, sinks, encode_pool, encode_alive.0)
+                        .map_err(|e| spawn_failure(Stage::Encode, e))?;
                     Ok([
                         (Stage::Filter, filter),
                         (Stage::Render, render),
@@ -349,11 +404,15 @@ pub fn run<'a, P: Prepare + 'a>(
         None => Ok(report),
         Some((stage, first)) => {
             for (other, f) in failures {
-                tracing::warn!(
-                    "the {other} stage also failed (stream frame {}): {}",
-                    f.position,
-                    f.cause
-                );
+                match f.frame {
+                    Some(frame) => {
+                        tracing::warn!(
+                            "the {other} stage also failed at frame {frame}: {}",
+                            f.cause
+                        )
+                    }
+                    None => tracing::warn!("the {other} stage also failed: {}", f.cause),
+                }
             }
             Err(PipelineError {
                 stage,
@@ -363,5 +422,40 @@ pub fn run<'a, P: Prepare + 'a>(
                 report: Box::new(report),
             })
         }
+    }
+}
+
+/// The error of a pipeline that could not start (a limit exceeded, a thread pool refused), after
+/// finishing its sinks as a run that wrote nothing would.
+fn not_started<'a>(
+    stage: Stage,
+    cause: Error,
+    mut sinks: Vec<Box<dyn FrameSink + 'a>>,
+    capacity: usize,
+) -> PipelineError {
+    for sink in &mut sinks {
+        if let Err(e) = sink.finish() {
+            tracing::warn!("finishing an output of a pipeline that did not start: {e}");
+        }
+    }
+    let idle = StageStats::default();
+    let reports = Stage::ALL
+        .iter()
+        .map(|&s| {
+            let queue = (s != Stage::Encode).then_some(capacity);
+            StageReport::new(s, &idle, Duration::ZERO, queue, false)
+        })
+        .collect();
+    PipelineError {
+        stage,
+        frame: None,
+        position: 0,
+        cause: StageError::Failed(cause),
+        report: Box::new(PipelineReport::new(
+            capacity,
+            Duration::ZERO,
+            reports,
+            &idle,
+        )),
     }
 }

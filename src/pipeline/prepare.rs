@@ -2,9 +2,12 @@
 //! [`EnvPreparer`] turns a source frame into the environment the estimator sees and its sampling
 //! distribution; [`RenderJob`] is the estimator with the scene it renders.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use crate::error::Result;
 use crate::estimator::{Estimator, ShadingPoints};
-use crate::filter::{FilterConfig, FrameFilter};
+use crate::filter::{FilterConfig, FilterStats, FrameFilter, sanitize};
 use crate::frame::EnvFrame;
 use crate::sampling::env::{EnvDistribution, EnvDistributionOptions};
 use crate::scene::bvh::Bvh;
@@ -29,11 +32,86 @@ pub trait Prepare: Send {
 /// The standard filter stage, as `dynibl render` does it frame by frame: sanitise and smooth
 /// with a [`FrameFilter`], rotate about +Y, reduce to the sampling resolution and build the
 /// luminance distribution there.
+///
+/// Invalid texels (non-finite or negative) are clamped without a message per frame; they are
+/// counted in the preparer's [`InvalidTexels`] tally, for one summary per run.
 #[derive(Clone, Debug)]
 pub struct EnvPreparer {
     filter: FrameFilter,
     rotation_deg: f64,
     options: EnvDistributionOptions,
+    invalid: InvalidTexels,
+}
+
+/// The invalid texels a preparer clamped, over every frame it prepared: a handle that stays
+/// readable after the preparer has moved into a pipeline (clones share the counts).
+#[derive(Clone, Debug, Default)]
+pub struct InvalidTexels(Arc<Tally>);
+
+#[derive(Debug, Default)]
+struct Tally {
+    frames: AtomicU64,
+    affected_frames: AtomicU64,
+    non_finite: AtomicU64,
+    negative: AtomicU64,
+    first_frame: std::sync::Mutex<Option<i64>>,
+}
+
+impl InvalidTexels {
+    fn record(&self, frame: i64, stats: FilterStats) {
+        let t = &self.0;
+        t.frames.fetch_add(1, Ordering::Relaxed);
+        if stats.is_clean() {
+            return;
+        }
+        t.affected_frames.fetch_add(1, Ordering::Relaxed);
+        t.non_finite
+            .fetch_add(stats.non_finite as u64, Ordering::Relaxed);
+        t.negative
+            .fetch_add(stats.negative as u64, Ordering::Relaxed);
+        if let Ok(mut first) = t.first_frame.lock() {
+            first.get_or_insert(frame);
+        }
+    }
+
+    /// Frames that had at least one invalid texel.
+    pub fn affected_frames(&self) -> u64 {
+        self.0.affected_frames.load(Ordering::Relaxed)
+    }
+
+    /// Texels with a non-finite component, set to black, over all frames.
+    pub fn non_finite(&self) -> u64 {
+        self.0.non_finite.load(Ordering::Relaxed)
+    }
+
+    /// Other texels with a negative component, clamped to 0, over all frames.
+    pub fn negative(&self) -> u64 {
+        self.0.negative.load(Ordering::Relaxed)
+    }
+
+    /// One line for the whole run, `None` when every frame was clean: how many frames were
+    /// affected, how many texels of each kind were clamped, and the first frame affected.
+    pub fn summary(&self) -> Option<String> {
+        let affected = self.affected_frames();
+        if affected == 0 {
+            return None;
+        }
+        let frames = self.0.frames.load(Ordering::Relaxed);
+        let first = self
+            .0
+            .first_frame
+            .lock()
+            .ok()
+            .and_then(|f| *f)
+            .map(|f| format!(", first at frame {f}"))
+            .unwrap_or_default();
+        Some(format!(
+            "{affected} of {frames} environment frames had invalid texels{first}: {} non-finite \
+             set to black and {} negative clamped to 0 in all",
+            self.non_finite(),
+            self.negative()
+        ))
+    }
 }
 
 impl EnvPreparer {
@@ -58,7 +136,14 @@ impl EnvPreparer {
             filter: FrameFilter::new(filter)?,
             rotation_deg,
             options,
+            invalid: InvalidTexels::default(),
         })
+    }
+
+    /// The tally of invalid texels clamped so far (shared with the preparer: read it after
+    /// the run).
+    pub fn invalid_texels(&self) -> InvalidTexels {
+        self.invalid.clone()
     }
 
     /// The distribution options.
@@ -73,7 +158,11 @@ impl Prepare for EnvPreparer {
         frame: EnvFrame,
         reuse: Option<EnvDistribution>,
     ) -> Result<(EnvFrame, EnvDistribution)> {
-        // Sanitise first, so that rotation's resampling never mixes invalid texels into good ones.
+        // Sanitise first, so that rotation's resampling never mixes invalid texels into good ones
+        // (here rather than in the filter, which would warn once per frame).
+        let mut frame = frame;
+        let stats = sanitize(&mut frame);
+        self.invalid.record(frame.index, stats);
         let (env, _) = self.filter.process(frame);
         let env = if self.rotation_deg != 0.0 {
             rotate_about_y(&env, self.rotation_deg.to_radians())

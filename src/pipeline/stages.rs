@@ -53,19 +53,29 @@ struct Cursor {
 }
 
 /// A rayon pool of `threads` threads for `stage`'s parallel work; `None` (rayon's global pool)
-/// for 0 threads or when the pool cannot be built.
-pub(crate) fn stage_pool(stage: Stage, threads: usize) -> Option<rayon::ThreadPool> {
+/// for 0 threads.
+///
+/// # Errors
+/// [`crate::Error::Config`] naming the stage when the pool cannot be built (the system refuses
+/// the threads).
+pub(crate) fn stage_pool(stage: Stage, threads: usize) -> Result<Option<rayon::ThreadPool>> {
     if threads == 0 {
-        return None;
+        return Ok(None);
     }
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .thread_name(move |k| format!("dynibl-{}-{k}", stage.name()))
         .build()
+        .map(Some)
         .map_err(|e| {
-            tracing::warn!("no thread pool for the {stage} stage ({e}); sharing the global one")
+            crate::Error::config(
+                "stage threads",
+                format!(
+                    "cannot start a pool of {threads} threads for the {stage} stage ({e}); give \
+                     fewer stage threads (or 0 to share the renderer's pool)"
+                ),
+            )
         })
-        .ok()
 }
 
 /// Runs `f` on `pool`, or on the calling thread (parallel work going to the global pool).

@@ -1,8 +1,9 @@
 //! A numbered sequence of image files (EXR, or Radiance `.hdr`) as an environment stream.
 //!
 //! The files are named by a [`SequencePattern`]; the frames are a [`FrameRange`] or, without
-//! one, the files found on disk. Every file of the range is checked to exist before the first
-//! frame is read, and every frame must have the size of the first.
+//! one, the files found on disk, which must then be consecutive (a hole is an error: a sparse
+//! sequence is read by giving its frames). Every file of the range is checked to exist before
+//! the first frame is read, and every frame must have the size of the first.
 
 use std::path::PathBuf;
 
@@ -30,7 +31,8 @@ impl ExrSequence {
     ///
     /// # Errors
     /// [`Error::Config`] for a non-positive frame rate; [`Error::Pattern`] when no file
-    /// matches; [`Error::MissingFrame`] for the first frame of the range that has no file; the
+    /// matches; [`Error::SequenceGap`] when, without a range, the files on disk skip a frame
+    /// number; [`Error::MissingFrame`] for the first frame of the range that has no file; the
     /// first frame's header errors (with its frame number).
     pub fn new(
         pattern: SequencePattern,
@@ -45,7 +47,20 @@ impl ExrSequence {
         }
         let frames = match range {
             Some(r) => r.to_vec(),
-            None => pattern.discover()?,
+            None => {
+                let found = pattern.discover()?;
+                if let Some(w) = found.windows(2).find(|w| w[1] != w[0] + 1) {
+                    return Err(Error::SequenceGap {
+                        pattern: pattern.as_str().to_owned(),
+                        missing: w[0] + 1,
+                        before: w[0],
+                        after: w[1],
+                        first: found[0],
+                        last: found[found.len() - 1],
+                    });
+                }
+                found
+            }
         };
         for &frame in &frames {
             let path = pattern.path(frame);

@@ -167,6 +167,16 @@ impl SequencePattern {
         self.dir.as_deref().unwrap_or(Path::new("."))
     }
 
+    /// The file-name text before the frame number.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The file-name text after the frame number.
+    pub fn suffix(&self) -> &str {
+        &self.suffix
+    }
+
     /// The number of digits frame numbers are zero padded to (0: no padding).
     pub fn padding(&self) -> usize {
         self.padding
@@ -215,7 +225,8 @@ impl SequencePattern {
     }
 
     /// The frame numbers of the files on disk that match the pattern, in increasing order.
-    /// Sequences may start anywhere (1001 is common) and may have gaps.
+    /// Sequences may start anywhere (1001 is common) and may have gaps (which
+    /// [`crate::source::exr_sequence::ExrSequence`] refuses without an explicit range).
     ///
     /// # Errors
     /// [`Error::Io`] when the folder cannot be read, [`Error::Pattern`] when no file matches.
@@ -395,6 +406,12 @@ impl FrameRange {
         self.parts.iter().flat_map(|p| p.iter())
     }
 
+    /// The first frame that the range lists a second time, if any (`3,3,3` → 3, `1-5,4` → 4).
+    pub fn first_repeat(&self) -> Option<i64> {
+        let mut seen = std::collections::HashSet::with_capacity(self.len);
+        self.iter().find(|&f| !seen.insert(f))
+    }
+
     /// The frame numbers collected into a vector.
     pub fn to_vec(&self) -> Vec<i64> {
         self.iter().collect()
@@ -527,6 +544,16 @@ mod tests {
         assert_eq!(p.frame_of("env.101.exr"), None);
         let q = SequencePattern::parse("100%%_##.exr").unwrap();
         assert_eq!(q.path(3), Path::new("100%_03.exr"));
+    }
+
+    #[test]
+    fn repeats_are_found() {
+        let r: FrameRange = "3,3,3".parse().unwrap();
+        assert_eq!(r.first_repeat(), Some(3));
+        let r: FrameRange = "1-5,7,4".parse().unwrap();
+        assert_eq!(r.first_repeat(), Some(4));
+        let r: FrameRange = "1-10x2,2-10x2".parse().unwrap();
+        assert_eq!(r.first_repeat(), None);
     }
 
     #[test]
