@@ -192,6 +192,34 @@ fn queue_and_stage_threads_are_bounded() {
     assert!(o.status.success(), "{}", stderr(&o));
 }
 
+#[test]
+fn a_stage_pool_the_system_refuses_is_an_error_not_a_hang() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("q.%04d.exr");
+    // Too little address space for 256 thread stacks, enough for the rest of the run.
+    let o = dynibl_with_memory_limit(
+        500_000,
+        &[
+            "stream",
+            "--stage-threads",
+            "256",
+            "--frame-count",
+            "2",
+            "--size",
+            "32x24",
+            "--env-size",
+            "64x32",
+            "-o",
+            s(&out),
+        ],
+    );
+    assert_fails_with(
+        &o,
+        &["cannot start a pool of 256 threads", "fewer stage threads"],
+    );
+    assert!(files_ending(dir.path(), ".exr").is_empty());
+}
+
 struct Count(usize, bool);
 
 impl FrameSink for Count {

@@ -220,6 +220,9 @@ impl PipelineError {
     /// a source failure leaves the frame to its cause, which names it where there is one.
     pub fn summary(&self) -> String {
         let written = self.report.frames;
+        if self.report.stages.iter().all(|s| !s.finished) {
+            return format!("the pipeline did not start (the {} stage)", self.stage);
+        }
         match (self.stage, self.frame) {
             (Stage::Source, _) => {
                 format!("the source stage failed reading a frame ({written} frames written)")
