@@ -436,6 +436,31 @@ fn sigint_during_render_stops_after_the_frame_in_flight() {
     assert_eq!(temporary_files(dir.path()), Vec::<String>::new());
 }
 
+#[test]
+fn sigint_during_synth_leaves_complete_frames_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s.%04d.exr");
+    let d = dir.path().to_path_buf();
+    let o = interrupt_when(
+        &[
+            "synth",
+            "-o",
+            s(&out),
+            "--frames",
+            "1-100000",
+            "--size",
+            "64x32",
+        ],
+        "INT",
+        move || files_ending(&d, ".exr").len() >= 3,
+    );
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    for f in files_ending(dir.path(), ".exr") {
+        read_exr(&f).unwrap();
+    }
+    assert_eq!(temporary_files(dir.path()), Vec::<String>::new());
+}
+
 // ---- 5 and 6. outputs over inputs and over each other ----
 
 #[test]
@@ -460,6 +485,22 @@ fn an_output_that_would_overwrite_the_input_is_refused() {
     ] {
         let o = dynibl(&[command, "--env", s(&env), "--size", "16x12", flag, &out]);
         assert_fails_with(&o, &["in.0001.exr", "would overwrite this input", flag]);
+    }
+    // Through a symbolic link to the input's folder.
+    #[cfg(unix)]
+    {
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(dir.path(), &link).unwrap();
+        let o = dynibl(&[
+            "render",
+            "--env",
+            s(&env),
+            "--size",
+            "16x12",
+            "-o",
+            s(&link.join("in.%04d.exr")),
+        ]);
+        assert_fails_with(&o, &["in.0001.exr", "would overwrite this input"]);
     }
     for n in 1..=3 {
         let now = std::fs::read(dir.path().join(format!("in.{n:04}.exr"))).unwrap();

@@ -1,10 +1,12 @@
 //! `dynibl synth`: writes the synthetic HDR sky as an EXR sequence.
 
 use super::outputs::{self, Output};
+use super::signals::Interrupt;
 use super::{CliError, parse_frames, parse_positive_f64, parse_size, progress};
+use dynibl::pipeline::StopOnFlag;
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
-use dynibl::source::{self, SourceOptions};
+use dynibl::source::{self, EnvSource, SourceOptions};
 
 /// Write the built-in synthetic HDR sky as an EXR sequence.
 ///
@@ -64,7 +66,7 @@ pub fn run(a: SynthArgs) -> Result<(), CliError> {
         seed: a.seed,
         ..Default::default()
     };
-    let mut sky = source::open(source::SYNTHETIC_SPEC, &opts)?;
+    let sky = source::open(source::SYNTHETIC_SPEC, &opts)?;
     let write = ExrWriteOptions {
         compression: a.compression,
         precision: if a.half {
@@ -77,12 +79,20 @@ pub fn run(a: SynthArgs) -> Result<(), CliError> {
             ("dynibl.seed".into(), a.seed.to_string()),
         ],
     };
+    let interrupt = Interrupt::install();
+    let mut sky = StopOnFlag::new(sky, interrupt.flag());
     let bar = progress::frames(sky.len_hint(), "synth");
     while let Some(frame) = sky.next_frame()? {
         write_exr(pattern.path(frame.index), &frame, &write)?;
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if let Some(signal) = interrupt.received() {
+        return Err(CliError::Interrupted {
+            signal,
+            frames: bar.position(),
+        });
+    }
     tracing::info!("wrote {} frames to {}", bar.position(), a.output);
     Ok(())
 }
