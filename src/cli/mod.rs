@@ -25,6 +25,10 @@ use std::fmt;
 /// Environment maps are equirectangular (lat-long), +Y up, linear scene-referred Rec. 709
 /// radiance. Sequence patterns use `%04d` or `####` for the frame number; frame ranges use
 /// oiiotool syntax (`1-100`, `1-100x2`, `3,4,10-20`).
+///
+/// Exit status: 0 on success, 1 on any error (the command line included), 130 or 143 when
+/// SIGINT (Ctrl-C) or SIGTERM stopped a run after finishing its outputs; a second signal exits
+/// at once. Log lines are coloured only on a terminal and never with NO_COLOR set.
 #[derive(Debug, Parser)]
 #[command(name = "dynibl", version, about, long_about, max_term_width = 100)]
 pub struct Cli {

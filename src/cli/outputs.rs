@@ -276,15 +276,14 @@ fn check_each_other(outputs: &[Resolved<'_>], frames: Option<&[i64]>) -> Result<
                 },
             };
             if let Some(frame) = same {
-                let (path, frame) = match frame {
-                    Some(n) => (a.dir.join(a.name(n)), format!(" (frame {n})")),
-                    None => (a.dir.join(a.name(0)), String::new()),
+                // The file both would write (for unknown frames, one named like those).
+                let name = match (frame, &b.output.target) {
+                    (Some(n), _) => a.name(n),
+                    (None, Target::File(_)) => b.name(0),
+                    (None, Target::Sequence(_)) => a.name(0),
                 };
-                let path = match (&a.output.target, &b.output.target) {
-                    (Target::File(_), _) => a.dir.join(a.name(0)),
-                    (_, Target::File(_)) => b.dir.join(b.name(0)),
-                    _ => path,
-                };
+                let path = a.dir.join(name);
+                let frame = frame.map(|n| format!(" (frame {n})")).unwrap_or_default();
                 return Err(Error::output(
                     path,
                     format!(
