@@ -99,12 +99,15 @@ fn files_ending(dir: &Path, suffix: &str) -> Vec<PathBuf> {
     v
 }
 
-/// `sh -c "ulimit -v KB; exec dynibl ARGS"`.
+/// `sh -c "ulimit -v KB; exec dynibl ARGS"`, with one rayon thread and few malloc arenas so
+/// that the address space the run starts with does not grow with the machine's cores.
 fn dynibl_with_memory_limit(kib: u64, args: &[&str]) -> Output {
     let quoted: Vec<String> = args.iter().map(|a| format!("'{a}'")).collect();
     let script = format!("ulimit -v {kib} && exec '{BIN}' {}", quoted.join(" "));
     let child = Command::new("sh")
         .args(["-c", &script])
+        .env("RAYON_NUM_THREADS", "1")
+        .env("MALLOC_ARENA_MAX", "2")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
