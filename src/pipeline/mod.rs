@@ -21,6 +21,12 @@
 //! * **Threads**: the render stage's estimator parallelises over rayon's global pool; the other
 //!   stages run their parallel work on small pools of their own
 //!   ([`PipelineConfig::stage_threads`]).
+//! * **Stopping early**: a source wrapped in [`StopOnFlag`] ends its stream once a flag is set
+//!   (by a signal handler), and the pipeline ends as at the end of the stream: the frames in
+//!   flight are rendered and written and every sink is finished.
+//! * **Limits**: [`PipelineConfig::validate`] bounds the queues ([`MAX_CAPACITY`]) and the
+//!   stage pools ([`MAX_STAGE_THREADS`]); a pool the system refuses is an error, not a
+//!   fallback.
 //! * **Profiling**: each stage times its work, its waits for input and its waits for room
 //!   downstream, and samples its output channel's length; see [`report`].
 //!
