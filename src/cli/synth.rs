@@ -1,9 +1,12 @@
 //! `dynibl synth`: writes the synthetic HDR sky as an EXR sequence.
 
-use super::{CliError, parse_frames, parse_size, progress};
+use super::outputs::{self, Output};
+use super::signals::Interrupt;
+use super::{CliError, parse_frames, parse_positive_f64, parse_size, progress};
+use dynibl::pipeline::StopOnFlag;
 use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
-use dynibl::source::{self, SourceOptions};
+use dynibl::source::{self, EnvSource, SourceOptions};
 
 /// Write the built-in synthetic HDR sky as an EXR sequence.
 ///
@@ -28,7 +31,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 0)]
     seed: u32,
     /// Frames per second.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = parse_positive_f64)]
     fps: f64,
     /// EXR compression: none, rle, zip, zips, piz, pxr24, b44, b44a, dwaa, dwab.
     #[arg(long, default_value = "zip")]
@@ -40,6 +43,22 @@ pub struct SynthArgs {
 
 pub fn run(a: SynthArgs) -> Result<(), CliError> {
     let pattern = SequencePattern::parse(&a.output)?;
+    if let Some(frame) = a.frames.first_repeat() {
+        return Err(dynibl::Error::config(
+            "--frames",
+            format!(
+                "`{}` lists frame {frame} more than once, and each frame is written to a file of \
+                 its own; list every frame once",
+                a.frames
+            ),
+        )
+        .into());
+    }
+    let _locks = outputs::prepare(
+        &[Output::sequence("-o", &pattern)],
+        &[],
+        Some(&a.frames.to_vec()),
+    )?;
     let opts = SourceOptions {
         frames: Some(a.frames),
         frame_rate: a.fps,
@@ -47,7 +66,7 @@ pub fn run(a: SynthArgs) -> Result<(), CliError> {
         seed: a.seed,
         ..Default::default()
     };
-    let mut sky = source::open(source::SYNTHETIC_SPEC, &opts)?;
+    let sky = source::open(source::SYNTHETIC_SPEC, &opts)?;
     let write = ExrWriteOptions {
         compression: a.compression,
         precision: if a.half {
@@ -60,12 +79,20 @@ pub fn run(a: SynthArgs) -> Result<(), CliError> {
             ("dynibl.seed".into(), a.seed.to_string()),
         ],
     };
+    let interrupt = Interrupt::install();
+    let mut sky = StopOnFlag::new(sky, interrupt.flag());
     let bar = progress::frames(sky.len_hint(), "synth");
     while let Some(frame) = sky.next_frame()? {
         write_exr(pattern.path(frame.index), &frame, &write)?;
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if let Some(signal) = interrupt.received() {
+        return Err(CliError::Interrupted {
+            signal,
+            frames: bar.position(),
+        });
+    }
     tracing::info!("wrote {} frames to {}", bar.position(), a.output);
     Ok(())
 }
