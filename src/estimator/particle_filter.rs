@@ -29,7 +29,8 @@
 //! The normaliser already takes a sun apart: its *bright texels* `B` (those holding at least
 //! `1/(2 K_e)` of the map's luminance mass) get one direction `ω_k` each, whose term
 //! `g_k = f cos θ · L_k Ω_k` is the texel's integral to within the cosine's variation across it.
-//! With [`PfOptions::bright_rays`] `R > 0` (the default) they leave the particles' target too:
+//! With [`PfOptions::bright_rays`] `R > 0` (the default), in a frame whose bright texels hold at
+//! least 10% of the map's luminance mass, they leave the particles' target too:
 //!
 //! ```text
 //! L̂_c = [Ẑ'_c − lum(Ẑ') · Σ_i W_i (1 − V(x_i)) h'_c(x_i)]  +  [G_c − B̂_c],   G = Σ_{k∈B} g_k,
@@ -201,7 +202,7 @@ pub struct PfOptions {
     pub resampling: ResamplingScheme,
     /// Rounds of Metropolis-Hastings moves per frame, `K` (default 1, at most 64).
     pub moves: u32,
-    /// The share of the particles that move in each round (default 0.25, clamped into `[0, 1]`;
+    /// The share of the particles that move in each round (default 0.1, clamped into `[0, 1]`;
     /// the others stay, which the identity kernel, invariant for any target, allows). Moving
     /// fewer saves their proposals and the shadow rays of the moved ones, and keeps more of
     /// each frame's estimate the same as the last one's (less flicker), at the price of slower
@@ -214,7 +215,7 @@ pub struct PfOptions {
     pub target_acceptance: f32,
     /// Births per particle per frame: at least `⌈fraction · N⌉` fresh directions (more, up to
     /// `N`, where much of the last frame's mass was new) from the environment, that carry the
-    /// mass appearing since the last frame into the particle system (default 0.5, clamped into
+    /// mass appearing since the last frame into the particle system (default 0.125, clamped into
     /// `[0, 4]`; 0 disables births, which leaves new light to the independent moves alone). A
     /// birth costs one environment sample and no ray unless resampling keeps it. Fewer births
     /// make the appearing mass `D` a noisier ratio against the particles' mass, which biases the
@@ -242,10 +243,10 @@ impl Default for PfOptions {
             ess_threshold: 0.5,
             resampling: ResamplingScheme::Systematic,
             moves: 1,
-            move_fraction: 0.25,
+            move_fraction: 0.1,
             kernel: KernelMix::default(),
             target_acceptance: 0.4,
-            birth_fraction: 0.5,
+            birth_fraction: 0.125,
             normaliser: NormaliserOptions::default(),
             bright_rays: 1,
         }
@@ -390,6 +391,10 @@ const WALK_INITIAL_MIN: f32 = 0.5 * std::f32::consts::PI / 180.0;
 const WALK_ADAPTATION: f32 = 1.0;
 /// The most moves per particle per frame.
 const MAX_MOVES: u32 = 64;
+/// The least share of the map's luminance mass in its bright texels for the particle filter to
+/// take them apart: below it, one shadow ray per point buys less than the particles it costs
+/// (`sunset.exr`, whose sun holds 2% of the mass).
+const SPLIT_MIN_SHARE: f32 = 0.1;
 /// The `frame` key of the bright texels' selection: outside any sequence index, so that a
 /// point picks the same place on a still sun in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
@@ -416,9 +421,9 @@ fn sanitised(o: PfOptions) -> PfOptions {
     PfOptions {
         ess_threshold: unit(o.ess_threshold, 0.0, 1.0, 0.5),
         moves: o.moves.min(MAX_MOVES),
-        move_fraction: unit(o.move_fraction, 0.0, 1.0, 0.25),
+        move_fraction: unit(o.move_fraction, 0.0, 1.0, 0.1),
         target_acceptance: unit(o.target_acceptance, 0.05, 0.95, 0.4),
-        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.5),
+        birth_fraction: unit(o.birth_fraction, 0.0, 4.0, 0.125),
         normaliser: o.normaliser.sanitised(),
         bright_rays: o.bright_rays.min(PfOptions::MAX_BRIGHT_RAYS),
         ..o
@@ -441,6 +446,8 @@ pub struct ParticleFilter {
     shared: SharedDirections,
     /// Those of the previous frame (its bright texels, which its targets left out).
     previous_shared: SharedDirections,
+    /// Whether the previous frame took its bright texels apart.
+    previous_split: bool,
     last_sequence_index: Option<u32>,
     last_stats: PfStats,
 }
@@ -458,6 +465,7 @@ impl ParticleFilter {
             previous_env: None,
             shared: SharedDirections::default(),
             previous_shared: SharedDirections::default(),
+            previous_split: false,
             last_sequence_index: None,
             last_stats: PfStats::default(),
         }
@@ -560,7 +568,9 @@ impl ParticleFilter {
             std::mem::swap(&mut self.shared, &mut self.previous_shared);
             self.shared
                 .rebuild(input.env, self.config.seed, &self.options.normaliser);
-            let split = self.options.bright_rays > 0;
+            let split =
+                self.options.bright_rays > 0 && self.shared.bright_share() >= SPLIT_MIN_SHARE;
+            let previous_split = std::mem::replace(&mut self.previous_split, split);
             let texels = if split {
                 Texels::rest(input.env, &self.shared)
             } else {
@@ -570,7 +580,9 @@ impl ParticleFilter {
                 previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
             let ctx = FrameContext {
                 shared: &self.shared,
-                previous_bright: (split && previous_env.is_some()).then_some(&self.previous_shared),
+                split,
+                previous_bright: (previous_split && previous_env.is_some())
+                    .then_some(&self.previous_shared),
                 config: &self.config,
                 options: &self.options,
                 input,
@@ -706,8 +718,10 @@ struct FrameContext<'a> {
     probabilities: [f32; 3],
     /// The normaliser's shared directions of this frame.
     shared: &'a SharedDirections,
-    /// With the bright texels apart: the previous frame's set, whose bright texels its target
-    /// left out.
+    /// Whether this frame takes the bright texels apart.
+    split: bool,
+    /// When the previous frame took its bright texels apart: its set, whose bright texels its
+    /// target left out.
     previous_bright: Option<&'a SharedDirections>,
 }
 
@@ -1159,7 +1173,7 @@ impl FrameContext<'_> {
         scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
-        let split = self.options.bright_rays > 0;
+        let split = self.split;
         let normaliser = FrameNormaliser {
             input: self.input,
             shared: self.shared,

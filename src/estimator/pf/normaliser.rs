@@ -147,6 +147,8 @@ pub struct SharedDirections {
     pdf_scale: Vec<f32>,
     /// Whether the rest of the map carries no light.
     rest_empty: bool,
+    /// The bright texels' share of the map's luminance mass.
+    bright_share: f32,
 }
 
 /// The side of the cells, in texels, over which the bright texels are searched.
@@ -269,6 +271,12 @@ impl SharedDirections {
         }
         self.width = w;
         self.height = h;
+        let bright_mass: f64 = self.bright.iter().map(|&(_, m)| m as f64).sum();
+        self.bright_share = if total > 0.0 && total.is_finite() {
+            (bright_mass / total) as f32
+        } else {
+            0.0
+        };
         self.mask.clear();
         self.mask
             .resize(((w as usize) * (h as usize)).div_ceil(64), 0);
@@ -355,6 +363,11 @@ impl SharedDirections {
                 std::f32::consts::TAU * u.x,
             ));
         }
+    }
+
+    /// The bright texels' share of the map's luminance mass `Σ lum(L) Ω`.
+    pub fn bright_share(&self) -> f32 {
+        self.bright_share
     }
 
     /// The number of bright texels taken apart in the current frame.
