@@ -6,7 +6,9 @@
 //! with every length checked before use, so malformed input is an [`Error::InvalidFile`] naming
 //! the scene file and the buffer, image, accessor or node at fault, never a panic: the GLB
 //! container, buffer and image URIs (relative to the scene's folder only: absolute URIs and
-//! paths escaping the folder are refused), buffer views, accessors (strided, sparse) and indices.
+//! paths escaping the folder are refused, textually with `..` and, once every symbolic link is
+//! resolved, through linked files or folders; only regular files are read, a buffer's file no
+//! further than its byteLength), buffer views, accessors (strided, sparse) and indices.
 
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -43,8 +45,16 @@ pub(crate) struct ImportedGltf {
 /// [`Error::Io`] when the file cannot be read, [`Error::InvalidFile`] for anything malformed
 /// and [`Error::NotSupported`] for a GLB container version other than 2.
 pub(crate) fn import(path: &Path) -> Result<ImportedGltf> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let invalid = |reason: String| Error::invalid(path, reason);
+    // A device such as /dev/zero would be read until memory runs out, a FIFO would block.
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(invalid(
+            "not a regular file (a folder, device, FIFO or socket); give a .gltf or .glb file"
+                .into(),
+        ));
+    }
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if bytes.is_empty() {
         return Err(invalid("the file is empty, not glTF".into()));
     }
@@ -246,6 +256,80 @@ fn resolve_relative_uri(folder: &Path, uri: &str) -> std::result::Result<PathBuf
     Ok(parts.iter().fold(folder.to_path_buf(), |p, s| p.join(s)))
 }
 
+/// Reads the file `file` (a path [`resolve_relative_uri`] made under `folder`) after checking
+/// where it really is: with every symbolic link resolved, it must still lie inside `folder`
+/// (itself resolved), so a link to `/etc/passwd` or a linked folder pointing elsewhere is
+/// refused, and it must be a regular file (not a device such as `/dev/zero`, a FIFO or a
+/// folder). With `limit` (a buffer's byteLength) the file must hold at least that many bytes
+/// and only those are read; without it, the whole file is.
+fn read_confined(
+    folder: &Path,
+    file: &Path,
+    limit: Option<usize>,
+) -> std::result::Result<Vec<u8>, String> {
+    let root = folder.canonicalize().map_err(|e| {
+        format!(
+            "cannot resolve the scene's folder {}: {e}",
+            folder.display()
+        )
+    })?;
+    let real = file
+        .canonicalize()
+        .map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+    if !real.starts_with(&root) {
+        return Err(format!(
+            "{} resolves (through a symbolic link) to {}, outside the scene's folder {}; \
+             copy the file into the scene's folder",
+            file.display(),
+            real.display(),
+            root.display()
+        ));
+    }
+    let not_regular = || {
+        format!(
+            "{} is not a regular file (a device, FIFO, socket or folder); glTF buffers and \
+             images must be files",
+            file.display()
+        )
+    };
+    // Checked before opening (opening a FIFO would block) and again on the open handle.
+    let meta =
+        std::fs::metadata(&real).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+    if !meta.is_file() {
+        return Err(not_regular());
+    }
+    let handle =
+        std::fs::File::open(&real).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+    let meta = handle
+        .metadata()
+        .map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+    if !meta.is_file() {
+        return Err(not_regular());
+    }
+    let len = meta.len();
+    let want = match limit {
+        Some(n) if (n as u64) > len => {
+            return Err(format!(
+                "{} holds {len} bytes, fewer than its declared byteLength {n}",
+                file.display()
+            ));
+        }
+        Some(n) => n as u64,
+        None => len,
+    };
+    let mut bytes = Vec::with_capacity(want as usize);
+    std::io::Read::read_to_end(&mut std::io::Read::take(handle, want), &mut bytes)
+        .map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+    if (bytes.len() as u64) < want {
+        return Err(format!(
+            "{} ended after {} of its {want} bytes while being read",
+            file.display(),
+            bytes.len()
+        ));
+    }
+    Ok(bytes)
+}
+
 /// The components of one accessor element, widened to f64 (exact for every glTF component
 /// type), with normalised integers mapped to [0, 1] or [−1, 1].
 fn decode_components(bytes: &[u8], data_type: DataType, n: usize, normalized: bool) -> [f64; 4] {
@@ -407,8 +491,10 @@ impl<'a> Importer<'a> {
         })
     }
 
-    /// Reads a URI: a `data:` URI in place, anything else as a file relative to the folder.
-    fn read_uri(&self, uri: &str, what: &str) -> Result<Vec<u8>> {
+    /// Reads a URI: a `data:` URI in place, anything else as a file relative to the folder
+    /// (see [`read_confined`]): its first `limit` bytes when a limit is given (a buffer's
+    /// byteLength), else all of it.
+    fn read_uri(&self, uri: &str, what: &str, limit: Option<usize>) -> Result<Vec<u8>> {
         if uri
             .get(..5)
             .is_some_and(|scheme| scheme.eq_ignore_ascii_case("data:"))
@@ -418,12 +504,8 @@ impl<'a> Importer<'a> {
         }
         let file = resolve_relative_uri(&self.folder, uri)
             .map_err(|r| self.invalid(format!("{what} (URI `{uri}`): {r}")))?;
-        std::fs::read(&file).map_err(|e| {
-            self.invalid(format!(
-                "{what} (URI `{uri}`): cannot read {}: {e}",
-                file.display()
-            ))
-        })
+        read_confined(&self.folder, &file, limit)
+            .map_err(|r| self.invalid(format!("{what} (URI `{uri}`): {r}")))
     }
 
     fn load_buffers<'b>(&self, bin: Option<&'b [u8]>) -> Result<Vec<Cow<'b, [u8]>>> {
@@ -439,7 +521,9 @@ impl<'a> Importer<'a> {
                         )));
                     }
                 },
-                gltf::buffer::Source::Uri(uri) => Cow::Owned(self.read_uri(uri, &what)?),
+                gltf::buffer::Source::Uri(uri) => {
+                    Cow::Owned(self.read_uri(uri, &what, Some(buffer.length()))?)
+                }
             };
             if data.len() < buffer.length() {
                 return Err(self.invalid(format!(
@@ -843,7 +927,7 @@ impl<'a> Importer<'a> {
                 })?;
                 Cow::Borrowed(self.view_bytes(&view, buffers)?)
             }
-            (None, Some(uri)) => Cow::Owned(self.read_uri(uri, &what)?),
+            (None, Some(uri)) => Cow::Owned(self.read_uri(uri, &what, None)?),
             (None, None) => {
                 return Err(self.invalid(format!("{what} has neither a uri nor a bufferView")));
             }
