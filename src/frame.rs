@@ -1,6 +1,49 @@
 //! Environment frames: one lat-long HDR image of the environment at one instant.
 
+use std::path::Path;
+
 use glam::Vec3;
+
+use crate::error::{Error, Result};
+
+/// The largest radiance magnitude a texel may have, in any channel. The estimators sum and
+/// multiply radiance in `f32` (luminance times solid angles over a whole map, importance
+/// ratios, reservoir weights), which stays finite with this much headroom below `f32::MAX`
+/// (3.4·10³⁸); real scene-referred maps are many orders of magnitude below it (the sun's disc
+/// is about 10⁹ cd/m²). The readers refuse maps with larger values ([`check_radiance`]).
+pub const MAX_RADIANCE: f32 = 1e30;
+
+/// Checks that every finite channel of `frame` has a magnitude of at most [`MAX_RADIANCE`]
+/// (NaN and infinite texels are left to the pipeline's filter, which zeroes and counts them).
+///
+/// # Errors
+/// [`Error::InvalidFile`] naming `path`, the frame (when `frame` is given), the first texel
+/// at fault and its value.
+pub fn check_radiance(frame: &EnvFrame, path: &Path, frame_number: Option<i64>) -> Result<()> {
+    let too_large = |t: &Vec3| {
+        t.to_array()
+            .iter()
+            .any(|v| v.is_finite() && v.abs() > MAX_RADIANCE)
+    };
+    let Some(k) = frame.texels().iter().position(too_large) else {
+        return Ok(());
+    };
+    let t = frame.texels()[k];
+    let w = frame.width() as usize;
+    Err(Error::InvalidFile {
+        path: path.to_path_buf(),
+        frame: frame_number,
+        reason: format!(
+            "texel ({}, {}) has radiance ({:e}, {:e}, {:e}), beyond the limit of {MAX_RADIANCE:e} \
+             that keeps rendering finite; the file is corrupt or in the wrong unit, so rescale it",
+            k % w,
+            k / w,
+            t.x,
+            t.y,
+            t.z
+        ),
+    })
+}
 
 /// Rec. 709 luminance of a linear RGB colour, the importance used by every sampler.
 #[inline]

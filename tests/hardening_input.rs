@@ -4,12 +4,23 @@
 //! wrong in the user's terms, empty standard input, and a short bounded fuzzing run over the
 //! committed corpus.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use dynibl::Error;
 use dynibl::scene::{LoadOptions, Scene};
+use dynibl::source::EnvSource;
+use dynibl::source::animated::{AnimatedImage, AnimationConfig};
+use dynibl::source::exr_io::{
+    ExrWriteOptions, read_exr, read_hdr, read_image, write_exr, write_hdr,
+};
+use dynibl::source::stream::PfmStream;
+use dynibl::{EnvFrame, Error};
+use exr::prelude::{
+    AnyChannel, AnyChannels, Blocks, Encoding, FlatSamples, Image, Layer, LayerAttributes,
+    LineOrder, SmallVec, WritableImage,
+};
+use glam::Vec3;
 
 fn dynibl(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dynibl"))
@@ -235,4 +246,339 @@ fn gltf_symlinks_inside_the_folder_are_followed() {
     let scene = load_scene(&via_link).unwrap();
     assert_eq!(scene.mesh().len(), 1);
     assert_eq!(scene.textures().len(), 1);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Images: the label from the contents, radiance that overflows, messages in the user's terms
+// ---------------------------------------------------------------------------------------------
+
+/// A small smooth frame of radiance 0.5–2.
+fn small_frame(w: u32, h: u32) -> EnvFrame {
+    let texels = (0..w * h)
+        .map(|k| Vec3::splat(0.5 + (k % 7) as f32 / 4.0))
+        .collect();
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+#[test]
+fn info_labels_the_format_from_the_contents_not_the_extension() {
+    let dir = tempfile::tempdir().unwrap();
+    let exr_as_png = dir.path().join("g.png");
+    write_exr(&exr_as_png, &small_frame(8, 4), &ExrWriteOptions::default()).unwrap();
+    let o = dynibl(&["info", exr_as_png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(text.contains("OpenEXR, zip compression"), "{text}");
+    assert!(text.contains("B:float G:float R:float"), "{text}");
+    assert!(!text.contains("Radiance"), "{text}");
+
+    let hdr_as_exr = dir.path().join("h.exr");
+    write_hdr(&hdr_as_exr, &small_frame(8, 4)).unwrap();
+    let o = dynibl(&["info", hdr_as_exr.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("Radiance RGBE"), "{}", stdout(&o));
+}
+
+/// A frame with one texel of `value` at column 3, row 1.
+fn frame_with(value: f32) -> EnvFrame {
+    let mut f = small_frame(8, 4);
+    f.texels_mut()[8 + 3] = Vec3::new(value, 1.0, 1.0);
+    f
+}
+
+#[test]
+fn radiance_that_would_overflow_is_refused_naming_file_frame_and_texel() {
+    let dir = tempfile::tempdir().unwrap();
+    // 3·10³⁸ is a finite f32: the filter keeps it, and the estimators' sums overflow.
+    let hot = dir.path().join("hot.exr");
+    write_exr(&hot, &frame_with(3e38), &ExrWriteOptions::default()).unwrap();
+    match read_exr(&hot) {
+        Err(Error::InvalidFile { path, reason, .. }) => {
+            assert_eq!(path, hot);
+            assert!(reason.contains("texel (3, 1)"), "{reason}");
+            assert!(reason.contains("1e30"), "{reason}");
+        }
+        other => panic!("expected InvalidFile, got {:?}", other.map(|_| ())),
+    }
+    // Through the command line: exit 1, the file named, nothing rendered.
+    let out = dir.path().join("r.%04d.exr");
+    let o = dynibl(&[
+        "render",
+        "--env",
+        hot.to_str().unwrap(),
+        "--frames",
+        "0-1",
+        "--size",
+        "8x8",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("hot.exr"), "{}", stderr(&o));
+    assert!(!dir.path().join("r.0000.exr").exists());
+
+    // In a sequence the frame is named.
+    let seq = dir.path().join("s.%04d.exr");
+    for n in 0..3 {
+        let f = if n == 2 {
+            frame_with(1e35)
+        } else {
+            small_frame(8, 4)
+        };
+        write_exr(
+            dir.path().join(format!("s.{n:04}.exr")),
+            &f,
+            &Default::default(),
+        )
+        .unwrap();
+    }
+    let o = dynibl(&[
+        "render",
+        "--env",
+        seq.to_str().unwrap(),
+        "--size",
+        "8x8",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("s.0002.exr (frame 2)"),
+        "{}",
+        stderr(&o)
+    );
+
+    // A Radiance file and a PFM stream, frame 1 of it.
+    let hot_hdr = dir.path().join("hot.hdr");
+    write_hdr(&hot_hdr, &frame_with(1e35)).unwrap();
+    let e = read_hdr(&hot_hdr).unwrap_err().to_string();
+    assert!(e.contains("hot.hdr") && e.contains("texel (3, 1)"), "{e}");
+    let mut pfm = Vec::new();
+    for value in [1.0f32, 3e38] {
+        pfm.extend(b"PF\n2 1\n-1\n");
+        for v in [1.0, 1.0, 1.0, value, 1.0, 1.0] {
+            pfm.extend(f32::to_le_bytes(v));
+        }
+    }
+    let mut s = PfmStream::new(std::io::Cursor::new(pfm), "<stdin>", 30.0).unwrap();
+    assert!(s.next_frame().unwrap().is_some());
+    let e = s.next_frame().unwrap_err().to_string();
+    assert!(
+        e.contains("<stdin> (frame 1)") && e.contains("texel (1, 0)"),
+        "{e}"
+    );
+
+    // The largest accepted value stays finite in the render; an exposure ramp may not push
+    // an image past the limit.
+    let bright = dir.path().join("bright.exr");
+    write_exr(&bright, &frame_with(1e30), &ExrWriteOptions::default()).unwrap();
+    let o = dynibl(&[
+        "render",
+        "--env",
+        bright.to_str().unwrap(),
+        "--frames",
+        "0-0",
+        "--size",
+        "8x8",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rendered = read_exr(dir.path().join("r.0000.exr")).unwrap();
+    assert!(rendered.texels().iter().all(|t| t.is_finite()));
+    let ramp = AnimatedImage::new(
+        frame_with(1e29),
+        AnimationConfig {
+            rotation_deg_per_s: 0.0,
+            exposure_ev: (0.0, 8.0),
+            frames: "0-1".parse().unwrap(),
+            frame_rate: 30.0,
+        },
+        "bright.exr",
+    );
+    let e = ramp.err().expect("the ramp is refused").to_string();
+    assert!(e.contains("bright.exr") && e.contains("exposure"), "{e}");
+}
+
+/// Writes one part with the given channels through the exr crate.
+fn write_channels(path: &Path, size: (usize, usize), channels: Vec<AnyChannel<FlatSamples>>) {
+    let layer = Layer::new(
+        size,
+        LayerAttributes::named("test"),
+        Encoding {
+            compression: exr::compression::Compression::ZIP16,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        },
+        AnyChannels::sort(SmallVec::from_vec(channels)),
+    );
+    Image::from_layer(layer).write().to_file(path).unwrap();
+}
+
+/// The byte where an EXR file's offset table starts: after the 8-byte magic and version, the
+/// header's attributes (name, type, size, value) and its terminating NUL.
+fn offset_table_start(bytes: &[u8]) -> usize {
+    let mut at = 8;
+    while bytes[at] != 0 {
+        let name_end = at + bytes[at..].iter().position(|&b| b == 0).unwrap();
+        let type_end = name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).unwrap();
+        let size = u32::from_le_bytes(bytes[type_end + 1..type_end + 5].try_into().unwrap());
+        at = type_end + 5 + size as usize;
+    }
+    at + 1
+}
+
+/// `dynibl info PATH`'s error message (the command must fail with exit 1).
+fn info_error(path: &Path) -> String {
+    let o = dynibl(&["info", path.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", stdout(&o));
+    stderr(&o)
+}
+
+#[test]
+fn broken_images_get_messages_that_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.exr");
+    write_exr(&good, &small_frame(64, 32), &ExrWriteOptions::default()).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+
+    // Truncated: in the header, and in the pixel data.
+    for keep in [100, bytes.len() - 10] {
+        let cut = dir.path().join(format!("cut{keep}.exr"));
+        std::fs::write(&cut, &bytes[..keep]).unwrap();
+        let e = info_error(&cut);
+        assert!(e.contains(&format!("cut{keep}.exr")), "{e}");
+        assert!(
+            e.contains("truncated") && e.contains(&format!("{keep} bytes")),
+            "{e}"
+        );
+        assert!(!e.contains("missing bytes"), "{e}");
+    }
+
+    // A crafted offset table pointing past 2⁶³.
+    let mut crafted = bytes.clone();
+    let at = offset_table_start(&crafted);
+    crafted[at..at + 8].copy_from_slice(&u64::MAX.to_le_bytes());
+    let crafted_path = dir.path().join("crafted.exr");
+    std::fs::write(&crafted_path, &crafted).unwrap();
+    let e = info_error(&crafted_path);
+    assert!(e.contains("crafted.exr") && e.contains("corrupt"), "{e}");
+    assert!(!e.contains("os error 22"), "{e}");
+
+    // Devices are not images.
+    for name in ["zero.exr", "zero.hdr"] {
+        let link = dir.path().join(name);
+        symlink("/dev/zero", &link);
+        let e = info_error(&link);
+        assert!(e.contains(name) && e.contains("not a regular file"), "{e}");
+        assert!(!e.contains("empty file"), "{e}");
+        assert!(read_image(&link).is_err());
+    }
+
+    // R without G and B: which channels there are and which are needed.
+    let red = dir.path().join("red.exr");
+    write_channels(
+        &red,
+        (4, 2),
+        vec![
+            AnyChannel::new("R", FlatSamples::F32(vec![1.0; 8])),
+            AnyChannel::new("Z", FlatSamples::F32(vec![1.0; 8])),
+        ],
+    );
+    let e = read_exr(&red).unwrap_err().to_string();
+    assert!(e.contains("red.exr"), "{e}");
+    assert!(e.contains("it has channels R, Z but no G, B"), "{e}");
+    assert!(e.contains("needs R, G and B"), "{e}");
+
+    // compare of two single images of different sizes.
+    let small = dir.path().join("small.exr");
+    write_exr(&small, &small_frame(32, 16), &ExrWriteOptions::default()).unwrap();
+    let o = dynibl(&["compare", good.to_str().unwrap(), small.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(
+        e.contains("image sizes differ: A is 64x32, B") && e.contains("is 32x16"),
+        "{e}"
+    );
+    assert!(!e.contains("stream"), "{e}");
+}
+
+/// Runs `dynibl ARGS` with `input` on standard input.
+fn dynibl_with_stdin(args: &[&str], input: &[u8]) -> Output {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dynibl"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the dynibl binary runs");
+    let mut stdin = child.stdin.take().unwrap();
+    let _ = stdin.write_all(input);
+    drop(stdin);
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn garbage_on_stdin_is_shown_as_a_short_escaped_prefix() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o.%04d.exr");
+    let mut garbage = b"PF\n\x1b[31mRED\x07".to_vec();
+    garbage.extend(std::iter::repeat_n(b'A', 30));
+    garbage.extend(b" 2\n-1\n");
+    let o = dynibl_with_stdin(
+        &[
+            "stream",
+            "--env",
+            "-",
+            "--size",
+            "8x8",
+            "-o",
+            out.to_str().unwrap(),
+        ],
+        &garbage,
+    );
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    let line = e
+        .lines()
+        .find(|l| l.starts_with("error:"))
+        .unwrap_or_else(|| panic!("{e}"));
+    assert!(line.contains("<stdin> (frame 0): PFM width"), "{line}");
+    assert!(line.contains(r"`\x1b[31mRED\x07AAAAAAA…`"), "{line}");
+    assert!(!e.contains('\x1b') && !e.contains('\x07'), "{e:?}");
+    assert!(!line.contains(&"A".repeat(20)), "{line}");
+}
+
+#[test]
+fn empty_stdin_is_an_error_not_an_empty_video() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o.%04d.exr");
+    let out = out.to_str().unwrap();
+    for args in [
+        vec!["stream", "--env", "-", "--size", "8x8", "-o", out],
+        vec![
+            "stream",
+            "--env",
+            "-",
+            "--video-size",
+            "4x2",
+            "--size",
+            "8x8",
+            "-o",
+            out,
+        ],
+        vec!["render", "--env", "-", "--size", "8x8", "-o", out],
+    ] {
+        let o = dynibl_with_stdin(&args, b"");
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("<stdin>: no frames were read from stdin"),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+    }
+    // A stream from any other reader may still be empty.
+    let s = PfmStream::new(std::io::Cursor::new(Vec::new()), "empty", 30.0).unwrap();
+    assert_eq!(s.len_hint(), Some(0));
 }

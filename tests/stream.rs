@@ -267,8 +267,9 @@ fn a_stream_cut_mid_frame_is_an_error_naming_the_frame_and_zero_bytes_is_a_clean
             "the stream ends after the error"
         );
     }
-    // Raw: three and a half frames.
-    let raw: Vec<u8> = (0..(3 * 24 + 12) * 4).map(|b| b as u8).collect();
+    // Raw: three and a half frames (bytes below 0x3f, so that every sample is a small float:
+    // radiance beyond `MAX_RADIANCE` is refused).
+    let raw: Vec<u8> = (0..(3 * 24 + 12) * 4).map(|b| (b % 61) as u8).collect();
     let mut s = RawStream::new(Cursor::new(raw), STDIN_NAME, (4, 2), 30.0).unwrap();
     for _ in 0..3 {
         assert!(s.next_frame().unwrap().is_some());

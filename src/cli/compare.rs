@@ -67,11 +67,18 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         let ia = read_image(pa).map_err(in_frame)?;
         let ib = read_image(pb).map_err(in_frame)?;
         if (ia.width(), ia.height()) != (ib.width(), ib.height()) {
-            return Err(Error::SizeMismatch {
+            return Err(Error::InvalidFile {
                 path: pa.clone(),
-                frame: n,
-                expected: (ib.width(), ib.height()),
-                actual: (ia.width(), ia.height()),
+                frame: (fa.len() > 1).then_some(n),
+                reason: format!(
+                    "image sizes differ: A is {}x{}, B ({}) is {}x{}; compare needs images of \
+                     one size",
+                    ia.width(),
+                    ia.height(),
+                    pb.display(),
+                    ib.width(),
+                    ib.height()
+                ),
             }
             .into());
         }
@@ -79,11 +86,14 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         let size = (ia.width(), ia.height());
         let first = *first_size.get_or_insert(size);
         if size != first {
-            return Err(Error::SizeMismatch {
+            return Err(Error::InvalidFile {
                 path: pa.clone(),
-                frame: n,
-                expected: first,
-                actual: size,
+                frame: Some(n),
+                reason: format!(
+                    "image size {}x{} differs from the sequence's first frame ({}x{}); every \
+                     frame of a sequence must have one size",
+                    size.0, size.1, first.0, first.1
+                ),
             }
             .into());
         }

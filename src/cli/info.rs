@@ -2,7 +2,7 @@
 
 use super::{CliError, parse_frames};
 use dynibl::frame::FrameStatistics;
-use dynibl::source::exr_io::{exr_info, read_image};
+use dynibl::source::exr_io::{ImageFormat, exr_info, image_format, read_image};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -58,9 +58,8 @@ fn describe(out: &mut impl Write, path: &Path, frame: Option<i64>) -> Result<(),
         Some(n) => e.in_frame(n),
         None => e,
     };
-    let is_exr = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    // The label follows the contents (as the reader does), not the extension.
+    let is_exr = image_format(path).map_err(with_frame)? == ImageFormat::Exr;
     let (format, channels) = if is_exr {
         let info = exr_info(path).map_err(with_frame)?;
         let channels: Vec<String> = info

@@ -118,6 +118,26 @@ impl AnimatedImage {
                 format!("EV {a}..{b} must be finite and within ±64"),
             ));
         }
+        // The brightest frame must stay within the readers' limit once the ramp scales it.
+        let brightest = image
+            .texels()
+            .iter()
+            .flat_map(|t| t.to_array())
+            .filter(|v| v.is_finite())
+            .fold(0.0f32, |m, v| m.max(v.abs()));
+        let gain = a.max(b).exp2();
+        if brightest * gain > crate::frame::MAX_RADIANCE {
+            return Err(Error::config(
+                "exposure ramp",
+                format!(
+                    "EV {} scales the brightest texel of {} ({brightest:e}) beyond the limit of \
+                     {:e} that keeps rendering finite; lower the exposure",
+                    a.max(b),
+                    name.into(),
+                    crate::frame::MAX_RADIANCE
+                ),
+            ));
+        }
         let frames = config.frames.to_vec();
         Ok(AnimatedImage {
             image,

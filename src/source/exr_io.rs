@@ -343,6 +343,48 @@ fn select_in_header(header: &Header) -> Option<[usize; 3]> {
     None
 }
 
+/// The colour channels missing from the most complete R, G, B group (same layer prefix) of
+/// any part, as `G, B` or `diffuse.G`; `None` when no part has any of R, G or B.
+fn missing_colour_channels(meta: &MetaData) -> Option<String> {
+    let mut best: Option<(usize, Vec<String>)> = None;
+    for header in &meta.headers {
+        let names: Vec<String> = header
+            .channels
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
+        let mut prefixes: Vec<&str> = names.iter().map(|n| split_channel_name(n).0).collect();
+        prefixes.sort_unstable();
+        prefixes.dedup();
+        for prefix in prefixes {
+            let has = |base: &str| {
+                names.iter().any(|n| {
+                    let (p, b) = split_channel_name(n);
+                    p == prefix && b.eq_ignore_ascii_case(base)
+                })
+            };
+            let present = ["R", "G", "B"].iter().filter(|b| has(b)).count();
+            if present == 0 || best.as_ref().is_some_and(|(n, _)| *n >= present) {
+                continue;
+            }
+            let missing = ["R", "G", "B"]
+                .iter()
+                .filter(|b| !has(b))
+                .map(|b| {
+                    if prefix.is_empty() {
+                        (*b).to_owned()
+                    } else {
+                        format!("{prefix}.{b}")
+                    }
+                })
+                .collect();
+            best = Some((present, missing));
+        }
+    }
+    best.map(|(_, missing)| missing.join(", "))
+}
+
 fn select(meta: &MetaData, path: &Path) -> Result<Selection> {
     for (part, header) in meta.headers.iter().enumerate() {
         if let Some(rgb) = select_in_header(header) {
@@ -366,7 +408,16 @@ fn select(meta: &MetaData, path: &Path) -> Result<Selection> {
     } else if has_chroma {
         "luminance/chroma images (Y, RY, BY) are not supported; convert to RGB".to_owned()
     } else {
-        format!("no R, G, B or Y channels (found: {})", found.join(", "))
+        let needed = "dynibl needs R, G and B channels (or Y alone for grey)";
+        let has = if found.is_empty() {
+            "it has no channels".to_owned()
+        } else {
+            format!("it has channels {}", found.join(", "))
+        };
+        match missing_colour_channels(meta) {
+            Some(missing) => format!("{has} but no {missing}; {needed}"),
+            None => format!("{has}, none of them R, G, B or Y; {needed}"),
+        }
     };
     Err(Error::NotSupported {
         path: path.to_owned(),
@@ -384,13 +435,42 @@ fn from_exr_error(path: &Path, e: exr::error::Error) -> Error {
             frame: None,
             reason: what.into_owned(),
         },
+        // The exr crate reports every unexpected end of file with this text.
+        X::Invalid(what) if what == "reference to missing bytes" => truncated(path),
         X::Invalid(what) => Error::invalid(path, format!("invalid OpenEXR data: {what}")),
-        X::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
-            Error::invalid(path, "truncated: the file ends before its pixel data does")
-        }
+        X::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => truncated(path),
+        // A seek to an offset no file can have (past 2⁶³): a corrupt offset table or header.
+        X::Io(io) if io.kind() == std::io::ErrorKind::InvalidInput => Error::invalid(
+            path,
+            format!(
+                "corrupt OpenEXR file: it points to data at an impossible position (the file \
+                 has {}); re-export or copy it again",
+                file_size(path)
+            ),
+        ),
         X::Io(io) => Error::io(path, io),
         X::Aborted => Error::invalid(path, "reading was aborted"),
     }
+}
+
+/// "N bytes" for the size of `path`, or "an unknown size".
+fn file_size(path: &Path) -> String {
+    std::fs::metadata(path).map_or_else(
+        |_| "an unknown size".to_owned(),
+        |m| format!("{} bytes", m.len()),
+    )
+}
+
+/// The error for an EXR file that ends before the data its header and offset table describe.
+fn truncated(path: &Path) -> Error {
+    Error::invalid(
+        path,
+        format!(
+            "truncated OpenEXR file: it ends ({}) before the data its header describes; it was \
+             probably cut short while being written or copied, so write or copy it again",
+            file_size(path)
+        ),
+    )
 }
 
 /// Runs `f`, turning a panic inside it into [`Error::InvalidFile`] for `path`.
@@ -412,9 +492,28 @@ fn guard<T>(path: &Path, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T>
 }
 
 /// Opens `path` for reading and returns it with its first bytes (up to 16), rewound.
+/// A device (`/dev/zero`), FIFO, socket or folder is refused before it is opened (opening a
+/// FIFO blocks) and again on the open handle.
 fn open_with_magic(path: &Path) -> Result<(BufReader<File>, Vec<u8>)> {
+    let not_regular = || {
+        Error::invalid(
+            path,
+            "not a regular file (a device, FIFO, socket or folder); give an OpenEXR or Radiance \
+             .hdr image file",
+        )
+    };
+    if !std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .is_file()
+    {
+        return Err(not_regular());
+    }
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let meta = file.metadata().map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(not_regular());
+    }
+    let len = meta.len();
     if len == 0 {
         return Err(Error::invalid(path, "empty file (0 bytes)"));
     }
@@ -479,7 +578,9 @@ pub fn read_exr(path: impl AsRef<Path>) -> Result<EnvFrame> {
     let path = path.as_ref();
     let (reader, head) = open_with_magic(path)?;
     check_exr_magic(path, &head)?;
-    guard(path, "OpenEXR decoder", || decode_exr(path, reader))
+    let frame = guard(path, "OpenEXR decoder", || decode_exr(path, reader))?;
+    crate::frame::check_radiance(&frame, path, None)?;
+    Ok(frame)
 }
 
 /// Scratch buffers for converting half lines with `half`'s batched (F16C-accelerated where
@@ -791,15 +892,30 @@ pub fn read_hdr(path: impl AsRef<Path>) -> Result<EnvFrame> {
             .pixels()
             .map(|p| Vec3::new(p.0[0], p.0[1], p.0[2]))
             .collect();
-        Ok(EnvFrame::new(0, 0.0, w, h, texels))
+        let frame = EnvFrame::new(0, 0.0, w, h, texels);
+        crate::frame::check_radiance(&frame, path, None)?;
+        Ok(frame)
     })
 }
 
 /// The image formats dynibl reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ImageFormat {
+pub enum ImageFormat {
+    /// OpenEXR.
     Exr,
+    /// Radiance RGBE (`.hdr`).
     Hdr,
+}
+
+/// The format of the image at `path` as [`read_image`] decides it: from its magic bytes, else
+/// (for a file too damaged to have them) from its extension.
+///
+/// # Errors
+/// [`Error::Io`] when the file cannot be opened; [`Error::InvalidFile`] for an empty or
+/// non-regular file; [`Error::NotSupported`] when neither the contents nor the extension name
+/// a format dynibl reads.
+pub fn image_format(path: impl AsRef<Path>) -> Result<ImageFormat> {
+    detect_format(path.as_ref())
 }
 
 /// The format of `path`, from its magic bytes, else from its extension.

@@ -19,7 +19,8 @@
 //!   per frame the planes G, B, R, each `W·H` little-endian `f32`, rows top to bottom. Its size
 //!   and frame rate must be given.
 //!
-//! Zero bytes at a frame boundary end the stream cleanly; a frame cut short anywhere (in a PFM
+//! Zero bytes at a frame boundary end the stream cleanly (but standard input with no frame at
+//! all is an error, see [`open_stdin`]); a frame cut short anywhere (in a PFM
 //! header or in the pixel data) is [`Error::InvalidFile`] naming the stream and the frame, and
 //! ends the stream. [`open_reader`] opens either from a [`StreamLayout`]; a PFM stream is
 //! recognised by its first bytes (`PF` or `Pf`), and anything else is rejected at once with a hint
@@ -160,9 +161,21 @@ enum HeaderRead {
     Header(PfmHeader),
 }
 
+/// How a header token appears in messages: its first 16 bytes with everything but printable
+/// ASCII escaped (`\x1b`, `\n`), and `…` when longer, so that binary garbage on standard input
+/// never reaches the terminal raw.
+fn shown(token: &[u8]) -> String {
+    const SHOWN: usize = 16;
+    let mut out: String = token[..token.len().min(SHOWN)].escape_ascii().to_string();
+    if token.len() > SHOWN {
+        out.push('…');
+    }
+    out
+}
+
 /// Reads one whitespace-delimited header token, skipping leading whitespace and consuming the one
 /// whitespace byte that ends it. `None` when the stream ends first.
-fn read_token(reader: &mut impl BufRead, name: &Path) -> Result<Option<String>> {
+fn read_token(reader: &mut impl BufRead, name: &Path) -> Result<Option<Vec<u8>>> {
     const MAX_TOKEN: usize = 32;
     let mut token = Vec::new();
     loop {
@@ -177,11 +190,11 @@ fn read_token(reader: &mut impl BufRead, name: &Path) -> Result<Option<String>> 
             if token.is_empty() {
                 continue;
             }
-            return Ok(Some(String::from_utf8_lossy(&token).into_owned()));
+            return Ok(Some(token));
         }
         token.push(byte[0]);
         if token.len() > MAX_TOKEN {
-            return Ok(Some(String::from_utf8_lossy(&token).into_owned()));
+            return Ok(Some(token));
         }
     }
 }
@@ -215,7 +228,7 @@ fn read_header(reader: &mut impl BufRead, name: &Path, frame: i64) -> Result<Hea
             )));
         }
     };
-    let mut field = |what: &str| -> Result<String> {
+    let mut field = |what: &str| -> Result<Vec<u8>> {
         read_token(reader, name)?.ok_or_else(|| {
             invalid(format!(
                 "the stream ended inside the frame's PFM header (before its {what})"
@@ -223,16 +236,25 @@ fn read_header(reader: &mut impl BufRead, name: &Path, frame: i64) -> Result<Hea
         })
     };
     let (w, h, s) = (field("width")?, field("height")?, field("scale")?);
-    let dim = |v: &str, what: &str| {
-        v.parse::<u32>()
-            .map_err(|_| invalid(format!("PFM {what} `{v}` is not a whole number")))
+    let text = |v: &[u8]| std::str::from_utf8(v).ok().map(str::to_owned);
+    let dim = |v: &[u8], what: &str| {
+        text(v).and_then(|t| t.parse::<u32>().ok()).ok_or_else(|| {
+            invalid(format!(
+                "PFM {what} `{}` is not a whole number; the input is not a PFM stream",
+                shown(v)
+            ))
+        })
     };
     let (width, height) = (dim(&w, "width")?, dim(&h, "height")?);
-    let scale = s
-        .parse::<f32>()
-        .ok()
+    let scale = text(&s)
+        .and_then(|t| t.parse::<f32>().ok())
         .filter(|v| v.is_finite() && *v != 0.0)
-        .ok_or_else(|| invalid(format!("PFM scale `{s}` is not a finite non-zero number")))?;
+        .ok_or_else(|| {
+            invalid(format!(
+                "PFM scale `{}` is not a finite non-zero number; the input is not a PFM stream",
+                shown(&s)
+            ))
+        })?;
     checked_texels(name, Some(frame), width, height)?;
     Ok(HeaderRead::Header(PfmHeader {
         width,
@@ -369,13 +391,15 @@ impl<R: Read> PfmStream<R> {
                 });
             }
         }
-        Ok(EnvFrame::new(
+        let env = EnvFrame::new(
             frame,
             frame as f64 / self.frame_rate,
             header.width,
             header.height,
             texels,
-        ))
+        );
+        crate::frame::check_radiance(&env, &self.name, Some(frame))?;
+        Ok(env)
     }
 }
 
@@ -536,13 +560,15 @@ impl<R: Read + Send> EnvSource for RawStream<R> {
         let texels = (0..n)
             .map(|k| Vec3::new(plane(2, k), plane(0, k), plane(1, k)))
             .collect();
-        Ok(Some(EnvFrame::new(
+        let env = EnvFrame::new(
             frame,
             frame as f64 / self.frame_rate,
             self.width,
             self.height,
             texels,
-        )))
+        );
+        crate::frame::check_radiance(&env, &self.name, Some(frame))?;
+        Ok(Some(env))
     }
 
     fn frame_rate(&self) -> f64 {
@@ -588,12 +614,78 @@ pub fn open_reader<R: Read + Send + 'static>(
     })
 }
 
-/// Opens standard input as a stream; see [`open_reader`].
+/// Opens standard input as a stream; see [`open_reader`]. Unlike a stream from any reader,
+/// standard input must hold at least one frame: nothing on it (`dynibl stream --env -` run
+/// without a pipe, or a producer that failed) is an error rather than an empty video.
 ///
 /// # Errors
-/// As [`open_reader`], naming [`STDIN_NAME`].
+/// As [`open_reader`], naming [`STDIN_NAME`]; [`Error::InvalidFile`] when standard input ends
+/// before its first frame (at once for PFM, whose first header is read here; at the first
+/// [`EnvSource::next_frame`] for the raw layout).
 pub fn open_stdin(layout: StreamLayout, frame_rate: f64) -> Result<Box<dyn EnvSource>> {
-    open_reader(std::io::stdin(), STDIN_NAME, layout, frame_rate)
+    let inner = open_reader(std::io::stdin(), STDIN_NAME, layout, frame_rate)?;
+    if matches!(layout, StreamLayout::Pfm(_)) && inner.len_hint() == Some(0) {
+        return Err(no_frames_on_stdin(layout));
+    }
+    Ok(Box::new(NonEmpty {
+        inner,
+        layout,
+        frames: 0,
+        failed: false,
+    }))
+}
+
+/// The error for standard input that ends before its first frame.
+fn no_frames_on_stdin(layout: StreamLayout) -> Error {
+    let producer = match layout {
+        StreamLayout::Pfm(_) => "ffmpeg -i INPUT -c:v pfm -f image2pipe -",
+        StreamLayout::RawGbrpf32le(..) => "ffmpeg -i INPUT -pix_fmt gbrpf32le -f rawvideo -",
+    };
+    Error::invalid(
+        STDIN_NAME,
+        format!(
+            "no frames were read from stdin: it was empty; pipe frames into dynibl (e.g. \
+             `{producer} | dynibl stream --env - …`)"
+        ),
+    )
+}
+
+/// A source that fails, rather than ending, when its stream ends before the first frame.
+struct NonEmpty {
+    inner: Box<dyn EnvSource>,
+    layout: StreamLayout,
+    frames: u64,
+    failed: bool,
+}
+
+impl EnvSource for NonEmpty {
+    fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
+        if self.failed {
+            return Ok(None);
+        }
+        let next = self.inner.next_frame();
+        match &next {
+            Ok(Some(_)) => self.frames += 1,
+            Ok(None) if self.frames == 0 => {
+                self.failed = true;
+                return Err(no_frames_on_stdin(self.layout));
+            }
+            _ => {}
+        }
+        next
+    }
+    fn frame_rate(&self) -> f64 {
+        self.inner.frame_rate()
+    }
+    fn len_hint(&self) -> Option<usize> {
+        self.inner.len_hint()
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+    fn size(&self) -> Option<(u32, u32)> {
+        self.inner.size()
+    }
 }
 
 #[cfg(test)]
