@@ -71,7 +71,16 @@ fn budgets_match_mis_in_rays_and_time_on_an_exr_sequence() {
     assert!(o.status.success(), "{err}");
     let table = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(table.contains("×time"), "{table}");
-    let rows = rows(&out.join("env.csv"));
+    // Named after the sequence's stem, with a hash of the sequence as given.
+    let csv = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with("env-") && name.ends_with(".csv")
+        })
+        .expect("env-HASH.csv is written");
+    let rows = rows(&csv);
     assert_eq!(rows.len(), 8, "4 methods × 2 budgets");
     let mis: Vec<_> = rows.iter().filter(|r| r["method"] == "mis").collect();
     assert!(

@@ -4,7 +4,7 @@
 //! wrong in the user's terms, empty standard input, and a short bounded fuzzing run over the
 //! committed corpus.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
@@ -581,4 +581,211 @@ fn empty_stdin_is_an_error_not_an_empty_video() {
     // A stream from any other reader may still be empty.
     let s = PfmStream::new(std::io::Cursor::new(Vec::new()), "empty", 30.0).unwrap();
     assert_eq!(s.len_hint(), Some(0));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fuzzing: the committed corpus and a few thousand mutants of it, for every target
+// ---------------------------------------------------------------------------------------------
+
+#[path = "../fuzz/harness.rs"]
+mod harness;
+
+#[test]
+fn fuzz_corpus_and_mutants_never_panic() {
+    let shm = Path::new("/dev/shm");
+    let parent = if shm.is_dir() {
+        shm.to_path_buf()
+    } else {
+        std::env::temp_dir()
+    };
+    let scratch = harness::Scratch::new(&parent);
+    for target in harness::Target::ALL {
+        let corpus = harness::load_corpus(target);
+        assert!(
+            corpus.len() >= 3,
+            "{}: the corpus is missing",
+            target.name()
+        );
+        // The seeds are valid input (their names say otherwise for regressions and bad ones).
+        for (path, bytes) in &corpus {
+            let name = path.file_name().unwrap().to_string_lossy();
+            let outcome = harness::run_one(target, bytes, &scratch);
+            let outcome = outcome.unwrap_or_else(|m| panic!("{name} panics: {m}"));
+            if !name.starts_with("regression") && target != harness::Target::FrameRange {
+                // (The stream target reports the PFM and the raw reading, one of them fits.)
+                let ok = outcome.split(" | ").any(|o| o == "ok");
+                assert!(ok, "{name}: {outcome}");
+            }
+        }
+        let seeds: Vec<Vec<u8>> = corpus.into_iter().map(|(_, b)| b).collect();
+        let report = harness::fuzz(target, &seeds, 5000, 7, &scratch, |_| {});
+        assert_eq!(report.executions, seeds.len() as u64 + 5000);
+        assert!(
+            report.crashes.is_empty(),
+            "{}: {} inputs panic, the first: {:?}",
+            target.name(),
+            report.crash_count,
+            report
+                .crashes
+                .first()
+                .map(|(input, message)| (String::from_utf8_lossy(input).into_owned(), message))
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// evaluate: the reference cache keyed by content, injective names, validated flags
+// ---------------------------------------------------------------------------------------------
+
+/// A quick `dynibl evaluate` of MIS alone on `sequence` into `out`.
+fn quick_evaluate(sequence: &str, out: &Path) -> Output {
+    dynibl(&[
+        "evaluate",
+        "--sequence",
+        sequence,
+        "--frames",
+        "0-1",
+        "--size",
+        "8x8",
+        "--spp",
+        "2",
+        "--reference-spp",
+        "16",
+        "--seeds",
+        "1",
+        "--methods",
+        "mis",
+        "--no-equal-time",
+        "-o",
+        out.to_str().unwrap(),
+    ])
+}
+
+/// The CSV files in `out`, sorted.
+fn csv_files(out: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// A 16×8 map, uniform `value` with a bright patch.
+fn env_map(value: f32) -> EnvFrame {
+    let mut f = EnvFrame::constant(16, 8, Vec3::splat(value));
+    f.texels_mut()[16 * 2 + 5] = Vec3::splat(50.0 * value);
+    f
+}
+
+#[test]
+fn evaluate_reference_is_keyed_on_the_content_of_the_hdri() {
+    let dir = tempfile::tempdir().unwrap();
+    let hdri = dir.path().join("env.exr");
+    let sequence = format!("hdri:{}", hdri.display());
+    let out = dir.path().join("eval");
+    write_exr(&hdri, &env_map(1.0), &ExrWriteOptions::default()).unwrap();
+    let o = quick_evaluate(&sequence, &out);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The same file: the reference is reused.
+    let o = quick_evaluate(&sequence, &out);
+    assert!(stderr(&o).contains("reference: cached"), "{}", stderr(&o));
+
+    // Replaced by another image under the same name: a new reference, and the same table as
+    // a run that never saw the old file.
+    write_exr(&hdri, &env_map(4.0), &ExrWriteOptions::default()).unwrap();
+    let o = quick_evaluate(&sequence, &out);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("reference: cached"), "{}", stderr(&o));
+    let fresh = dir.path().join("fresh");
+    let f = quick_evaluate(&sequence, &fresh);
+    assert!(f.status.success(), "{}", stderr(&f));
+    let (a, b) = (csv_files(&out), csv_files(&fresh));
+    assert_eq!(a.len(), 1);
+    assert_eq!(
+        std::fs::read_to_string(&a[0])
+            .unwrap()
+            .lines()
+            .nth(1)
+            .map(|l| l.split(',').nth(7).map(str::to_owned)),
+        std::fs::read_to_string(&b[0])
+            .unwrap()
+            .lines()
+            .nth(1)
+            .map(|l| l.split(',').nth(7).map(str::to_owned)),
+        "RMSE against the cached reference differs from a fresh one"
+    );
+    assert_eq!(
+        std::fs::read_dir(out.join("reference")).unwrap().count(),
+        2,
+        "one reference per content"
+    );
+}
+
+#[test]
+fn evaluate_names_are_injective() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("x-y")).unwrap();
+    std::fs::create_dir_all(dir.path().join("x")).unwrap();
+    // `x-y/z.exr` and `x/y-z.exr` sanitise alike; so do `a b.exr` and `a-b.exr`.
+    let files = ["x-y/z.exr", "x/y-z.exr", "a b.exr", "a-b.exr"];
+    let out = dir.path().join("eval");
+    for (k, name) in files.iter().enumerate() {
+        let path = dir.path().join(name);
+        write_exr(&path, &env_map(1.0 + k as f32), &ExrWriteOptions::default()).unwrap();
+        let o = quick_evaluate(&format!("hdri:{}", path.display()), &out);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        assert!(
+            !stderr(&o).contains("reference: cached"),
+            "{name}: {}",
+            stderr(&o)
+        );
+    }
+    assert_eq!(csv_files(&out).len(), files.len(), "{:?}", csv_files(&out));
+    assert_eq!(
+        std::fs::read_dir(out.join("reference")).unwrap().count(),
+        files.len()
+    );
+    // Named sequences keep their plain names.
+    let o = quick_evaluate("sun-slow", &out);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("sun-slow.csv").is_file());
+}
+
+#[test]
+fn evaluate_refuses_meaningless_numbers_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval");
+    for (flag, value) in [
+        ("--reference-spp", "0"),
+        ("--seeds", "0"),
+        ("--spp", "0"),
+        ("--fps", "0"),
+        ("--fps", "nan"),
+        ("--spin", "nan"),
+        ("--spin", "inf"),
+        ("--seeds", "100000"),
+        ("--reference-spp", "4000000000"),
+    ] {
+        let o = dynibl(&[
+            "evaluate",
+            "--frames",
+            "0-1",
+            "--size",
+            "8x8",
+            flag,
+            value,
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{flag} {value}: {e}");
+        assert!(
+            e.to_lowercase()
+                .contains(&format!("invalid {flag}: {value}")),
+            "{flag} {value}: {e}"
+        );
+        assert!(stdout(&o).is_empty(), "{flag} {value} printed a table");
+    }
 }

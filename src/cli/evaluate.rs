@@ -129,8 +129,13 @@ fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
     Ok(frames)
 }
 
-/// The cached reference's folder name: every parameter the reference depends on.
-fn reference_key(a: &EvaluateArgs) -> String {
+/// The cached reference's folder name: a readable summary of the parameters, then a hash of
+/// everything the reference depends on, so that two different inputs never share a folder
+/// (sanitising the summary loses information: `x-y/z.exr` and `x/y-z.exr` read alike) and a
+/// replaced input never reuses a stale reference: the parameters as given, the scene's
+/// geometry, materials, textures and camera, and every environment frame's texels as rendered
+/// (the content of an `hdri:` file or of each file of a sequence, after loading).
+fn reference_key(a: &EvaluateArgs, scene: &Scene, frames: &[EnvFrame]) -> String {
     let raw = format!(
         "{}_{}_{}x{}_{}x{}_f{}_r{}_s{}_fps{}",
         a.scene,
@@ -144,7 +149,46 @@ fn reference_key(a: &EvaluateArgs) -> String {
         a.spin,
         a.fps
     );
-    raw.chars()
+    let mut hash = blake3::Hasher::new();
+    hash.update(raw.as_bytes());
+    hash.update(&[0]);
+    hash_scene(&mut hash, scene);
+    for f in frames {
+        hash.update(&f.index.to_le_bytes());
+        hash.update(&f.width().to_le_bytes());
+        hash.update(&f.height().to_le_bytes());
+        hash.update(bytemuck::cast_slice(f.texels()));
+    }
+    let summary: String = sanitised(&raw).chars().take(96).collect();
+    format!("{summary}-{}", &hash.finalize().to_hex()[..16])
+}
+
+/// Feeds everything of `scene` that the reference depends on into `hash`.
+fn hash_scene(hash: &mut blake3::Hasher, scene: &Scene) {
+    let mesh = scene.mesh();
+    hash.update(bytemuck::cast_slice(mesh.positions()));
+    hash.update(bytemuck::cast_slice(mesh.normals()));
+    hash.update(bytemuck::cast_slice(mesh.uvs()));
+    hash.update(bytemuck::cast_slice(mesh.material_ids()));
+    // Debug output is exact for f32 (shortest round-trip form).
+    hash.update(format!("{:?}", scene.materials()).as_bytes());
+    for t in scene.textures() {
+        hash.update(&t.width().to_le_bytes());
+        hash.update(&t.height().to_le_bytes());
+        hash.update(bytemuck::cast_slice(t.texels()));
+    }
+    let camera = scene.camera();
+    hash.update(bytemuck::cast_slice(
+        &camera.world_from_camera().to_cols_array(),
+    ));
+    hash.update(&camera.yfov().to_le_bytes());
+    hash.update(&camera.width().to_le_bytes());
+    hash.update(&camera.height().to_le_bytes());
+}
+
+/// `text` with every character but ASCII letters, digits and `._-` replaced by `-`.
+fn sanitised(text: &str) -> String {
+    text.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || "._-".contains(c) {
                 c
@@ -162,7 +206,10 @@ fn load_or_render_reference(
     frames: &[EnvFrame],
     distributions: &[dynibl::sampling::env::EnvDistribution],
 ) -> Result<Vec<Vec<Vec3>>, CliError> {
-    let dir = a.output.join("reference").join(reference_key(a));
+    let dir = a
+        .output
+        .join("reference")
+        .join(reference_key(a, scene, frames));
     let path = |k: usize| dir.join(format!("ref.{k:04}.exr"));
     if (0..frames.len()).all(|k| path(k).is_file()) {
         eprintln!("reference: cached in {}", dir.display());
@@ -201,14 +248,52 @@ fn load_or_render_reference(
     Ok(reference)
 }
 
-pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
-    if a.spp == 0 || a.seeds == 0 || a.reference_spp == 0 {
+/// The largest --spp: MIS at more rays per point and frame is a reference, not a budget.
+const MAX_SPP: u32 = 1 << 16;
+/// The largest --reference-spp.
+const MAX_REFERENCE_SPP: u32 = 1 << 20;
+/// The largest --seeds.
+const MAX_SEEDS: u32 = 1024;
+
+/// Checks the numeric flags, naming the flag at fault and its valid range.
+fn validate(a: &EvaluateArgs) -> Result<(), CliError> {
+    let count = |name: &'static str, value: u32, max: u32, what: &str| {
+        if (1..=max).contains(&value) {
+            Ok(())
+        } else {
+            Err(Error::config(
+                name,
+                format!("{value}: give from 1 to {max} {what}"),
+            ))
+        }
+    };
+    count("--spp", a.spp, MAX_SPP, "shadow rays per point and frame")?;
+    count(
+        "--reference-spp",
+        a.reference_spp,
+        MAX_REFERENCE_SPP,
+        "samples per point for the reference",
+    )?;
+    count("--seeds", a.seeds, MAX_SEEDS, "seeds per method")?;
+    if !(a.fps.is_finite() && a.fps > 0.0) {
         return Err(Error::config(
-            "evaluate",
-            "--spp, --seeds and --reference-spp must be at least 1",
+            "--fps",
+            format!("{}: give a positive number of frames per second", a.fps),
         )
         .into());
     }
+    if !a.spin.is_finite() {
+        return Err(Error::config(
+            "--spin",
+            format!("{}: give a finite number of degrees per second", a.spin),
+        )
+        .into());
+    }
+    Ok(())
+}
+
+pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
+    validate(&a)?;
     a.estimator.validate()?;
     let labels: Vec<String> = if a.methods.is_empty() {
         ALL_METHODS.iter().map(|s| s.to_string()).collect()
@@ -344,9 +429,14 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The file stem of the outputs: the sequence's name, or its file's stem without a frame-number
-/// token (`env.%04d.exr` → `env`).
+/// The file stem of the outputs: a named sequence's name, else its file's stem without a
+/// frame-number token (`env.%04d.exr` → `env`) and a short hash of the sequence as given, so
+/// that two sequences whose stems read alike (`a/env.exr` and `b/env.exr`, `x y.exr` and
+/// `x-y.exr`) never overwrite each other's outputs.
 fn output_stem(sequence: &str) -> String {
+    if evaluation::named_sky(sequence).is_some() {
+        return sequence.to_string();
+    }
     let spec = sequence.strip_prefix("hdri:").unwrap_or(sequence);
     let name = Path::new(spec)
         .file_stem()
@@ -367,12 +457,14 @@ fn output_stem(sequence: &str) -> String {
             });
         }
     }
-    let stem = stem.trim_matches(|c| "._-".contains(c));
-    if stem.is_empty() {
-        "evaluate".to_string()
-    } else {
-        stem.to_string()
-    }
+    let stem: String = stem
+        .trim_matches(|c| "._-".contains(c))
+        .chars()
+        .take(64)
+        .collect();
+    let stem = if stem.is_empty() { "evaluate" } else { &stem };
+    let hash = blake3::hash(sequence.as_bytes()).to_hex();
+    format!("{stem}-{}", &hash[..8])
 }
 
 fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {

@@ -63,13 +63,31 @@ pub(crate) fn import(path: &Path) -> Result<ImportedGltf> {
     } else {
         (&bytes[..], None)
     };
-    let gltf = gltf::Gltf::from_slice(json).map_err(|e| invalid(describe_gltf_error(&e)))?;
-    let importer = Importer {
-        path,
-        folder: folder_of(path),
-        doc: &gltf.document,
-    };
-    importer.run(bin)
+    // The gltf crate's validation indexes arrays by unchecked indices in places (a primitive
+    // whose accessors array is missing panics in gltf-json 1.4.1, found by fuzzing), so the
+    // parse and the import run under `catch_unwind`, like the EXR decoder: a panic on
+    // malformed data becomes an error naming the file. (The default panic hook still prints
+    // the panic message to stderr before it is caught.)
+    let parsed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let gltf = gltf::Gltf::from_slice(json).map_err(|e| invalid(describe_gltf_error(&e)))?;
+        let importer = Importer {
+            path,
+            folder: folder_of(path),
+            doc: &gltf.document,
+        };
+        importer.run(bin)
+    }));
+    parsed.unwrap_or_else(|payload| {
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".to_owned());
+        Err(invalid(format!(
+            "invalid glTF: the glTF parser failed on malformed data ({message}); check the file \
+             with the Khronos glTF validator"
+        )))
+    })
 }
 
 /// The folder URIs resolve against: the scene file's parent, or `.` for a bare file name.
