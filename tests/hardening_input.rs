@@ -396,7 +396,10 @@ fn radiance_that_would_overflow_is_refused_naming_file_frame_and_texel() {
         },
         "bright.exr",
     );
-    let e = ramp.err().expect("the ramp is refused").to_string();
+    let Err(e) = ramp else {
+        panic!("an exposure ramp past the limit is accepted")
+    };
+    let e = e.to_string();
     assert!(e.contains("bright.exr") && e.contains("exposure"), "{e}");
 }
 
@@ -788,4 +791,15 @@ fn evaluate_refuses_meaningless_numbers_naming_the_flag() {
         );
         assert!(stdout(&o).is_empty(), "{flag} {value} printed a table");
     }
+}
+
+#[test]
+fn gltf_that_panicked_the_parser_is_an_error() {
+    // Found by the fuzzer: `accessors` misspelt, so gltf-json's validation indexed an empty
+    // array and panicked.
+    let seed = harness::corpus_dir(harness::Target::Gltf).join("regression-no-accessors.gltf");
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("broken.gltf");
+    std::fs::copy(seed, &scene).unwrap();
+    assert_refused(&scene, &["invalid glTF", "malformed"]);
 }

@@ -19,14 +19,16 @@ use std::path::{Path, PathBuf};
 /// Evaluate every method on a scene and an environment sequence.
 ///
 /// A reference is rendered first — independent per-frame MIS at --reference-spp — and cached
-/// under the output folder, keyed by scene, sequence, sizes, frames and budget. Then each
+/// under the output folder, keyed by scene, sequence, sizes, frames and budget and by a hash of
+/// the scene's and the environment frames' contents (a replaced file gets a new reference). Then each
 /// method renders the sequence in frame order with --seeds seeds, twice: with its budget
 /// adjusted until it traces as many shadow rays per shading point and frame as MIS at --spp
 /// ("equal-rays"), and until its time per frame (the least over the seeds) is within ±5% of
 /// MIS's ("equal-time"; the reservoir method scales its candidates there). The table gives the
 /// budget, rays/pt/frame, ms/frame and its ratio to MIS, RMSE, relMSE, tRMSE (flicker) and the
 /// bias (mean signed error of the seed-averaged renders, with its standard error); it is also
-/// written as CSV and JSON, with a PNG plot of RMSE per frame.
+/// written as CSV and JSON, with a PNG plot of RMSE per frame, named after the sequence (a
+/// file's stem and a short hash of the sequence as given, `env-1a2b3c4d.csv`).
 ///
 /// Sequences: sun-slow, sun-fast, cloud, lights (the synthetic sky), hdri:FILE (an EXR or .hdr
 /// image spinning at --spin degrees per second), or any environment `render` accepts (an EXR
