@@ -45,8 +45,13 @@ fn within<T: Send + 'static>(secs: u64, f: impl FnOnce() -> T + Send + 'static) 
     std::thread::spawn(move || {
         let _ = tx.send(f());
     });
-    rx.recv_timeout(Duration::from_secs(secs))
-        .unwrap_or_else(|_| panic!("did not finish within {secs} s"))
+    match rx.recv_timeout(Duration::from_secs(secs)) {
+        Ok(value) => value,
+        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+            panic!("did not finish within {secs} s")
+        }
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => panic!("panicked"),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -169,7 +174,7 @@ fn gltf_buffer_that_is_a_fifo_is_refused_without_blocking() {
 }
 
 #[test]
-fn gltf_symlinks_out_of_the_folder_are_refused() {
+fn gltf_symlinks_out_of_the_folder_are_refused_and_inside_it_followed() {
     let root = tempfile::tempdir().unwrap();
     let scene_dir = root.path().join("scene");
     let outside = root.path().join("outside");
@@ -222,9 +227,11 @@ fn gltf_symlinks_out_of_the_folder_are_refused() {
     let absolute = scene_dir.join("absolute.gltf");
     std::fs::write(&absolute, triangle_gltf("/etc/passwd", 36, None)).unwrap();
     assert_refused(&absolute, &["absolute"]);
+
+    gltf_symlinks_inside_the_folder_are_followed();
 }
 
-#[test]
+/// Links that stay inside the scene's folder still work (called by the test above).
 fn gltf_symlinks_inside_the_folder_are_followed() {
     let root = tempfile::tempdir().unwrap();
     let real = root.path().join("real");
