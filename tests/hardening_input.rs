@@ -600,8 +600,37 @@ fn empty_stdin_is_an_error_not_an_empty_video() {
 #[path = "../fuzz/harness.rs"]
 mod harness;
 
+thread_local! {
+    /// Whether this thread is fuzzing, so that the panic hook keeps quiet about the panics
+    /// that parsers catch themselves (and the harness reports).
+    static FUZZING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Installs a panic hook that is silent on fuzzing threads and the default elsewhere, so other
+/// tests running at the same time keep their messages.
+fn quiet_fuzzing_panics() {
+    static INSTALL: std::sync::Once = std::sync::Once::new();
+    INSTALL.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !FUZZING.with(std::cell::Cell::get) {
+                previous(info);
+            }
+        }));
+    });
+}
+
+/// Runs `f` with this thread marked as fuzzing (its own assertions stay loud).
+fn fuzzing<T>(f: impl FnOnce() -> T) -> T {
+    FUZZING.with(|flag| flag.set(true));
+    let value = f();
+    FUZZING.with(|flag| flag.set(false));
+    value
+}
+
 #[test]
 fn fuzz_corpus_and_mutants_never_panic() {
+    quiet_fuzzing_panics();
     let shm = Path::new("/dev/shm");
     let parent = if shm.is_dir() {
         shm.to_path_buf()
@@ -619,7 +648,7 @@ fn fuzz_corpus_and_mutants_never_panic() {
         // The seeds are valid input (their names say otherwise for regressions and bad ones).
         for (path, bytes) in &corpus {
             let name = path.file_name().unwrap().to_string_lossy();
-            let outcome = harness::run_one(target, bytes, &scratch);
+            let outcome = fuzzing(|| harness::run_one(target, bytes, &scratch));
             let outcome = outcome.unwrap_or_else(|m| panic!("{name} panics: {m}"));
             if !name.starts_with("regression") && target != harness::Target::FrameRange {
                 // (The stream target reports the PFM and the raw reading, one of them fits.)
@@ -628,7 +657,7 @@ fn fuzz_corpus_and_mutants_never_panic() {
             }
         }
         let seeds: Vec<Vec<u8>> = corpus.into_iter().map(|(_, b)| b).collect();
-        let report = harness::fuzz(target, &seeds, 5000, 7, &scratch, |_| {});
+        let report = fuzzing(|| harness::fuzz(target, &seeds, 5000, 7, &scratch, |_| {}));
         assert_eq!(report.executions, seeds.len() as u64 + 5000);
         assert!(
             report.crashes.is_empty(),
