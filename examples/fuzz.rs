@@ -8,12 +8,14 @@
 //! N the executions per target (default 1 000 000). Each run starts from the committed corpus
 //! in `fuzz/corpus/<target>/`. Crashing inputs (panics that escape a parser) are written to
 //! `fuzz/crashes/<target>/`; the process exits with status 1 when there were any. Panics that
-//! a parser catches itself and turns into an error (the EXR decoder's guard) are counted
-//! apart: they are handled input, not crashes.
+//! a parser catches itself and turns into an error (the EXR decoder's and the glTF importer's
+//! guards) are counted apart, with where they happened: they are handled input, not crashes.
 
 #[path = "../fuzz/harness.rs"]
 mod harness;
 
+use std::collections::BTreeMap;
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
@@ -21,6 +23,8 @@ use harness::{Report, Scratch, Target};
 
 /// Every panic, caught or not (the hook sees both).
 static PANICS: AtomicU64 = AtomicU64::new(0);
+/// Where the panics of the current target happened, with their counts.
+static PLACES: Mutex<BTreeMap<String, u64>> = Mutex::new(BTreeMap::new());
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -44,8 +48,14 @@ fn main() {
         }
     }
     // Panic messages would flood the terminal; they are counted instead.
-    std::panic::set_hook(Box::new(|_| {
+    std::panic::set_hook(Box::new(|info| {
         PANICS.fetch_add(1, Ordering::Relaxed);
+        let at = info
+            .location()
+            .map_or_else(|| "?".to_owned(), |l| format!("{}:{}", l.file(), l.line()));
+        if let Ok(mut places) = PLACES.lock() {
+            *places.entry(at).or_default() += 1;
+        }
     }));
     // Memory-backed where there is such a folder: the file targets write every input.
     let shm = std::path::Path::new("/dev/shm");
@@ -87,6 +97,12 @@ fn main() {
             report.crash_count,
             caught
         );
+        if let Ok(mut places) = PLACES.lock() {
+            for (at, n) in places.iter() {
+                println!("  {n} panics at {at}");
+            }
+            places.clear();
+        }
         if !report.crashes.is_empty() {
             crashed = true;
             let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
