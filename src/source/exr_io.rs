@@ -18,6 +18,10 @@
 //! converted row by row, in parallel, straight into the frame (half samples with `half`'s
 //! batched conversion, F16C-accelerated where the CPU has it).
 //!
+//! Both readers take regular files only (a device such as `/dev/zero`, a FIFO or a folder is
+//! refused before it is opened) and refuse images with texels beyond
+//! [`crate::frame::MAX_RADIANCE`], naming the texel.
+//!
 //! [`write_exr`] writes RGB, half or float, atomically: into a temporary file in the target's
 //! folder, renamed over the target only once complete. (Writing uses the `exr` crate's own
 //! parallel compressor; its input is a valid frame, never user bytes.)
@@ -572,7 +576,8 @@ fn checked_size(path: &Path, width: usize, height: usize) -> Result<(u32, u32)> 
 ///
 /// # Errors
 /// [`Error::Io`] when the file cannot be opened; [`Error::InvalidFile`] for an empty,
-/// truncated, non-EXR or malformed file; [`Error::NotSupported`] for a file without R,G,B or Y
+/// truncated, non-EXR, malformed or non-regular file and for texels beyond
+/// [`crate::frame::MAX_RADIANCE`]; [`Error::NotSupported`] for a file without R,G,B or Y
 /// channels, with subsampled channels, deep data or more than [`MAX_TEXELS`] texels.
 pub fn read_exr(path: impl AsRef<Path>) -> Result<EnvFrame> {
     let path = path.as_ref();
