@@ -12,7 +12,7 @@
 //! standard error `se` from the spread of the per-seed region means, plus the reference's own
 //! noise. The test fails when `|b| > 0.5% + z·se` with `z` Šidák-corrected over every check (family
 //! level 0.001), and it first asserts that `0.5% + z·se < 1%`: a 1% bias cannot pass, and each
-//! run states `se` (about 0.05–0.15% with the sizes below: 16 seeds × ~1,500 points × 16
+//! run states `se` (about 0.05–0.15% with the sizes below: 32 seeds × ~1,500 points × 16
 //! particles). The filter before this design measured +1.3% at frame 1 and +2.8–3.1% from frame
 //! 5 on in this setting.
 
@@ -260,6 +260,15 @@ fn unbiased_on_a_real_hdri_spinning_fast() {
 fn unbiased_after_the_sun_switches_on() {
     let frames = switching("sunset.exr", 0.01, 1.0);
     check_bias("sunset, sun on at 15", &frames, &[16, 20, 29]);
+}
+
+#[test]
+fn unbiased_when_the_bright_texels_come_apart_as_the_sun_switches_on() {
+    // city.exr's sun holds 23% of the mass: dimmed to 1% it is below the filter's 10% share for
+    // taking bright texels apart, restored it is above, so frame 15 switches the particles'
+    // target from the whole map to the map without the sun.
+    let frames = switching("city.exr", 0.01, 1.0);
+    check_bias("city, sun on at 15", &frames, &[16, 20, 29]);
 }
 
 #[test]
