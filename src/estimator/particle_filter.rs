@@ -755,15 +755,34 @@ impl FrameContext<'_> {
         acc: &mut Counters,
     ) -> Vec3 {
         acc.render.surface_points += 1;
+        // The normaliser first (its random numbers are its own): how much the unshadowed light
+        // grew since the last frame sets a floor under the births.
+        let normaliser = FrameNormaliser {
+            input: self.input,
+            shared: self.shared,
+            seed: self.config.seed,
+            residual: self.options.normaliser.residual,
+            include_bright: !self.split,
+        };
+        let (z, extra) = normaliser.estimate(p, index, &mut scratch.cache);
+        acc.render.shading_samples += extra as u64;
+        let z_lum = luminance(z);
+        let growth = if z_lum > 0.0 {
+            (1.0 - state.z / z_lum).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let advanced = match self.previous_env {
-            Some(previous) => self.advance(p, index, particles, state, scratch, acc, previous),
+            Some(previous) => {
+                self.advance(p, index, particles, state, scratch, acc, previous, growth)
+            }
             None => false,
         };
         if !advanced {
             self.initialise(p, index, particles, state, scratch, acc);
         }
         acc.walk_millideg += (state.walk_angle.to_degrees() * 1e3) as u64;
-        self.estimate(p, index, particles, state, scratch, acc)
+        self.estimate(p, index, z, particles, state, scratch, acc)
     }
 
     /// Frame-0 initialisation by BIR (see the module documentation).
@@ -918,6 +937,31 @@ impl FrameContext<'_> {
         }
     }
 
+    /// Draws one direction from the bright texels alone ([`SharedDirections::sample_bright`]);
+    /// `None` without bright texels. Evaluates the BRDF's pdf only when `brdf_pdf` asks for it.
+    fn draw_bright(
+        &self,
+        p: &SurfacePoint,
+        brdf_pdf: bool,
+        rng: &mut SampleStream,
+    ) -> Option<Drawn> {
+        let (wi, texel) = self.shared.sample_bright(rng.next_vec2())?;
+        let f = f_cos(p, wi);
+        let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
+            0.0
+        } else {
+            p.material.pdf(p.wo, p.frame.to_local(wi))
+        };
+        Some(Drawn {
+            wi,
+            texel,
+            f_cos: f,
+            radiance: self.texels.radiance(texel),
+            pdf_env: self.texels.pdf(texel, wi),
+            pdf_brdf,
+        })
+    }
+
     /// One frame after the first: reweight, add births, resample, move. Returns false when the
     /// particles and the births carry no mass at all, so that the point is reinitialised.
     #[allow(clippy::too_many_arguments)]
@@ -930,6 +974,7 @@ impl FrameContext<'_> {
         scratch: &mut Scratch,
         acc: &mut Counters,
         previous: &EnvFrame,
+        growth: f32,
     ) -> bool {
         let (config, input, options) = (self.config, self.input, self.options);
         let n = particles.len();
@@ -1031,7 +1076,10 @@ impl FrameContext<'_> {
         let fresh = if options.birth_fraction > 0.0 {
             fresh_count(
                 n,
-                options.birth_fraction.max(state.appearing_share.min(1.0)),
+                options
+                    .birth_fraction
+                    .max(state.appearing_share.min(1.0))
+                    .max(growth),
             )
         } else {
             0
@@ -1039,19 +1087,35 @@ impl FrameContext<'_> {
         // From the environment alone (which covers every direction lit now, so every direction
         // where light appeared), except with a compensated distribution, which does not: then
         // half from the BRDF, by the balance heuristic.
-        let fresh_env = if self.texels.is_compensated() {
-            fresh.div_ceil(2)
+        // While the bright texels are in the target, half the births come from them (a sun that
+        // appears holds most of the appearing mass but little of the map's).
+        let fresh_bright = if !self.split && self.shared.bright_count() > 0 {
+            fresh / 2
         } else {
-            fresh
+            0
         };
-        let own = (fresh_env as f32, (fresh - fresh_env) as f32);
+        let others = fresh - fresh_bright;
+        let fresh_env = if self.texels.is_compensated() {
+            others.div_ceil(2)
+        } else {
+            others
+        };
+        let own = (
+            fresh_env as f32,
+            (others - fresh_env) as f32,
+            fresh_bright as f32,
+        );
         scratch.births.clear();
         let mut birth_total = 0.0f64;
         for j in 0..fresh {
-            let from_env = j < fresh_env;
             let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
-            let Some(c) = self.draw(p, from_env, own.1 > 0.0, &mut rng) else {
+            let drawn = if j < fresh_bright {
+                self.draw_bright(p, own.1 > 0.0, &mut rng)
+            } else {
+                self.draw(p, j < fresh_bright + fresh_env, own.1 > 0.0, &mut rng)
+            };
+            let Some(c) = drawn else {
                 continue;
             };
             let x = Particle::from_parts(c.wi, c.f_cos, c.radiance, c.texel);
@@ -1059,7 +1123,12 @@ impl FrameContext<'_> {
                 continue;
             }
             let before = luminance(c.f_cos * previous_radiance(c.texel, c.wi));
-            let denom_own = own.0 * c.pdf_env + own.1 * c.pdf_brdf;
+            let pdf_bright = if own.2 > 0.0 {
+                self.shared.bright_pdf(c.texel)
+            } else {
+                0.0
+            };
+            let denom_own = own.0 * c.pdf_env + own.1 * c.pdf_brdf + own.2 * pdf_bright;
             let appearing = ((x.target - before).max(0.0) / denom_own) as f64;
             if appearing > 0.0 && appearing.is_finite() {
                 birth_total += appearing;
@@ -1164,25 +1233,18 @@ impl FrameContext<'_> {
     /// The estimate `L̂_c = Ẑ_c − lum(Ẑ) Σ W (1 − V) h_c` (module documentation), tracing the visibility of
     /// particles of positive weight that moved (or are new) since their last ray; leaves
     /// `lum(Ẑ_c)` in `state.z` for the next frame.
+    #[allow(clippy::too_many_arguments)]
     fn estimate(
         &self,
         p: &SurfacePoint,
         index: u32,
+        z: Vec3,
         particles: &mut [Particle],
         state: &mut PointState,
         scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
         let split = self.split;
-        let normaliser = FrameNormaliser {
-            input: self.input,
-            shared: self.shared,
-            seed: self.config.seed,
-            residual: self.options.normaliser.residual,
-            include_bright: !split,
-        };
-        let (z, extra) = normaliser.estimate(p, index, &mut scratch.cache);
-        acc.render.shading_samples += extra as u64;
         state.z = luminance(z).max(0.0);
         // Σ W (1 − V) h_c and Σ W, with h_c = g_c / γ.
         let (mut blocked, mut sum_w) = (Vec3::ZERO, 0.0f32);

@@ -149,6 +149,8 @@ pub struct SharedDirections {
     rest_empty: bool,
     /// The bright texels' share of the map's luminance mass.
     bright_share: f32,
+    /// Their luminance mass `Σ_B lum(L) Ω`.
+    bright_mass: f32,
 }
 
 /// The side of the cells, in texels, over which the bright texels are searched.
@@ -272,6 +274,7 @@ impl SharedDirections {
         self.width = w;
         self.height = h;
         let bright_mass: f64 = self.bright.iter().map(|&(_, m)| m as f64).sum();
+        self.bright_mass = bright_mass as f32;
         self.bright_share = if total > 0.0 && total.is_finite() {
             (bright_mass / total) as f32
         } else {
@@ -437,6 +440,54 @@ impl SharedDirections {
         let t = tj * w + ti;
         let pdf = self.rest_pdf(t);
         if pdf > 0.0 { Some((d, t, pdf)) } else { None }
+    }
+
+    /// A direction from the bright texels alone, texel `k` with probability `m_k / Σ_B m`
+    /// (`m = lum(L) Ω`) and uniform in solid angle inside it, with its linear texel; `None`
+    /// without bright texels.
+    pub fn sample_bright(&self, u: Vec2) -> Option<(Vec3, u32)> {
+        if self.bright.is_empty() || self.bright_mass.is_nan() || self.bright_mass <= 0.0 {
+            return None;
+        }
+        let target = u.x * self.bright_mass;
+        let mut cumulative = 0.0f32;
+        let mut pick = self.bright.len() - 1;
+        for (k, &(_, m)) in self.bright.iter().enumerate() {
+            if cumulative + m > target {
+                pick = k;
+                break;
+            }
+            cumulative += m;
+        }
+        let (t, m) = self.bright[pick];
+        let frac_x = ((target - cumulative) / m).clamp(0.0, 1.0 - f32::EPSILON / 2.0);
+        let (w, h) = (self.width, self.height);
+        let (i, j) = (t % w, t / w);
+        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
+        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * u.y;
+        let d = latlong::direction_at(
+            cos_theta,
+            std::f32::consts::TAU * (i as f32 + frac_x) / w as f32,
+        );
+        let (ti, tj) = latlong::direction_to_texel(d, w, h);
+        Some((d, tj * w + ti))
+    }
+
+    /// The density in solid angle of [`Self::sample_bright`] at a direction in linear texel `t`:
+    /// `lum(L_t) / Σ_B m` on a bright texel, else 0.
+    pub fn bright_pdf(&self, t: u32) -> f32 {
+        if !self.is_bright(t) {
+            return 0.0;
+        }
+        match self.bright.binary_search_by_key(&t, |&(texel, _)| texel) {
+            Ok(k) => {
+                let j = t / self.width;
+                // m / Ω with Ω = 1 / (W H pdf_scale_j).
+                let omega = 1.0 / ((self.width * self.height) as f32 * self.pdf_scale[j as usize]);
+                self.bright[k].1 / omega / self.bright_mass
+            }
+            Err(_) => 0.0,
+        }
     }
 
     /// The bright texels' terms at `p`, `g_k = f_r cos θ · L_k Ω_k` (RGB, one direction each,
