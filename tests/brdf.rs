@@ -18,6 +18,10 @@ use dynibl::brdf::{
 };
 use dynibl::sampling::rng::SampleStream;
 use glam::{Vec2, Vec3};
+
+mod common;
+
+use common::chi_square;
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -237,48 +241,6 @@ fn bin_rect(i: usize, j: usize) -> Rect {
         th0: ((j + 1) as f64 / N_COS as f64).acos(),
         th1: (j as f64 / N_COS as f64).acos(),
     }
-}
-
-/// Pearson's statistic after pooling every cell with expected count below 5 (the pool joins
-/// the smallest remaining cell if it is still below 5). Returns (statistic, degrees of freedom).
-fn chi_square(observed: &[f64], expected: &[f64]) -> (f64, usize) {
-    let mut cells: Vec<(f64, f64)> = expected
-        .iter()
-        .copied()
-        .zip(observed.iter().copied())
-        .collect();
-    cells.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut pool = (0.0, 0.0);
-    let mut kept = Vec::new();
-    for (e, o) in cells {
-        if e < 5.0 {
-            pool.0 += e;
-            pool.1 += o;
-        } else {
-            kept.push((e, o));
-        }
-    }
-    if pool.0 > 0.0 || pool.1 > 0.0 {
-        if pool.0 >= 5.0 || kept.is_empty() {
-            kept.push(pool);
-        } else {
-            kept[0].0 += pool.0;
-            kept[0].1 += pool.1;
-        }
-    }
-    let stat = kept
-        .iter()
-        .map(|&(e, o)| {
-            if e > 0.0 {
-                (o - e).powi(2) / e
-            } else if o > 0.0 {
-                f64::INFINITY
-            } else {
-                0.0
-            }
-        })
-        .sum();
-    (stat, kept.len().saturating_sub(1))
 }
 
 struct Case {

@@ -10,9 +10,7 @@ use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::kernel::{self, MoveContext, MoveKind, Particle};
 use dynibl::estimator::particle_filter::resample::{self, ResamplingScheme};
 use dynibl::estimator::particle_filter::{ParticleFilter, PfOptions};
-use dynibl::estimator::{
-    Estimator, EstimatorConfig, FrameInput, ShadingPoints, SurfacePoint, visible,
-};
+use dynibl::estimator::{Estimator, FrameInput, ShadingPoints, SurfacePoint, visible};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::sampling::latlong;
@@ -22,6 +20,8 @@ use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
+
+mod common;
 use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
 
 // ---------------------------------------------------------------------------------------------
@@ -29,9 +29,7 @@ use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
 
 /// A UV sphere of `radius` about `centre`.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
-    let mut mesh = TriangleMesh::new();
-    mesh.add_uv_sphere(centre, radius, 48, 96, 0);
-    mesh
+    common::sphere_mesh(centre, radius, 48, 96)
 }
 
 /// A sky (blue, darker towards the horizon, dim ground) with a sun of `sun` in a 2×2-texel
@@ -108,16 +106,7 @@ fn reference(p: &SurfacePoint, bvh: &Bvh, env: &EnvFrame, s: u32) -> Vec3 {
         .as_vec3()
 }
 
-// `EstimatorConfig` may gain fields (options of other methods): keep their defaults.
-#[allow(clippy::needless_update)]
-fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
-    EstimatorConfig {
-        spp,
-        candidates,
-        seed,
-        ..Default::default()
-    }
-}
+use common::config;
 
 /// Šidák-corrected two-sided normal quantile for `tests` simultaneous tests at family level α.
 fn sidak_z(alpha: f64, tests: usize) -> f64 {

@@ -26,6 +26,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+mod common;
+
 const ALIAS: EnvDistributionOptions = EnvDistributionOptions {
     sampler: SamplerKind::Alias,
     compensated: false,
@@ -127,13 +129,9 @@ fn frame_by_frame(
     out
 }
 
+/// The estimator parameters every test here renders with.
 fn config() -> EstimatorConfig {
-    EstimatorConfig {
-        spp: 4,
-        candidates: 16,
-        seed: 7,
-        ..EstimatorConfig::default()
-    }
+    common::config(4, 16, 7)
 }
 
 #[test]

@@ -6,10 +6,13 @@ use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::{EstimatorConfig, FrameInput, PointEstimate, SurfacePoint, per_frame};
 use dynibl::frame::EnvFrame;
 use dynibl::sampling::env::EnvDistribution;
-use dynibl::sampling::latlong;
 use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use glam::{Vec2, Vec3};
+
+mod common;
+
+use common::sun_map;
 
 /// Every estimator, as (name, closure estimating one point with a given seed).
 #[derive(Clone, Copy, Debug)]
@@ -185,9 +188,7 @@ fn quadrature_albedo(m: &Material, wo: Vec3) -> f32 {
 
 /// A UV sphere of `radius` about `centre`, finely tessellated so its silhouette is round.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
-    let mut mesh = TriangleMesh::new();
-    mesh.add_uv_sphere(centre, radius, 128, 256, 0);
-    mesh
+    common::sphere_mesh(centre, radius, 128, 256)
 }
 
 #[test]
@@ -220,28 +221,9 @@ fn analytic_occlusion_by_a_sphere_above_a_plane() {
     }
 }
 
-/// A map with a sky of 1 and a sun of about 3·10⁴ in a 2×2-texel patch at `sun_uv`.
-fn sun_map(sun_uv: Vec2) -> EnvFrame {
-    let (w, h) = (256u32, 128u32);
-    let mut texels = Vec::with_capacity((w * h) as usize);
-    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
-    for j in 0..h {
-        for i in 0..w {
-            let sky = Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7);
-            let sun = (i == si || i == si + 1) && (j == sj || j == sj + 1);
-            texels.push(if sun {
-                Vec3::new(3.0e4, 2.8e4, 2.5e4)
-            } else {
-                sky
-            });
-        }
-    }
-    EnvFrame::new(0, 0.0, w, h, texels)
-}
-
 #[test]
 fn estimators_agree_and_are_unbiased_under_a_small_bright_sun() {
-    let env = sun_map(Vec2::new(0.3, 0.3));
+    let env = sun_map(Vec2::new(0.3, 0.3), true);
     let dist = EnvDistribution::new(&env);
     let input = FrameInput {
         env: &env,

@@ -11,8 +11,8 @@ use dynibl::brdf::Material;
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::restir::{Restir, RestirOptions};
 use dynibl::estimator::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, ShadingPoint, ShadingPoints,
-    SurfacePoint, per_frame,
+    Estimator, FrameInput, Method, PointEstimate, ShadingPoint, ShadingPoints, SurfacePoint,
+    per_frame,
 };
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
@@ -23,43 +23,13 @@ use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::{Vec2, Vec3};
 
-/// The estimator parameters; other fields (options of other methods) keep their defaults.
-#[allow(clippy::needless_update)] // EstimatorConfig is meant to grow per-method options.
-fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
-    EstimatorConfig {
-        spp,
-        candidates,
-        seed,
-        ..Default::default()
-    }
-}
+mod common;
+
+use common::{config, sun_map};
 
 /// A UV sphere of `radius` about `centre`.
 fn sphere_mesh(centre: Vec3, radius: f32) -> TriangleMesh {
-    let mut mesh = TriangleMesh::new();
-    mesh.add_uv_sphere(centre, radius, 64, 128, 0);
-    mesh
-}
-
-/// A 256×128 map with a sun of about 3·10⁴ in a 2×2-texel patch at `sun_uv`, over a sky of
-/// 0.3–1 (or over black).
-fn sun_map(sun_uv: Vec2, sky: bool) -> EnvFrame {
-    let (w, h) = (256u32, 128u32);
-    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
-    let mut texels = Vec::with_capacity((w * h) as usize);
-    for j in 0..h {
-        for i in 0..w {
-            let sun = (i == si || i == (si + 1) % w) && (j == sj || j == sj + 1);
-            texels.push(if sun {
-                Vec3::new(3.0e4, 2.8e4, 2.5e4)
-            } else if sky {
-                Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7)
-            } else {
-                Vec3::ZERO
-            });
-        }
-    }
-    EnvFrame::new(0, 0.0, w, h, texels)
+    common::sphere_mesh(centre, radius, 64, 128)
 }
 
 /// The frames of a sequence with their distributions.

@@ -12,6 +12,8 @@ use glam::{Vec2, Vec3};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 use std::f64::consts::PI;
 
+mod common;
+
 /// Every chi-square test in this file: 8 environment fits (2 maps × 2 samplers × plain and
 /// compensated), Distribution2D, AliasTable2D, AliasTable and Distribution1D.
 const CHI2_TESTS: u32 = 12;
@@ -29,33 +31,19 @@ fn alpha_per_test() -> f64 {
 fn chi_square(name: &str, observed: &[u64], expected_prob: &[f64]) {
     assert_eq!(observed.len(), expected_prob.len());
     let n: u64 = observed.iter().sum();
-    let mut cells: Vec<(f64, u64)> = Vec::new();
-    let (mut pool_e, mut pool_o) = (0.0, 0u64);
+    let (mut counts, mut expected) = (Vec::new(), Vec::new());
     for (&o, &p) in observed.iter().zip(expected_prob) {
         let e = p * n as f64;
         if e <= 0.0 {
             assert_eq!(o, 0, "{name}: {o} samples in a cell of probability 0");
-        } else if e < 5.0 {
-            pool_e += e;
-            pool_o += o;
         } else {
-            cells.push((e, o));
+            counts.push(o as f64);
+            expected.push(e);
         }
     }
-    if pool_e > 0.0 {
-        if pool_e < 5.0 && !cells.is_empty() {
-            let smallest = (0..cells.len())
-                .min_by(|&a, &b| cells[a].0.total_cmp(&cells[b].0))
-                .unwrap();
-            cells[smallest].0 += pool_e;
-            cells[smallest].1 += pool_o;
-        } else {
-            cells.push((pool_e, pool_o));
-        }
-    }
-    assert!(cells.len() >= 2, "{name}: fewer than two cells to compare");
-    let chi2: f64 = cells.iter().map(|&(e, o)| (o as f64 - e).powi(2) / e).sum();
-    let dof = (cells.len() - 1) as f64;
+    let (chi2, dof) = common::chi_square(&counts, &expected);
+    assert!(dof >= 1, "{name}: fewer than two cells to compare");
+    let dof = dof as f64;
     let p_value = 1.0 - ChiSquared::new(dof).unwrap().cdf(chi2);
     assert!(
         p_value >= alpha_per_test(),

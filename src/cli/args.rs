@@ -76,8 +76,9 @@ pub struct EnvArgs {
     #[arg(long, value_parser = parse_frames)]
     pub frames: Option<FrameRange>,
     /// Frames generated for `synthetic` or an animated image when --frames is not given.
-    #[arg(long, default_value_t = 24)]
-    pub frame_count: usize,
+    /// Default: 24, or 1 for a single image that neither --spin nor --exposure-ramp animates.
+    #[arg(long)]
+    pub frame_count: Option<usize>,
     /// Frames per second of the environment stream.
     #[arg(long, default_value_t = 30.0, value_parser = parse_positive_f64)]
     pub fps: f64,
@@ -116,7 +117,35 @@ fn parse_ev_ramp(s: &str) -> Result<(f32, f32), String> {
     }
 }
 
+/// Frames generated for `synthetic` or an animated image without --frame-count or --frames.
+pub const DEFAULT_FRAME_COUNT: usize = 24;
+
 impl EnvArgs {
+    /// Whether the source is one image file (not `synthetic`, a sequence, a video or standard
+    /// input).
+    fn is_single_image(&self) -> bool {
+        let spec = self.env.trim();
+        !(spec.is_empty()
+            || spec == "-"
+            || spec.eq_ignore_ascii_case(source::SYNTHETIC_SPEC)
+            || SequencePattern::looks_like_pattern(&self.env)
+            || source::video::has_video_extension(std::path::Path::new(spec)))
+    }
+
+    /// The frames generated without --frames: --frame-count, else one frame of a single image
+    /// that neither --spin nor --exposure-ramp animates (every frame would be the same), else
+    /// [`DEFAULT_FRAME_COUNT`].
+    pub fn frame_count(&self) -> usize {
+        self.frame_count.unwrap_or_else(|| {
+            let still = self.spin == 0.0 && self.exposure_ramp.0 == self.exposure_ramp.1;
+            if self.is_single_image() && still {
+                1
+            } else {
+                DEFAULT_FRAME_COUNT
+            }
+        })
+    }
+
     /// The frame numbers the run will write, where they are known before the source is read:
     /// --frames, the files of a sequence on disk, or 0 to --frame-count − 1 for a generated
     /// source; `None` for a video or standard input.
@@ -131,7 +160,7 @@ impl EnvArgs {
         if SequencePattern::looks_like_pattern(&self.env) {
             return SequencePattern::parse(&self.env).ok()?.discover().ok();
         }
-        Some((0..self.frame_count as i64).collect())
+        Some((0..self.frame_count() as i64).collect())
     }
 
     /// The files the source reads (none for `synthetic` and standard input).
@@ -179,7 +208,7 @@ impl EnvArgs {
         let opts = SourceOptions {
             frames: self.frames.clone(),
             frame_rate: self.fps,
-            frame_count: self.frame_count,
+            frame_count: self.frame_count(),
             size: self.env_size,
             seed: self.sky_seed,
             rotation_deg_per_s: self.spin,

@@ -33,10 +33,16 @@ use std::fmt;
 #[command(name = "dynibl", version, about, long_about, max_term_width = 100)]
 pub struct Cli {
     /// More log output (-v: debug, -vv: trace). RUST_LOG overrides.
-    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, help_heading = "Logging", display_order = 1000)]
     pub verbose: u8,
     /// Only errors in the log.
-    #[arg(short, long, global = true)]
+    #[arg(
+        short,
+        long,
+        global = true,
+        help_heading = "Logging",
+        display_order = 1001
+    )]
     pub quiet: bool,
     #[command(subcommand)]
     command: Command,

@@ -367,7 +367,8 @@ fn container_of(path: &Path) -> Result<Container> {
         _ => Err(Error::config(
             "video output",
             format!(
-                "{}: name the file .mp4 (H.264, HEVC) or .mkv (H.264, HEVC, FFV1)",
+                "{}: name the file .mp4, .mov or .m4v (H.264, HEVC) or .mkv (H.264, HEVC, \
+                 FFV1)",
                 path.display()
             ),
         )),

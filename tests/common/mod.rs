@@ -1,0 +1,93 @@
+//! Helpers shared by the integration tests: estimator parameters, a tessellated sphere, a sky
+//! with a small bright sun, and Pearson's chi-square statistic with pooling of small cells.
+//!
+//! Each test file that uses them declares `mod common;`; a file uses only some of them.
+#![allow(dead_code)]
+
+use dynibl::estimator::EstimatorConfig;
+use dynibl::frame::EnvFrame;
+use dynibl::sampling::latlong;
+use dynibl::scene::mesh::TriangleMesh;
+use glam::{Vec2, Vec3};
+
+/// The estimator parameters; other fields (options of other methods) keep their defaults.
+#[allow(clippy::needless_update)] // EstimatorConfig is meant to grow per-method options.
+pub fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
+    EstimatorConfig {
+        spp,
+        candidates,
+        seed,
+        ..Default::default()
+    }
+}
+
+/// A UV sphere of `radius` about `centre` with `rings` latitude bands and `segments` longitude
+/// slices (finer where a test needs a round silhouette).
+pub fn sphere_mesh(centre: Vec3, radius: f32, rings: u32, segments: u32) -> TriangleMesh {
+    let mut mesh = TriangleMesh::new();
+    mesh.add_uv_sphere(centre, radius, rings, segments, 0);
+    mesh
+}
+
+/// A 256×128 map with a sun of about 3·10⁴ in a 2×2-texel patch at `sun_uv` (wrapping around
+/// in longitude), over a sky of 0.3–1 (or over black).
+pub fn sun_map(sun_uv: Vec2, sky: bool) -> EnvFrame {
+    let (w, h) = (256u32, 128u32);
+    let (si, sj) = latlong::uv_to_texel(sun_uv, w, h);
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    for j in 0..h {
+        for i in 0..w {
+            let sun = (i == si || i == (si + 1) % w) && (j == sj || j == sj + 1);
+            texels.push(if sun {
+                Vec3::new(3.0e4, 2.8e4, 2.5e4)
+            } else if sky {
+                Vec3::new(0.4, 0.6, 1.0) * (1.0 - j as f32 / h as f32 * 0.7)
+            } else {
+                Vec3::ZERO
+            });
+        }
+    }
+    EnvFrame::new(0, 0.0, w, h, texels)
+}
+
+/// Pearson's statistic after pooling every cell with expected count below 5 (the pool joins
+/// the smallest remaining cell if it is still below 5). Returns (statistic, degrees of freedom).
+pub fn chi_square(observed: &[f64], expected: &[f64]) -> (f64, usize) {
+    let mut cells: Vec<(f64, f64)> = expected
+        .iter()
+        .copied()
+        .zip(observed.iter().copied())
+        .collect();
+    cells.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut pool = (0.0, 0.0);
+    let mut kept = Vec::new();
+    for (e, o) in cells {
+        if e < 5.0 {
+            pool.0 += e;
+            pool.1 += o;
+        } else {
+            kept.push((e, o));
+        }
+    }
+    if pool.0 > 0.0 || pool.1 > 0.0 {
+        if pool.0 >= 5.0 || kept.is_empty() {
+            kept.push(pool);
+        } else {
+            kept[0].0 += pool.0;
+            kept[0].1 += pool.1;
+        }
+    }
+    let stat = kept
+        .iter()
+        .map(|&(e, o)| {
+            if e > 0.0 {
+                (o - e).powi(2) / e
+            } else if o > 0.0 {
+                f64::INFINITY
+            } else {
+                0.0
+            }
+        })
+        .sum();
+    (stat, kept.len().saturating_sub(1))
+}
