@@ -137,6 +137,9 @@ impl RenderOptions {
     }
 }
 
+/// The help heading of the options only `stream` has.
+const HEADING: &str = "Output and pipeline";
+
 /// Render a scene lit by an environment stream through the pipelined streamer.
 ///
 /// The source, the filter and CDF rebuild, the estimator and the encoders run on threads of
@@ -161,45 +164,51 @@ pub struct StreamArgs {
     #[command(flatten)]
     render: RenderOptions,
     /// Output: an EXR sequence pattern, or `-` for a PFM stream on standard output.
-    #[arg(short, long, value_name = "PATTERN|-")]
+    #[arg(
+        short,
+        long,
+        value_name = "PATTERN|-",
+        help_heading = HEADING
+    )]
     output: Option<String>,
     /// Print the stage profile (busy, starved and blocked time per stage, queue occupancy,
     /// bottleneck) to standard error at the end.
-    #[arg(long)]
+    #[arg(long, help_heading = HEADING)]
     profile: bool,
     /// Write the stage profile as JSON to FILE.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", help_heading = HEADING)]
     profile_json: Option<PathBuf>,
     /// With `--env -`: read headerless planar gbrpf32le frames of this size, WIDTHxHEIGHT
     /// (without it, standard input is read as PFM frames).
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = parse_size, help_heading = HEADING)]
     video_size: Option<(u32, u32)>,
     /// With `--env -`: frames per second of the stream on standard input (default: --fps).
-    #[arg(long, value_parser = parse_positive_f64)]
+    #[arg(long, value_parser = parse_positive_f64, help_heading = HEADING)]
     framerate: Option<f64>,
     /// Row order of PFM frames on standard input and output: `top-down` (ffmpeg's and
     /// Photoshop's) or `bottom-up` (Netpbm's and GIMP's).
-    #[arg(long, default_value = "top-down", value_name = "ORDER")]
+    #[arg(long, default_value = "top-down", value_name = "ORDER", help_heading = HEADING)]
     pfm_rows: PfmRowOrder,
-    /// Encoded video output (.mp4, .mov or .mkv), finalised even when the run stops on an error.
-    #[arg(long, value_name = "FILE")]
+    /// Encoded video output: .mp4, .mov or .m4v (h264, hevc) or .mkv (any codec), finalised even
+    /// when the run stops on an error.
+    #[arg(long, value_name = "FILE", help_heading = HEADING)]
     video: Option<PathBuf>,
     /// Codec of --video: `h264` (8-bit SDR, tonemapped with --exposure and --tonemap, BT.709),
     /// `hevc` (Main10 HDR10: PQ, BT.2020, mastering and content-light metadata) or `ffv1`
     /// (lossless 16-bit linear, .mkv only).
-    #[arg(long, default_value = "h264", value_name = "CODEC")]
+    #[arg(long, default_value = "h264", value_name = "CODEC", help_heading = HEADING)]
     video_codec: VideoCodec,
     /// Constant rate factor of --video for h264/hevc, 0–51, lower is better (default 18 for
     /// h264, 20 for hevc).
-    #[arg(long, value_name = "CRF", value_parser = f32_in(0.0, 51.0))]
+    #[arg(long, value_name = "CRF", value_parser = f32_in(0.0, 51.0), help_heading = HEADING)]
     video_crf: Option<f32>,
     /// Frames each queue between two stages holds (0 to 64; each frame held costs its memory).
-    #[arg(long, default_value_t = PipelineConfig::default().capacity, value_parser = usize_in(0, MAX_CAPACITY))]
+    #[arg(long, default_value_t = PipelineConfig::default().capacity, value_parser = usize_in(0, MAX_CAPACITY), help_heading = HEADING)]
     queue: usize,
     /// Threads of the pools the source, filter and encode stages each run their parallel work
     /// on (0: share rayon's global pool with the renderer; default: half the cores; at most
     /// 256).
-    #[arg(long, value_name = "N", value_parser = usize_in(0, MAX_STAGE_THREADS))]
+    #[arg(long, value_name = "N", value_parser = usize_in(0, MAX_STAGE_THREADS), help_heading = HEADING)]
     stage_threads: Option<usize>,
 }
 
