@@ -8,12 +8,28 @@
 //! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──Frame──▶ encode
 //! ```
 //!
-//! * [`source`] yields [`EnvFrame`]s: EXR sequences, a single HDR image animated over time, and
-//!   the [`source::synthetic`] sky with a moving sun.
-//! * [`filter`] sanitises frames (non-finite and negative texels are clamped and counted),
+//! The modules, one line each (`doc/ARCHITECTURE.md` gives a paragraph to each):
+//!
+//! * [`source`]: the first stage, [`EnvSource`](source::EnvSource)s yielding [`EnvFrame`]s —
+//!   EXR sequences, one HDR image animated over time, recorded HDR video, frames on standard
+//!   input, and the [`source::synthetic`] sky with a moving sun; EXR reading and writing.
+//! * [`filter`]: sanitises frames (non-finite and negative texels are clamped and counted),
 //!   smooths them over time and downsamples them to a sampling resolution.
-//! * [`sampling`] builds the importance-sampling distributions over the lat-long map and holds
-//!   the counter-based random numbers shared by every estimator.
+//! * [`sampling`]: the lat-long mapping, the counter-based random numbers shared by every
+//!   estimator, and the importance-sampling distributions over the lat-long map.
+//! * [`frame`]: the environment frame [`EnvFrame`], the rendered [`Frame`](frame::Frame), and
+//!   per-frame statistics.
+//! * [`scene`]: glTF import, the built-in scenes, the camera and the BVH that answers
+//!   visibility queries.
+//! * [`brdf`]: the reflectance models — Lambert, GGX and the glTF metallic-roughness material.
+//! * [`estimator`]: the shading points and every estimator of direct environment lighting, per
+//!   frame (`env`, `brdf`, `mis`, `bir`) and temporal (`pf`, `restir`).
+//! * [`pipeline`]: the pipelined streamer — source, filter + CDF rebuild, render and encode on
+//!   threads of their own joined by bounded channels — with its profile and early stop.
+//! * [`output`]: writing rendered frames — tonemapped PNG, PFM streams and encoded video.
+//! * [`metrics`]: RMSE, relMSE, PSNR and the flicker metric tRMSE.
+//! * [`evaluation`]: the equal-rays / equal-time benchmark behind `dynibl evaluate`.
+//! * [`error`]: the crate's [`Error`], grouped by cause, naming the file and frame at fault.
 //!
 //! ## Conventions
 //! World space is right-handed with +Y up. Environment maps are equirectangular with rows top to

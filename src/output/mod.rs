@@ -1,7 +1,9 @@
-//! Writing rendered frames: EXR (scene-referred, see [`crate::source::exr_io`]) and tonemapped
-//! PNG. Every file is written atomically — into a temporary file in the destination folder,
-//! then renamed over the destination — so an interrupted or failed write never leaves a
-//! truncated file behind and never damages a file written earlier.
+//! Writing rendered frames: tonemapped PNG ([`png`], with the display transforms of
+//! [`tonemap`]), PFM streams for pipes ([`stream`]) and encoded video through FFmpeg
+//! ([`video`]: H.264 SDR, HEVC Main10 HDR10, FFV1); EXR frames are written by
+//! [`crate::source::exr_io`]. Every file is written atomically — into a temporary file in the
+//! destination folder, then renamed over the destination — so an interrupted or failed write
+//! never leaves a truncated file behind and never damages a file written earlier.
 
 pub mod png;
 pub mod stream;
