@@ -146,9 +146,11 @@ const HEADING: &str = "Output and pipeline";
 /// their own, joined by bounded queues (--queue frames each), so reading, filtering, rendering
 /// and writing overlap. The options are those of `dynibl render`, and more:
 ///
-/// `--env -` reads frames from standard input: concatenated PFM frames (what
+/// `--env -` reads frames of linear light from standard input: concatenated PFM frames (what
 /// `ffmpeg … -c:v pfm -f image2pipe -` writes), or with --video-size headerless planar
-/// gbrpf32le (`ffmpeg … -pix_fmt gbrpf32le -f rawvideo -`).
+/// gbrpf32le (`ffmpeg … -f rawvideo -`). From a PQ or HLG video the frames must be linearised
+/// first (`-vf zscale=t=linear:npl=100:p=bt709,format=gbrpf32le`: 1.0 = 100 cd/m², as
+/// `--env FILE` decodes a video itself); without it they carry PQ/HLG code values.
 ///
 /// `-o -` writes the rendered frames to standard output as a PFM stream, for
 /// `ffmpeg -f image2pipe -c:v pfm -i - …`; --video writes an H.264 SDR, HEVC HDR10 or FFV1
@@ -157,8 +159,9 @@ const HEADING: &str = "Output and pipeline";
 /// --profile prints each stage's busy, starved and blocked time and queue occupancy, and names
 /// the bottleneck.
 ///
-/// Example: ffmpeg -i hdr.mkv -pix_fmt gbrpf32le -f rawvideo - | dynibl stream --env -
-///          --video-size 1024x512 --framerate 30 -o 'out/frame.%04d.exr' --profile
+/// Example: ffmpeg -i hdr.mkv -vf 'scale=1024:512,zscale=t=linear:npl=100:p=bt709,format=gbrpf32le'
+///          -f rawvideo - | dynibl stream --env - --video-size 1024x512 --framerate 30
+///          -o 'out/frame.%04d.exr' --profile
 #[derive(Debug, clap::Args)]
 pub struct StreamArgs {
     #[command(flatten)]
