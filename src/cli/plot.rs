@@ -54,6 +54,7 @@ pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), Cli
             .configure_mesh()
             .x_desc(format!("frame — {title}"))
             .y_desc("RMSE")
+            .y_label_formatter(&|v| tick_label(*v))
             .draw()
             .map_err(|e| err(e.to_string()))?;
         for (k, r) in rows.iter().enumerate() {
@@ -82,4 +83,33 @@ pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), Cli
         root.present().map_err(|e| err(e.to_string()))?;
     }
     Ok(())
+}
+
+/// A tick value with at most 4 significant digits and no trailing zeros: log-scale ticks carry
+/// binary rounding (0.30000000000000004 reads 0.3).
+fn tick_label(v: f64) -> String {
+    if !(v.is_finite() && v > 0.0) {
+        return format!("{v}");
+    }
+    let decimals = (3 - v.log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    #[test]
+    fn tick_labels_drop_binary_rounding() {
+        assert_eq!(tick_label(0.30000000000000004), "0.3");
+        assert_eq!(tick_label(0.2), "0.2");
+        assert_eq!(tick_label(0.012345), "0.01235");
+        assert_eq!(tick_label(2.0), "2");
+        assert_eq!(tick_label(1500.0), "1500");
+    }
 }
