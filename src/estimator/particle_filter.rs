@@ -64,12 +64,18 @@
 //!      as backward kernel), capped: `W_i ∝ W_i min(w_i, 1)`. Scaled to the mass
 //!      `A_t = Ẑ_{t−1} Σ_i W_i min(w_i, 1)` (with `Ẑ_{t−1} = lum(Ẑ_c)` of the last frame), the
 //!      particles represent the part of the target that persists, `min(γ_t, γ_{t−1})`.
-//!   2. *Births.* `⌈max(b, φ_{t−1}) N⌉` fresh directions `y_j` ([`PfOptions::birth_fraction`]
-//!      `b`, and `φ_{t−1}` the share of last frame's mass that was new, so that a light moving
-//!      faster than the particles gets up to `N` births), from `p_env` (which covers every
-//!      direction lit now; half from `p_brdf` by the balance heuristic when the distribution is
-//!      MIS-compensated and does not), weighted for the part that appeared,
-//!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env(y_j) + n_b p_brdf(y_j))`; their sum `D_t` is an
+//!   2. *Births.* `⌈max(b, φ_{t−1}, g_t) N⌉` fresh directions `y_j`
+//!      ([`PfOptions::birth_fraction`] `b`; `φ_{t−1}` the share of last frame's mass that was
+//!      new, so that a light moving faster than the particles gets up to `N` births; and
+//!      `g_t = (1 − lum(Ẑ_{t−1}) / lum(Ẑ_t))⁺`, by how much the unshadowed light grew, from this
+//!      frame's normaliser, whose random numbers are its own, so that a light switching on gets
+//!      them in the frame it appears), from `p_env` (which covers every direction lit now; half
+//!      from `p_brdf` by the balance heuristic when the distribution is MIS-compensated and does
+//!      not) and, while the bright texels are in the target, half from the bright texels alone
+//!      (`p_B ∝ lum(L) Ω` over them: an appearing sun holds most of the appearing mass but may hold
+//!      2% of the map's, where a few environment births rarely find it and the noisy `D_t` biased
+//!      the glossy sphere by −0.65% under `sunset.exr`), weighted for the part that appeared,
+//!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env + n_b p_brdf + n_B p_B)(y_j)`; their sum `D_t` is an
 //!      unbiased estimate of `∫ (γ_t − γ_{t−1})⁺`. Particles and births together are weighted
 //!      for `γ_t` = persisting + appearing part. Without births the particles miss new light
 //!      until a move finds it.
@@ -109,7 +115,8 @@
 //! `f`, the normaliser (one multiply-add per shared direction and channel, shared across a run
 //! of points with the same normals, plus the residual's samples and one BRDF evaluation per
 //! bright texel at glossy points), and shadow rays only for particles that moved or are new
-//! (about `f N / 2` with the defaults). Per frame, not per point: the normaliser's shared set
+//! (about `f N / 2` with the defaults), plus `R` rays towards the bright texels when they are
+//! apart. Per frame, not per point: the normaliser's shared set
 //! (one pass over the map, its distribution rebuilt) and a copy of the frame.
 //! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
 //! frequency and ESS.

@@ -1,13 +1,17 @@
 //! Sources of environment frames: the first stage of the pipeline.
 //!
-//! An [`EnvSource`] yields [`EnvFrame`]s one at a time, in stream order. dynibl has three:
+//! An [`EnvSource`] yields [`EnvFrame`]s one at a time, in stream order. dynibl has five:
 //!
 //! * [`exr_sequence::ExrSequence`]: numbered image files named by a [`pattern::SequencePattern`]
 //!   (`env.%04d.exr`, `env.####.exr`), over a [`pattern::FrameRange`] or the frames on disk;
 //! * [`animated::AnimatedImage`]: one HDR image (EXR or Radiance `.hdr`) rotated about +Y and
 //!   given an exposure ramp over time;
 //! * [`synthetic::SyntheticSource`]: an analytic sky with a moving sun, drifting clouds and
-//!   switching area lights, the built-in stand-in for a live HDR camera.
+//!   switching area lights, the built-in stand-in for a live HDR camera;
+//! * [`video::VideoSource`]: an HDR video file (PQ or HLG, decoded to linear light through
+//!   FFmpeg);
+//! * [`stream`]: frames on standard input (`--env -`), PFM images or raw float RGB, as a
+//!   capture program or an `ffmpeg` pipe writes them.
 //!
 //! [`open`] picks one from a textual spec, as the command line gives it. Image files are read
 //! and written by [`exr_io`].
