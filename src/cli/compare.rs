@@ -14,7 +14,8 @@ use std::path::PathBuf;
 /// relMSE = mean((a − b)² / (b² + 0.01²)); PSNR uses the reference's largest value as the peak;
 /// tRMSE = sqrt(mean over frames t ≥ 1 of ((A_t − A_{t−1}) − (B_t − B_{t−1}))²), the temporal
 /// noise that the reference does not have. Means run over pixels and colour channels; the
-/// overall row averages the per-frame MSE and relMSE. A and B are EXR/.hdr files or sequence
+/// overall row averages the per-frame MSE and relMSE, and its PSNR takes that MSE against the
+/// sequence's largest reference value. A and B are EXR/.hdr files or sequence
 /// patterns; for patterns the frames are those of --frames, else those of A found on disk.
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
@@ -61,7 +62,7 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     )?;
     let mut flicker = FlickerAccumulator::default();
     let mut first_size = None;
-    let (mut mse, mut rel) = (0.0, 0.0);
+    let (mut mse, mut rel, mut peak) = (0.0, 0.0, 0.0f64);
     for ((pa, pb), &n) in fa.iter().zip(&fb).zip(&numbers) {
         let in_frame = |e: Error| if fa.len() > 1 { e.in_frame(n) } else { e };
         let ia = read_image(pa).map_err(in_frame)?;
@@ -101,6 +102,7 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         flicker.push(ia.texels(), ib.texels());
         mse += e.mse;
         rel += e.rel_mse;
+        peak = peak.max(e.peak);
         writeln!(
             out,
             "{n:>8}  {:>12.6e}  {:>12.6e}  {:>9.3}",
@@ -110,12 +112,19 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         )?;
     }
     let k = fa.len() as f64;
+    // The overall PSNR: the mean MSE against the largest reference value of the sequence.
+    let overall_psnr = if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (peak * peak / (mse / k)).log10()
+    };
     writeln!(
         out,
-        "{:>8}  {:>12.6e}  {:>12.6e}",
+        "{:>8}  {:>12.6e}  {:>12.6e}  {:>9.3}",
         "overall",
         (mse / k).sqrt(),
-        rel / k
+        rel / k,
+        overall_psnr
     )?;
     if let Some(t) = flicker.trmse() {
         writeln!(out, "tRMSE {t:.6e}")?;

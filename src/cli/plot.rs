@@ -6,15 +6,33 @@ use dynibl::evaluation::{Budget, Row};
 use plotters::prelude::*;
 use std::path::Path;
 
-/// Plots RMSE per frame of every equal-time row (equal-rays rows when there are none), one
-/// line per method, log scale.
+/// Plots RMSE per frame, one panel per budget (equal shadow rays, equal time) and one line per
+/// method, log scale, with headroom above the curves for the legend.
 pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), CliError> {
-    let pick = if rows.iter().any(|r| r.budget == Budget::EqualTime) {
-        Budget::EqualTime
-    } else {
-        Budget::EqualRays
-    };
-    let rows: Vec<&Row> = rows.iter().filter(|r| r.budget == pick).collect();
+    let budgets: Vec<Budget> = [Budget::EqualRays, Budget::EqualTime]
+        .into_iter()
+        .filter(|b| rows.iter().any(|r| r.budget == *b))
+        .collect();
+    let err =
+        |e: String| CliError::from(Error::invalid(path, format!("cannot draw the plot: {e}")));
+    let panels = budgets.len().max(1);
+    let root = BitMapBackend::new(path, (800 * panels as u32, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    for (area, budget) in root.split_evenly((1, panels)).iter().zip(&budgets) {
+        let rows: Vec<&Row> = rows.iter().filter(|r| r.budget == *budget).collect();
+        draw_panel(area, *budget, title, &rows).map_err(err)?;
+    }
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+/// One budget's panel.
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    budget: Budget,
+    title: &str,
+    rows: &[&Row],
+) -> Result<(), String> {
     let frames = rows
         .iter()
         .map(|r| r.rmse_per_frame.len())
@@ -33,55 +51,49 @@ pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), Cli
     } else {
         (1e-3, 1.0)
     };
-    let err =
-        |e: String| CliError::from(Error::invalid(path, format!("cannot draw the plot: {e}")));
-    {
-        let root = BitMapBackend::new(path, (1000, 620)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let budget = if pick == Budget::EqualTime {
-            "equal time"
-        } else {
-            "equal shadow rays"
-        };
-        let mut chart = ChartBuilder::on(&root)
-            .caption(format!("RMSE per frame, {budget}"), ("sans-serif", 24))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0..frames - 1, (lo..hi).log_scale())
-            .map_err(|e| err(e.to_string()))?;
+    // The top third of the (log) range is left to the legend, so that it hides no curve.
+    let top = hi * (hi / lo).powf(0.5);
+    let name = match budget {
+        Budget::EqualTime => "equal time",
+        Budget::EqualRays => "equal shadow rays",
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("RMSE per frame, {name}"), ("sans-serif", 24))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0..frames - 1, (lo..top).log_scale())
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("frame — {title}"))
+        .y_desc("RMSE")
+        .y_label_formatter(&|v| tick_label(*v))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (k, r) in rows.iter().enumerate() {
+        let colour = Palette99::pick(k).to_rgba();
         chart
-            .configure_mesh()
-            .x_desc(format!("frame — {title}"))
-            .y_desc("RMSE")
-            .y_label_formatter(&|v| tick_label(*v))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        for (k, r) in rows.iter().enumerate() {
-            let colour = Palette99::pick(k).to_rgba();
-            chart
-                .draw_series(LineSeries::new(
-                    r.rmse_per_frame
-                        .iter()
-                        .enumerate()
-                        .map(|(i, v)| (i, v.max(lo))),
-                    colour.stroke_width(2),
-                ))
-                .map_err(|e| err(e.to_string()))?
-                .label(format!("{} ({} spp)", r.method, r.spp))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        root.present().map_err(|e| err(e.to_string()))?;
+            .draw_series(LineSeries::new(
+                r.rmse_per_frame
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| (i, v.max(lo))),
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?
+            .label(format!("{} ({} spp)", r.method, r.spp))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+            });
     }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| e.to_string())?;
     Ok(())
 }
 
