@@ -637,7 +637,11 @@ impl ParticleFilter {
             Some(prev)
                 if (prev.width(), prev.height()) == (input.env.width(), input.env.height()) =>
             {
-                prev.texels_mut().copy_from_slice(input.env.texels());
+                // In parallel: a 1024×512 frame is 6 MB, a serial millisecond per frame.
+                prev.texels_mut()
+                    .par_chunks_mut(1 << 14)
+                    .zip(input.env.texels().par_chunks(1 << 14))
+                    .for_each(|(to, from)| to.copy_from_slice(from));
                 prev.index = input.env.index;
                 prev.time = input.env.time;
             }
