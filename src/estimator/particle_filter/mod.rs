@@ -136,11 +136,8 @@
 //! - W. G. Cochran, "Sampling Techniques", 3rd ed., Wiley 1977, ch. 6 (the bias of ratio
 //!   estimators, which the difference form avoids).
 
-#[path = "pf/kernel.rs"]
 pub mod kernel;
-#[path = "pf/normaliser.rs"]
 pub mod normaliser;
-#[path = "pf/resample.rs"]
 pub mod resample;
 
 pub use kernel::{MoveKind, Particle, Visibility};
