@@ -984,34 +984,65 @@ impl FrameContext<'_> {
         previous: &EnvFrame,
         growth: f32,
     ) -> bool {
-        let (config, input, options) = (self.config, self.input, self.options);
+        let n = particles.len();
+        let Some((sum_e, sum_em)) = self.reweight(particles, scratch, acc) else {
+            return false;
+        };
+        // A_t = Ẑ_{t−1} Σ W m (the weights W normalised to sum 1).
+        let transported = (state.z as f64 * sum_em / sum_e).max(0.0);
+        self.choose_kernels(index, n, scratch);
+        let birth_total = self.births(p, index, n, state, scratch, acc, previous, growth);
+
+        // The union of particles (their weights scaled to total A) and births (total D): resample
+        // N from it when births carry mass or the ESS is low.
+        let scale = state.z as f64 / sum_e;
+        let total = transported + birth_total;
+        if !(total > 0.0 && total.is_finite()) {
+            return false;
+        }
+        let mut sum_u2 = 0.0f64;
+        for (k, u) in scratch.weights.iter_mut().enumerate() {
+            if k < n {
+                *u = (*u as f64 * scale) as f32;
+            }
+            sum_u2 += (*u as f64) * (*u as f64);
+        }
+        let ess = total * total / sum_u2;
+        acc.reweighted += 1;
+        acc.ess_micro += ((ess / n as f64).min(1.0) * 1e6) as u64;
+        if birth_total > 0.0 || ess < self.options.ess_threshold as f64 * n as f64 {
+            self.resample_union(index, particles, scratch);
+            acc.resampled += 1;
+        } else {
+            // Normalise: Σ_i exp(log W_i) = 1 (the log-weights are relative to their old maximum).
+            let log_norm = sum_em.ln() as f32;
+            for x in particles.iter_mut() {
+                x.log_weight -= log_norm;
+            }
+        }
+        state.appearing_share = (birth_total / total) as f32;
+
+        self.move_particles(p, index, particles, state, scratch, acc);
+        true
+    }
+
+    /// Step 1, reweighting: each particle's log-weight times its capped incremental weight, the
+    /// products `e_i m_i` (relative to the old largest weight) left in `scratch.weights[..N]`;
+    /// returns `(Σ e_i, Σ e_i m_i)`, or `None` when every particle had lost its weight.
+    fn reweight(
+        &self,
+        particles: &mut [Particle],
+        scratch: &mut Scratch,
+        acc: &mut Counters,
+    ) -> Option<(f64, f64)> {
         let n = particles.len();
         let max_log = particles
             .iter()
             .map(|x| x.log_weight)
             .fold(f32::NEG_INFINITY, f32::max);
         if max_log == f32::NEG_INFINITY {
-            return false;
+            return None;
         }
-        // L_{t−1} as the previous target saw it (without its bright texels, when they are apart).
-        let previous_radiance = |texel: u32, wi: Vec3| {
-            let texel = if self.same_size {
-                texel
-            } else {
-                let (i, j) = crate::sampling::latlong::direction_to_texel(
-                    wi,
-                    previous.width(),
-                    previous.height(),
-                );
-                j * previous.width() + i
-            };
-            if self.previous_bright.is_some_and(|b| b.is_bright(texel)) {
-                Vec3::ZERO
-            } else {
-                previous.texels()[texel as usize]
-            }
-        };
-
         // Capped incremental weights m_i = min(w_i, 1), w_i = γ_t(x_i)/γ_{t−1}(x_i), at the
         // particles before they move: the particles carry the persisting mass min(γ_t, γ_{t−1}).
         // `unshadowed` already holds f cos L_t (`load_radiance`), `target` still γ_{t−1}.
@@ -1051,16 +1082,19 @@ impl FrameContext<'_> {
                 f32::NEG_INFINITY
             };
         }
-        // A_t = Ẑ_{t−1} Σ W m (the weights W normalised to sum 1).
-        let transported = (state.z as f64 * sum_em / sum_e).max(0.0);
+        Some((sum_e, sum_em))
+    }
 
+    /// The kernel of every move of this frame into `scratch.kinds` (round-major).
+    fn choose_kernels(&self, index: u32, n: usize, scratch: &mut Scratch) {
+        let options = self.options;
         // The kernel of every move: stratum σ(i) of [0, 1) for the particle at position i, with a
         // uniformly random permutation σ (Fisher-Yates) independent of the particles' states, so
         // that each particle's kernel is the mixture while the counts per kernel are fixed.
         let rounds = options.moves as usize;
         let fraction = options.move_fraction;
         scratch.kinds.clear();
-        let mut choice = stream(config, input, index, SAMPLE_COMPONENTS);
+        let mut choice = stream(self.config, self.input, index, SAMPLE_COMPONENTS);
         for _ in 0..rounds {
             let o = choice.next_f32();
             let first = scratch.kinds.len();
@@ -1076,11 +1110,47 @@ impl FrameContext<'_> {
                 scratch.kinds.swap(first + i, first + j);
             }
         }
+    }
 
-        // Births: ⌈b N⌉, more when much of the last frame's mass was new (a fast-moving light),
-        // up to N; the count depends on past frames only. They carry the appearing mass
+    /// Step 2, births: fresh directions that carry the mass appearing since the last frame,
+    /// appended to `scratch.births` with their weights after the particles' in
+    /// `scratch.weights`; returns their total `D_t`.
+    #[allow(clippy::too_many_arguments)]
+    fn births(
+        &self,
+        p: &SurfacePoint,
+        index: u32,
+        n: usize,
+        state: &PointState,
+        scratch: &mut Scratch,
+        acc: &mut Counters,
+        previous: &EnvFrame,
+        growth: f32,
+    ) -> f64 {
+        let (config, input, options) = (self.config, self.input, self.options);
+        // L_{t−1} as the previous target saw it (without its bright texels, when they are apart).
+        let previous_radiance = |texel: u32, wi: Vec3| {
+            let texel = if self.same_size {
+                texel
+            } else {
+                let (i, j) = crate::sampling::latlong::direction_to_texel(
+                    wi,
+                    previous.width(),
+                    previous.height(),
+                );
+                j * previous.width() + i
+            };
+            if self.previous_bright.is_some_and(|b| b.is_bright(texel)) {
+                Vec3::ZERO
+            } else {
+                previous.texels()[texel as usize]
+            }
+        };
+
+        // ⌈b N⌉, more when much of the last frame's mass was new (a fast-moving light) or the
+        // unshadowed light grew (a light switching on), up to N. They carry the appearing mass
         // (γ_t − γ_{t−1})⁺ into the particle system, weighted by the balance heuristic over
-        // their own two techniques: Σ_j of the weights is an unbiased estimate D_t.
+        // their own techniques: Σ_j of the weights is an unbiased estimate D_t.
         let fresh = if options.birth_fraction > 0.0 {
             fresh_count(
                 n,
@@ -1145,35 +1215,23 @@ impl FrameContext<'_> {
             }
         }
 
-        // The union of particles (their weights scaled to total A) and births (total D): resample
-        // N from it when births carry mass or the ESS is low.
-        let scale = state.z as f64 / sum_e;
-        let total = transported + birth_total;
-        if !(total > 0.0 && total.is_finite()) {
-            return false;
-        }
-        let mut sum_u2 = 0.0f64;
-        for (k, u) in scratch.weights.iter_mut().enumerate() {
-            if k < n {
-                *u = (*u as f64 * scale) as f32;
-            }
-            sum_u2 += (*u as f64) * (*u as f64);
-        }
-        let ess = total * total / sum_u2;
-        acc.reweighted += 1;
-        acc.ess_micro += ((ess / n as f64).min(1.0) * 1e6) as u64;
-        if birth_total > 0.0 || ess < options.ess_threshold as f64 * n as f64 {
-            self.resample_union(index, particles, scratch);
-            acc.resampled += 1;
-        } else {
-            // Normalise: Σ_i exp(log W_i) = 1 (the log-weights are relative to their old maximum).
-            let log_norm = sum_em.ln() as f32;
-            for x in particles.iter_mut() {
-                x.log_weight -= log_norm;
-            }
-        }
-        state.appearing_share = (birth_total / total) as f32;
+        birth_total
+    }
 
+    /// Step 4, Metropolis-Hastings moves of the kernels chosen in `scratch.kinds`, and the
+    /// random walk's width adapted towards the target acceptance rate.
+    fn move_particles(
+        &self,
+        p: &SurfacePoint,
+        index: u32,
+        particles: &mut [Particle],
+        state: &mut PointState,
+        scratch: &Scratch,
+        acc: &mut Counters,
+    ) {
+        let (config, input, options) = (self.config, self.input, self.options);
+        let n = particles.len();
+        let rounds = options.moves as usize;
         // Metropolis-Hastings moves.
         let move_ctx = MoveContext::new(p, input, self.bvh, false, state.walk_angle, 1.0)
             .with_texels(self.texels);
@@ -1206,7 +1264,6 @@ impl FrameContext<'_> {
                 * (WALK_ADAPTATION * (rate - options.target_acceptance)).exp())
             .clamp(WALK_MIN, WALK_MAX);
         }
-        true
     }
 
     /// Resamples `N` offspring from the union of the particles (weights `scratch.weights[..N]`)
