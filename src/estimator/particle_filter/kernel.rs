@@ -41,7 +41,7 @@
 //! acceptance).
 
 use super::normaliser::SharedDirections;
-use crate::brdf::{Brdf, ShadingFrame};
+use crate::brdf::{Brdf, BrdfSample, ShadingFrame};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
 use crate::sampling::env::EnvDistribution;
@@ -179,6 +179,19 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
         return Vec3::ZERO;
     }
     point.material.eval(point.wo, local) * local.z
+}
+
+/// The world direction of a BRDF sample at `point` and `f_r cos θ` there (RGB), 0 below the
+/// geometric horizon (the sample's own local direction is above the shading one).
+#[inline]
+pub fn brdf_sample_f_cos(point: &SurfacePoint, s: &BrdfSample) -> (Vec3, Vec3) {
+    let wi = point.frame.to_world(s.wi);
+    let f = if wi.dot(point.geometric_normal) > 0.0 {
+        s.f * s.wi.z
+    } else {
+        Vec3::ZERO
+    };
+    (wi, f)
 }
 
 /// Texel lookups in one frame's map and sampling distribution by linear texel index `j W + i`.
@@ -493,12 +506,7 @@ pub fn mh_move(
                 rng.next_f32();
                 return record;
             };
-            let y = p.frame.to_world(s.wi);
-            let f = if y.dot(p.geometric_normal) > 0.0 {
-                s.f * s.wi.z
-            } else {
-                Vec3::ZERO
-            };
+            let (y, f) = brdf_sample_f_cos(p, &s);
             let t = texels.index(y);
             record.pdf_env = texels.pdf(t, y);
             record.pdf_brdf = s.pdf;

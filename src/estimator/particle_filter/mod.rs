@@ -153,7 +153,7 @@ use crate::frame::{EnvFrame, Frame, luminance};
 use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
-use kernel::{MoveContext, Texels, f_cos, mh_move};
+use kernel::{MoveContext, Texels, brdf_sample_f_cos, f_cos, mh_move};
 use normaliser::{CosineCache, FrameNormaliser, SharedDirections};
 use rayon::prelude::*;
 
@@ -911,28 +911,10 @@ impl FrameContext<'_> {
         let u = rng.next_vec2();
         if from_env {
             let s = texels.sample(u)?;
-            let f = f_cos(p, s.direction);
-            let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
-                0.0
-            } else {
-                p.material.pdf(p.wo, p.frame.to_local(s.direction))
-            };
-            Some(Drawn {
-                wi: s.direction,
-                texel: s.texel,
-                f_cos: f,
-                radiance: s.radiance,
-                pdf_env: s.pdf,
-                pdf_brdf,
-            })
+            Some(self.drawn_at(p, s.direction, s.texel, s.pdf, brdf_pdf))
         } else {
             let s = p.material.sample(p.wo, u, rng.next_f32())?;
-            let wi = p.frame.to_world(s.wi);
-            let f = if wi.dot(p.geometric_normal) > 0.0 {
-                s.f * s.wi.z
-            } else {
-                Vec3::ZERO
-            };
+            let (wi, f) = brdf_sample_f_cos(p, &s);
             let texel = texels.index(wi);
             Some(Drawn {
                 wi,
@@ -954,20 +936,33 @@ impl FrameContext<'_> {
         rng: &mut SampleStream,
     ) -> Option<Drawn> {
         let (wi, texel) = self.shared.sample_bright(rng.next_vec2())?;
+        Some(self.drawn_at(p, wi, texel, self.texels.pdf(texel, wi), brdf_pdf))
+    }
+
+    /// The values of a direction drawn by a technique other than the BRDF, in texel `texel`
+    /// with environment pdf `pdf_env`; the BRDF's pdf only when `brdf_pdf` asks for it.
+    fn drawn_at(
+        &self,
+        p: &SurfacePoint,
+        wi: Vec3,
+        texel: u32,
+        pdf_env: f32,
+        brdf_pdf: bool,
+    ) -> Drawn {
         let f = f_cos(p, wi);
         let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
             0.0
         } else {
             p.material.pdf(p.wo, p.frame.to_local(wi))
         };
-        Some(Drawn {
+        Drawn {
             wi,
             texel,
             f_cos: f,
             radiance: self.texels.radiance(texel),
-            pdf_env: self.texels.pdf(texel, wi),
+            pdf_env,
             pdf_brdf,
-        })
+        }
     }
 
     /// One frame after the first: reweight, add births, resample, move. Returns false when the

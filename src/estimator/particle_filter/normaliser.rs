@@ -202,18 +202,10 @@ impl SharedDirections {
         let (w, h) = (env.width(), env.height());
         let (ke, ku) = (options.shared_env, options.shared_uniform);
         let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
-        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
         let texel_solid_angle = |j: u32| latlong::row_solid_angle(j, h) / w as f32;
         // The luminance mass lum(L) Ω of a texel of row j with radiance c.
         let mass = |c: Vec3, omega: f32| crate::frame::luminance(c).max(0.0) * omega;
-        // The direction at position `frac` inside texel (i, j), uniform in solid angle.
-        let in_texel = |i: u32, j: u32, frac: Vec2| {
-            let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * frac.y;
-            latlong::direction_at(
-                cos_theta,
-                std::f32::consts::TAU * (i as f32 + frac.x) / w as f32,
-            )
-        };
+        let in_texel = |i: u32, j: u32, frac: Vec2| in_texel(i, j, frac, w, h);
 
         // One pass: the cells' masses and the total; then the bright texels, found among the
         // cells heavy enough to hold one, taken out of their cells.
@@ -428,12 +420,7 @@ impl SharedDirections {
         let s = rest.sample(u);
         let (i, j) = s.texel;
         let (w, h) = (self.width, self.height);
-        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
-        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * s.frac.y;
-        let d = latlong::direction_at(
-            cos_theta,
-            std::f32::consts::TAU * (i as f32 + s.frac.x) / w as f32,
-        );
+        let d = in_texel(i, j, s.frac, w, h);
         // The texel the direction maps back to (rounding can move a direction on a texel's
         // edge into its neighbour; the density is that texel's, so the pair stays consistent).
         let (ti, tj) = latlong::direction_to_texel(d, w, h);
@@ -462,13 +449,7 @@ impl SharedDirections {
         let (t, m) = self.bright[pick];
         let frac_x = ((target - cumulative) / m).clamp(0.0, 1.0 - f32::EPSILON / 2.0);
         let (w, h) = (self.width, self.height);
-        let (i, j) = (t % w, t / w);
-        let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
-        let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * u.y;
-        let d = latlong::direction_at(
-            cos_theta,
-            std::f32::consts::TAU * (i as f32 + frac_x) / w as f32,
-        );
+        let d = in_texel(t % w, t / w, Vec2::new(frac_x, u.y), w, h);
         let (ti, tj) = latlong::direction_to_texel(d, w, h);
         Some((d, tj * w + ti))
     }
@@ -564,6 +545,18 @@ impl SharedDirections {
         let sum = |a: [f32; LANES]| a.iter().sum::<f32>();
         Vec3::new(sum(r), sum(g), sum(b))
     }
+}
+
+/// The direction at position `frac ∈ [0,1)²` inside texel `(i, j)` of a `w × h` map, uniform in
+/// solid angle: `φ = 2π (i + frac.x) / w`, `cos θ` linear in `frac.y` between the row's bounds.
+#[inline]
+fn in_texel(i: u32, j: u32, frac: Vec2, w: u32, h: u32) -> Vec3 {
+    let cos_row = |j: u32| (std::f32::consts::PI * j as f32 / h as f32).cos();
+    let cos_theta = cos_row(j) + (cos_row(j + 1) - cos_row(j)) * frac.y;
+    latlong::direction_at(
+        cos_theta,
+        std::f32::consts::TAU * (i as f32 + frac.x) / w as f32,
+    )
 }
 
 /// Whether linear texel `t` is among `bright` (sorted by texel).
