@@ -315,27 +315,39 @@ fn split_channel_name(name: &str) -> (&str, &str) {
 }
 
 /// The R,G,B (or Y) channel indices of a part, preferring unprefixed channels.
-fn select_in_header(header: &Header) -> Option<[usize; 3]> {
-    if header.deep {
-        return None;
-    }
-    let names: Vec<String> = header
+/// The channel names of `header`.
+fn channel_names(header: &Header) -> Vec<String> {
+    header
         .channels
         .list
         .iter()
         .map(|c| c.name.to_string())
-        .collect();
+        .collect()
+}
+
+/// The distinct layer prefixes of `names`, sorted (the unprefixed group, "", first).
+fn layer_prefixes(names: &[String]) -> Vec<&str> {
     let mut prefixes: Vec<&str> = names.iter().map(|n| split_channel_name(n).0).collect();
     prefixes.sort_unstable();
     prefixes.dedup();
-    // The unprefixed group sorts first ("" is the smallest string).
-    for prefix in prefixes {
-        let find = |base: &str| {
-            names.iter().position(|n| {
-                let (p, b) = split_channel_name(n);
-                p == prefix && b.eq_ignore_ascii_case(base)
-            })
-        };
+    prefixes
+}
+
+/// The position in `names` of channel `base` (any case) of layer `prefix`.
+fn find_in_layer(names: &[String], prefix: &str, base: &str) -> Option<usize> {
+    names.iter().position(|n| {
+        let (p, b) = split_channel_name(n);
+        p == prefix && b.eq_ignore_ascii_case(base)
+    })
+}
+
+fn select_in_header(header: &Header) -> Option<[usize; 3]> {
+    if header.deep {
+        return None;
+    }
+    let names = channel_names(header);
+    for prefix in layer_prefixes(&names) {
+        let find = |base: &str| find_in_layer(&names, prefix, base);
         if let (Some(r), Some(g), Some(b)) = (find("R"), find("G"), find("B")) {
             return Some([r, g, b]);
         }
@@ -352,22 +364,9 @@ fn select_in_header(header: &Header) -> Option<[usize; 3]> {
 fn missing_colour_channels(meta: &MetaData) -> Option<String> {
     let mut best: Option<(usize, Vec<String>)> = None;
     for header in &meta.headers {
-        let names: Vec<String> = header
-            .channels
-            .list
-            .iter()
-            .map(|c| c.name.to_string())
-            .collect();
-        let mut prefixes: Vec<&str> = names.iter().map(|n| split_channel_name(n).0).collect();
-        prefixes.sort_unstable();
-        prefixes.dedup();
-        for prefix in prefixes {
-            let has = |base: &str| {
-                names.iter().any(|n| {
-                    let (p, b) = split_channel_name(n);
-                    p == prefix && b.eq_ignore_ascii_case(base)
-                })
-            };
+        let names = channel_names(header);
+        for prefix in layer_prefixes(&names) {
+            let has = |base: &str| find_in_layer(&names, prefix, base).is_some();
             let present = ["R", "G", "B"].iter().filter(|b| has(b)).count();
             if present == 0 || best.as_ref().is_some_and(|(n, _)| *n >= present) {
                 continue;
