@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
+mod common;
+
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::animated::{AnimatedImage, AnimationConfig};
@@ -513,22 +515,6 @@ fn broken_images_get_messages_that_say_what_is_wrong() {
     assert!(!e.contains("stream"), "{e}");
 }
 
-/// Runs `dynibl ARGS` with `input` on standard input.
-fn dynibl_with_stdin(args: &[&str], input: &[u8]) -> Output {
-    use std::io::Write;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dynibl"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the dynibl binary runs");
-    let mut stdin = child.stdin.take().unwrap();
-    let _ = stdin.write_all(input);
-    drop(stdin);
-    child.wait_with_output().unwrap()
-}
-
 #[test]
 fn garbage_on_stdin_is_shown_as_a_short_escaped_prefix() {
     let dir = tempfile::tempdir().unwrap();
@@ -536,7 +522,7 @@ fn garbage_on_stdin_is_shown_as_a_short_escaped_prefix() {
     let mut garbage = b"PF\n\x1b[31mRED\x07".to_vec();
     garbage.extend(std::iter::repeat_n(b'A', 30));
     garbage.extend(b" 2\n-1\n");
-    let o = dynibl_with_stdin(
+    let o = common::dynibl_with_stdin(
         &[
             "stream",
             "--env",
@@ -546,7 +532,7 @@ fn garbage_on_stdin_is_shown_as_a_short_escaped_prefix() {
             "-o",
             out.to_str().unwrap(),
         ],
-        &garbage,
+        garbage,
     );
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
@@ -580,7 +566,7 @@ fn empty_stdin_is_an_error_not_an_empty_video() {
         ],
         vec!["render", "--env", "-", "--size", "8x8", "-o", out],
     ] {
-        let o = dynibl_with_stdin(&args, b"");
+        let o = common::dynibl_with_stdin(&args, Vec::new());
         assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
         assert!(
             stderr(&o).contains("<stdin>: no frames were read from stdin"),

@@ -17,7 +17,9 @@ use dynibl::source::pattern::SequencePattern;
 use dynibl::source::stream::{PfmStream, RawStream, STDIN_NAME};
 use std::io::{Cursor, Write};
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
+
+mod common;
 
 const FRAMES: usize = 5;
 const TESTSRC: &str = "testsrc2=size=64x32:rate=10";
@@ -354,25 +356,6 @@ fn a_cut_stream_stops_the_pipeline_after_writing_the_frames_before_the_cut() {
 
 // ---- the command line ----
 
-/// Runs `dynibl` with `stdin` piped in.
-fn dynibl(args: &[&str], stdin: Vec<u8>) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dynibl"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the dynibl binary runs");
-    let mut input = child.stdin.take().unwrap();
-    let writer = std::thread::spawn(move || {
-        // dynibl may stop reading early (on an error): a broken pipe here is expected.
-        let _ = input.write_all(&stdin);
-    });
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap();
-    out
-}
-
 const RENDER: [&str; 6] = ["--size", "32x24", "--spp", "2", "--method", "mis"];
 
 #[test]
@@ -401,7 +384,7 @@ fn dynibl_stream_reads_stdin_and_writes_pfm_to_stdout() {
         json_s,
     ];
     args.extend(RENDER);
-    let o = dynibl(&args, raw);
+    let o = common::dynibl_with_stdin(&args, raw);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(stderr.contains("bottleneck:"), "no profile table: {stderr}");
@@ -453,7 +436,7 @@ fn dynibl_stream_reads_stdin_and_writes_pfm_to_stdout() {
         pattern.to_str().unwrap(),
     ];
     args.extend(RENDER);
-    let o = dynibl(&args, pfm.clone());
+    let o = common::dynibl_with_stdin(&args, pfm.clone());
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let pattern = SequencePattern::parse(pattern.to_str().unwrap()).unwrap();
     for (k, f) in piped.iter().enumerate() {
@@ -482,7 +465,7 @@ fn dynibl_stream_reads_stdin_and_writes_pfm_to_stdout() {
         "ffv1",
     ];
     args.extend(RENDER);
-    let o = dynibl(&args, pfm[..3 * frame_bytes + 100].to_vec());
+    let o = common::dynibl_with_stdin(&args, pfm[..3 * frame_bytes + 100].to_vec());
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(

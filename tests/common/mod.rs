@@ -91,3 +91,25 @@ pub fn chi_square(observed: &[f64], expected: &[f64]) -> (f64, usize) {
         .sum();
     (stat, kept.len().saturating_sub(1))
 }
+
+/// Runs the `dynibl` binary with `args` and `stdin` piped in (written from a thread, so that a
+/// run that stops reading early cannot block the test).
+pub fn dynibl_with_stdin(args: &[&str], stdin: Vec<u8>) -> std::process::Output {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dynibl"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the dynibl binary runs");
+    let mut input = child.stdin.take().unwrap();
+    let writer = std::thread::spawn(move || {
+        // dynibl may stop reading early (on an error): a broken pipe here is expected.
+        let _ = input.write_all(&stdin);
+    });
+    let out = child.wait_with_output().unwrap();
+    writer.join().unwrap();
+    out
+}
