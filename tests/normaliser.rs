@@ -4,7 +4,7 @@
 
 use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::normaliser::{
-    CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
+    Carry, CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
 };
 use dynibl::estimator::{FrameInput, SurfacePoint};
 use dynibl::frame::EnvFrame;
@@ -52,6 +52,162 @@ fn quadrature(p: &SurfacePoint, env: &EnvFrame, sub: u32) -> DVec3 {
             row
         })
         .sum()
+}
+
+/// A glossy dielectric and a rough metal, the points whose residual is estimated.
+fn glossy_points() -> [SurfacePoint; 2] {
+    [
+        SurfacePoint::new(
+            Vec3::ZERO,
+            Vec3::new(0.3, 0.5, -0.8),
+            Vec3::new(0.2, 0.8, -0.4),
+            Material::dielectric(Vec3::new(0.8, 0.3, 0.2), 0.3),
+        ),
+        SurfacePoint::new(
+            Vec3::ZERO,
+            Vec3::new(-0.7, 0.6, 0.2),
+            Vec3::new(-0.2, 0.9, 0.4),
+            Material::metal(Vec3::new(0.9, 0.7, 0.5), 0.4),
+        ),
+    ]
+}
+
+/// The carried residual over a sequence of a real HDRI: six frames brightening by 1% each
+/// (carried over), a quarter turn (too large a change: fresh), and one more 1% step. Every
+/// frame's `Ẑ_c` must stay unbiased against the quadrature, per channel, and five carried
+/// frames must be quieter than a fresh estimate.
+///
+/// Power: 800 seeds; the tolerance `4.5 se + 0.1%` is printed per frame relative to `Z`
+/// (about 0.5% at the dielectric, 2–4% at the rough metal), below the bias a carry that mixed up the frames would
+/// show (the 1% steps accumulate to 5% by frame 5).
+#[test]
+fn carried_residual_is_unbiased_and_quieter_than_a_fresh_one() {
+    let base = hdri("sunset.exr");
+    let (w, h) = (base.width(), base.height());
+    let mut frames: Vec<EnvFrame> = (0..6)
+        .map(|t| {
+            let mut f = base.clone();
+            for c in f.texels_mut() {
+                *c *= 1.0 + 0.01 * t as f32;
+            }
+            f
+        })
+        .collect();
+    let mut turned = frames[5].clone();
+    for j in 0..h {
+        for i in 0..w {
+            turned.texels_mut()[(j * w + i) as usize] = frames[5].texel((i + w / 4) % w, j);
+        }
+    }
+    let mut last = turned.clone();
+    for c in last.texels_mut() {
+        *c *= 1.01;
+    }
+    frames.push(turned);
+    frames.push(last);
+    let distributions: Vec<EnvDistribution> = frames
+        .iter()
+        .map(|f| {
+            EnvDistribution::with_options(
+                f,
+                EnvDistributionOptions {
+                    sampler: SamplerKind::Alias,
+                    compensated: false,
+                },
+            )
+        })
+        .collect();
+    let seeds = 800u32;
+    for (k, p) in glossy_points().iter().enumerate() {
+        let exact: Vec<DVec3> = frames.iter().map(|f| quadrature(p, f, 2)).collect();
+        // Every seed's sequence of estimates, with the default memory and with none.
+        let run = |memory: f32| -> Vec<Vec<DVec3>> {
+            (0..seeds)
+                .into_par_iter()
+                .map(|s| {
+                    let options = NormaliserOptions {
+                        memory,
+                        ..NormaliserOptions::default()
+                    };
+                    let (mut shared, mut previous) =
+                        (SharedDirections::default(), SharedDirections::default());
+                    let mut carried = Vec3::ZERO;
+                    let mut out = Vec::new();
+                    for (t, (env, dist)) in frames.iter().zip(&distributions).enumerate() {
+                        std::mem::swap(&mut shared, &mut previous);
+                        shared.rebuild(env, s, &options);
+                        let carry = (t > 0)
+                            .then(|| {
+                                Carry::between(&shared, env, &previous, &frames[t - 1], memory)
+                            })
+                            .flatten();
+                        let input = FrameInput {
+                            env,
+                            distribution: dist,
+                            sequence_index: t as u32,
+                        };
+                        let normaliser = FrameNormaliser {
+                            input: &input,
+                            shared: &shared,
+                            seed: s,
+                            frame_key: options.residual_frame(t as u32),
+                            residual: options.residual_samples(carry.is_some()),
+                            include_bright: true,
+                            carry,
+                        };
+                        let e =
+                            normaliser.estimate(p, k as u32, &mut CosineCache::default(), carried);
+                        carried = e.rest_residual;
+                        out.push(e.z.as_dvec3());
+                    }
+                    out
+                })
+                .collect()
+        };
+        let stats = |runs: &[Vec<DVec3>], t: usize| {
+            let n = runs.len() as f64;
+            let mean = runs.iter().map(|r| r[t]).sum::<DVec3>() / n;
+            let var = runs
+                .iter()
+                .map(|r| (r[t] - mean) * (r[t] - mean))
+                .sum::<DVec3>()
+                / (n - 1.0);
+            (mean, var)
+        };
+        let carried = run(NormaliserOptions::default().memory);
+        let fresh = run(0.0);
+        for (t, &exact) in exact.iter().enumerate() {
+            let (mean, var) = stats(&carried, t);
+            let se = (var / seeds as f64).map(f64::sqrt);
+            let tolerance = se * 4.5 + exact * 1e-3;
+            eprintln!(
+                "point {k} frame {t}: rel error {:.4}, tolerance {:.4}",
+                (mean - exact) / exact,
+                tolerance / exact
+            );
+            for c in 0..3 {
+                assert!(
+                    (mean[c] - exact[c]).abs() < tolerance[c],
+                    "point {k} frame {t} channel {c}: mean {} vs exact {} (se {})",
+                    mean[c],
+                    exact[c],
+                    se[c]
+                );
+            }
+        }
+        let sd = |v: DVec3| luminance_d(v).sqrt();
+        let ratio = sd(stats(&carried, 5).1) / sd(stats(&fresh, 5).1);
+        eprintln!("point {k}: sd carried / fresh at frame 5 = {ratio:.3}");
+        assert!(
+            ratio < 0.7,
+            "point {k}: carrying left the sd at {ratio:.3}× a fresh estimate's"
+        );
+    }
+}
+
+/// The luminance weights applied to a vector of variances (an upper bound's shape is enough).
+fn luminance_d(v: DVec3) -> f64 {
+    0.2126 * v.x + 0.7152 * v.y + 0.0722 * v.z
 }
 
 #[test]
@@ -108,10 +264,12 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
                         input: &input,
                         shared: &shared,
                         seed: s,
+                        frame_key: FrameNormaliser::CRN_FRAME,
                         residual: options.residual,
                         include_bright,
+                        carry: None,
                     };
-                    let mut z = normaliser.estimate(p, k as u32, &mut cache).0;
+                    let mut z = normaliser.estimate(p, k as u32, &mut cache, Vec3::ZERO).z;
                     if !include_bright {
                         // The rest of the map, plus the bright texels' own terms.
                         z += shared.bright_terms(p, &mut Vec::new());

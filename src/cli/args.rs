@@ -264,6 +264,10 @@ pub struct EstimatorArgs {
     /// Normaliser: samples per glossy point and frame for the non-Lambertian residual.
     #[arg(long, value_name = "N", default_value_t = NormaliserOptions::default().residual)]
     pub pf_residual: u32,
+    /// Normaliser: how much of the last frame's residual estimate each frame carries over, in
+    /// [0, 0.99] (less as the map changes; 0: a fresh estimate each frame).
+    #[arg(long, value_name = "ALPHA", default_value_t = NormaliserOptions::default().memory)]
+    pub pf_residual_memory: f32,
     /// Shadow rays per point and frame towards the bright texels (a sun), which then leave the
     /// particles' target (0: the particles cover the whole map).
     #[arg(long, value_name = "N", default_value_t = PfOptions::default().bright_rays)]
@@ -361,6 +365,16 @@ impl EstimatorArgs {
                 ));
             }
         }
+        if !(0.0..=NormaliserOptions::MAX_MEMORY).contains(&self.pf_residual_memory) {
+            return Err(dynibl::Error::config(
+                "--pf-residual-memory",
+                format!(
+                    "{} is not in [0, {}]",
+                    self.pf_residual_memory,
+                    NormaliserOptions::MAX_MEMORY
+                ),
+            ));
+        }
         if self.pf_residual > NormaliserOptions::MAX_RESIDUAL {
             return Err(dynibl::Error::config(
                 "--pf-residual",
@@ -404,6 +418,7 @@ impl EstimatorArgs {
                     shared_env: self.pf_shared_env,
                     shared_uniform: self.pf_shared_uniform,
                     residual: self.pf_residual,
+                    memory: self.pf_residual_memory,
                 },
                 bright_rays: self.pf_bright_rays,
             },

@@ -154,7 +154,7 @@ use crate::sampling::rng::SampleStream;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use kernel::{MoveContext, Texels, brdf_sample_f_cos, f_cos, mh_move};
-use normaliser::{CosineCache, FrameNormaliser, SharedDirections};
+use normaliser::{Carry, CosineCache, FrameNormaliser, SharedDirections};
 use rayon::prelude::*;
 
 /// The probabilities with which a move uses each Metropolis-Hastings kernel. Negative values
@@ -350,6 +350,8 @@ struct PointState {
     walk_angle: f32,
     /// The share `D / (A + D)` of the last frame's mass that had appeared since the frame before.
     appearing_share: f32,
+    /// The normaliser's residual over the rest of the map in the last frame, `R̂_{t−1}`.
+    residual: Vec3,
 }
 
 /// A BIR candidate of the initialisation.
@@ -582,6 +584,19 @@ impl ParticleFilter {
             };
             let same_size =
                 previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
+            // The normaliser's carried residual, weighted down as the map changes.
+            let normaliser_options = &self.options.normaliser;
+            let carry = previous_env.and_then(|prev| {
+                Carry::between(
+                    &self.shared,
+                    input.env,
+                    &self.previous_shared,
+                    prev,
+                    normaliser_options.memory,
+                )
+            });
+            let residual_samples = normaliser_options.residual_samples(carry.is_some());
+            let residual_frame = normaliser_options.residual_frame(input.sequence_index);
             let ctx = FrameContext {
                 shared: &self.shared,
                 split,
@@ -595,6 +610,9 @@ impl ParticleFilter {
                 previous_env,
                 same_size,
                 probabilities: self.options.kernel.probabilities(),
+                carry,
+                residual_frame,
+                residual_samples,
             };
             points
                 .par_chunks(CHUNK)
@@ -731,6 +749,12 @@ struct FrameContext<'a> {
     /// When the previous frame took its bright texels apart: its set, whose bright texels its
     /// target left out.
     previous_bright: Option<&'a SharedDirections>,
+    /// The normaliser's carry of the last frame's residual.
+    carry: Option<Carry<'a>>,
+    /// The `frame` key of the normaliser's residual samples.
+    residual_frame: u32,
+    /// The normaliser's residual samples per glossy point in this frame.
+    residual_samples: u32,
 }
 
 impl FrameContext<'_> {
@@ -769,11 +793,14 @@ impl FrameContext<'_> {
             input: self.input,
             shared: self.shared,
             seed: self.config.seed,
-            residual: self.options.normaliser.residual,
+            frame_key: self.residual_frame,
+            residual: self.residual_samples,
             include_bright: !self.split,
+            carry: self.carry,
         };
-        let (z, extra) = normaliser.estimate(p, index, &mut scratch.cache);
-        acc.render.shading_samples += extra as u64;
+        let normalised = normaliser.estimate(p, index, &mut scratch.cache, state.residual);
+        let z = normalised.z;
+        acc.render.shading_samples += normalised.evaluations as u64;
         let z_lum = luminance(z);
         let growth = if z_lum > 0.0 {
             (1.0 - state.z / z_lum).clamp(0.0, 1.0)
@@ -789,6 +816,7 @@ impl FrameContext<'_> {
         if !advanced {
             self.initialise(p, index, particles, state, scratch, acc);
         }
+        state.residual = normalised.rest_residual;
         acc.walk_millideg += (state.walk_angle.to_degrees() * 1e3) as u64;
         self.estimate(p, index, z, particles, state, scratch, acc)
     }
@@ -874,6 +902,7 @@ impl FrameContext<'_> {
                 z: 0.0,
                 walk_angle: WALK_INITIAL_MIN,
                 appearing_share: 0.0,
+                residual: Vec3::ZERO,
             };
             return;
         }
@@ -894,6 +923,7 @@ impl FrameContext<'_> {
             z: (total / m as f64) as f32,
             walk_angle: initial_walk_angle(particles),
             appearing_share: 0.0,
+            residual: Vec3::ZERO,
         };
     }
 

@@ -40,11 +40,35 @@
 //!   dominates, so few samples suffice.
 //!
 //! ## Common random numbers
-//! The lattice shift and the residual's samples depend on the seed and the point but not on the
-//! frame. Each frame's estimate is still unbiased on its own, while consecutive frames of a
-//! slowly changing environment make nearly the same error: the normaliser adds little flicker.
-//! The environment lattice is mapped through the inverse CDFs (monotone), so a lattice point
-//! moves continuously with the map.
+//! The lattice shift and the bright texels' jitter depend on the seed but not on the frame.
+//! Each frame's estimate is still unbiased on its own, while consecutive frames of a slowly
+//! changing environment make nearly the same error: the shared part adds little flicker. The
+//! environment lattice is mapped through the inverse CDFs (monotone), so a lattice point moves
+//! continuously with the map.
+//!
+//! ## Carried residual
+//! The residual over the rest of the map is the noisy part at a glossy point (a small light's
+//! highlight), and a point's BRDF does not change between frames. So each frame carries the
+//! last frame's estimate `R̂_{t−1}` over as a control variate:
+//!
+//! ```text
+//! R̂_t = F_t(u_t) + α_t (R̂_{t−1} − F_{t−1}(u_t))
+//! ```
+//!
+//! with `F_t(u_t)` the balance-heuristic estimate above from this frame's fresh samples `u_t`,
+//! and `F_{t−1}(u_t)` the same directions, weights and densities applied to the *last* frame's
+//! rest radiance `L'_{t−1}` (the BRDF half covers every direction the BRDF reflects into, so it
+//! is an unbiased estimate of `R_{t−1}` too). By induction `E[R̂_t] = R_t`: `E[F_t] = R_t`,
+//! `E[F_{t−1}(u_t)] = R_{t−1} = E[R̂_{t−1}]`, and `u_t` is independent of `R̂_{t−1}`.
+//! `α_t = α · max(0, 1 − c_t / c₀)` depends on the two maps only (`c_t` the rest's relative
+//! L1 change, [`SharedDirections::rest_change`]), never on the samples, so it leaves that
+//! argument intact. Where the map barely changes, `F_t` and `F_{t−1}` make nearly the same error
+//! and the variance settles near `(1 − α)/(1 + α)` of a fresh estimate's (α = 0.9: about a
+//! twentieth, as if with 19× the samples) for the cost of one extra radiance lookup per sample.
+//! A frame that carries nothing over (the first, or a light switched on or off) draws
+//! [`FRESH_RESIDUAL_FACTOR`]× the samples instead. The residual's samples are fresh in every
+//! frame here (common random numbers would make `F_t` and `R̂_{t−1}` share their errors); with
+//! memory 0 they are common to all frames, as the shared part's.
 //!
 //! ## References
 //! - E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
@@ -63,7 +87,7 @@ use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
 /// The sample counts of the normaliser.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NormaliserOptions {
     /// `K_e`: shared directions per frame from the environment distribution (default 192).
     pub shared_env: u32,
@@ -72,6 +96,10 @@ pub struct NormaliserOptions {
     /// Residual samples per glossy point and frame, half from the environment and half from the
     /// BRDF (default 8; unused at Lambertian points).
     pub residual: u32,
+    /// `α`: how much of the last frame's residual estimate each frame carries over, in
+    /// `[0, 0.99]` ("Carried residual" in the module documentation; default 0.9, 0 gives a
+    /// fresh estimate with common random numbers in every frame).
+    pub memory: f32,
 }
 
 impl Default for NormaliserOptions {
@@ -80,6 +108,7 @@ impl Default for NormaliserOptions {
             shared_env: 192,
             shared_uniform: 64,
             residual: 8,
+            memory: 0.9,
         }
     }
 }
@@ -89,6 +118,30 @@ impl NormaliserOptions {
     pub const MAX_SHARED: u32 = 1 << 16;
     /// The most residual samples.
     pub const MAX_RESIDUAL: u32 = 1024;
+    /// The largest residual memory `α`.
+    pub const MAX_MEMORY: f32 = 0.99;
+
+    /// The residual samples per glossy point of a frame that carries the last frame's residual
+    /// over (`carried`) or not: a frame that carries nothing over, while the others do, draws
+    /// [`FRESH_RESIDUAL_FACTOR`] times as many, so that its estimate starts near their accuracy.
+    pub fn residual_samples(&self, carried: bool) -> u32 {
+        if carried || self.memory <= 0.0 {
+            self.residual
+        } else {
+            self.residual.saturating_mul(FRESH_RESIDUAL_FACTOR)
+        }
+    }
+
+    /// The `frame` key of the residual's random numbers in the frame with sequence index
+    /// `sequence_index`: fresh numbers per frame when the residual is carried over, common
+    /// random numbers otherwise.
+    pub fn residual_frame(&self, sequence_index: u32) -> u32 {
+        if self.memory > 0.0 {
+            sequence_index
+        } else {
+            CRN_FRAME
+        }
+    }
 
     /// The counts clamped into their ranges (at least one shared direction in all).
     pub fn sanitised(self) -> Self {
@@ -102,13 +155,30 @@ impl NormaliserOptions {
                 shared_uniform
             },
             residual: self.residual.min(Self::MAX_RESIDUAL),
+            memory: if self.memory.is_finite() {
+                self.memory.clamp(0.0, Self::MAX_MEMORY)
+            } else {
+                0.0
+            },
         }
     }
 }
 
+/// The change of the rest of the map ([`SharedDirections::rest_change`]) at which the
+/// residual stops being carried over: the carry's weight falls linearly from the residual
+/// memory at no change to 0 here. A switched light changes a map by 0.2–0.4, a sun moving at
+/// 3°/s by under 0.01, a real HDRI spinning at 10°/s by about 0.03.
+pub const RESIDUAL_CHANGE_SCALE: f32 = 0.1;
+/// How many times the residual samples a frame draws when it carries no residual over.
+pub const FRESH_RESIDUAL_FACTOR: u32 = 4;
+
 /// The `frame` key of the normaliser's random streams: outside any sequence index, so the
 /// numbers are the same in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
+/// The first `sample` key of the residual's samples: apart from the particle filter's own
+/// streams of the same frame and point (`0..M` for candidates, `2³⁰ + i` for move rounds,
+/// `2³¹ + j` for fresh draws, and a few single-use streams at the top of the range).
+const RESIDUAL_SAMPLE: u32 = 3 << 30;
 /// The `point` key of the lattice shifts.
 const LATTICE_POINT: u32 = u32::MAX;
 /// The `point` key of the bright texels' jitter (the texel index is the sample).
@@ -360,6 +430,61 @@ impl SharedDirections {
         }
     }
 
+    /// How much the rest of the map (without the bright texels) changed since the last
+    /// frame: `Σ |lum L'_t − lum L'_{t−1}| Ω / max(Σ lum L'_t Ω, Σ lum L'_{t−1} Ω)` over the
+    /// texels, with `self` built from `env` and `previous` from `previous_env` (of the same
+    /// size; 1 otherwise). A function of the two maps alone, so that a weight chosen from it
+    /// keeps an estimate unbiased.
+    pub fn rest_change(
+        &self,
+        env: &EnvFrame,
+        previous: &SharedDirections,
+        previous_env: &EnvFrame,
+    ) -> f32 {
+        let (w, h) = (env.width(), env.height());
+        if (previous_env.width(), previous_env.height()) != (w, h)
+            || previous.size() != (w, h)
+            || self.size() != (w, h)
+        {
+            return 1.0;
+        }
+        let (change, now, before) = (0..h)
+            .into_par_iter()
+            .map(|j| {
+                let omega = latlong::row_solid_angle(j, h) as f64 / w as f64;
+                let start = (j * w) as usize;
+                let a = &env.texels()[start..start + w as usize];
+                let b = &previous_env.texels()[start..start + w as usize];
+                let (mut d, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
+                for (i, (&ca, &cb)) in a.iter().zip(b).enumerate() {
+                    let t = j * w + i as u32;
+                    let la = if self.is_bright(t) {
+                        0.0
+                    } else {
+                        crate::frame::luminance(ca).max(0.0) as f64
+                    };
+                    let lb = if previous.is_bright(t) {
+                        0.0
+                    } else {
+                        crate::frame::luminance(cb).max(0.0) as f64
+                    };
+                    d += (la - lb).abs();
+                    sa += la;
+                    sb += lb;
+                }
+                (d * omega, sa * omega, sb * omega)
+            })
+            .reduce(|| (0.0, 0.0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1, x.2 + y.2));
+        let mass = now.max(before);
+        if mass > 0.0 && mass.is_finite() {
+            (change / mass) as f32
+        } else if change == 0.0 {
+            0.0
+        } else {
+            1.0
+        }
+    }
+
     /// The bright texels' share of the map's luminance mass `Σ lum(L) Ω`.
     pub fn bright_share(&self) -> f32 {
         self.bright_share
@@ -601,6 +726,41 @@ impl CosineCache {
     }
 }
 
+/// The last frame's part in this frame's residual ("Carried residual" in the module
+/// documentation).
+#[derive(Clone, Copy)]
+pub struct Carry<'a> {
+    /// The rest of the last frame's map (without its bright texels), of this frame's size.
+    pub previous: Texels<'a>,
+    /// `α_t`: the weight of the last frame's estimate.
+    pub alpha: f32,
+}
+
+impl<'a> Carry<'a> {
+    /// The carry into the frame of `env` (with shared directions `shared`) from the last frame
+    /// `previous_env` (with `previous`): weight `α_t = memory · max(0, 1 − c / c₀)` from the
+    /// rest's change `c` ([`SharedDirections::rest_change`], `c₀` =
+    /// [`RESIDUAL_CHANGE_SCALE`]). `None` when that weight is 0 or the sizes differ.
+    pub fn between(
+        shared: &SharedDirections,
+        env: &EnvFrame,
+        previous: &'a SharedDirections,
+        previous_env: &'a EnvFrame,
+        memory: f32,
+    ) -> Option<Carry<'a>> {
+        if memory.is_nan() || memory <= 0.0 {
+            return None;
+        }
+        let change = shared.rest_change(env, previous, previous_env);
+        let alpha = memory.min(NormaliserOptions::MAX_MEMORY)
+            * (1.0 - change / RESIDUAL_CHANGE_SCALE).max(0.0);
+        (alpha > 0.0).then(|| Carry {
+            previous: Texels::rest(previous_env, previous),
+            alpha,
+        })
+    }
+}
+
 /// What the normaliser reads in one frame.
 #[derive(Clone, Copy)]
 pub struct FrameNormaliser<'a> {
@@ -610,19 +770,45 @@ pub struct FrameNormaliser<'a> {
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
     pub seed: u32,
+    /// The `frame` key of the residual's samples: [`CRN_FRAME`] for common random numbers
+    /// across frames, else the sequence index (fresh numbers, for a carried residual).
+    pub frame_key: u32,
     /// Residual samples per glossy point.
     pub residual: u32,
     /// Whether `Ẑ_c` includes the bright texels (the whole map); without, it is the integral
     /// over the rest of the map alone.
     pub include_bright: bool,
+    /// The last frame's residual, when it is carried over.
+    pub carry: Option<Carry<'a>>,
+}
+
+/// The normaliser's estimate at one point.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Normalised {
+    /// `Ẑ_c`.
+    pub z: Vec3,
+    /// Integrand evaluations beyond the shared set.
+    pub evaluations: u32,
+    /// The estimate of the residual over the rest of the map, `R̂_t`, for the next frame's
+    /// carry.
+    pub rest_residual: Vec3,
 }
 
 impl FrameNormaliser<'_> {
-    /// `Ẑ_c` at surface point `p` with index `point` (module documentation), and the number of
-    /// integrand evaluations it made beyond the shared set.
-    pub fn estimate(&self, p: &SurfacePoint, point: u32, cache: &mut CosineCache) -> (Vec3, u32) {
+    /// The `frame` key of residual samples under common random numbers.
+    pub const CRN_FRAME: u32 = CRN_FRAME;
+
+    /// `Ẑ_c` at surface point `p` with index `point` (module documentation); `carried` is the
+    /// point's `R̂_{t−1}` (read only with a [`Carry`]).
+    pub fn estimate(
+        &self,
+        p: &SurfacePoint,
+        point: u32,
+        cache: &mut CosineCache,
+        carried: Vec3,
+    ) -> Normalised {
         if p.wo.z <= 0.0 {
-            return (Vec3::ZERO, 0);
+            return Normalised::default();
         }
         let kd = p.material.lambertian_part();
         let base = if kd == Vec3::ZERO {
@@ -636,16 +822,25 @@ impl FrameNormaliser<'_> {
             )
         };
         if p.material.is_lambertian() || self.residual == 0 {
-            return (base, 0);
+            return Normalised {
+                z: base,
+                ..Normalised::default()
+            };
         }
-        (base + self.residual(p, kd, point), self.residual)
+        let (bright, rest) = self.residual(p, kd, point, carried);
+        Normalised {
+            z: base + bright + rest,
+            evaluations: self.residual,
+            rest_residual: rest,
+        }
     }
 
-    /// The estimate of `∫ (f − k_d) cos θ L dω`: per direction on the bright texels, and by the
-    /// balance heuristic over the rest from `n` samples, `⌊n/2⌋` from the frame's environment
-    /// distribution and the rest from the BRDF (which covers every direction the BRDF reflects
-    /// into, so one sample suffices even with a compensated environment distribution).
-    fn residual(&self, p: &SurfacePoint, kd: Vec3, point: u32) -> Vec3 {
+    /// The estimate of `∫ (f − k_d) cos θ L dω`, as its two parts: per direction on the bright
+    /// texels (0 unless they are included), and by the balance heuristic over the rest from `n`
+    /// samples, `⌊n/2⌋` from the frame's rest distribution and the rest from the BRDF (which
+    /// covers every direction the BRDF reflects into, so one sample suffices), carrying
+    /// `carried` over when the frame has a [`Carry`].
+    fn residual(&self, p: &SurfacePoint, kd: Vec3, point: u32, carried: Vec3) -> (Vec3, Vec3) {
         let (seed, n) = (self.seed, self.residual);
         let material = &p.material;
         // (f − k_d) cos θ at a world direction, 0 below either horizon.
@@ -658,23 +853,25 @@ impl FrameNormaliser<'_> {
             Some(((f - kd) * local.z, pdf))
         };
         // The bright texels, one direction each (as in the shared part).
-        let mut sum = Vec3::ZERO;
+        let mut bright = Vec3::ZERO;
         if self.include_bright {
             for (wi, weight) in self.shared.bright_directions() {
                 if let Some((r, _)) = residual_at(wi, None) {
-                    sum += r * weight;
+                    bright += r * weight;
                 }
             }
         }
         // The rest by the balance heuristic over the rest distribution p'_e and the BRDF; a
-        // direction in a bright texel counts 0 here (it is counted above).
+        // direction in a bright texel counts 0 here (it is counted above). With a carry, the
+        // same directions also estimate the last frame's rest residual F_{t−1}.
         let shared = self.shared;
         let texels = Texels::rest(self.input.env, shared);
         let n_env = n / 2;
         let n_brdf = n - n_env;
         let (ne, nb) = (n_env as f32, n_brdf as f32);
+        let (mut now, mut before) = (Vec3::ZERO, Vec3::ZERO);
         for s in 0..n {
-            let mut rng = SampleStream::new(seed, CRN_FRAME, point, s);
+            let mut rng = SampleStream::new(seed, self.frame_key, point, RESIDUAL_SAMPLE + s);
             let (u, v) = (rng.next_vec2(), rng.next_vec2());
             let (wi, texel, f_pdf, pdf_env) = if s < n_env {
                 let Some(e) = texels.sample(u) else {
@@ -689,7 +886,11 @@ impl FrameNormaliser<'_> {
                 let texel = texels.index(wi);
                 (wi, texel, Some((b.f, b.pdf)), texels.pdf(texel, wi))
             };
-            if shared.is_bright(texel) {
+            let radiance = texels.radiance(texel);
+            let previous = self
+                .carry
+                .map_or(Vec3::ZERO, |c| c.previous.radiance(texel));
+            if radiance == Vec3::ZERO && previous == Vec3::ZERO {
                 continue;
             }
             let Some((term, pdf_brdf)) = residual_at(wi, f_pdf) else {
@@ -697,9 +898,14 @@ impl FrameNormaliser<'_> {
             };
             let denom = ne * pdf_env + nb * pdf_brdf;
             if denom > 0.0 {
-                sum += term * texels.radiance(texel) / denom;
+                now += term * radiance / denom;
+                before += term * previous / denom;
             }
         }
-        sum
+        let rest = match self.carry {
+            Some(c) if c.alpha > 0.0 => now + c.alpha * (carried - before),
+            _ => now,
+        };
+        (bright, rest)
     }
 }
