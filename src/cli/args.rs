@@ -1,17 +1,22 @@
-//! Option groups shared by several commands: the synthetic sky's parameters, the environment
-//! source with its filtering, and the options of the stateful estimators.
+//! Option groups shared by several commands: what `render` and `stream` render with
+//! ([`RenderOptions`]), the synthetic sky's parameters, the environment source with its
+//! filtering, and the options of the stateful estimators.
 
+use super::limits::{MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP};
 use super::{
-    f32_in, f32_positive_up_to, parse_finite_f32, parse_finite_f64, parse_frames,
-    parse_positive_f64, parse_size,
+    f32_in, f32_positive_up_to, parse_finite_f32, parse_finite_f64, parse_frames, parse_image_size,
+    parse_positive_f64, parse_size, u32_in,
 };
 use dynibl::Result;
-use dynibl::estimator::EstimatorConfig;
 use dynibl::estimator::particle_filter::{
     KernelMix, NormaliserOptions, PfOptions, ResamplingScheme,
 };
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
+use dynibl::estimator::{EstimatorConfig, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
+use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
+use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
+use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::SyntheticConfig;
 use dynibl::source::{self, EnvSource, SourceOptions};
@@ -414,6 +419,127 @@ impl EstimatorArgs {
                 spatial_radius: self.restir_radius,
             },
             ..base
+        }
+    }
+}
+
+/// What a render needs besides its outputs: scene, estimator, budget, PNG look, EXR encoding,
+/// environment. The options `dynibl render` and `dynibl stream` share, flattened into both;
+/// each command adds its own outputs (`-o`, and `stream`'s pipeline options).
+#[derive(Debug, clap::Args)]
+pub struct RenderOptions {
+    /// The scene: `builtin:sphere-plane`, `builtin:furnace-sphere`, `builtin:roughness-row`, or a
+    /// .gltf/.glb file.
+    #[arg(long, default_value = "builtin:sphere-plane")]
+    pub scene: String,
+    /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
+    /// restir-unbiased.
+    #[arg(long, default_value = "mis")]
+    pub method: Method,
+    /// Light samples (shadow rays) per shading point per frame (1 to 65536).
+    #[arg(long, default_value_t = 4, value_parser = u32_in(1, MAX_SPP))]
+    pub spp: u32,
+    /// Candidates per shading point for `bir` (default: 8 × --spp; 1 to 2²⁰).
+    #[arg(long, value_parser = u32_in(1, MAX_CANDIDATES))]
+    pub candidates: Option<u32>,
+    /// Seed of every random number.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide): each side
+    /// at most 32768, at most 2²⁶ pixels (e.g. 8192x8192). A run that needs more memory than
+    /// the system grants stops before rendering.
+    #[arg(long, value_parser = parse_image_size)]
+    pub size: Option<(u32, u32)>,
+    /// Fixed shading points per pixel (stratified; 1 = the pixel centre; at most 256, and at
+    /// most 2²⁶ shading points in all).
+    #[arg(long, default_value_t = 1, value_parser = u32_in(1, MAX_PIXEL_SAMPLES))]
+    pub pixel_samples: u32,
+    /// Tonemapped PNG sequence pattern.
+    #[arg(long, value_name = "PATTERN")]
+    pub png: Option<String>,
+    /// Exposure of the PNGs in stops.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f32)]
+    pub exposure: f32,
+    /// Tone curve of the PNGs: aces, reinhard or clamp.
+    #[arg(long, default_value = "aces")]
+    pub tonemap: ToneCurve,
+    /// EXR compression: none, rle, zip, zips, piz, pxr24, b44, b44a, dwaa, dwab.
+    #[arg(long, default_value = "zip")]
+    pub compression: Compression,
+    /// Write 16-bit half-float EXRs.
+    #[arg(long)]
+    pub half: bool,
+    /// Environment sampler: `alias` (O(1) per sample) or `binary` (binary search over CDFs).
+    /// Both draw from the same distribution.
+    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
+    pub env_sampler: EnvSampler,
+    #[command(flatten)]
+    pub estimator: EstimatorArgs,
+    #[command(flatten)]
+    pub env: EnvArgs,
+}
+
+/// The environment sampler, as the command line names it.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum EnvSampler {
+    Alias,
+    Binary,
+}
+
+impl RenderOptions {
+    /// The estimator's parameters.
+    pub fn estimator_config(&self) -> EstimatorConfig {
+        self.estimator.apply(EstimatorConfig {
+            spp: self.spp,
+            candidates: self.candidates.unwrap_or(8 * self.spp).max(1),
+            seed: self.seed,
+            ..EstimatorConfig::default()
+        })
+    }
+
+    /// The EXR encoding, with the run's parameters as header attributes.
+    pub fn exr_options(
+        &self,
+        estimator: &str,
+        points: &ShadingPoints,
+        env: &str,
+    ) -> ExrWriteOptions {
+        let config = self.estimator_config();
+        ExrWriteOptions {
+            compression: self.compression,
+            precision: if self.half {
+                Precision::Half
+            } else {
+                Precision::Float
+            },
+            attributes: vec![
+                ("dynibl.method".into(), estimator.into()),
+                ("dynibl.spp".into(), self.spp.to_string()),
+                ("dynibl.candidates".into(), config.candidates.to_string()),
+                ("dynibl.pixelSamples".into(), points.per_pixel().to_string()),
+                ("dynibl.seed".into(), self.seed.to_string()),
+                ("dynibl.scene".into(), self.scene.clone()),
+                ("dynibl.environment".into(), env.into()),
+            ],
+        }
+    }
+
+    /// The exposure and tone curve of the PNGs (and of an SDR video).
+    pub fn display(&self) -> DisplayTransform {
+        DisplayTransform {
+            exposure: self.exposure,
+            curve: self.tonemap,
+        }
+    }
+
+    /// The distribution options of the chosen sampler.
+    pub fn distribution_options(&self) -> EnvDistributionOptions {
+        EnvDistributionOptions {
+            sampler: match self.env_sampler {
+                EnvSampler::Alias => SamplerKind::Alias,
+                EnvSampler::Binary => SamplerKind::BinarySearch,
+            },
+            ..Default::default()
         }
     }
 }

@@ -10,6 +10,7 @@ mod outputs;
 mod plot;
 mod progress;
 mod render;
+mod render_path;
 mod signals;
 mod stream;
 mod synth;

@@ -1,141 +1,20 @@
 //! `dynibl stream`: renders a scene under an environment stream through the pipelined streamer
 //! (source → filter + CDF → render → encode on their own threads), with stage profiling, PFM or
-//! raw `gbrpf32le` frames on standard input and a PFM stream on standard output.
+//! raw `gbrpf32le` frames on standard input and a PFM stream on standard output. The run is
+//! assembled by the render path `dynibl render` shares ([`super::render_path`]).
 
-use super::args::{EnvArgs, EstimatorArgs};
-use super::limits::{self, MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP, RenderMemory};
-use super::outputs::{self, Output};
-use super::render::scene_file;
-use super::signals::Interrupt;
-use super::{
-    CliError, f32_in, parse_finite_f32, parse_image_size, parse_positive_f64, parse_size, progress,
-    u32_in, usize_in,
-};
+use super::args::RenderOptions;
+use super::render_path::{Environment, Outputs, RenderPath, Schedule, VideoOutput};
+use super::{CliError, f32_in, parse_positive_f64, parse_size, usize_in};
 use dynibl::Error;
-use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
-use dynibl::frame::Frame;
-use dynibl::output::stream::{PfmWriter, STDOUT_NAME};
-use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
-use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
+use dynibl::output::stream::STDOUT_NAME;
+use dynibl::output::video::VideoCodec;
 use dynibl::pipeline::{
-    self, EnvPreparer, ExrSequenceSink, FrameSink, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig,
-    PipelineError, PngSequenceSink, RenderJob, StageError, StopOnFlag,
+    self, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig, PipelineError, StageError,
 };
-use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
-use dynibl::scene::{LoadOptions, Scene};
-use dynibl::source::EnvSource;
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision};
 use dynibl::source::pattern::SequencePattern;
 use dynibl::source::stream::{self as stdin_stream, PfmRowOrder, StreamLayout};
 use std::path::PathBuf;
-use std::time::Instant;
-
-/// What a render needs besides its outputs: scene, estimator, budget, PNG look, EXR encoding,
-/// environment. The options `dynibl render` and `dynibl stream` share.
-#[derive(Debug, clap::Args)]
-pub struct RenderOptions {
-    /// The scene: `builtin:sphere-plane`, `builtin:furnace-sphere`, `builtin:roughness-row`, or a
-    /// .gltf/.glb file.
-    #[arg(long, default_value = "builtin:sphere-plane")]
-    pub(crate) scene: String,
-    /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
-    /// restir-unbiased.
-    #[arg(long, default_value = "mis")]
-    pub(crate) method: Method,
-    /// Light samples (shadow rays) per shading point per frame (1 to 65536).
-    #[arg(long, default_value_t = 4, value_parser = u32_in(1, MAX_SPP))]
-    pub(crate) spp: u32,
-    /// Candidates per shading point for `bir` (default: 8 × --spp; 1 to 2²⁰).
-    #[arg(long, value_parser = u32_in(1, MAX_CANDIDATES))]
-    pub(crate) candidates: Option<u32>,
-    /// Seed of every random number.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) seed: u32,
-    /// Image size WIDTHxHEIGHT (default: the scene camera's aspect ratio, 256 wide): each side
-    /// at most 32768, at most 2²⁶ pixels (e.g. 8192x8192). A run that needs more memory than
-    /// the system grants stops before rendering.
-    #[arg(long, value_parser = parse_image_size)]
-    pub(crate) size: Option<(u32, u32)>,
-    /// Fixed shading points per pixel (stratified; 1 = the pixel centre; at most 256, and at
-    /// most 2²⁶ shading points in all).
-    #[arg(long, default_value_t = 1, value_parser = u32_in(1, MAX_PIXEL_SAMPLES))]
-    pub(crate) pixel_samples: u32,
-    /// Tonemapped PNG sequence pattern.
-    #[arg(long, value_name = "PATTERN")]
-    pub(crate) png: Option<String>,
-    /// Exposure of the PNGs in stops.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f32)]
-    pub(crate) exposure: f32,
-    /// Tone curve of the PNGs: aces, reinhard or clamp.
-    #[arg(long, default_value = "aces")]
-    pub(crate) tonemap: ToneCurve,
-    /// EXR compression: none, rle, zip, zips, piz, pxr24, b44, b44a, dwaa, dwab.
-    #[arg(long, default_value = "zip")]
-    pub(crate) compression: Compression,
-    /// Write 16-bit half-float EXRs.
-    #[arg(long)]
-    pub(crate) half: bool,
-    /// Environment sampler: `alias` (O(1) per sample) or `binary` (binary search over CDFs).
-    /// Both draw from the same distribution.
-    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
-    pub(crate) env_sampler: EnvSampler,
-    #[command(flatten)]
-    pub(crate) estimator: EstimatorArgs,
-    #[command(flatten)]
-    pub(crate) env: EnvArgs,
-}
-
-/// The environment sampler, as the command line names it.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-pub(crate) enum EnvSampler {
-    Alias,
-    Binary,
-}
-
-impl RenderOptions {
-    /// The estimator's parameters.
-    fn estimator_config(&self) -> EstimatorConfig {
-        self.estimator.apply(EstimatorConfig {
-            spp: self.spp,
-            candidates: self.candidates.unwrap_or(8 * self.spp).max(1),
-            seed: self.seed,
-            ..EstimatorConfig::default()
-        })
-    }
-
-    /// The EXR encoding, with the run's parameters as header attributes.
-    fn exr_options(&self, estimator: &str, points: &ShadingPoints, env: &str) -> ExrWriteOptions {
-        let config = self.estimator_config();
-        ExrWriteOptions {
-            compression: self.compression,
-            precision: if self.half {
-                Precision::Half
-            } else {
-                Precision::Float
-            },
-            attributes: vec![
-                ("dynibl.method".into(), estimator.into()),
-                ("dynibl.spp".into(), self.spp.to_string()),
-                ("dynibl.candidates".into(), config.candidates.to_string()),
-                ("dynibl.pixelSamples".into(), points.per_pixel().to_string()),
-                ("dynibl.seed".into(), self.seed.to_string()),
-                ("dynibl.scene".into(), self.scene.clone()),
-                ("dynibl.environment".into(), env.into()),
-            ],
-        }
-    }
-
-    /// The distribution options of the chosen sampler.
-    fn distribution_options(&self) -> EnvDistributionOptions {
-        EnvDistributionOptions {
-            sampler: match self.env_sampler {
-                EnvSampler::Alias => SamplerKind::Alias,
-                EnvSampler::Binary => SamplerKind::BinarySearch,
-            },
-            ..Default::default()
-        }
-    }
-}
 
 /// The help heading of the options only `stream` has.
 const HEADING: &str = "Output and pipeline";
@@ -215,22 +94,8 @@ pub struct StreamArgs {
     stage_threads: Option<usize>,
 }
 
-/// Advances the progress bar, as the last sink of the encode stage.
-struct ProgressSink(indicatif::ProgressBar);
-
-impl FrameSink for ProgressSink {
-    fn write(&mut self, _: &Frame) -> dynibl::Result<()> {
-        self.0.inc(1);
-        Ok(())
-    }
-
-    fn finish(&mut self) -> dynibl::Result<()> {
-        Ok(())
-    }
-}
-
 /// Opens the environment: standard input for `--env -`, else as `dynibl render` does.
-fn open_source(a: &StreamArgs) -> Result<Box<dyn EnvSource>, CliError> {
+fn open_source(a: &StreamArgs) -> Result<Environment, CliError> {
     let env = &a.render.env;
     if env.env.trim() == "-" {
         let rate = a.framerate.unwrap_or(env.fps);
@@ -238,7 +103,7 @@ fn open_source(a: &StreamArgs) -> Result<Box<dyn EnvSource>, CliError> {
             Some((w, h)) => StreamLayout::RawGbrpf32le(w, h),
             None => StreamLayout::Pfm(a.pfm_rows),
         };
-        return Ok(stdin_stream::open_stdin(layout, rate)?);
+        return Ok(Environment::stdin(stdin_stream::open_stdin(layout, rate)?));
     }
     if a.video_size.is_some() || a.framerate.is_some() {
         return Err(Error::config(
@@ -247,7 +112,7 @@ fn open_source(a: &StreamArgs) -> Result<Box<dyn EnvSource>, CliError> {
         )
         .into());
     }
-    Ok(env.open()?)
+    Ok(Environment::open(env)?)
 }
 
 /// Whether `e` is standard output closed by its reader.
@@ -277,12 +142,22 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         )
         .into());
     }
-    let exr_pattern = match a.output.as_deref() {
+    let exr = match a.output.as_deref() {
         Some("-") | None => None,
         Some(p) => Some(SequencePattern::parse(p)?),
     };
-    let png_pattern = r.png.as_deref().map(SequencePattern::parse).transpose()?;
-    if exr_pattern.is_some() || png_pattern.is_some() {
+    let png = r.png.as_deref().map(SequencePattern::parse).transpose()?;
+    let outputs = Outputs {
+        pfm: (a.output.as_deref() == Some("-")).then_some(a.pfm_rows),
+        exr,
+        png,
+        video: a.video.clone().map(|path| VideoOutput {
+            path,
+            codec: a.video_codec,
+            crf: a.video_crf,
+        }),
+    };
+    if outputs.has_sequences() {
         r.env.check_no_repeats()?;
     }
     let defaults = PipelineConfig::default();
@@ -292,115 +167,21 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         ..defaults
     };
     config.validate()?;
-    let interrupt = Interrupt::install();
 
-    let t0 = Instant::now();
-    let scene = Scene::load(
-        &r.scene,
-        &LoadOptions {
-            size: r.size,
-            ..Default::default()
-        },
-    )?;
-    let size = (scene.camera().width(), scene.camera().height());
-    limits::check_render_size(size, r.pixel_samples)?;
-    let source = open_source(&a)?;
-    tracing::info!("environment: {}", source.describe());
-
-    let mut outputs = Vec::new();
-    outputs.extend(exr_pattern.iter().map(|p| Output::sequence("-o", p)));
-    outputs.extend(png_pattern.iter().map(|p| Output::sequence("--png", p)));
-    outputs.extend(a.video.iter().map(|v| Output::file("--video", v)));
-    let reads_stdin = r.env.env.trim() == "-";
-    let mut inputs = if reads_stdin {
-        Vec::new()
-    } else {
-        r.env.input_files()
+    let path = RenderPath {
+        options: r,
+        outputs,
+        schedule: Schedule::Pipelined { queue: a.queue },
     };
-    inputs.extend(scene_file(&r.scene));
-    let frames = if reads_stdin {
-        None
-    } else {
-        r.env.planned_frames()
+    let open = || {
+        let env = open_source(&a)?;
+        tracing::info!("environment: {}", env.source.describe());
+        Ok(env)
     };
-    let _locks = outputs::prepare(&outputs, &inputs, frames.as_deref())?;
-    let memory = RenderMemory {
-        size,
-        pixel_samples: r.pixel_samples,
-        spp: r.spp,
-        method: r.method,
-        env_texels: source.size().map(|(w, h)| u64::from(w) * u64::from(h)),
-        // Every queue full, a frame in each stage, and the recycled distributions.
-        frames_in_flight: 3 * a.queue as u64 + 6,
-    };
-    limits::ensure_memory(
-        &format!(
-            "a {}x{} render with {} shading points and queues of {} frames",
-            size.0,
-            size.1,
-            memory.points(),
-            a.queue
-        ),
-        memory.bytes(),
-    )?;
-    let points = ShadingPoints::build(&scene, r.pixel_samples);
-    tracing::info!(
-        "scene {}: {}x{}, {} triangles, {} surface points, ready in {:.2?}",
-        r.scene,
-        points.width(),
-        points.height(),
-        scene.mesh().len(),
-        points.surface_count(),
-        t0.elapsed()
-    );
-    let prepare = EnvPreparer::new(r.env.filter(), r.env.env_rotation, r.distribution_options())?;
-    let invalid = prepare.invalid_texels();
-    let estimator = estimator::estimator(r.method, r.estimator_config());
-    let method = estimator.name();
-
-    let mut sinks: Vec<Box<dyn FrameSink>> = Vec::new();
-    if a.output.as_deref() == Some("-") {
-        sinks.push(Box::new(PfmWriter::stdout().with_row_order(a.pfm_rows)));
-    }
-    if let Some(p) = exr_pattern {
-        let options = r.exr_options(method, &points, &source.describe());
-        sinks.push(Box::new(ExrSequenceSink::new(p, options)));
-    }
-    if let Some(p) = png_pattern {
-        let display = DisplayTransform {
-            exposure: r.exposure,
-            curve: r.tonemap,
-        };
-        sinks.push(Box::new(PngSequenceSink::new(p, display)));
-    }
-    if let Some(path) = &a.video {
-        let options = VideoSinkOptions {
-            codec: a.video_codec,
-            frame_rate: FrameRate::from_fps(source.frame_rate())?,
-            crf: a.video_crf,
-            display: DisplayTransform {
-                exposure: r.exposure,
-                curve: r.tonemap,
-            },
-            ..Default::default()
-        };
-        let sink = video::open_sink(path, points.width(), points.height(), &options)?;
-        sinks.push(Box::new(sink));
-    }
-    let source = Box::new(StopOnFlag::new(source, interrupt.flag()));
-    let bar = progress::frames(source.len_hint(), "stream");
-    sinks.push(Box::new(ProgressSink(bar.clone())));
-
-    let job = RenderJob {
-        estimator,
-        points: &points,
-        bvh: scene.bvh(),
-    };
-    let result = pipeline::run(source, prepare, job, sinks, &config);
-    bar.finish_and_clear();
-    if let Some(summary) = invalid.summary() {
-        tracing::warn!("{summary}");
-    }
+    let ran = path.run(open, |run| {
+        pipeline::run(run.source, run.prepare, run.job, run.sinks, &config)
+    })?;
+    let (method, result) = (ran.method, ran.value);
     let report = match &result {
         Ok(report) => report,
         Err(e) => &*e.report,
@@ -411,7 +192,7 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
     if a.profile {
         eprintln!("{report}");
     }
-    if let (Ok(report), Some(signal)) = (&result, interrupt.received()) {
+    if let (Ok(report), Some(signal)) = (&result, ran.interrupt.received()) {
         return Err(CliError::Interrupted {
             signal,
             frames: report.frames,
@@ -427,7 +208,7 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
                 report.frames_per_s,
                 report.bottleneck,
                 report.shadow_rays as f64 / secs / 1e6,
-                t0.elapsed()
+                ran.started.elapsed()
             );
             Ok(())
         }
