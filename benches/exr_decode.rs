@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, read_exr, write_exr};
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision, read_exr, write_exr};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 
 const WIDTH: u32 = 2048;

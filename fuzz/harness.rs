@@ -23,7 +23,7 @@ use dynibl::source::stream::{PfmStream, RawStream};
 /// A parser under test.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Target {
-    /// `exr_io::read_image` (EXR, and .hdr by magic) on a file holding the bytes.
+    /// `io::read_image` (EXR, and .hdr by magic) on a file holding the bytes.
     Exr,
     /// `PfmStream` then `RawStream` (4×2 frames) over the bytes, every frame read.
     Stream,
@@ -123,7 +123,7 @@ pub fn run_one(target: Target, input: &[u8], scratch: &Scratch) -> Result<String
         match target {
             Target::Exr => {
                 let path = scratch.file("input.exr", input);
-                signature(dynibl::source::exr_io::read_image(&path).map(|_| ()))
+                signature(dynibl::io::read_image(&path).map(|_| ()))
             }
             Target::Stream => {
                 let pfm = PfmStream::new(Cursor::new(input), "<fuzz>", 30.0)

@@ -90,7 +90,7 @@ impl FrameFilter {
             ));
         }
         if let Some((w, h)) = cfg.sampling_size
-            && (w == 0 || h == 0 || w as u64 * h as u64 > crate::source::exr_io::MAX_TEXELS)
+            && (w == 0 || h == 0 || w as u64 * h as u64 > crate::io::MAX_TEXELS)
         {
             return Err(Error::config(
                 "sampling size",

@@ -12,7 +12,9 @@
 //!
 //! * [`source`]: the first stage, [`EnvSource`](source::EnvSource)s yielding [`EnvFrame`]s —
 //!   EXR sequences, one HDR image animated over time, recorded HDR video, frames on standard
-//!   input, and the [`source::synthetic`] sky with a moving sun; EXR reading and writing.
+//!   input, and the [`source::synthetic`] sky with a moving sun.
+//! * [`io`]: the file formats — EXR and Radiance `.hdr` images, PFM and raw `gbrpf32le`
+//!   frames — and atomic file writing.
 //! * [`filter`]: sanitises frames (non-finite and negative texels are clamped and counted),
 //!   smooths them over time and downsamples them to a sampling resolution.
 //! * [`sampling`]: the lat-long mapping, the counter-based random numbers shared by every
@@ -26,7 +28,8 @@
 //!   frame (`env`, `brdf`, `mis`, `bir`) and temporal (`pf`, `restir`).
 //! * [`pipeline`]: the pipelined streamer — source, filter + CDF rebuild, render and encode on
 //!   threads of their own joined by bounded channels — with its profile and early stop.
-//! * [`output`]: writing rendered frames — tonemapped PNG, PFM streams and encoded video.
+//! * [`output`]: writing rendered frames — tonemapped PNG, PFM streams on standard output and
+//!   encoded video.
 //! * [`metrics`]: RMSE, relMSE, PSNR and the flicker metric tRMSE.
 //! * [`evaluation`]: the equal-rays / equal-time benchmark behind `dynibl evaluate`.
 //! * [`error`]: the crate's [`Error`], grouped by cause, naming the file and frame at fault.
@@ -55,6 +58,7 @@ pub mod estimator;
 pub mod evaluation;
 pub mod filter;
 pub mod frame;
+pub mod io;
 pub mod metrics;
 pub mod output;
 pub mod pipeline;

@@ -2,7 +2,7 @@
 //! tools, compare on images with known errors, and clean failures on bad input.
 
 use dynibl::frame::EnvFrame;
-use dynibl::source::exr_io::{ExrWriteOptions, exr_info, read_exr, write_exr};
+use dynibl::io::exr::{ExrWriteOptions, exr_info, read_exr, write_exr};
 use glam::Vec3;
 use std::path::Path;
 use std::process::{Command, Output};

@@ -7,10 +7,11 @@ use std::path::Path;
 
 use dynibl::EnvFrame;
 use dynibl::Error;
-use dynibl::source::exr_io::{
-    Compression, ExrWriteOptions, Precision, SampleKind, exr_info, image_size, read_exr, read_hdr,
-    read_image, write_exr, write_hdr,
+use dynibl::io::exr::{
+    Compression, ExrWriteOptions, Precision, SampleKind, exr_info, read_exr, write_exr,
 };
+use dynibl::io::hdr::{read_hdr, write_hdr};
+use dynibl::io::{image_size, read_image};
 use exr::prelude::{
     AnyChannel, AnyChannels, Blocks, Encoding, FlatSamples, Image, ImageAttributes, IntegerBounds,
     Layer, LayerAttributes, LineOrder, SmallVec, SpecificChannels, Vec2, WritableImage, f16,

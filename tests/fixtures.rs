@@ -4,8 +4,8 @@
 
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::FrameStatistics;
+use dynibl::io::exr::{Compression, exr_info, read_exr};
 use dynibl::sampling::env::EnvDistribution;
-use dynibl::source::exr_io::{Compression, exr_info, read_exr};
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {

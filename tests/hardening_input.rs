@@ -10,12 +10,12 @@ use std::time::Duration;
 
 mod common;
 
+use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
+use dynibl::io::hdr::{read_hdr, write_hdr};
+use dynibl::io::read_image;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::animated::{AnimatedImage, AnimationConfig};
-use dynibl::source::exr_io::{
-    ExrWriteOptions, read_exr, read_hdr, read_image, write_exr, write_hdr,
-};
 use dynibl::source::stream::PfmStream;
 use dynibl::{EnvFrame, Error};
 use exr::prelude::{

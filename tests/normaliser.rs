@@ -14,7 +14,7 @@ use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
 fn hdri(name: &str) -> EnvFrame {
-    let mut f = dynibl::source::exr_io::read_exr(format!(
+    let mut f = dynibl::io::exr::read_exr(format!(
         "{}/fixtures/hdri/{name}",
         env!("CARGO_MANIFEST_DIR")
     ))

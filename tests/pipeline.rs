@@ -9,6 +9,7 @@ use dynibl::estimator::{
 };
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::{EnvFrame, Frame};
+use dynibl::io::exr::{ExrWriteOptions, read_exr};
 use dynibl::pipeline::{
     self, EnvPreparer, ExrSequenceSink, FrameSink, PipelineConfig, PipelineError, Prepare,
     RenderJob, Stage, StageError,
@@ -18,7 +19,6 @@ use dynibl::scene::bvh::Bvh;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::animated::rotate_about_y;
-use dynibl::source::exr_io::{ExrWriteOptions, read_exr};
 use dynibl::source::pattern::SequencePattern;
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use std::path::Path;

@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use dynibl::Error;
 use dynibl::filter::{FilterConfig, FrameFilter, downsample_area};
 use dynibl::frame::{EnvFrame, luminance};
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision, read_exr, write_exr};
+use dynibl::io::hdr::write_hdr;
+use dynibl::io::read_image;
 use dynibl::sampling::latlong::{rotate_y, row_solid_angle, uv_to_direction};
 use dynibl::sampling::rng::SampleStream;
 use dynibl::source::animated::{AnimatedImage, AnimationConfig, rotate_about_y};
-use dynibl::source::exr_io::{
-    Compression, ExrWriteOptions, Precision, read_exr, read_image, write_exr, write_hdr,
-};
 use dynibl::source::exr_sequence::ExrSequence;
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};

@@ -7,12 +7,12 @@ use dynibl::error::Error;
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
 use dynibl::frame::EnvFrame;
+use dynibl::io::exr::{ExrWriteOptions, read_exr};
 use dynibl::pipeline::{
     self, EnvPreparer, ExrSequenceSink, PipelineConfig, RenderJob, Stage, StageError,
 };
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
-use dynibl::source::exr_io::{ExrWriteOptions, read_exr};
 use dynibl::source::pattern::SequencePattern;
 use dynibl::source::stream::{PfmStream, RawStream, STDIN_NAME};
 use std::io::{Cursor, Write};

@@ -2,8 +2,8 @@
 
 use super::{CliError, parse_frames};
 use dynibl::Error;
+use dynibl::io::read_image;
 use dynibl::metrics::{FlickerAccumulator, image_error};
-use dynibl::source::exr_io::read_image;
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use std::io::Write;
 use std::path::PathBuf;

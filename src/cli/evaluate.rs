@@ -8,8 +8,8 @@ use dynibl::estimator::{EstimatorConfig, ShadingPoints};
 use dynibl::evaluation::{self, ALL_METHODS, Budget, Clock, Evaluation, Knob, MethodSpec, Row};
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
+use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
 use dynibl::scene::{LoadOptions, Scene};
-use dynibl::source::exr_io::{ExrWriteOptions, read_exr, write_exr};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::{self, SourceOptions};
 use glam::Vec3;
@@ -427,7 +427,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     let json = a.output.join(format!("{stem}.json"));
     let text = serde_json::to_string_pretty(&serde_json::json!({ "title": title, "rows": rows }))
         .map_err(|e| Error::invalid(&json, e.to_string()))?;
-    dynibl::output::write_atomically(&json, |w| {
+    dynibl::io::write_atomically(&json, |w| {
         w.write_all(text.as_bytes())
             .map_err(|e| Error::io(&json, e))
     })?;
@@ -536,7 +536,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
             r.bias_stderr
         );
     }
-    Ok(dynibl::output::write_atomically(path, |w| {
+    Ok(dynibl::io::write_atomically(path, |w| {
         w.write_all(text.as_bytes()).map_err(|e| Error::io(path, e))
     })?)
 }

@@ -2,7 +2,8 @@
 
 use super::{CliError, parse_frames};
 use dynibl::frame::FrameStatistics;
-use dynibl::source::exr_io::{ImageFormat, exr_info, image_format, read_image};
+use dynibl::io::exr::exr_info;
+use dynibl::io::{ImageFormat, image_format, read_image};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -8,13 +8,13 @@ use super::{CliError, parse_finite_f32, parse_image_size, progress, u32_in};
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::{EnvFrame, Frame};
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::output::png::write_png;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::pipeline::{EnvPreparer, Prepare, StopOnFlag};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::SequencePattern;
 use std::time::{Duration, Instant};
 

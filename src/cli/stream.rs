@@ -14,7 +14,9 @@ use super::{
 use dynibl::Error;
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 use dynibl::frame::Frame;
-use dynibl::output::stream::{PfmWriter, STDOUT_NAME};
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision};
+use dynibl::io::pfm::{PfmRowOrder, PfmWriter};
+use dynibl::output::stream::STDOUT_NAME;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
 use dynibl::pipeline::{
@@ -24,9 +26,8 @@ use dynibl::pipeline::{
 use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision};
 use dynibl::source::pattern::SequencePattern;
-use dynibl::source::stream::{self as stdin_stream, PfmRowOrder, StreamLayout};
+use dynibl::source::stream::{self as stdin_stream, StreamLayout};
 use std::path::PathBuf;
 use std::time::Instant;
 

@@ -3,8 +3,8 @@
 use super::outputs::{self, Output};
 use super::signals::Interrupt;
 use super::{CliError, parse_frames, parse_positive_f64, parse_size, progress};
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::pipeline::StopOnFlag;
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision, write_exr};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::{self, EnvSource, SourceOptions};
 

@@ -12,7 +12,7 @@ use std::path::Path;
 /// [`Error::Io`] or [`Error::InvalidFile`] naming `path` when it cannot be written.
 pub fn write_png(path: &Path, frame: &Frame, transform: &DisplayTransform) -> Result<()> {
     let bytes = transform.to_srgb8_image(&frame.pixels);
-    super::write_atomically(path, |w| {
+    crate::io::write_atomically(path, |w| {
         image::codecs::png::PngEncoder::new(w)
             .write_image(
                 &bytes,

@@ -202,7 +202,7 @@ impl PipelineReport {
     /// [`Error::Io`] naming `path`.
     pub fn write_json(&self, path: &Path) -> Result<()> {
         let json = self.to_json();
-        crate::output::write_atomically(path, |w| {
+        crate::io::write_atomically(path, |w| {
             std::io::Write::write_all(w, json.as_bytes()).map_err(|e| Error::io(path, e))
         })
     }

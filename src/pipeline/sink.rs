@@ -5,10 +5,10 @@ use std::io::Write;
 
 use crate::error::Result;
 use crate::frame::{EnvFrame, Frame};
+use crate::io::exr::{ExrWriteOptions, write_exr};
+use crate::io::pfm::PfmWriter;
 use crate::output::png::write_png;
-use crate::output::stream::PfmWriter;
 use crate::output::tonemap::DisplayTransform;
-use crate::source::exr_io::{ExrWriteOptions, write_exr};
 use crate::source::pattern::SequencePattern;
 
 /// Where rendered frames go: a file sequence, a stream, a video encoder. The encode stage calls

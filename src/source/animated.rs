@@ -25,8 +25,8 @@ use crate::error::{Error, Result};
 use crate::frame::EnvFrame;
 
 use super::EnvSource;
-use super::exr_io::read_image;
 use super::pattern::FrameRange;
+use crate::io::read_image;
 
 /// How an [`AnimatedImage`] moves.
 #[derive(Clone, Debug, PartialEq)]

@@ -11,8 +11,8 @@ use crate::error::{Error, Result};
 use crate::frame::EnvFrame;
 
 use super::EnvSource;
-use super::exr_io::{image_size, read_image};
 use super::pattern::{FrameRange, SequencePattern};
+use crate::io::{image_size, read_image};
 
 /// An image sequence on disk, read one frame at a time.
 #[derive(Debug)]

@@ -13,11 +13,10 @@
 //! * [`stream`]: frames on standard input (`--env -`), PFM images or raw float RGB, as a
 //!   capture program or an `ffmpeg` pipe writes them.
 //!
-//! [`open`] picks one from a textual spec, as the command line gives it. Image files are read
-//! and written by [`exr_io`].
+//! [`open`] picks one from a textual spec, as the command line gives it. The file formats the
+//! sources read are decoded by [`crate::io`].
 
 pub mod animated;
-pub mod exr_io;
 pub mod exr_sequence;
 pub mod pattern;
 pub mod stream;

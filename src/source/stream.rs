@@ -4,20 +4,11 @@
 //! Two layouts are understood:
 //!
 //! * [`PfmStream`]: concatenated Portable FloatMap frames, what `ffmpeg … -c:v pfm -f image2pipe -`
-//!   writes. Each frame is an ASCII header `PF\n<W> <H>\n<scale>\n` (`Pf` for one grey channel)
-//!   followed by `W·H·C` 32-bit floats, little-endian when `scale < 0` and big-endian otherwise.
-//!   Grey frames are replicated to RGB, and samples are divided by `|scale|` when it is not 1, as
-//!   ffmpeg's own PFM decoder does.
-//!
-//!   **Row order.** PFM has two conventions ([`PfmRowOrder`]): Debevec's page, Netpbm and GIMP
-//!   store rows bottom to top; Photoshop — and ffmpeg, whose PFM encoder and decoder (checked
-//!   with ffmpeg 5.1 against `-f rawvideo` of the same frames) store them top to bottom like
-//!   every other Netpbm format. Nothing in the header tells them apart, so the order is a
-//!   setting; the default is ffmpeg's, since a PFM stream on standard input comes from an
-//!   ffmpeg pipe.
-//! * [`RawStream`]: headerless planar `gbrpf32le` (ffmpeg's `-pix_fmt gbrpf32le -f rawvideo`):
-//!   per frame the planes G, B, R, each `W·H` little-endian `f32`, rows top to bottom. Its size
-//!   and frame rate must be given.
+//!   writes, decoded by [`crate::io::pfm`] (which describes the format and its two row orders,
+//!   [`PfmRowOrder`]; the default is ffmpeg's, since a PFM stream on standard input comes from
+//!   an ffmpeg pipe).
+//! * [`RawStream`]: headerless planar `gbrpf32le` (ffmpeg's `-pix_fmt gbrpf32le -f rawvideo`),
+//!   decoded by [`crate::io::raw`]. Its size and frame rate must be given.
 //!
 //! Zero bytes at a frame boundary end the stream cleanly (but standard input with no frame at
 //! all is an error, see [`open_stdin`]); a frame cut short anywhere (in a PFM
@@ -26,50 +17,20 @@
 //! recognised by its first bytes (`PF` or `Pf`), and anything else is rejected at once with a hint
 //! to give the raw layout's size.
 
-use std::io::{BufRead, BufReader, ErrorKind, Read};
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
-use glam::Vec3;
-
 use super::EnvSource;
-use super::exr_io::MAX_TEXELS;
 use crate::error::{Error, Result};
 use crate::frame::EnvFrame;
+use crate::io::pfm::{self, PfmHeader, PfmRowOrder};
+use crate::io::{checked_texels, raw, read_full};
 
 /// The name errors give standard input.
 pub const STDIN_NAME: &str = "<stdin>";
 
 /// Buffer size of the readers: large enough for ffmpeg's pipe writes to arrive in few calls.
 const BUFFER_BYTES: usize = 1 << 20;
-
-/// Reads until `buf` is full or the stream ends; returns how many bytes were read.
-fn read_full(reader: &mut impl Read, buf: &mut [u8], name: &Path) -> Result<usize> {
-    let mut filled = 0;
-    while filled < buf.len() {
-        match reader.read(&mut buf[filled..]) {
-            Ok(0) => break,
-            Ok(n) => filled += n,
-            Err(e) if e.kind() == ErrorKind::Interrupted => {}
-            Err(e) => return Err(Error::io(name, e)),
-        }
-    }
-    Ok(filled)
-}
-
-/// Checks a stream's frame size and returns its texel count.
-fn checked_texels(name: &Path, frame: Option<i64>, width: u32, height: u32) -> Result<usize> {
-    let texels = width as u64 * height as u64;
-    if width == 0 || height == 0 || texels > MAX_TEXELS {
-        return Err(Error::InvalidFile {
-            path: name.to_path_buf(),
-            frame,
-            reason: format!(
-                "frame size {width}x{height} must be at least 1x1 and at most {MAX_TEXELS} texels"
-            ),
-        });
-    }
-    Ok(texels as usize)
-}
 
 /// Checks a frame rate given for a stream.
 fn checked_rate(frame_rate: f64) -> Result<f64> {
@@ -80,30 +41,6 @@ fn checked_rate(frame_rate: f64) -> Result<f64> {
             "frame rate",
             format!("{frame_rate} must be a positive number"),
         ))
-    }
-}
-
-/// The order of the rows of a PFM raster (see the module docs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum PfmRowOrder {
-    /// The first row of the raster is the image's top row: ffmpeg's and Photoshop's order.
-    #[default]
-    TopToBottom,
-    /// The first row of the raster is the image's bottom row: the order of Debevec's
-    /// description, Netpbm (`pamtopfm`) and GIMP.
-    BottomToTop,
-}
-
-impl std::str::FromStr for PfmRowOrder {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "top-down" | "top-to-bottom" | "ffmpeg" => Ok(PfmRowOrder::TopToBottom),
-            "bottom-up" | "bottom-to-top" | "netpbm" => Ok(PfmRowOrder::BottomToTop),
-            _ => Err(format!(
-                "unknown PFM row order `{s}` (expected top-down or bottom-up)"
-            )),
-        }
     }
 }
 
@@ -120,148 +57,6 @@ impl Default for StreamLayout {
     fn default() -> Self {
         StreamLayout::Pfm(PfmRowOrder::default())
     }
-}
-
-/// The header of one PFM frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PfmHeader {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// Whether the frame has one grey channel (`Pf`) rather than RGB (`PF`).
-    pub grey: bool,
-    /// The scale field: its sign gives the byte order (negative: little-endian), its magnitude
-    /// the factor the stored samples are divided by.
-    pub scale: f32,
-}
-
-impl PfmHeader {
-    /// Channels per pixel: 1 or 3.
-    pub fn channels(&self) -> usize {
-        if self.grey { 1 } else { 3 }
-    }
-
-    /// Whether the samples are little-endian.
-    pub fn little_endian(&self) -> bool {
-        self.scale.is_sign_negative()
-    }
-
-    /// Bytes of pixel data after the header.
-    pub fn data_bytes(&self) -> usize {
-        self.width as usize * self.height as usize * self.channels() * 4
-    }
-}
-
-/// What reading a header found.
-enum HeaderRead {
-    /// The stream ended cleanly before the header's first byte.
-    End,
-    /// A complete header.
-    Header(PfmHeader),
-}
-
-/// How a header token appears in messages: its first 16 bytes with everything but printable
-/// ASCII escaped (`\x1b`, `\n`), and `…` when longer, so that binary garbage on standard input
-/// never reaches the terminal raw.
-fn shown(token: &[u8]) -> String {
-    const SHOWN: usize = 16;
-    let mut out: String = token[..token.len().min(SHOWN)].escape_ascii().to_string();
-    if token.len() > SHOWN {
-        out.push('…');
-    }
-    out
-}
-
-/// Reads one whitespace-delimited header token, skipping leading whitespace and consuming the one
-/// whitespace byte that ends it. `None` when the stream ends first.
-fn read_token(reader: &mut impl BufRead, name: &Path) -> Result<Option<Vec<u8>>> {
-    const MAX_TOKEN: usize = 32;
-    let mut token = Vec::new();
-    loop {
-        let mut byte = [0u8; 1];
-        match reader.read(&mut byte) {
-            Ok(0) => return Ok(None),
-            Ok(_) => {}
-            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
-            Err(e) => return Err(Error::io(name, e)),
-        }
-        if byte[0].is_ascii_whitespace() {
-            if token.is_empty() {
-                continue;
-            }
-            return Ok(Some(token));
-        }
-        token.push(byte[0]);
-        if token.len() > MAX_TOKEN {
-            return Ok(Some(token));
-        }
-    }
-}
-
-/// Reads the header of frame `frame`: magic `PF`/`Pf`, width, height and scale, the last followed
-/// by exactly one whitespace byte.
-fn read_header(reader: &mut impl BufRead, name: &Path, frame: i64) -> Result<HeaderRead> {
-    let invalid = |reason: String| Error::InvalidFile {
-        path: name.to_path_buf(),
-        frame: Some(frame),
-        reason,
-    };
-    let mut magic = [0u8; 2];
-    match read_full(reader, &mut magic, name)? {
-        0 => return Ok(HeaderRead::End),
-        2 => {}
-        _ => {
-            return Err(invalid(
-                "the stream ended inside the frame's PFM header".into(),
-            ));
-        }
-    }
-    let grey = match &magic {
-        b"PF" => false,
-        b"Pf" => true,
-        other => {
-            return Err(invalid(format!(
-                "not a PFM frame: it starts with bytes {:02x} {:02x}, not `PF` or `Pf` (for raw \
-                 gbrpf32le give the video size)",
-                other[0], other[1]
-            )));
-        }
-    };
-    let mut field = |what: &str| -> Result<Vec<u8>> {
-        read_token(reader, name)?.ok_or_else(|| {
-            invalid(format!(
-                "the stream ended inside the frame's PFM header (before its {what})"
-            ))
-        })
-    };
-    let (w, h, s) = (field("width")?, field("height")?, field("scale")?);
-    let text = |v: &[u8]| std::str::from_utf8(v).ok().map(str::to_owned);
-    let dim = |v: &[u8], what: &str| {
-        text(v).and_then(|t| t.parse::<u32>().ok()).ok_or_else(|| {
-            invalid(format!(
-                "PFM {what} `{}` is not a whole number; the input is not a PFM stream",
-                shown(v)
-            ))
-        })
-    };
-    let (width, height) = (dim(&w, "width")?, dim(&h, "height")?);
-    let scale = text(&s)
-        .and_then(|t| t.parse::<f32>().ok())
-        .filter(|v| v.is_finite() && *v != 0.0)
-        .ok_or_else(|| {
-            invalid(format!(
-                "PFM scale `{}` is not a finite non-zero number; the input is not a PFM stream",
-                shown(&s)
-            ))
-        })?;
-    checked_texels(name, Some(frame), width, height)?;
-    Ok(HeaderRead::Header(PfmHeader {
-        width,
-        height,
-        grey,
-        scale,
-    }))
 }
 
 /// A stream of concatenated PFM frames from any reader (see the module docs). Frame `k` of the
@@ -311,9 +106,9 @@ impl<R: Read> PfmStream<R> {
             ended: false,
             bytes: Vec::new(),
         };
-        match read_header(&mut stream.reader, &stream.name, 0)? {
-            HeaderRead::End => stream.ended = true,
-            HeaderRead::Header(h) => {
+        match pfm::read_header(&mut stream.reader, &stream.name, 0)? {
+            None => stream.ended = true,
+            Some(h) => {
                 stream.size = Some((h.width, h.height));
                 stream.pending = Some(h);
             }
@@ -357,40 +152,7 @@ impl<R: Read> PfmStream<R> {
                 actual: (header.width, header.height),
             });
         }
-        let (w, h, c) = (
-            header.width as usize,
-            header.height as usize,
-            header.channels(),
-        );
-        let little = header.little_endian();
-        // ffmpeg's decoder reads v = stored / |scale|; 1 leaves the bits untouched.
-        let scale = header.scale.abs();
-        let sample = |k: usize| {
-            let b: [u8; 4] = self.bytes[4 * k..4 * k + 4].try_into().unwrap_or([0; 4]);
-            let v = if little {
-                f32::from_le_bytes(b)
-            } else {
-                f32::from_be_bytes(b)
-            };
-            if scale == 1.0 { v } else { v / scale }
-        };
-        let mut texels = Vec::with_capacity(w * h);
-        for j in 0..h {
-            // Image row j (from the top) is file row j, or h - 1 - j when the file starts at the
-            // bottom.
-            let r = match self.rows {
-                PfmRowOrder::TopToBottom => j,
-                PfmRowOrder::BottomToTop => h - 1 - j,
-            };
-            for i in 0..w {
-                let k = (r * w + i) * c;
-                texels.push(if c == 1 {
-                    Vec3::splat(sample(k))
-                } else {
-                    Vec3::new(sample(k), sample(k + 1), sample(k + 2))
-                });
-            }
-        }
+        let texels = pfm::decode_pixels(&header, &self.bytes, self.rows);
         let env = EnvFrame::new(
             frame,
             frame as f64 / self.frame_rate,
@@ -410,9 +172,9 @@ impl<R: Read + Send> EnvSource for PfmStream<R> {
         }
         let header = match self.pending.take() {
             Some(h) => h,
-            None => match read_header(&mut self.reader, &self.name, self.next) {
-                Ok(HeaderRead::Header(h)) => h,
-                Ok(HeaderRead::End) => {
+            None => match pfm::read_header(&mut self.reader, &self.name, self.next) {
+                Ok(Some(h)) => h,
+                Ok(None) => {
                     self.ended = true;
                     return Ok(None);
                 }
@@ -510,7 +272,7 @@ impl<R: Read> RawStream<R> {
 
     /// Bytes of one frame: three planes of `W·H` floats.
     pub fn frame_bytes(&self) -> usize {
-        self.width as usize * self.height as usize * 12
+        raw::frame_bytes(self.width, self.height)
     }
 }
 
@@ -546,20 +308,7 @@ impl<R: Read + Send> EnvSource for RawStream<R> {
                 ),
             });
         }
-        let n = self.width as usize * self.height as usize;
-        let plane = |p: usize, k: usize| {
-            let o = 4 * (p * n + k);
-            f32::from_le_bytes([
-                self.bytes[o],
-                self.bytes[o + 1],
-                self.bytes[o + 2],
-                self.bytes[o + 3],
-            ])
-        };
-        // Planes in ffmpeg's gbrp order: G (0), B (1), R (2).
-        let texels = (0..n)
-            .map(|k| Vec3::new(plane(2, k), plane(0, k), plane(1, k)))
-            .collect();
+        let texels = raw::decode_gbrpf32le(&self.bytes, self.width, self.height);
         let env = EnvFrame::new(
             frame,
             frame as f64 / self.frame_rate,
@@ -691,6 +440,7 @@ impl EnvSource for NonEmpty {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Vec3;
 
     fn pfm_frame(header: &str, samples: &[f32], little: bool) -> Vec<u8> {
         let mut out = header.as_bytes().to_vec();

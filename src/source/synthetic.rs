@@ -32,8 +32,8 @@ use crate::frame::{EnvFrame, luminance};
 use crate::sampling::rng::{pcg4d, u32_to_unit_f32};
 
 use super::EnvSource;
-use super::exr_io::MAX_TEXELS;
 use super::pattern::FrameRange;
+use crate::io::MAX_TEXELS;
 
 /// The parameters of the synthetic sky.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,5 +1,4 @@
-//! Reading and writing single HDR images: OpenEXR through the `exr` crate, Radiance `.hdr`
-//! through the `image` crate.
+//! OpenEXR reading and writing through the `exr` crate.
 //!
 //! [`read_exr`] accepts every compression the `exr` crate decodes (none, RLE, ZIP, ZIPS, PIZ,
 //! PXR24, B44, B44A, DWAA, DWAB), half, float and uint samples, scan-line and tiled parts (the
@@ -18,18 +17,18 @@
 //! converted row by row, in parallel, straight into the frame (half samples with `half`'s
 //! batched conversion, F16C-accelerated where the CPU has it).
 //!
-//! Both readers take regular files only (a device such as `/dev/zero`, a FIFO or a folder is
-//! refused before it is opened) and refuse images with texels beyond
-//! [`crate::frame::MAX_RADIANCE`], naming the texel.
+//! Like the Radiance reader ([`super::hdr`]), [`read_exr`] takes regular files only (a device
+//! such as `/dev/zero`, a FIFO or a folder is refused before it is opened) and refuses images
+//! with texels beyond [`crate::frame::MAX_RADIANCE`], naming the texel.
 //!
 //! [`write_exr`] writes RGB, half or float, atomically: into a temporary file in the target's
-//! folder, renamed over the target only once complete. (Writing uses the `exr` crate's own
-//! parallel compressor; its input is a valid frame, never user bytes.)
+//! folder, renamed over the target only once complete ([`super::write_atomically`]). (Writing
+//! uses the `exr` crate's own parallel compressor; its input is a valid frame, never user
+//! bytes.)
 
 use std::fmt;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek, SeekFrom};
-use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::io::BufReader;
 use std::path::Path;
 use std::str::FromStr;
 
@@ -43,15 +42,12 @@ use glam::Vec3;
 use half::f16;
 use rayon::prelude::*;
 
+use super::{checked_size, guard, open_with_magic};
 use crate::error::{Error, Result};
 use crate::frame::EnvFrame;
 
-/// The largest image, in texels, that the readers accept (a 16k × 16k map); larger headers
-/// are almost certainly corrupt and would exhaust memory.
-pub const MAX_TEXELS: u64 = 1 << 28;
-
 /// The four bytes every OpenEXR file starts with.
-const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
+pub(super) const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
 
 /// An OpenEXR compression method, named as in OpenEXR's tools.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -314,7 +310,6 @@ fn split_channel_name(name: &str) -> (&str, &str) {
     }
 }
 
-/// The R,G,B (or Y) channel indices of a part, preferring unprefixed channels.
 /// The channel names of `header`.
 fn channel_names(header: &Header) -> Vec<String> {
     header
@@ -341,6 +336,7 @@ fn find_in_layer(names: &[String], prefix: &str, base: &str) -> Option<usize> {
     })
 }
 
+/// The R,G,B (or Y) channel indices of a part, preferring unprefixed channels.
 fn select_in_header(header: &Header) -> Option<[usize; 3]> {
     if header.deep {
         return None;
@@ -476,62 +472,6 @@ fn truncated(path: &Path) -> Error {
     )
 }
 
-/// Runs `f`, turning a panic inside it into [`Error::InvalidFile`] for `path`.
-fn guard<T>(path: &Path, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(result) => result,
-        Err(payload) => {
-            let message = payload
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| payload.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".to_owned());
-            Err(Error::invalid(
-                path,
-                format!("the {what} failed on malformed data ({message})"),
-            ))
-        }
-    }
-}
-
-/// Opens `path` for reading and returns it with its first bytes (up to 16), rewound.
-/// A device (`/dev/zero`), FIFO, socket or folder is refused before it is opened (opening a
-/// FIFO blocks) and again on the open handle.
-fn open_with_magic(path: &Path) -> Result<(BufReader<File>, Vec<u8>)> {
-    let not_regular = || {
-        Error::invalid(
-            path,
-            "not a regular file (a device, FIFO, socket or folder); give an OpenEXR or Radiance \
-             .hdr image file",
-        )
-    };
-    if !std::fs::metadata(path)
-        .map_err(|e| Error::io(path, e))?
-        .is_file()
-    {
-        return Err(not_regular());
-    }
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let meta = file.metadata().map_err(|e| Error::io(path, e))?;
-    if !meta.is_file() {
-        return Err(not_regular());
-    }
-    let len = meta.len();
-    if len == 0 {
-        return Err(Error::invalid(path, "empty file (0 bytes)"));
-    }
-    let mut reader = BufReader::new(file);
-    let mut head = Vec::with_capacity(16);
-    (&mut reader)
-        .take(16)
-        .read_to_end(&mut head)
-        .map_err(|e| Error::io(path, e))?;
-    reader
-        .seek(SeekFrom::Start(0))
-        .map_err(|e| Error::io(path, e))?;
-    Ok((reader, head))
-}
-
 fn check_exr_magic(path: &Path, head: &[u8]) -> Result<()> {
     if head.len() < 4 {
         return Err(Error::invalid(
@@ -548,28 +488,6 @@ fn check_exr_magic(path: &Path, head: &[u8]) -> Result<()> {
     Ok(())
 }
 
-fn checked_size(path: &Path, width: usize, height: usize) -> Result<(u32, u32)> {
-    if width == 0 || height == 0 {
-        return Err(Error::invalid(
-            path,
-            format!("image has no texels ({width}x{height})"),
-        ));
-    }
-    if width as u64 * height as u64 > MAX_TEXELS
-        || width > u32::MAX as usize
-        || height > u32::MAX as usize
-    {
-        return Err(Error::NotSupported {
-            path: path.to_owned(),
-            frame: None,
-            reason: format!(
-                "image of {width}x{height} texels is larger than the limit of {MAX_TEXELS} texels"
-            ),
-        });
-    }
-    Ok((width as u32, height as u32))
-}
-
 /// Reads the pixel part of an EXR file that has R,G,B (or Y) channels into a frame with index
 /// 0 and time 0 (the caller sets both).
 ///
@@ -577,7 +495,7 @@ fn checked_size(path: &Path, width: usize, height: usize) -> Result<(u32, u32)> 
 /// [`Error::Io`] when the file cannot be opened; [`Error::InvalidFile`] for an empty,
 /// truncated, non-EXR, malformed or non-regular file and for texels beyond
 /// [`crate::frame::MAX_RADIANCE`]; [`Error::NotSupported`] for a file without R,G,B or Y
-/// channels, with subsampled channels, deep data or more than [`MAX_TEXELS`] texels.
+/// channels, with subsampled channels, deep data or more than [`MAX_TEXELS`](super::MAX_TEXELS) texels.
 pub fn read_exr(path: impl AsRef<Path>) -> Result<EnvFrame> {
     let path = path.as_ref();
     let (reader, head) = open_with_magic(path)?;
@@ -841,125 +759,6 @@ pub fn exr_info(path: impl AsRef<Path>) -> Result<ExrInfo> {
     })
 }
 
-/// The size `(width, height)` of an image file (EXR or Radiance `.hdr`), from its header.
-///
-/// # Errors
-/// As [`read_image`], for the header only.
-pub fn image_size(path: impl AsRef<Path>) -> Result<(u32, u32)> {
-    let path = path.as_ref();
-    match detect_format(path)? {
-        ImageFormat::Exr => exr_info(path).map(|i| (i.width, i.height)),
-        ImageFormat::Hdr => {
-            let (reader, _) = open_with_magic(path)?;
-            guard(path, "Radiance HDR header reader", || {
-                let (w, h) = image::ImageReader::with_format(reader, image::ImageFormat::Hdr)
-                    .into_dimensions()
-                    .map_err(|e| {
-                        Error::invalid(path, format!("invalid Radiance HDR header: {e}"))
-                    })?;
-                checked_size(path, w as usize, h as usize)
-            })
-        }
-    }
-}
-
-/// Reads a Radiance RGBE (`.hdr`) image into a frame with index 0 and time 0.
-///
-/// # Errors
-/// [`Error::Io`] when the file cannot be opened; [`Error::InvalidFile`] for an empty,
-/// truncated or malformed file.
-pub fn read_hdr(path: impl AsRef<Path>) -> Result<EnvFrame> {
-    let path = path.as_ref();
-    let (reader, head) = open_with_magic(path)?;
-    if !head.starts_with(b"#?") {
-        return Err(Error::invalid(
-            path,
-            "not a Radiance HDR file (it does not start with `#?`)",
-        ));
-    }
-    guard(path, "Radiance HDR decoder", || {
-        let mut decoder = image::ImageReader::with_format(reader, image::ImageFormat::Hdr);
-        decoder.no_limits();
-        let (w, h) = decoder
-            .into_dimensions()
-            .map_err(|e| Error::invalid(path, format!("invalid Radiance HDR header: {e}")))?;
-        checked_size(path, w as usize, h as usize)?;
-        let (reader, _) = open_with_magic(path)?;
-        let mut decoder = image::ImageReader::with_format(reader, image::ImageFormat::Hdr);
-        decoder.no_limits();
-        let image = decoder
-            .decode()
-            .map_err(|e| Error::invalid(path, format!("invalid Radiance HDR data: {e}")))?;
-        let rgb = image.into_rgb32f();
-        let (w, h) = rgb.dimensions();
-        let texels: Vec<Vec3> = rgb
-            .pixels()
-            .map(|p| Vec3::new(p.0[0], p.0[1], p.0[2]))
-            .collect();
-        let frame = EnvFrame::new(0, 0.0, w, h, texels);
-        crate::frame::check_radiance(&frame, path, None)?;
-        Ok(frame)
-    })
-}
-
-/// The image formats dynibl reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ImageFormat {
-    /// OpenEXR.
-    Exr,
-    /// Radiance RGBE (`.hdr`).
-    Hdr,
-}
-
-/// The format of the image at `path` as [`read_image`] decides it: from its magic bytes, else
-/// (for a file too damaged to have them) from its extension.
-///
-/// # Errors
-/// [`Error::Io`] when the file cannot be opened; [`Error::InvalidFile`] for an empty or
-/// non-regular file; [`Error::NotSupported`] when neither the contents nor the extension name
-/// a format dynibl reads.
-pub fn image_format(path: impl AsRef<Path>) -> Result<ImageFormat> {
-    detect_format(path.as_ref())
-}
-
-/// The format of `path`, from its magic bytes, else from its extension.
-fn detect_format(path: &Path) -> Result<ImageFormat> {
-    let (_, head) = open_with_magic(path)?;
-    if head.starts_with(&EXR_MAGIC) {
-        return Ok(ImageFormat::Exr);
-    }
-    if head.starts_with(b"#?") {
-        return Ok(ImageFormat::Hdr);
-    }
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        // The readers say what is wrong with the contents.
-        Some("exr") => Ok(ImageFormat::Exr),
-        Some("hdr" | "pic" | "rgbe") => Ok(ImageFormat::Hdr),
-        _ => Err(Error::NotSupported {
-            path: path.to_owned(),
-            frame: None,
-            reason: "unknown image format (dynibl reads OpenEXR and Radiance .hdr)".to_owned(),
-        }),
-    }
-}
-
-/// Reads an OpenEXR or Radiance `.hdr` image, recognised by its magic bytes (or, failing
-/// that, its extension), into a frame with index 0 and time 0.
-///
-/// # Errors
-/// As [`read_exr`] and [`read_hdr`]; [`Error::NotSupported`] for any other format.
-pub fn read_image(path: impl AsRef<Path>) -> Result<EnvFrame> {
-    let path = path.as_ref();
-    match detect_format(path)? {
-        ImageFormat::Exr => read_exr(path),
-        ImageFormat::Hdr => read_hdr(path),
-    }
-}
-
 /// Writes `frame` as an RGB EXR file with the given compression, precision and attributes.
 /// The file appears complete or not at all: it is written to a temporary file in the same
 /// folder and renamed over `path` once flushed to disk. With [`Precision::Half`], finite values
@@ -1004,7 +803,7 @@ pub fn write_exr(
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     let texels = frame.texels();
 
-    crate::output::write_atomically(path, |writer| {
+    super::write_atomically(path, |writer| {
         let written = match options.precision {
             Precision::Half => {
                 let clamped = texels
@@ -1044,30 +843,5 @@ pub fn write_exr(
             exr::error::Error::Io(io) => Error::io(path, io),
             other => Error::invalid(path, format!("the OpenEXR encoder failed: {other}")),
         })
-    })
-}
-
-/// Writes `frame` as a Radiance RGBE `.hdr` file, atomically like [`write_exr`]. Useful for
-/// tests and for tools that do not read EXR.
-///
-/// # Errors
-/// [`Error::Io`] when the file cannot be written (no file is left behind).
-pub fn write_hdr(path: impl AsRef<Path>, frame: &EnvFrame) -> Result<()> {
-    use image::ImageEncoder;
-    let path = path.as_ref();
-    let bytes: Vec<f32> = frame
-        .texels()
-        .iter()
-        .flat_map(|t| t.max(Vec3::ZERO).to_array())
-        .collect();
-    crate::output::write_atomically(path, |writer| {
-        image::codecs::hdr::HdrEncoder::new(writer)
-            .write_image(
-                bytemuck::cast_slice(&bytes),
-                frame.width(),
-                frame.height(),
-                image::ExtendedColorType::Rgb32F,
-            )
-            .map_err(|e| Error::invalid(path, format!("the Radiance HDR encoder failed: {e}")))
     })
 }
