@@ -12,12 +12,12 @@ use std::process::{Command, Stdio};
 
 use dynibl::Error;
 use dynibl::frame::Frame;
+use dynibl::io::video::{colour, quantise_linear};
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::output::video::{
-    ContentLightLevel, FrameRate, VideoCodec, VideoSinkOptions, open_sink, quantise_linear,
+    ContentLightLevel, FrameRate, VideoCodec, VideoSinkOptions, open_sink,
 };
 use dynibl::source::EnvSource;
-use dynibl::source::video::colour;
 use dynibl::source::video::{VideoSource, VideoSourceOptions};
 use glam::Vec3;
 use serde_json::Value;
@@ -865,7 +865,7 @@ fn non_video_inputs_and_bad_outputs_are_clear_errors() {
     );
     // … unless the caller names it.
     let opts = VideoSourceOptions {
-        transfer: Some(dynibl::source::video::Transfer::Pq),
+        transfer: Some(dynibl::io::video::Transfer::Pq),
         ..Default::default()
     };
     let frames: Vec<_> = VideoSource::open(p("untagged.mkv"), opts)

@@ -129,7 +129,7 @@ impl EnvArgs {
             || spec == "-"
             || spec.eq_ignore_ascii_case(source::SYNTHETIC_SPEC)
             || SequencePattern::looks_like_pattern(&self.env)
-            || source::video::has_video_extension(std::path::Path::new(spec)))
+            || dynibl::io::video::has_video_extension(std::path::Path::new(spec)))
     }
 
     /// The frames generated without --frames: --frame-count, else one frame of a single image
@@ -154,7 +154,7 @@ impl EnvArgs {
             return Some(r.to_vec());
         }
         let spec = self.env.trim();
-        if spec == "-" || source::video::has_video_extension(std::path::Path::new(spec)) {
+        if spec == "-" || dynibl::io::video::has_video_extension(std::path::Path::new(spec)) {
             return None;
         }
         if SequencePattern::looks_like_pattern(&self.env) {

@@ -4,7 +4,9 @@
 //!   with a chosen compression, precision and header attributes;
 //! * [`hdr`]: Radiance RGBE (`.hdr`) images;
 //! * [`pfm`]: Portable FloatMap frames, the layout of ffmpeg's PFM pipes, read and written;
-//! * [`raw`]: headerless planar `gbrpf32le` frames (ffmpeg's raw video).
+//! * [`raw`]: headerless planar `gbrpf32le` frames (ffmpeg's raw video);
+//! * [`video`]: HDR video — the colour mathematics of PQ, HLG and the SDR curves, the FFmpeg
+//!   helpers that decoding and encoding share, and the linear encoding of dynibl's FFV1 files.
 //!
 //! Here too: [`read_image`], which tells EXR from `.hdr` by the file's first bytes, the size
 //! limit [`MAX_TEXELS`] of the image and stream readers, and [`write_atomically`], through
@@ -20,6 +22,7 @@ pub mod exr;
 pub mod hdr;
 pub mod pfm;
 pub mod raw;
+pub mod video;
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, ErrorKind, Read, Seek, SeekFrom, Write};

@@ -50,9 +50,10 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::frame::Frame;
+use crate::io::video::colour::{self, Chromaticities};
+use crate::io::video::ffmpeg::{ffmpeg_error, ffmpeg_file_url, fill_plane, yuv420};
+use crate::io::video::{LINEAR_SCALE_TAG, quantise_linear};
 use crate::output::tonemap::{DisplayTransform, srgb_encode};
-use crate::source::video::colour::{self, Chromaticities};
-use crate::source::video::{LINEAR_SCALE_TAG, ffmpeg_error, ffmpeg_file_url};
 
 /// The encodings [`VideoSink`] writes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -724,17 +725,6 @@ impl VideoSink {
     }
 }
 
-/// FFV1's code of one linear channel: `round(clamp(v / scale, 0, 1) · 65535)`, non-finite
-/// values as 0.
-#[inline]
-pub fn quantise_linear(v: f32, scale: f32) -> u16 {
-    if v.is_finite() {
-        ((v / scale).clamp(0.0, 1.0) * 65535.0).round() as u16
-    } else {
-        0
-    }
-}
-
 fn frame_error(path: &Path, frame: i64, reason: String) -> Error {
     Error::InvalidFile {
         path: path.to_path_buf(),
@@ -782,87 +772,6 @@ fn plausible_dts(pts: Option<i64>, dts: Option<i64>, last: Option<i64>) -> Optio
     match dts {
         Some(d) if d <= pts && d >= pts - MAX_REORDER_FRAMES && after_last(d) => Some(d),
         _ => Some(last.map_or(pts, |l| (l + 1).min(pts))),
-    }
-}
-
-/// One plane's samples, row-major, with its width and height.
-type Plane = (Vec<u16>, usize, usize);
-
-/// Converts pixels to Y′CbCr 4:2:0 codes at `bits` per sample, limited range. `pixel` maps a
-/// radiance to (Y′, Cb, Cr) and a statistic (its `max(R, G, B)` in cd/m², for HDR10). Chroma is
-/// sited as H.264/H.265 assume by default (left: horizontally on even luma columns, vertically
-/// between rows): the filter is `[1 2 1]/4` across columns times `[1 1]/2` across the two rows.
-/// Returns the Y, Cb, Cr planes and the statistic's maximum and sum.
-fn yuv420(
-    pixels: &[Vec3],
-    w: usize,
-    h: usize,
-    bits: u32,
-    pixel: impl Fn(Vec3) -> (Vec3, f32) + Sync,
-) -> ([Plane; 3], (f32, f64)) {
-    let (cw, ch) = (w / 2, h / 2);
-    let mut y = vec![0u16; w * h];
-    let mut cb = vec![0u16; cw * ch];
-    let mut cr = vec![0u16; cw * ch];
-    let stats = y
-        .par_chunks_mut(2 * w)
-        .zip(cb.par_chunks_mut(cw))
-        .zip(cr.par_chunks_mut(cw))
-        .enumerate()
-        .map(|(pair, ((y_rows, cb_row), cr_row))| {
-            let mut max = 0.0f32;
-            let mut sum = 0.0f64;
-            // The pair's two rows in Y′CbCr, and the vertical chroma average per column.
-            let mut column_chroma = vec![glam::Vec2::ZERO; w];
-            for dy in 0..2 {
-                let src = &pixels[(2 * pair + dy) * w..(2 * pair + dy + 1) * w];
-                for (i, &c) in src.iter().enumerate() {
-                    let (ycc, stat) = pixel(c);
-                    max = max.max(stat);
-                    sum += stat as f64;
-                    y_rows[dy * w + i] = colour::quantise(ycc.x, bits, false, false);
-                    column_chroma[i] += 0.5 * glam::Vec2::new(ycc.y, ycc.z);
-                }
-            }
-            for k in 0..cw {
-                let centre = 2 * k;
-                let left = centre.saturating_sub(1);
-                let right = (centre + 1).min(w - 1);
-                let c = 0.25 * column_chroma[left]
-                    + 0.5 * column_chroma[centre]
-                    + 0.25 * column_chroma[right];
-                cb_row[k] = colour::quantise(c.x, bits, false, true);
-                cr_row[k] = colour::quantise(c.y, bits, false, true);
-            }
-            (max, sum)
-        })
-        .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1 + b.1));
-    ([(y, w, h), (cb, cw, ch), (cr, cw, ch)], stats)
-}
-
-/// Copies `width × height` samples into plane `p` of `picture`, one byte each
-/// (`bytes == 1`) or 16-bit little-endian.
-fn fill_plane(
-    picture: &mut ffmpeg::frame::Video,
-    p: usize,
-    data: &[u16],
-    width: usize,
-    height: usize,
-    bytes: usize,
-) {
-    let stride = picture.stride(p);
-    let dst = picture.data_mut(p);
-    for (j, src) in data.chunks_exact(width).take(height).enumerate() {
-        let row = &mut dst[j * stride..j * stride + width * bytes];
-        if bytes == 1 {
-            for (d, &s) in row.iter_mut().zip(src) {
-                *d = s as u8;
-            }
-        } else {
-            for (d, &s) in row.chunks_exact_mut(2).zip(src) {
-                d.copy_from_slice(&s.to_le_bytes());
-            }
-        }
     }
 }
 

@@ -215,7 +215,7 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn EnvSource>> {
             opts.frame_rate,
         )?));
     }
-    if video::has_video_extension(std::path::Path::new(trimmed)) {
+    if crate::io::video::has_video_extension(std::path::Path::new(trimmed)) {
         let video_opts = video::VideoSourceOptions {
             frames: opts.frames.clone(),
             ..Default::default()
