@@ -28,8 +28,8 @@
 //!   frame (`env`, `brdf`, `mis`, `bir`) and temporal (`pf`, `restir`).
 //! * [`pipeline`]: the pipelined streamer — source, filter + CDF rebuild, render and encode on
 //!   threads of their own joined by bounded channels — with its profile and early stop.
-//! * [`output`]: writing rendered frames — tonemapped PNG, PFM streams on standard output and
-//!   encoded video.
+//! * [`output`]: the last stage, [`FrameSink`](output::FrameSink)s writing rendered frames —
+//!   EXR and tonemapped PNG sequences, PFM streams on standard output and encoded video.
 //! * [`metrics`]: RMSE, relMSE, PSNR and the flicker metric tRMSE.
 //! * [`evaluation`]: the equal-rays / equal-time benchmark behind `dynibl evaluate`.
 //! * [`error`]: the crate's [`Error`], grouped by cause, naming the file and frame at fault.

@@ -8,7 +8,8 @@
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
-use dynibl::pipeline::{self, EnvPreparer, FrameSink, PipelineConfig, RenderJob, Stage};
+use dynibl::output::FrameSink;
+use dynibl::pipeline::{self, EnvPreparer, PipelineConfig, RenderJob, Stage};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::exr_sequence::ExrSequence;
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};

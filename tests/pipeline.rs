@@ -10,9 +10,9 @@ use dynibl::estimator::{
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::io::exr::{ExrWriteOptions, read_exr};
+use dynibl::output::{ExrSequenceSink, FrameSink};
 use dynibl::pipeline::{
-    self, EnvPreparer, ExrSequenceSink, FrameSink, PipelineConfig, PipelineError, Prepare,
-    RenderJob, Stage, StageError,
+    self, EnvPreparer, PipelineConfig, PipelineError, Prepare, RenderJob, Stage, StageError,
 };
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::bvh::Bvh;

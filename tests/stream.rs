@@ -8,9 +8,8 @@ use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
 use dynibl::frame::EnvFrame;
 use dynibl::io::exr::{ExrWriteOptions, read_exr};
-use dynibl::pipeline::{
-    self, EnvPreparer, ExrSequenceSink, PipelineConfig, RenderJob, Stage, StageError,
-};
+use dynibl::output::ExrSequenceSink;
+use dynibl::pipeline::{self, EnvPreparer, PipelineConfig, RenderJob, Stage, StageError};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::pattern::SequencePattern;

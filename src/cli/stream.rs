@@ -19,9 +19,10 @@ use dynibl::io::pfm::{PfmRowOrder, PfmWriter};
 use dynibl::output::stream::STDOUT_NAME;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
+use dynibl::output::{ExrSequenceSink, FrameSink, PngSequenceSink};
 use dynibl::pipeline::{
-    self, EnvPreparer, ExrSequenceSink, FrameSink, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig,
-    PipelineError, PngSequenceSink, RenderJob, StageError, StopOnFlag,
+    self, EnvPreparer, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig, PipelineError, RenderJob,
+    StageError, StopOnFlag,
 };
 use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};

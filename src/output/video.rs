@@ -813,7 +813,7 @@ fn replace_in_file(path: &Path, from: &[u8], to: &[u8]) -> Result<usize> {
     Ok(offsets.len())
 }
 
-impl crate::pipeline::FrameSink for VideoSink {
+impl super::FrameSink for VideoSink {
     fn write(&mut self, frame: &Frame) -> Result<()> {
         VideoSink::write(self, frame)
     }

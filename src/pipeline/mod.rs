@@ -37,7 +37,8 @@
 //! ```
 //! use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
 //! use dynibl::frame::Frame;
-//! use dynibl::pipeline::{self, EnvPreparer, FrameSink, PipelineConfig, RenderJob};
+//! use dynibl::output::FrameSink;
+//! use dynibl::pipeline::{self, EnvPreparer, PipelineConfig, RenderJob};
 //! use dynibl::scene::{LoadOptions, Scene};
 //! use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 //!
@@ -63,13 +64,11 @@
 
 pub mod prepare;
 pub mod report;
-pub mod sink;
 mod stages;
 pub mod stop;
 
 pub use prepare::{EnvPreparer, InvalidTexels, Prepare, RenderJob};
 pub use report::{PipelineReport, QueueReport, StageReport};
-pub use sink::{ExrSequenceSink, FrameSink, PngSequenceSink};
 pub use stop::StopOnFlag;
 
 use std::fmt;
@@ -80,6 +79,7 @@ use crossbeam_channel::bounded;
 use self::report::StageStats;
 use self::stages::{Failure, Outcome};
 use crate::error::Error;
+use crate::output::FrameSink;
 use crate::source::EnvSource;
 
 /// The stages, in pipeline order.

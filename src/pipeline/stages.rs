@@ -12,10 +12,11 @@ use std::time::Instant;
 use crossbeam_channel::{Receiver, Sender, bounded, select};
 
 use super::report::StageStats;
-use super::{FrameSink, Prepare, RenderJob, Stage, StageError};
+use super::{Prepare, RenderJob, Stage, StageError};
 use crate::error::Result;
 use crate::estimator::FrameInput;
 use crate::frame::{EnvFrame, Frame};
+use crate::output::FrameSink;
 use crate::sampling::env::EnvDistribution;
 use crate::source::EnvSource;
 
