@@ -14,9 +14,9 @@ use dynibl::estimator::particle_filter::{
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
 use dynibl::estimator::{EstimatorConfig, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
+use dynibl::io::exr::{Compression, ExrWriteOptions, Precision};
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
-use dynibl::source::exr_io::{Compression, ExrWriteOptions, Precision};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::SyntheticConfig;
 use dynibl::source::{self, EnvSource, SourceOptions};
@@ -134,7 +134,7 @@ impl EnvArgs {
             || spec == "-"
             || spec.eq_ignore_ascii_case(source::SYNTHETIC_SPEC)
             || SequencePattern::looks_like_pattern(&self.env)
-            || source::video::has_video_extension(std::path::Path::new(spec)))
+            || dynibl::io::video::has_video_extension(std::path::Path::new(spec)))
     }
 
     /// The frames generated without --frames: --frame-count, else one frame of a single image
@@ -159,7 +159,7 @@ impl EnvArgs {
             return Some(r.to_vec());
         }
         let spec = self.env.trim();
-        if spec == "-" || source::video::has_video_extension(std::path::Path::new(spec)) {
+        if spec == "-" || dynibl::io::video::has_video_extension(std::path::Path::new(spec)) {
             return None;
         }
         if SequencePattern::looks_like_pattern(&self.env) {

@@ -15,15 +15,14 @@ use super::signals::Interrupt;
 use dynibl::Error;
 use dynibl::estimator::{self, FrameInput, RenderStats, ShadingPoints};
 use dynibl::frame::Frame;
-use dynibl::output::stream::PfmWriter;
+use dynibl::io::pfm::PfmRowOrder;
+use dynibl::io::pfm::PfmWriter;
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
-use dynibl::pipeline::{
-    EnvPreparer, ExrSequenceSink, FrameSink, PngSequenceSink, Prepare, RenderJob, StopOnFlag,
-};
+use dynibl::output::{ExrSequenceSink, FrameSink, PngSequenceSink};
+use dynibl::pipeline::{EnvPreparer, Prepare, RenderJob, StopOnFlag};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::pattern::SequencePattern;
-use dynibl::source::stream::PfmRowOrder;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

@@ -7,13 +7,14 @@ use super::args::RenderOptions;
 use super::render_path::{Environment, Outputs, RenderPath, Schedule, VideoOutput};
 use super::{CliError, f32_in, parse_positive_f64, parse_size, usize_in};
 use dynibl::Error;
+use dynibl::io::pfm::PfmRowOrder;
 use dynibl::output::stream::STDOUT_NAME;
 use dynibl::output::video::VideoCodec;
 use dynibl::pipeline::{
     self, MAX_CAPACITY, MAX_STAGE_THREADS, PipelineConfig, PipelineError, StageError,
 };
 use dynibl::source::pattern::SequencePattern;
-use dynibl::source::stream::{self as stdin_stream, PfmRowOrder, StreamLayout};
+use dynibl::source::stream::{self as stdin_stream, StreamLayout};
 use std::path::PathBuf;
 
 /// The help heading of the options only `stream` has.
