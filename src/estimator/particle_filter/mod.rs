@@ -95,14 +95,17 @@
 //!   5. *Estimate* `L̂_c` as above, tracing the visibility of particles that moved.
 //!
 //! ## Why the estimate is unbiased
-//! `Ẑ_c` is unbiased in every frame on its own (each of its samples is drawn from a density that
-//! covers the integrand, [`normaliser`]) and its random numbers are independent of the
+//! `Ẑ_c` is unbiased in every frame (each of its samples is drawn from a density that covers
+//! the integrand, and its glossy residual, carried over from the last frame as a control
+//! variate, by induction; [`normaliser`]) and its random numbers are independent of the
 //! particles', so the expectation of `lum(Ẑ) · Σ W (1 − V) h_c` factors into
-//! `Z · E[Σ W (1 − V) h_c]`. The weighted mean is taken over a particle system weighted for
+//! `Z · E[Σ W (1 − V) h_c]`. (The last frame's `Ẑ`, whose errors this frame's shares through
+//! common lattice shifts and the carried residual, shapes the particle distribution — see below
+//! — and so reaches the weighted mean only through its `O(1/N)` self-normalisation term.) The weighted mean is taken over a particle system weighted for
 //! `π_t` (BIR; capped reweighting plus births; unbiased resampling; `π_t`-invariant moves, which
 //! preserve proper weighting exactly), so its bias is that of SMC's self-normalisation, `O(1/N)`,
 //! and it vanishes where `V` is constant over the support of `π_t`. Nothing of the estimate's
-//! *scale* is carried from frame to frame: the previous `Ẑ` only sets the relative mass of
+//! *scale* is chained from frame to frame: the previous `Ẑ` only sets the relative mass of
 //! particles and births, which shapes the particle distribution, not the scale of `L̂`, so no
 //! error accumulates over frames (the chained SMC ratio `Ẑ_{t−1} Σ W w`, and any blend of it with
 //! fresh estimates by a gain computed from the current frame's weights, drifts by several percent
@@ -113,11 +116,13 @@
 //! `N` radiance lookups (reweighting, batched per chunk of points so that their cache misses
 //! overlap), `⌈b N⌉` births (environment samples), `⌈f N⌉ K` proposals for the move fraction
 //! `f`, the normaliser (one multiply-add per shared direction and channel, shared across a run
-//! of points with the same normals, plus the residual's samples and one BRDF evaluation per
-//! bright texel at glossy points), and shadow rays only for particles that moved or are new
+//! of points with the same normals, plus the residual's samples — two radiance lookups each
+//! when the last frame's residual is carried — and one BRDF evaluation per bright texel at
+//! glossy points), and shadow rays only for particles that moved or are new
 //! (about `f N / 2` with the defaults), plus `R` rays towards the bright texels when they are
-//! apart. Per frame, not per point: the normaliser's shared set
-//! (one pass over the map, its distribution rebuilt) and a copy of the frame.
+//! apart. Per frame, not per point: the normaliser's shared set (one pass over the map, its
+//! distribution rebuilt), the map's change since the last frame (one pass over both) and a copy
+//! of the frame.
 //! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
 //! frequency and ESS.
 //!
