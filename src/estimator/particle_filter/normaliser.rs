@@ -770,7 +770,7 @@ pub struct FrameNormaliser<'a> {
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
     pub seed: u32,
-    /// The `frame` key of the residual's samples: [`CRN_FRAME`] for common random numbers
+    /// The `frame` key of the residual's samples: [`FrameNormaliser::CRN_FRAME`] for common random numbers
     /// across frames, else the sequence index (fresh numbers, for a carried residual).
     pub frame_key: u32,
     /// Residual samples per glossy point.
