@@ -11,6 +11,12 @@
 //! ([`per_frame`], [`bir`]) start afresh every frame; later methods keep state between frames
 //! behind the same [`Estimator`] contract.
 //!
+//! Every method's image comes out of one per-pixel loop, [`render_points_with_state`]: each
+//! pixel is the mean of its shading points' estimates, background points showing the
+//! environment. The reservoir method updates each point's share of its state in place there;
+//! the per-frame methods, and the particle filter (whose update has already made every
+//! point's estimate), use its stateless form [`render_points`].
+//!
 //! Random numbers come from [`SampleStream`] keyed by (seed, frame, shading point, sample), so
 //! an image does not depend on thread count or scheduling.
 
@@ -241,11 +247,39 @@ impl<T: Default + Send> Scratch for T {}
 
 /// Renders a frame by estimating every surface point independently with `estimate(point,
 /// point_index, scratch)` and averaging each pixel's points; background points show the
-/// environment. Rows run in parallel; `S` is per-worker scratch space.
+/// environment. Rows run in parallel; `S` is per-worker scratch space. The per-pixel loop is
+/// [`render_points_with_state`]'s, with no state.
 pub fn render_points<S: Scratch>(
     points: &ShadingPoints,
     input: &FrameInput<'_>,
     estimate: impl Fn(&SurfacePoint, u32, &mut S) -> PointEstimate + Sync,
+) -> (Frame, RenderStats) {
+    let mut no_state = vec![(); points.points().len()];
+    render_points_with_state(points, input, &mut no_state, |p, index, _, scratch| {
+        estimate(p, index, scratch)
+    })
+}
+
+/// Renders a frame of a stateful estimator: every surface point is estimated with
+/// `estimate(point, point_index, point_state, scratch)`, where `point_state` is the point's
+/// share of `state` — `slots = state.len() / points.points().len()` consecutive entries per
+/// shading point, background points' included (point `i`'s are `state[i * slots .. (i + 1) *
+/// slots]`), so each point may update its own state in place.
+///
+/// This is the one per-pixel loop of the estimators: each pixel's colour is the sum of its
+/// `per_pixel` points' radiance, added in order from zero, divided by `per_pixel as f32`;
+/// background points contribute the environment's radiance from their direction, surface
+/// points the estimate's radiance, and only surface points count in the [`RenderStats`]. Rows
+/// run in parallel; `S` is per-worker scratch space.
+///
+/// # Panics
+/// If `state.len()` is not a positive multiple of the number of shading points (unless there
+/// are none).
+pub fn render_points_with_state<T: Send, S: Scratch>(
+    points: &ShadingPoints,
+    input: &FrameInput<'_>,
+    state: &mut [T],
+    estimate: impl Fn(&SurfacePoint, u32, &mut [T], &mut S) -> PointEstimate + Sync,
 ) -> (Frame, RenderStats) {
     let (w, h, spp) = (
         points.width() as usize,
@@ -253,11 +287,22 @@ pub fn render_points<S: Scratch>(
         points.per_pixel() as usize,
     );
     let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
+    let n = points.points().len();
+    if w == 0 || h == 0 || n == 0 {
+        return (frame, RenderStats::default());
+    }
+    let slots = state.len() / n;
+    assert!(
+        slots > 0 && state.len() == slots * n,
+        "{} state entries for {n} shading points",
+        state.len()
+    );
     let stats = frame
         .pixels
         .par_chunks_mut(w)
+        .zip(state.par_chunks_mut(w * spp * slots))
         .enumerate()
-        .map_init(S::default, |scratch, (y, row)| {
+        .map_init(S::default, |scratch, (y, (row, row_state))| {
             let mut stats = RenderStats::default();
             for (x, out) in row.iter_mut().enumerate() {
                 let first = (y * w + x) * spp;
@@ -266,7 +311,13 @@ pub fn render_points<S: Scratch>(
                     sum += match p {
                         ShadingPoint::Background(dir) => input.env.radiance(*dir),
                         ShadingPoint::Surface(s) => {
-                            let e = estimate(s, (first + k) as u32, scratch);
+                            let local = (x * spp + k) * slots;
+                            let e = estimate(
+                                s,
+                                (first + k) as u32,
+                                &mut row_state[local..local + slots],
+                                scratch,
+                            );
                             stats.shadow_rays += e.shadow_rays as u64;
                             stats.shading_samples += e.shading_samples as u64;
                             stats.surface_points += 1;
@@ -282,7 +333,7 @@ pub fn render_points<S: Scratch>(
             a += b;
             a
         });
-    debug_assert!(h == 0 || frame.pixels.len() == w * h);
+    debug_assert!(frame.pixels.len() == w * h);
     (frame, stats)
 }
 

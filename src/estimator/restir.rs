@@ -170,8 +170,8 @@
 //! Global Illumination", EGSR 2005.
 
 use super::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, stream, visible,
+    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoints,
+    SurfacePoint, render_points_with_state, stream, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, Frame, luminance};
@@ -628,64 +628,22 @@ impl Estimator for Restir {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (Frame, RenderStats) {
-        let (w, h, per_pixel) = (
-            points.width() as usize,
-            points.height() as usize,
-            points.per_pixel() as usize,
-        );
-        let slots = self.slots_per_point();
-        let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
+        let (w, h) = (points.width(), points.height());
         let mut state = self.begin_frame(points.points().len(), input);
-        if w == 0 || h == 0 {
-            self.end_frame(state, input);
-            return (frame, RenderStats::default());
-        }
-        if self.options.spatial_neighbours > 0 && self.config.spp > 0 {
-            let stats = self.render_spatiotemporal(points, bvh, input, &mut state, &mut frame);
-            self.end_frame(state, input);
-            return (frame, stats);
-        }
-        let this = &*self;
-        let row_points = w * per_pixel;
-        let stats = frame
-            .pixels
-            .par_chunks_mut(w)
-            .zip(state.par_chunks_mut(row_points * slots))
-            .enumerate()
-            .map(|(y, (row, row_state))| {
-                let mut stats = RenderStats::default();
-                for (x, out) in row.iter_mut().enumerate() {
-                    let first = (y * w + x) * per_pixel;
-                    let mut sum = Vec3::ZERO;
-                    for s in 0..per_pixel {
-                        let index = first + s;
-                        let local = (x * per_pixel + s) * slots;
-                        sum += match &points.points()[index] {
-                            ShadingPoint::Background(dir) => input.env.radiance(*dir),
-                            ShadingPoint::Surface(p) => {
-                                let e = this.estimate_point(
-                                    p,
-                                    bvh,
-                                    input,
-                                    index as u32,
-                                    &mut row_state[local..local + slots],
-                                );
-                                stats.shadow_rays += e.shadow_rays as u64;
-                                stats.shading_samples += e.shading_samples as u64;
-                                stats.surface_points += 1;
-                                e.radiance
-                            }
-                        };
-                    }
-                    *out = sum / per_pixel as f32;
-                }
-                stats
+        let result = if w == 0 || h == 0 {
+            (
+                Frame::black(input.env.index, input.env.time, w, h),
+                RenderStats::default(),
+            )
+        } else if self.options.spatial_neighbours > 0 && self.config.spp > 0 {
+            self.render_spatiotemporal(points, bvh, input, &mut state)
+        } else {
+            let this = &*self;
+            render_points_with_state::<_, ()>(points, input, &mut state, |p, index, r, _| {
+                this.estimate_point(p, bvh, input, index, r)
             })
-            .reduce(RenderStats::default, |mut a, b| {
-                a += b;
-                a
-            });
+        };
         self.end_frame(state, input);
-        (frame, stats)
+        result
     }
 }

@@ -4,8 +4,8 @@
 
 use super::{At, Reservoir, Restir, reflectance};
 use crate::estimator::{
-    FrameInput, PointEstimate, RenderStats, ShadingPoint, ShadingPoints, SurfacePoint, stream,
-    visible,
+    FrameInput, PointEstimate, RenderStats, ShadingPoint, ShadingPoints, SurfacePoint,
+    render_points_with_state, stream, visible,
 };
 use crate::frame::{Frame, luminance};
 use crate::scene::bvh::Bvh;
@@ -63,8 +63,7 @@ impl Restir {
         bvh: &Bvh,
         input: &FrameInput<'_>,
         state: &mut [Reservoir],
-        frame: &mut Frame,
-    ) -> RenderStats {
+    ) -> (Frame, RenderStats) {
         let (w, per_pixel) = (points.width() as usize, points.per_pixel() as usize);
         let slots = self.slots_per_point();
         let row_slots = w * per_pixel * slots;
@@ -109,51 +108,21 @@ impl Restir {
             temporal: &temporal,
             slots,
         };
-        let mut stats = frame
-            .pixels
-            .par_chunks_mut(w)
-            .zip(state.par_chunks_mut(row_slots))
-            .enumerate()
-            .map(|(y, (row, row_state))| {
-                let mut stats = RenderStats::default();
-                for (x, out) in row.iter_mut().enumerate() {
-                    let first = (y * w + x) * per_pixel;
-                    let mut sum = Vec3::ZERO;
-                    for s in 0..per_pixel {
-                        let index = first + s;
-                        sum += match &points.points()[index] {
-                            ShadingPoint::Background(dir) => input.env.radiance(*dir),
-                            ShadingPoint::Surface(p) => {
-                                let mut e = PointEstimate::default();
-                                let local = (x * per_pixel + s) * slots;
-                                let mut radiance = Vec3::ZERO;
-                                for k in 0..slots {
-                                    radiance += self.spatial_reservoir(
-                                        &grid,
-                                        p,
-                                        (x, y, index),
-                                        k,
-                                        &mut row_state[local + k],
-                                        &mut e,
-                                    );
-                                }
-                                stats.shadow_rays += e.shadow_rays as u64;
-                                stats.shading_samples += e.shading_samples as u64;
-                                stats.surface_points += 1;
-                                radiance / slots as f32
-                            }
-                        };
-                    }
-                    *out = sum / per_pixel as f32;
+        let (frame, mut stats) =
+            render_points_with_state::<_, ()>(points, input, state, |p, index, kept, _| {
+                let pixel = index as usize / per_pixel;
+                let (x, y) = (pixel % w, pixel / w);
+                let mut e = PointEstimate::default();
+                let mut radiance = Vec3::ZERO;
+                for (k, r) in kept.iter_mut().enumerate() {
+                    radiance +=
+                        self.spatial_reservoir(&grid, p, (x, y, index as usize), k, r, &mut e);
                 }
-                stats
-            })
-            .reduce(RenderStats::default, |mut a, b| {
-                a += b;
-                a
+                e.radiance = radiance / slots as f32;
+                e
             });
         stats.shading_samples += temporal_samples;
-        stats
+        (frame, stats)
     }
 
     /// The spatial resampling of reservoir `k` of point `index` (at pixel `(x, y)`), its

@@ -145,8 +145,8 @@ pub use normaliser::NormaliserOptions;
 pub use resample::ResamplingScheme;
 
 use super::{
-    Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoint, ShadingPoints,
-    SurfacePoint, stream, visible,
+    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
+    ShadingPoints, SurfacePoint, render_points, stream, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, Frame, luminance};
@@ -678,32 +678,12 @@ impl Estimator for ParticleFilter {
         input: &FrameInput<'_>,
     ) -> (Frame, RenderStats) {
         let stats = self.step(points.points(), bvh, input);
-        let (w, h, pp) = (
-            points.width() as usize,
-            points.height() as usize,
-            points.per_pixel() as usize,
-        );
-        let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
-        if w > 0 {
-            let all = points.points();
-            let radiance = &self.radiance;
-            frame
-                .pixels
-                .par_chunks_mut(w)
-                .enumerate()
-                .for_each(|(y, row)| {
-                    for (x, out) in row.iter_mut().enumerate() {
-                        let first = (y * w + x) * pp;
-                        let sum: Vec3 = (first..first + pp)
-                            .map(|i| match &all[i] {
-                                ShadingPoint::Background(dir) => input.env.radiance(*dir),
-                                ShadingPoint::Surface(_) => radiance[i],
-                            })
-                            .sum();
-                        *out = sum / pp as f32;
-                    }
-                });
-        }
+        // `step` made every point's estimate and counted the work: the pass only averages them.
+        let radiance = &self.radiance;
+        let (frame, _) = render_points::<()>(points, input, |_, index, _| PointEstimate {
+            radiance: radiance[index as usize],
+            ..PointEstimate::default()
+        });
         (frame, stats)
     }
 }
