@@ -15,7 +15,7 @@ use dynibl::estimator::bir::CandidateSource;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints};
 use dynibl::metrics::{FlickerAccumulator, image_error};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::Vec3;
@@ -71,7 +71,7 @@ fn throughput(quick: bool) {
     let input = FrameInput {
         env: &env,
         distribution: &distribution,
-        sequence_index: 0,
+        position: 0,
     };
     let bvh = scene.bvh();
 
@@ -88,7 +88,7 @@ fn throughput(quick: bool) {
             (0..spp)
                 .filter_map(|k| {
                     let d = distribution
-                        .sample(SampleStream::new(0, 0, i as u32, k).next_vec2())
+                        .sample(SampleRng::new(0, 0, i as u32, k).next_vec2())
                         .direction;
                     (d.dot(s.geometric_normal) > 0.0).then_some((s.origin, d))
                 })
@@ -191,7 +191,7 @@ fn quality(quick: bool) {
                 let input = FrameInput {
                     env: &envs[k],
                     distribution: &dists[k],
-                    sequence_index: k as u32,
+                    position: k as u32,
                 };
                 est.render(&points, scene.bvh(), &input).0.pixels
             })

@@ -8,7 +8,7 @@
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use glam::{Vec2, Vec3};
 use std::hint::black_box;
 use std::time::Duration;
@@ -31,7 +31,7 @@ fn synthetic_frame(width: u32, height: u32) -> EnvFrame {
                 theta.cos(),
                 -phi.cos() * theta.sin(),
             );
-            let noise = SampleStream::new(42, 0, j * width + i, 0).next_f32();
+            let noise = SampleRng::new(42, 0, j * width + i, 0).next_f32();
             let sky =
                 Vec3::new(0.35, 0.55, 0.95) * (0.3 + 0.7 * d.y.max(0.0)) * (0.9 + 0.2 * noise);
             let sun_light = if d.dot(sun) > 0.9995 {
@@ -106,7 +106,7 @@ fn build(c: &mut Criterion) {
 
 fn sample(c: &mut Criterion) {
     let us: Vec<Vec2> = (0..BATCH as u32)
-        .map(|k| SampleStream::new(7, 0, k, 0).next_vec2())
+        .map(|k| SampleRng::new(7, 0, k, 0).next_vec2())
         .collect();
     for (w, h) in SIZES {
         let frame = synthetic_frame(w, h);

@@ -377,7 +377,7 @@ pub fn render_reference(
             let input = FrameInput {
                 env,
                 distribution,
-                sequence_index: k as u32,
+                position: k as u32,
             };
             let pixels = mis.render(points, bvh, &input).0.pixels;
             on_frame(k);
@@ -407,7 +407,7 @@ impl Evaluation<'_> {
                 let input = FrameInput {
                     env: &self.frames[k],
                     distribution: &self.distributions[k],
-                    sequence_index: k as u32,
+                    position: k as u32,
                 };
                 let t = self.clock.now();
                 let (image, stats) = est.render(self.points, self.bvh, &input);

@@ -44,7 +44,7 @@ impl FilterStats {
 
 /// Sanitises `frame` in place: a texel with any non-finite component becomes black, negative
 /// components of the others become 0. Returns the counts; logs nothing.
-pub fn sanitize(frame: &mut EnvFrame) -> FilterStats {
+pub fn sanitise(frame: &mut EnvFrame) -> FilterStats {
     let w = frame.width() as usize;
     frame
         .texels_mut()
@@ -110,19 +110,19 @@ impl FrameFilter {
         self.average = None;
     }
 
-    /// Sanitises `frame` (see [`sanitize`]), warning once, naming the frame, when it had
+    /// Sanitises `frame` (see [`sanitise`]), warning once, naming the frame, when it had
     /// invalid texels, then blends it into the moving average if one is configured. A frame
     /// whose size differs from the average's restarts the average. Returns the output frame
-    /// (index and time of the input) and what was clamped.
+    /// (number and time of the input) and what was clamped.
     pub fn process(&mut self, mut frame: EnvFrame) -> (EnvFrame, FilterStats) {
-        let stats = sanitize(&mut frame);
+        let stats = sanitise(&mut frame);
         if !stats.is_clean() {
             tracing::warn!(
-                frame = frame.index,
+                frame = frame.number,
                 non_finite = stats.non_finite,
                 negative = stats.negative,
                 "frame {}: {} non-finite and {} negative texels clamped to 0",
-                frame.index,
+                frame.number,
                 stats.non_finite,
                 stats.negative
             );
@@ -137,13 +137,13 @@ impl FrameFilter {
                     .par_iter_mut()
                     .zip(frame.texels().par_iter())
                     .for_each(|(a, &n)| *a = n * weight + *a * (1.0 - weight));
-                avg.index = frame.index;
+                avg.number = frame.number;
                 avg.time = frame.time;
             }
             other => {
                 if other.is_some() {
                     tracing::warn!(
-                        frame = frame.index,
+                        frame = frame.number,
                         "frame size changed: the moving average restarts"
                     );
                 }
@@ -261,7 +261,7 @@ pub fn downsample_area(frame: &EnvFrame, width: u32, height: u32) -> Result<EnvF
             }
         });
     Ok(EnvFrame::new(
-        frame.index,
+        frame.number,
         frame.time,
         width,
         height,

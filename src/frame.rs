@@ -56,7 +56,7 @@ pub fn luminance(c: Vec3) -> f32 {
 #[derive(Clone, Debug, PartialEq)]
 pub struct EnvFrame {
     /// The frame number (as in the sequence's file names; it need not start at 0).
-    pub index: i64,
+    pub number: i64,
     /// Seconds since the start of the stream.
     pub time: f64,
     width: u32,
@@ -80,7 +80,7 @@ impl EnvFrame {
             "texel count must be width*height"
         );
         EnvFrame {
-            index,
+            number: index,
             time,
             width,
             height,
@@ -148,9 +148,9 @@ impl EnvFrame {
 /// One rendered image: W×H linear RGB radiance, rows top to bottom, with the number of the
 /// environment frame it was lit by.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Frame {
+pub struct RenderedFrame {
     /// The environment frame's number.
-    pub index: i64,
+    pub number: i64,
     /// Seconds since the start of the stream.
     pub time: f64,
     /// Width in pixels.
@@ -161,11 +161,11 @@ pub struct Frame {
     pub pixels: Vec<Vec3>,
 }
 
-impl Frame {
+impl RenderedFrame {
     /// A black image.
     pub fn black(index: i64, time: f64, width: u32, height: u32) -> Self {
-        Frame {
-            index,
+        RenderedFrame {
+            number: index,
             time,
             width,
             height,

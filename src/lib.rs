@@ -5,7 +5,7 @@
 //! way:
 //!
 //! ```text
-//! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──Frame──▶ encode
+//! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──RenderedFrame──▶ encode
 //! ```
 //!
 //! The modules, one line each (`doc/ARCHITECTURE.md` gives a paragraph to each):
@@ -19,7 +19,7 @@
 //!   smooths them over time and downsamples them to a sampling resolution.
 //! * [`sampling`]: the lat-long mapping, the counter-based random numbers shared by every
 //!   estimator, and the importance-sampling distributions over the lat-long map.
-//! * [`frame`]: the environment frame [`EnvFrame`], the rendered [`Frame`](frame::Frame), and
+//! * [`frame`]: the environment frame [`EnvFrame`], the rendered [`RenderedFrame`](frame::RenderedFrame), and
 //!   per-frame statistics.
 //! * [`scene`]: glTF import, the built-in scenes, the camera and the BVH that answers
 //!   visibility queries.
@@ -75,7 +75,7 @@ pub mod prelude {
     pub use crate::filter::{FilterConfig, FrameFilter};
     pub use crate::frame::EnvFrame;
     pub use crate::sampling::env::{EnvDistribution, EnvSample};
-    pub use crate::sampling::rng::SampleStream;
+    pub use crate::sampling::rng::SampleRng;
     pub use crate::source::EnvSource;
     pub use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
 }

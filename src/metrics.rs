@@ -13,7 +13,7 @@ pub const REL_MSE_EPSILON: f64 = 0.01;
 
 /// Error statistics of one image against its reference.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct ImageError {
+pub struct ErrorMetrics {
     /// Mean squared error over pixels and channels.
     pub mse: f64,
     /// Mean relative squared error, `(a − b)² / (b² + ε²)`.
@@ -24,7 +24,7 @@ pub struct ImageError {
     pub mean_signed: f64,
 }
 
-impl ImageError {
+impl ErrorMetrics {
     /// Root mean squared error.
     pub fn rmse(&self) -> f64 {
         self.mse.sqrt()
@@ -49,14 +49,14 @@ fn channels(v: Vec3) -> [f64; 3] {
 ///
 /// # Panics
 /// If the slices differ in length; callers check sizes first and report them as input errors.
-pub fn image_error(image: &[Vec3], reference: &[Vec3]) -> ImageError {
+pub fn image_error(image: &[Vec3], reference: &[Vec3]) -> ErrorMetrics {
     assert_eq!(
         image.len(),
         reference.len(),
         "images must have the same size"
     );
     let n = (image.len() * 3).max(1) as f64;
-    let mut e = ImageError::default();
+    let mut e = ErrorMetrics::default();
     for (a, b) in image.iter().zip(reference) {
         for (a, b) in channels(*a).into_iter().zip(channels(*b)) {
             let d = a - b;

@@ -14,9 +14,9 @@ use dynibl::brdf::lambert::{
     sample_cosine_hemisphere,
 };
 use dynibl::brdf::{
-    Brdf, BrdfSample, Ggx, GgxDistribution, Lambert, Material, ShadingFrame, SmithForm,
+    Brdf, BrdfSample, Ggx, GgxDistribution, Lambert, Material, ShadingBasis, SmithForm,
 };
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use glam::{Vec2, Vec3};
 
 mod common;
@@ -198,7 +198,7 @@ fn albedo_mc(brdf: &dyn Brdf, wo: Vec3, n: u32, seed: u32) -> ([f64; 3], [f64; 3
     let mut sum = [0.0f64; 3];
     let mut sum2 = [0.0f64; 3];
     for i in 0..n {
-        let mut rng = SampleStream::new(seed, 0, i, 0);
+        let mut rng = SampleRng::new(seed, 0, i, 0);
         let u = rng.next_vec2();
         let u_lobe = rng.next_f32();
         if let Some(s) = brdf.sample(wo, u, u_lobe) {
@@ -310,7 +310,7 @@ struct Fit {
 fn goodness_of_fit(brdf: &dyn Brdf, wo: Vec3, n: u32, seed: u32) -> Fit {
     let mut observed = vec![0.0f64; N_PHI * N_COS + 1];
     for i in 0..n {
-        let mut rng = SampleStream::new(seed, 0, i, 0);
+        let mut rng = SampleRng::new(seed, 0, i, 0);
         let u = rng.next_vec2();
         let u_lobe = rng.next_f32();
         match brdf.sample(wo, u, u_lobe) {
@@ -470,7 +470,7 @@ fn sample_reports_its_own_pdf_and_value() {
     for (k, (name, brdf)) in all_brdfs().iter().enumerate() {
         let mut some = 0;
         for i in 0..4000 {
-            let mut rng = SampleStream::new(77, k as u32, i, 0);
+            let mut rng = SampleRng::new(77, k as u32, i, 0);
             let wo = uniform_hemisphere(rng.next_vec2());
             let u = rng.next_vec2();
             let u_lobe = rng.next_f32();
@@ -500,7 +500,7 @@ fn sample_reports_its_own_pdf_and_value() {
 fn reciprocal_non_negative_and_zero_below_horizon() {
     for (k, (name, brdf)) in all_brdfs().iter().enumerate() {
         for i in 0..4000 {
-            let mut rng = SampleStream::new(5, k as u32, i, 0);
+            let mut rng = SampleRng::new(5, k as u32, i, 0);
             let a = uniform_sphere(rng.next_vec2());
             let b = uniform_sphere(rng.next_vec2());
             let (fab, fba) = (brdf.eval(a, b), brdf.eval(b, a));
@@ -542,10 +542,10 @@ fn shading_frame_is_orthonormal_and_round_trips() {
         Vec3::new(0.0, 1e-6, 1.0).normalize(),
     ];
     for i in 0..2000 {
-        normals.push(uniform_sphere(SampleStream::new(9, 0, i, 0).next_vec2()));
+        normals.push(uniform_sphere(SampleRng::new(9, 0, i, 0).next_vec2()));
     }
     for n in normals {
-        let f = ShadingFrame::new(n);
+        let f = ShadingBasis::new(n);
         let (t, b) = (f.tangent, f.bitangent);
         for (x, y) in [
             (t.dot(t), 1.0),
@@ -570,7 +570,7 @@ fn shading_frame_is_orthonormal_and_round_trips() {
 #[test]
 fn disk_and_cosine_warps_invert() {
     for i in 0..10_000 {
-        let u = SampleStream::new(3, 0, i, 0).next_vec2();
+        let u = SampleRng::new(3, 0, i, 0).next_vec2();
         let p = sample_concentric_disk(u);
         assert!(p.length() <= 1.0 + 1e-6);
         assert!(
@@ -676,7 +676,7 @@ fn lambert_white_furnace() {
         let n = 50_000;
         let (mut sum, mut sum2) = ([0.0f64; 3], [0.0f64; 3]);
         for i in 0..n {
-            let wi = uniform_hemisphere(SampleStream::new(12, 0, i, 0).next_vec2());
+            let wi = uniform_hemisphere(SampleRng::new(12, 0, i, 0).next_vec2());
             let w = lambert.eval(wo, wi) * wi.z * (2.0 * std::f32::consts::PI);
             for c in 0..3 {
                 sum[c] += w[c] as f64;
@@ -819,7 +819,7 @@ fn specular_factor_zero_dielectric_is_exactly_lambert() {
         };
         for mat in [m, Material::lambert(albedo)] {
             for i in 0..5000 {
-                let mut rng = SampleStream::new(21, 0, i, 0);
+                let mut rng = SampleRng::new(21, 0, i, 0);
                 let wo = uniform_sphere(rng.next_vec2());
                 let wi = uniform_sphere(rng.next_vec2());
                 assert_eq!(mat.eval(wo, wi), lambert.eval(wo, wi));
@@ -843,7 +843,7 @@ fn metal_is_ggx_and_metallic_mixes_linearly() {
             ..dielectric
         };
         for i in 0..5000 {
-            let mut rng = SampleStream::new(31, 0, i, 0);
+            let mut rng = SampleRng::new(31, 0, i, 0);
             let wo = uniform_hemisphere(rng.next_vec2());
             let wi = uniform_hemisphere(rng.next_vec2());
             assert!(rel3(metal.eval(wo, wi), ggx.eval(wo, wi)) <= 1e-6);

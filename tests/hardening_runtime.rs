@@ -6,7 +6,7 @@
 //! their own numbers.
 
 use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
-use dynibl::frame::{EnvFrame, Frame};
+use dynibl::frame::{EnvFrame, RenderedFrame};
 use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
 use dynibl::output::FrameSink;
 use dynibl::pipeline::{self, EnvPreparer, PipelineConfig, RenderJob, Stage};
@@ -76,7 +76,7 @@ fn assert_fails_with(o: &Output, needles: &[&str]) {
 fn write_frames(dir: &Path, name: impl Fn(i64) -> String, frames: &[i64], value: Vec3) {
     for &n in frames {
         let mut f = EnvFrame::constant(16, 8, value);
-        f.index = n;
+        f.number = n;
         write_exr(dir.join(name(n)), &f, &ExrWriteOptions::default()).unwrap();
     }
 }
@@ -227,7 +227,7 @@ fn a_stage_pool_the_system_refuses_is_an_error_not_a_hang() {
 struct Count(usize, bool);
 
 impl FrameSink for Count {
-    fn write(&mut self, _: &Frame) -> dynibl::Result<()> {
+    fn write(&mut self, _: &RenderedFrame) -> dynibl::Result<()> {
         self.0 += 1;
         Ok(())
     }

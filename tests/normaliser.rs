@@ -19,7 +19,7 @@ fn hdri(name: &str) -> EnvFrame {
         env!("CARGO_MANIFEST_DIR")
     ))
     .expect("fixture");
-    dynibl::filter::sanitize(&mut f);
+    dynibl::filter::sanitise(&mut f);
     f
 }
 
@@ -144,7 +144,7 @@ fn carried_residual_is_unbiased_and_quieter_than_a_fresh_one() {
                         let input = FrameInput {
                             env,
                             distribution: dist,
-                            sequence_index: t as u32,
+                            position: t as u32,
                         };
                         let normaliser = FrameNormaliser {
                             input: &input,
@@ -244,7 +244,7 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         let input = FrameInput {
             env: &env,
             distribution: &dist,
-            sequence_index: 0,
+            position: 0,
         };
         for ((k, p), include_bright) in points
             .iter()

@@ -14,7 +14,7 @@ use dynibl::estimator::{Estimator, FrameInput, ShadingPoints, SurfacePoint, visi
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::sampling::latlong;
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene};
@@ -146,7 +146,7 @@ fn run_filters(
         let input = FrameInput {
             env: &env,
             distribution: &dist,
-            sequence_index: t,
+            position: t,
         };
         let outputs: Vec<Vec<Vec3>> = filters
             .par_iter_mut()
@@ -247,7 +247,7 @@ fn resampling_schemes_are_unbiased() {
             let mut sum2 = vec![0f64; n];
             let mut ancestors = vec![0u32; n];
             for r in 0..reps {
-                let mut rng = SampleStream::new(7, vi as u32, r, 0);
+                let mut rng = SampleRng::new(7, vi as u32, r, 0);
                 assert!(resample::resample(scheme, w, &mut rng, &mut ancestors));
                 let mut counts = vec![0u32; n];
                 for &a in &ancestors {
@@ -299,7 +299,7 @@ fn exact_target_samples(
     (0..count)
         .into_par_iter()
         .map(|k| {
-            let mut rng = SampleStream::new(key, 0, k as u32, 0);
+            let mut rng = SampleRng::new(key, 0, k as u32, 0);
             loop {
                 let s = input.distribution.sample(rng.next_vec2());
                 let f = kernel::f_cos(p, s.direction).x;
@@ -367,7 +367,7 @@ fn every_mh_kernel_leaves_its_target_invariant() {
     let input = FrameInput {
         env: &env,
         distribution: &dist,
-        sequence_index: 0,
+        position: 0,
     };
     let occluder = Bvh::new(sphere_mesh(Vec3::new(0.8, 1.2, 0.0), 0.7));
     let lambert = SurfacePoint::new(
@@ -420,7 +420,7 @@ fn every_mh_kernel_leaves_its_target_invariant() {
             // Power check: π differs clearly from the environment distribution alone.
             let env_only: Vec<u32> = (0..count)
                 .map(|k| {
-                    let s = dist.sample(SampleStream::new(3, 0, k as u32, 0).next_vec2());
+                    let s = dist.sample(SampleRng::new(3, 0, k as u32, 0).next_vec2());
                     texel(&s.direction)
                 })
                 .collect();
@@ -438,7 +438,7 @@ fn every_mh_kernel_leaves_its_target_invariant() {
                     .map(|(k, &d)| {
                         let mut x = Particle::at(p, &input, d);
                         x.visibility = kernel::Visibility::from_visible(visible(p, bvh, d));
-                        let mut rng = SampleStream::new(4, case, k as u32, 0);
+                        let mut rng = SampleRng::new(4, case, k as u32, 0);
                         let mut acc = 0;
                         for _ in 0..3 {
                             acc += kernel::mh_move(kind, &ctx, &mut x, &mut rng).accepted as u32;
@@ -769,7 +769,7 @@ fn images_are_deterministic_across_thread_counts_and_reinitialise_on_resize() {
     let input = |t: usize| FrameInput {
         env: &envs[t],
         distribution: &dists[t],
-        sequence_index: t as u32,
+        position: t as u32,
     };
     for moves in [1, 3] {
         let options = PfOptions {

@@ -79,7 +79,7 @@ fn input<'a>(env: &'a EnvFrame, dist: &'a EnvDistribution, t: u32) -> FrameInput
     FrameInput {
         env,
         distribution: dist,
-        sequence_index: t,
+        position: t,
     }
 }
 
@@ -212,7 +212,7 @@ fn spinning(name: &str, deg_per_s: f64, frames: usize) -> Vec<EnvFrame> {
     .expect("fixture opens");
     let mut out = Vec::new();
     while let Some(mut f) = src.next_frame().expect("fixture frame") {
-        dynibl::filter::sanitize(&mut f);
+        dynibl::filter::sanitise(&mut f);
         out.push(f);
     }
     out
@@ -231,7 +231,7 @@ fn switching(name: &str, before: f32, after: f32) -> Vec<EnvFrame> {
         .map(|t| {
             let scale = if t < 15 { before } else { after };
             let mut f = base.clone();
-            f.index = t;
+            f.number = t;
             for c in f.texels_mut() {
                 if luminance(*c) > 0.01 * peak {
                     *c *= scale;

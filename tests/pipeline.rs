@@ -8,7 +8,7 @@ use dynibl::estimator::{
     self, Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints,
 };
 use dynibl::filter::{FilterConfig, FrameFilter};
-use dynibl::frame::{EnvFrame, Frame};
+use dynibl::frame::{EnvFrame, RenderedFrame};
 use dynibl::io::exr::{ExrWriteOptions, read_exr};
 use dynibl::output::{ExrSequenceSink, FrameSink};
 use dynibl::pipeline::{
@@ -70,12 +70,12 @@ fn within<T: Send + 'static>(secs: u64, f: impl FnOnce() -> T + Send + 'static) 
 /// Keeps every frame written, and whether it was finished.
 #[derive(Clone, Default)]
 struct Collect {
-    frames: Arc<Mutex<Vec<Frame>>>,
+    frames: Arc<Mutex<Vec<RenderedFrame>>>,
     finished: Arc<AtomicBool>,
 }
 
 impl FrameSink for Collect {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         self.frames.lock().unwrap().push(frame.clone());
         Ok(())
     }
@@ -88,7 +88,7 @@ impl FrameSink for Collect {
     }
 }
 
-fn bits(f: &Frame) -> Vec<[u32; 3]> {
+fn bits(f: &RenderedFrame) -> Vec<[u32; 3]> {
     f.pixels
         .iter()
         .map(|p| p.to_array().map(f32::to_bits))
@@ -104,7 +104,7 @@ fn frame_by_frame(
     source: &mut dyn EnvSource,
     points: &ShadingPoints,
     bvh: &Bvh,
-) -> Vec<Frame> {
+) -> Vec<RenderedFrame> {
     let mut filter = FrameFilter::new(filter).unwrap();
     let mut est = estimator::estimator(method, config());
     let mut out = Vec::new();
@@ -121,7 +121,7 @@ fn frame_by_frame(
         let input = FrameInput {
             env: &env,
             distribution: &dist,
-            sequence_index: k,
+            position: k,
         };
         out.push(est.render(points, bvh, &input).0);
         k += 1;
@@ -181,7 +181,7 @@ fn pipeline_renders_what_frame_by_frame_rendering_renders() {
             let got = sink.frames.lock().unwrap();
             assert_eq!(got.len(), expected.len());
             for (k, (g, e)) in got.iter().zip(&expected).enumerate() {
-                assert_eq!((g.index, g.time), (e.index, e.time));
+                assert_eq!((g.number, g.time), (e.number, e.time));
                 assert!(
                     bits(g) == bits(e),
                     "{method:?}: frame {k} differs from the frame-by-frame render"
@@ -205,9 +205,9 @@ impl EnvSource for FailingSource {
     fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
         let f = self.inner.next_frame()?;
         match f {
-            Some(f) if f.index == self.at => Err(Error::InvalidFile {
+            Some(f) if f.number == self.at => Err(Error::InvalidFile {
                 path: "injected.exr".into(),
-                frame: Some(f.index),
+                frame: Some(f.number),
                 reason: "injected source failure".into(),
             }),
             other => Ok(other),
@@ -239,7 +239,7 @@ impl Prepare for FailingPrepare {
         frame: EnvFrame,
         reuse: Option<EnvDistribution>,
     ) -> Result<(EnvFrame, EnvDistribution)> {
-        if frame.index == self.at {
+        if frame.number == self.at {
             return Err(Error::config("injected filter", "failure"));
         }
         self.inner.prepare(frame, reuse)
@@ -261,8 +261,8 @@ impl Estimator for PanickingEstimator {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats) {
-        assert!(input.sequence_index != self.at, "injected estimator panic");
+    ) -> (RenderedFrame, RenderStats) {
+        assert!(input.position != self.at, "injected estimator panic");
         self.inner.render(points, bvh, input)
     }
 }
@@ -274,10 +274,10 @@ struct FailingSink {
 }
 
 impl FrameSink for FailingSink {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
-        if frame.index == self.at {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
+        if frame.number == self.at {
             return Err(Error::io(
-                format!("injected.{:04}.bin", frame.index),
+                format!("injected.{:04}.bin", frame.number),
                 std::io::Error::other("injected write failure"),
             ));
         }
@@ -461,7 +461,7 @@ struct Slow {
 }
 
 impl FrameSink for Slow {
-    fn write(&mut self, _: &Frame) -> Result<()> {
+    fn write(&mut self, _: &RenderedFrame) -> Result<()> {
         std::thread::sleep(Duration::from_millis(40));
         self.written.fetch_add(1, Ordering::SeqCst);
         Ok(())
@@ -608,7 +608,7 @@ struct Stalling {
 impl EnvSource for Stalling {
     fn next_frame(&mut self) -> Result<Option<EnvFrame>> {
         let f = self.inner.next_frame()?;
-        if f.as_ref().is_some_and(|f| f.index >= self.frames) {
+        if f.as_ref().is_some_and(|f| f.number >= self.frames) {
             std::thread::sleep(Duration::from_secs(60));
         }
         Ok(f)

@@ -1,7 +1,7 @@
 //! Estimator tests against analytic answers: white furnace, GGX energy, an analytic occlusion,
 //! agreement between estimators on a map with a small bright sun, and unbiasedness over seeds.
 
-use dynibl::brdf::{Brdf, Material, ShadingFrame};
+use dynibl::brdf::{Brdf, Material, ShadingBasis};
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::{EstimatorConfig, FrameInput, PointEstimate, SurfacePoint, per_frame};
 use dynibl::frame::EnvFrame;
@@ -104,7 +104,7 @@ fn white_furnace_lambert_gives_the_albedo() {
     let input = FrameInput {
         env: &env,
         distribution: &dist,
-        sequence_index: 0,
+        position: 0,
     };
     let albedo = Vec3::new(0.8, 0.5, 0.2);
     let bvh = empty_bvh();
@@ -132,7 +132,7 @@ fn ggx_with_unit_fresnel_conserves_energy_up_to_single_scattering_loss() {
     let input = FrameInput {
         env: &env,
         distribution: &dist,
-        sequence_index: 0,
+        position: 0,
     };
     let bvh = empty_bvh();
     // Single-scattering albedos of GGX with separable Smith G1·G1 at cos θo = 0.8, from an
@@ -153,7 +153,7 @@ fn ggx_with_unit_fresnel_conserves_energy_up_to_single_scattering_loss() {
         let p = SurfacePoint {
             origin: Vec3::ZERO,
             geometric_normal: Vec3::Z,
-            frame: ShadingFrame::new(Vec3::Z),
+            basis: ShadingBasis::new(Vec3::Z),
             wo: wo_local,
             material: m,
         };
@@ -203,7 +203,7 @@ fn analytic_occlusion_by_a_sphere_above_a_plane() {
     let input = FrameInput {
         env: &env,
         distribution: &dist,
-        sequence_index: 0,
+        position: 0,
     };
     let a = 0.7;
     // The tessellated sphere is slightly smaller than the true one: its silhouette radius
@@ -228,7 +228,7 @@ fn estimators_agree_and_are_unbiased_under_a_small_bright_sun() {
     let input = FrameInput {
         env: &env,
         distribution: &dist,
-        sequence_index: 0,
+        position: 0,
     };
     // A glossy dielectric and a diffuse point, each under a sphere that shadows part of the sky.
     let bvh = Bvh::new(sphere_mesh(Vec3::new(1.5, 1.2, 1.5), 0.8));

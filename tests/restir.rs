@@ -47,7 +47,7 @@ fn input(frames: &[(EnvFrame, EnvDistribution)], t: usize) -> FrameInput<'_> {
     FrameInput {
         env: &frames[t].0,
         distribution: &frames[t].1,
-        sequence_index: t as u32,
+        position: t as u32,
     }
 }
 
@@ -433,7 +433,7 @@ fn renders_through_the_estimator_contract_deterministically_and_reinitialises() 
         let mut fresh = Restir::new(unbiased, cfg);
         let (f2, _) = fresh.render(&one, scene.bvh(), &input(&frames, 2));
         assert_ne!(f2.pixels, last.expect("rendered").pixels);
-        // ... and a change of the shading points, or a sequence index that does not advance,
+        // ... and a change of the shading points, or a position that does not advance,
         // starts afresh: the frame equals a fresh estimator's.
         let (f3, _) = a.render(&two, scene.bvh(), &input(&frames, 3));
         let (g3, _) = Restir::new(unbiased, cfg).render(&two, scene.bvh(), &input(&frames, 3));
@@ -804,7 +804,7 @@ fn spatial_reuse_reduces_error_against_temporal_only_at_equal_spp() {
     // neighbours at this resolution, and in the penumbra the unbiased variant's visibility
     // MIS gives back most of what it gains).
     let ground: Vec<usize> = (0..surface.len())
-        .filter(|&j| surface[j].1.frame.normal.y > 0.99 && reference[j].2 >= 0.95)
+        .filter(|&j| surface[j].1.basis.normal.y > 0.99 && reference[j].2 >= 0.95)
         .collect();
     assert!(ground.len() > 150, "{}", ground.len());
     let at: Vec<usize> = (2..frames.len()).collect();

@@ -7,7 +7,7 @@ use dynibl::sampling::alias::{AliasTable, AliasTable2D};
 use dynibl::sampling::distribution::{Distribution1D, Distribution2D, Sample2D};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::latlong::{direction_to_texel, direction_to_uv, uv_to_direction};
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use glam::{Vec2, Vec3};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 use std::f64::consts::PI;
@@ -206,7 +206,7 @@ fn env_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
         );
         let mut observed = vec![0u64; expected.len()];
         for k in 0..N {
-            let s = dist.sample(SampleStream::new(seed, 0, k, 0).next_vec2());
+            let s = dist.sample(SampleRng::new(seed, 0, k, 0).next_vec2());
             observed[sphere_bin(s.direction)] += 1;
         }
         chi_square(&name, &observed, &expected);
@@ -266,7 +266,7 @@ fn env_sample_agrees_with_pdf_texel_and_radiance() {
         for opts in all_options() {
             let dist = EnvDistribution::with_options(&frame, opts);
             for k in 0..20_000 {
-                let s = dist.sample(SampleStream::new(3, 0, k, 0).next_vec2());
+                let s = dist.sample(SampleRng::new(3, 0, k, 0).next_vec2());
                 assert!((s.direction.length() - 1.0).abs() < 1e-5);
                 assert_eq!(direction_to_texel(s.direction, w, h), s.texel, "{opts:?}");
                 assert_eq!(frame.radiance(s.direction), s.radiance, "{opts:?}");
@@ -312,7 +312,7 @@ fn env_pdf_is_proportional_to_the_looked_up_radiance() {
             let mean = integral / (4.0 * PI);
             let mut comp_ratio: Option<f64> = None;
             for k in 0..20_000 {
-                let d = uniform_sphere(SampleStream::new(4, 0, k, 0).next_vec2());
+                let d = uniform_sphere(SampleRng::new(4, 0, k, 0).next_vec2());
                 let lum = luminance(frame.radiance(d)) as f64;
                 // Plain: pdf = L̄(texel(d)) / ∫L̄ dω.
                 let ratio = plain.pdf(d) as f64 * integral / lum;
@@ -366,7 +366,7 @@ fn env_invert_round_trips() {
             let dist = EnvDistribution::with_options(&frame, opts);
             let mut worst = 0.0f32;
             for k in 0..20_000 {
-                let u = SampleStream::new(5, 0, k, 0).next_vec2();
+                let u = SampleRng::new(5, 0, k, 0).next_vec2();
                 let s = dist.sample(u);
                 let back = dist
                     .invert(s.direction)
@@ -412,7 +412,7 @@ fn all_zero_map_is_uniform_on_the_sphere() {
             let (mut sum_y, mut sum_y2) = (0.0f64, 0.0f64);
             let n = 100_000;
             for k in 0..n {
-                let u = SampleStream::new(6, 0, k, 0).next_vec2();
+                let u = SampleRng::new(6, 0, k, 0).next_vec2();
                 let s = dist.sample(u);
                 assert!((s.pdf / inv_4pi - 1.0).abs() < 1e-5, "{opts:?}: {}", s.pdf);
                 let d = uniform_sphere(u);
@@ -545,7 +545,7 @@ fn uv_chi_square(
     assert!((total - 1.0).abs() < 1e-5, "{name}: ∫pdf = {total}");
     let mut observed = vec![0u64; B * B];
     for k in 0..N {
-        let s = sample(SampleStream::new(7, 0, k, 0).next_vec2());
+        let s = sample(SampleRng::new(7, 0, k, 0).next_vec2());
         assert_eq!(pdf(s.uv), s.pdf_uv, "{name}");
         assert!(s.frac.cmpge(Vec2::ZERO).all() && s.frac.cmplt(Vec2::ONE).all());
         let cell = ((s.uv * B as f32).as_uvec2()).min(glam::UVec2::splat(B as u32 - 1));
@@ -560,7 +560,7 @@ fn distribution_2d_chi_square_and_round_trip() {
     let d = Distribution2D::new(&f, w, h);
     uv_chi_square("Distribution2D", w, h, &|uv| d.pdf(uv), &|u| d.sample(u));
     for k in 0..10_000 {
-        let u = SampleStream::new(8, 0, k, 0).next_vec2();
+        let u = SampleRng::new(8, 0, k, 0).next_vec2();
         let s = d.sample(u);
         assert!((d.invert(s.uv) - u).abs().max_element() < 1e-5);
         assert_eq!(
@@ -581,7 +581,7 @@ fn alias_table_2d_chi_square() {
 fn alias_table_frequencies_match_pmf() {
     // 1000 outcomes: random weights, some zero, one spike.
     let mut weights: Vec<f32> = (0..1000u32)
-        .map(|k| SampleStream::new(9, 0, k, 0).next_f32() * 3.0)
+        .map(|k| SampleRng::new(9, 0, k, 0).next_f32() * 3.0)
         .collect();
     for k in (0..1000).step_by(17) {
         weights[k] = 0.0;
@@ -592,7 +592,7 @@ fn alias_table_frequencies_match_pmf() {
     let expected: Vec<f64> = weights.iter().map(|&w| w as f64 / sum).collect();
     let mut observed = vec![0u64; weights.len()];
     for k in 0..(1u32 << 20) {
-        let (i, pmf, r) = t.sample(SampleStream::new(10, 0, k, 0).next_f32());
+        let (i, pmf, r) = t.sample(SampleRng::new(10, 0, k, 0).next_f32());
         assert_eq!(pmf, t.pmf(i));
         assert!((0.0..1.0).contains(&r));
         observed[i] += 1;
@@ -625,7 +625,7 @@ fn distribution_1d_chi_square() {
         .collect();
     let mut observed = vec![0u64; B];
     for k in 0..(1u32 << 20) {
-        let u = SampleStream::new(11, 0, k, 0).next_f32();
+        let u = SampleRng::new(11, 0, k, 0).next_f32();
         let (x, pdf, _) = d.sample(u);
         assert_eq!(pdf, d.pdf(x));
         assert!((d.invert(x) - u).abs() < 1e-5);
@@ -681,7 +681,7 @@ fn rebuild_and_replace_frame_match_a_fresh_build() {
                 "{opts:?} {how}"
             );
             for k in 0..2000 {
-                let u = SampleStream::new(12, 0, k, 0).next_vec2();
+                let u = SampleRng::new(12, 0, k, 0).next_vec2();
                 assert_eq!(dist.sample(u), fresh.sample(u), "{opts:?} {how}");
                 let d = uniform_sphere(u);
                 assert_eq!(dist.pdf(d), fresh.pdf(d), "{opts:?} {how}");

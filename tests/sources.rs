@@ -12,7 +12,7 @@ use dynibl::io::exr::{Compression, ExrWriteOptions, Precision, read_exr, write_e
 use dynibl::io::hdr::write_hdr;
 use dynibl::io::read_image;
 use dynibl::sampling::latlong::{rotate_y, row_solid_angle, uv_to_direction};
-use dynibl::sampling::rng::SampleStream;
+use dynibl::sampling::rng::SampleRng;
 use dynibl::source::animated::{AnimatedImage, AnimationConfig, rotate_about_y};
 use dynibl::source::exr_sequence::ExrSequence;
 use dynibl::source::pattern::{FrameRange, SequencePattern};
@@ -193,9 +193,9 @@ fn discovers_a_sequence_starting_at_1001() {
     assert!(source.describe().contains("1001"), "{}", source.describe());
     let mut seen = Vec::new();
     while let Some(frame) = source.next_frame().unwrap() {
-        assert_eq!(frame.texel(0, 0), Vec3::splat(frame.index as f32));
-        assert!((frame.time - (frame.index - 1001) as f64 / 24.0).abs() < 1e-12);
-        seen.push(frame.index);
+        assert_eq!(frame.texel(0, 0), Vec3::splat(frame.number as f32));
+        assert!((frame.time - (frame.number - 1001) as f64 / 24.0).abs() < 1e-12);
+        seen.push(frame.number);
     }
     assert_eq!(seen, vec![1001, 1002, 1003, 1004, 1005]);
     assert_eq!(source.len_hint(), Some(0));
@@ -203,7 +203,7 @@ fn discovers_a_sequence_starting_at_1001() {
     // A range picks frames (the hash form of the same pattern works too).
     let hashes = format!("{}/env.####.exr", dir.path().display());
     let seq = ExrSequence::open(&hashes, Some("1005-1001x-2".parse().unwrap()), 30.0).unwrap();
-    let frames: Vec<i64> = seq.into_frames().map(|f| f.unwrap().index).collect();
+    let frames: Vec<i64> = seq.into_frames().map(|f| f.unwrap().number).collect();
     assert_eq!(frames, vec![1005, 1003, 1001]);
 
     // No matching file at all.
@@ -367,7 +367,7 @@ fn corrupted_files_never_panic() {
         }
         for k in 0..60u32 {
             let mut bytes = valid.clone();
-            let mut rng = SampleStream::new(99, c as u32, k, 0);
+            let mut rng = SampleRng::new(99, c as u32, k, 0);
             for _ in 0..1 + k % 4 {
                 let at = (rng.next_u32() as usize) % bytes.len();
                 bytes[at] ^= 1 << (rng.next_u32() % 8);
@@ -722,7 +722,7 @@ fn exposure_ramp_scales_by_two_to_the_ev() {
     let scales: Vec<f32> = frames.iter().map(|f| f.texel(3, 2).x).collect();
     assert_eq!(scales, vec![0.5, 1.0, 2.0, 4.0]);
     assert_eq!(
-        frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+        frames.iter().map(|f| f.number).collect::<Vec<_>>(),
         vec![10, 11, 12, 13]
     );
 }
@@ -835,10 +835,10 @@ fn the_moving_average_blends_frames() {
     let (first, _) = filter.process(EnvFrame::constant(4, 2, Vec3::splat(4.0)));
     assert_eq!(first.texel(0, 0), Vec3::splat(4.0));
     let mut next = EnvFrame::constant(4, 2, Vec3::splat(8.0));
-    next.index = 1;
+    next.number = 1;
     let (second, _) = filter.process(next);
     assert_eq!(second.texel(1, 1), Vec3::splat(0.25 * 8.0 + 0.75 * 4.0));
-    assert_eq!(second.index, 1);
+    assert_eq!(second.number, 1);
     for ema in [0.0, -0.5, 1.5, f32::NAN] {
         assert!(matches!(
             FrameFilter::new(FilterConfig {

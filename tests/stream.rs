@@ -144,7 +144,10 @@ fn ffmpeg_pfm_and_raw_streams_are_read_frame_exact() {
     for k in 0..FRAMES {
         let (r, b, l) = (&from_raw[k], &from_be[k], &from_le[k]);
         assert_eq!((r.width(), r.height()), (64, 32));
-        assert_eq!((r.index, b.index, l.index), (k as i64, k as i64, k as i64));
+        assert_eq!(
+            (r.number, b.number, l.number),
+            (k as i64, k as i64, k as i64)
+        );
         assert!((r.time - k as f64 / 10.0).abs() < 1e-12 && b.time == r.time);
         // Rows bottom-to-top (PFM) and top-to-bottom (raw), interleaved RGB and planar GBR:
         // any slip in either layout breaks the equality.
@@ -255,7 +258,7 @@ fn a_stream_cut_mid_frame_is_an_error_naming_the_frame_and_zero_bytes_is_a_clean
     ] {
         let mut s = PfmStream::new(Cursor::new(full[..cut].to_vec()), STDIN_NAME, 30.0).unwrap();
         for k in 0..3 {
-            assert_eq!(s.next_frame().unwrap().unwrap().index, k);
+            assert_eq!(s.next_frame().unwrap().unwrap().number, k);
         }
         let e = s.next_frame().unwrap_err();
         assert!(
@@ -415,7 +418,7 @@ fn dynibl_stream_reads_stdin_and_writes_pfm_to_stdout() {
         assert!(
             bits(a) == bits(b),
             "frame {}: ffmpeg reads the PFM output differently",
-            a.index
+            a.number
         );
     }
     let profile: serde_json::Value =

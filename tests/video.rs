@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use dynibl::Error;
-use dynibl::frame::Frame;
+use dynibl::frame::RenderedFrame;
 use dynibl::io::video::{colour, quantise_linear};
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::output::video::{
@@ -26,10 +26,10 @@ const TILE: u32 = 16;
 
 /// Frame `k` of `n`: flat 16×16 tiles, tile `t` (row-major) showing `palette[t % len]` scaled
 /// by `1 + k/10`.
-fn tile_frames(n: usize, w: u32, h: u32, palette: &[Vec3], fps: f64) -> Vec<Frame> {
+fn tile_frames(n: usize, w: u32, h: u32, palette: &[Vec3], fps: f64) -> Vec<RenderedFrame> {
     (0..n)
         .map(|k| {
-            let mut f = Frame::black(k as i64, k as f64 / fps, w, h);
+            let mut f = RenderedFrame::black(k as i64, k as f64 / fps, w, h);
             for y in 0..h {
                 for x in 0..w {
                     f.pixels[(y * w + x) as usize] = tile_colour(palette, w, x, y) * gain(k);
@@ -57,8 +57,8 @@ fn tile_interiors(w: u32, h: u32) -> impl Iterator<Item = (u32, u32)> {
 }
 
 /// A deterministic noisy HDR frame (FFV1 and truncation tests).
-fn noise_frame(k: usize, w: u32, h: u32) -> Frame {
-    let mut f = Frame::black(k as i64, k as f64 / 25.0, w, h);
+fn noise_frame(k: usize, w: u32, h: u32) -> RenderedFrame {
+    let mut f = RenderedFrame::black(k as i64, k as f64 / 25.0, w, h);
     for (i, p) in f.pixels.iter_mut().enumerate() {
         let hash = |c: usize| {
             let mut v = (i * 3 + c + k * 7919) as u64;
@@ -232,7 +232,7 @@ fn fast(codec: VideoCodec, rate: FrameRate) -> VideoSinkOptions {
 
 fn write_video(
     path: &Path,
-    frames: &[Frame],
+    frames: &[RenderedFrame],
     opts: &VideoSinkOptions,
 ) -> Option<ContentLightLevel> {
     let mut sink = open_sink(path, frames[0].width, frames[0].height, opts).unwrap();
@@ -307,7 +307,7 @@ fn h264_sdr_mp4_is_bt709_tagged_with_an_exact_duration_and_the_tonemapped_image(
 
 /// MaxCLL/MaxFALL of tile frames computed here independently: BT.2087's Rec. 709 → BT.2020
 /// matrix, 100 cd/m² per unit, CTA-861.3's definitions.
-fn expected_light_level(frames: &[Frame]) -> (f64, f64) {
+fn expected_light_level(frames: &[RenderedFrame]) -> (f64, f64) {
     let m = [
         [0.6274, 0.3293, 0.0433],
         [0.0691, 0.9195, 0.0114],
@@ -397,7 +397,7 @@ fn ffv1_is_lossless_16_bit_linear_and_decodes_back_bit_exact() {
     let path = dir.path().join("linear.mkv");
     let (w, h) = (48, 20); // odd multiples are fine for 4:4:4 RGB
     let rate = FrameRate::new(25, 1).unwrap();
-    let frames: Vec<Frame> = (0..6).map(|k| noise_frame(k, w, h)).collect();
+    let frames: Vec<RenderedFrame> = (0..6).map(|k| noise_frame(k, w, h)).collect();
     let opts = VideoSinkOptions {
         linear_scale: 8.0,
         ..fast(VideoCodec::Ffv1, rate)
@@ -453,7 +453,7 @@ fn ffv1_is_lossless_16_bit_linear_and_decodes_back_bit_exact() {
     assert_eq!(source.linear_scale(), 8.0);
     for (k, f) in frames.iter().enumerate() {
         let e = source.next_frame().unwrap().unwrap();
-        assert_eq!(e.index, k as i64);
+        assert_eq!(e.number, k as i64);
         assert!((e.time - k as f64 / 25.0).abs() < 1e-9);
         for (t, p) in e.texels().iter().zip(&f.pixels) {
             for c in 0..3 {
@@ -481,26 +481,30 @@ fn hdr10_output_decodes_back_to_the_rendered_radiance() {
     let decoded: Vec<_> = source.into_frames().collect::<Result<_, _>>().unwrap();
     assert_eq!(decoded.len(), 3);
     for (f, e) in frames.iter().zip(&decoded) {
-        assert_eq!(e.index, f.index);
+        assert_eq!(e.number, f.number);
         let (mut total, mut count) = (0.0f64, 0usize);
         for (x, y) in tile_interiors(w, h) {
             let (want, got) = (f.pixel(x, y), e.texel(x, y));
             // One chroma code moves R′ by 1.47/896 in PQ, about 1.5 % of the light at a few
             // hundred cd/m²: allow four codes anywhere and a bit over one on average.
             let err = (got - want).abs().max_element() / (want.max_element() + 0.03);
-            assert!(err <= 0.06, "frame {} ({x}, {y}): {got} vs {want}", f.index);
+            assert!(
+                err <= 0.06,
+                "frame {} ({x}, {y}): {got} vs {want}",
+                f.number
+            );
             total += err as f64;
             count += 1;
         }
         let mean = total / count as f64;
         eprintln!(
             "HDR10 round trip frame {}: mean relative error {mean:.4}",
-            f.index
+            f.number
         );
         assert!(
             mean <= 0.015,
             "frame {}: mean relative error {mean}",
-            f.index
+            f.number
         );
     }
 }
@@ -757,7 +761,7 @@ fn hlg_clips_decode_to_the_known_radiance() {
 fn a_truncated_video_delivers_the_frames_before_the_cut_then_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let (w, h) = (64, 32);
-    let frames: Vec<Frame> = (0..12).map(|k| noise_frame(k, w, h)).collect();
+    let frames: Vec<RenderedFrame> = (0..12).map(|k| noise_frame(k, w, h)).collect();
     let rate = FrameRate::new(25, 1).unwrap();
 
     let mkv = dir.path().join("cut.mkv");
@@ -770,7 +774,7 @@ fn a_truncated_video_delivers_the_frames_before_the_cut_then_an_error_naming_it(
         match source.next_frame() {
             Ok(Some(e)) => {
                 assert!(errors.is_empty(), "a frame after the error");
-                assert_eq!(e.index, delivered as i64);
+                assert_eq!(e.number, delivered as i64);
                 let f = &frames[delivered];
                 for (t, p) in e.texels().iter().zip(&f.pixels) {
                     for c in 0..3 {
@@ -801,7 +805,7 @@ fn a_truncated_video_delivers_the_frames_before_the_cut_then_an_error_naming_it(
 
     // An MP4 cut before its index (written last) cannot be opened at all.
     let mp4 = dir.path().join("cut.mp4");
-    let sdr: Vec<Frame> = tile_frames(4, w, h, &PALETTE, 25.0);
+    let sdr: Vec<RenderedFrame> = tile_frames(4, w, h, &PALETTE, 25.0);
     write_video(&mp4, &sdr, &fast(VideoCodec::H264Sdr, rate));
     let bytes = std::fs::read(&mp4).unwrap();
     std::fs::write(&mp4, &bytes[..bytes.len() / 2]).unwrap();
@@ -912,10 +916,14 @@ fn non_video_inputs_and_bad_outputs_are_clear_errors() {
     let e = open_sink(p("no/such/dir/out.mp4"), 64, 32, &o).unwrap_err();
     assert!(e.to_string().contains("out.mp4"), "{e}");
     let mut sink = open_sink(p("size.mkv"), 64, 32, &ffv1).unwrap();
-    let e = sink.write(&Frame::black(7, 0.0, 32, 32)).unwrap_err();
+    let e = sink
+        .write(&RenderedFrame::black(7, 0.0, 32, 32))
+        .unwrap_err();
     assert!(matches!(e, Error::SizeMismatch { frame: 7, .. }), "{e:?}");
     sink.finish().unwrap();
-    let e = sink.write(&Frame::black(8, 0.0, 64, 32)).unwrap_err();
+    let e = sink
+        .write(&RenderedFrame::black(8, 0.0, 64, 32))
+        .unwrap_err();
     assert!(e.to_string().contains("finished"), "{e}");
 }
 
@@ -951,7 +959,7 @@ fn an_unfinished_sink_is_finalised_when_dropped_and_opens_through_source_open() 
         "{}",
         source.describe()
     );
-    let indices: Vec<i64> = source.into_frames().map(|f| f.unwrap().index).collect();
+    let indices: Vec<i64> = source.into_frames().map(|f| f.unwrap().number).collect();
     assert_eq!(indices, [1, 3]);
     // Frames asked for past the end are missing frames.
     let opts = VideoSourceOptions {
@@ -959,8 +967,8 @@ fn an_unfinished_sink_is_finalised_when_dropped_and_opens_through_source_open() 
         ..Default::default()
     };
     let mut source = VideoSource::open(&path, opts).unwrap();
-    assert_eq!(source.next_frame().unwrap().unwrap().index, 3);
-    assert_eq!(source.next_frame().unwrap().unwrap().index, 4);
+    assert_eq!(source.next_frame().unwrap().unwrap().number, 3);
+    assert_eq!(source.next_frame().unwrap().unwrap().number, 4);
     let e = source.next_frame().unwrap_err();
     assert!(matches!(e, Error::MissingFrame { frame: 5, .. }), "{e:?}");
     assert!(source.next_frame().unwrap().is_none());

@@ -1,8 +1,8 @@
 //! Reflectance models (BRDFs) for direct lighting: the [`Brdf`] trait, its sample type, and the
 //! models dynibl shades with.
 //!
-//! * [`frame`]: [`ShadingFrame`], the orthonormal basis that takes world directions into the
-//!   local frame where the normal is +Z.
+//! * [`basis`]: [`ShadingBasis`], the orthonormal basis that takes world directions into the
+//!   local coordinates where the normal is +Z.
 //! * [`lambert`]: the Lambertian BRDF with cosine-weighted hemisphere sampling, and the disk and
 //!   hemisphere warps it uses.
 //! * [`ggx`]: the Trowbridge-Reitz (GGX) microfacet distribution with Smith masking-shadowing,
@@ -11,7 +11,7 @@
 //!   a diffuse plus specular mixture sampled one lobe at a time.
 //!
 //! ## Conventions
-//! Every function here works in the local shading frame: the normal is +Z, so `cos θ = w.z`.
+//! Every function here works in the local shading coordinates: the normal is +Z, so `cos θ = w.z`.
 //! Both directions point away from the surface: `wo` towards the viewer, `wi` towards the light.
 //! Both are unit vectors. A direction below the horizon (`w.z ≤ 0`) on either side makes
 //! [`Brdf::eval`] and [`Brdf::pdf`] return 0, and [`Brdf::sample`] never returns one. Densities
@@ -19,12 +19,12 @@
 //!
 //! This module does no I/O and allocates nothing: every call runs per shadow ray.
 
-pub mod frame;
+pub mod basis;
 pub mod ggx;
 pub mod lambert;
 pub mod material;
 
-pub use frame::ShadingFrame;
+pub use basis::ShadingBasis;
 pub use ggx::{Ggx, GgxDistribution, SmithForm};
 pub use lambert::Lambert;
 pub use material::Material;

@@ -160,7 +160,7 @@ fn reference_key(a: &EvaluateArgs, scene: &Scene, frames: &[EnvFrame]) -> String
     hash.update(&[0]);
     hash_scene(&mut hash, scene);
     for f in frames {
-        hash.update(&f.index.to_le_bytes());
+        hash.update(&f.number.to_le_bytes());
         hash.update(&f.width().to_le_bytes());
         hash.update(&f.height().to_le_bytes());
         hash.update(bytemuck::cast_slice(f.texels()));

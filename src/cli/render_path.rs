@@ -14,7 +14,7 @@ use super::progress;
 use super::signals::Interrupt;
 use dynibl::Error;
 use dynibl::estimator::{self, FrameInput, RenderStats, ShadingPoints};
-use dynibl::frame::Frame;
+use dynibl::frame::RenderedFrame;
 use dynibl::io::pfm::PfmRowOrder;
 use dynibl::io::pfm::PfmWriter;
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
@@ -343,7 +343,7 @@ impl Run<'_> {
                 let input = FrameInput {
                     env: &env,
                     distribution: &distribution,
-                    sequence_index: frames,
+                    position: frames,
                 };
                 let start = Instant::now();
                 let (image, work) = job.estimator.render(job.points, job.bvh, &input);
@@ -379,7 +379,7 @@ impl Run<'_> {
 struct ProgressSink(indicatif::ProgressBar);
 
 impl FrameSink for ProgressSink {
-    fn write(&mut self, _: &Frame) -> dynibl::Result<()> {
+    fn write(&mut self, _: &RenderedFrame) -> dynibl::Result<()> {
         self.0.inc(1);
         Ok(())
     }

@@ -83,7 +83,7 @@ pub fn run(a: SynthArgs) -> Result<(), CliError> {
     let mut sky = StopOnFlag::new(sky, interrupt.flag());
     let bar = progress::frames(sky.len_hint(), "synth");
     while let Some(frame) = sky.next_frame()? {
-        write_exr(pattern.path(frame.index), &frame, &write)?;
+        write_exr(pattern.path(frame.number), &frame, &write)?;
         bar.inc(1);
     }
     bar.finish_and_clear();

@@ -23,10 +23,10 @@
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoints,
-    SurfacePoint, render_points, stream, visible,
+    SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
-use crate::frame::{Frame, luminance};
+use crate::frame::{RenderedFrame, luminance};
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 
@@ -78,7 +78,7 @@ pub(crate) fn draw(
     point: u32,
     j: u32,
 ) -> Option<(Vec3, f32, Vec3)> {
-    let mut rng = stream(config, input, point, j);
+    let mut rng = sample_rng(config, input, point, j);
     let u = rng.next_vec2();
     let from_env = match source {
         CandidateSource::Env => true,
@@ -89,14 +89,14 @@ pub(crate) fn draw(
         let (wi_world, pdf_env, radiance) = input.sample_env(u);
         let q = match source {
             CandidateSource::Both => {
-                0.5 * (pdf_env + p.material.pdf(p.wo, p.frame.to_local(wi_world)))
+                0.5 * (pdf_env + p.material.pdf(p.wo, p.basis.to_local(wi_world)))
             }
             _ => pdf_env,
         };
         (wi_world, q, radiance)
     } else {
         let s = p.material.sample(p.wo, u, rng.next_f32())?;
-        let wi_world = p.frame.to_world(s.wi);
+        let wi_world = p.basis.to_world(s.wi);
         match source {
             CandidateSource::Both => {
                 let (radiance, pdf_env) = input.radiance_and_pdf(wi_world);
@@ -128,7 +128,7 @@ pub fn estimate_point(
             continue;
         };
         out.shading_samples += 1;
-        let wi = p.frame.to_local(wi_world);
+        let wi = p.basis.to_local(wi_world);
         if wi.z <= 0.0 {
             continue;
         }
@@ -149,7 +149,7 @@ pub fn estimate_point(
         return out;
     }
     // Systematic resampling: N evenly spaced points, one random offset, on the weights' CDF.
-    let mut rng = stream(config, input, point, m);
+    let mut rng = sample_rng(config, input, point, m);
     let offset = rng.next_f32();
     let mut sum = Vec3::ZERO;
     let mut c = 0usize;
@@ -178,7 +178,7 @@ impl Estimator for Bir {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats) {
+    ) -> (RenderedFrame, RenderStats) {
         render_points::<Vec<Candidate>>(points, input, |p, index, scratch| {
             estimate_point(self.source, p, bvh, input, &self.config, index, scratch)
         })

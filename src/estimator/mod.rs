@@ -17,7 +17,7 @@
 //! the per-frame methods, and the particle filter (whose update has already made every
 //! point's estimate), use its stateless form [`render_points`].
 //!
-//! Random numbers come from [`SampleStream`] keyed by (seed, frame, shading point, sample), so
+//! Random numbers come from [`SampleRng`] keyed by (seed, frame, shading point, sample), so
 //! an image does not depend on thread count or scheduling.
 
 pub mod bir;
@@ -28,9 +28,9 @@ pub mod shading;
 
 pub use shading::{ShadingPoint, ShadingPoints, SurfacePoint};
 
-use crate::frame::{EnvFrame, Frame};
+use crate::frame::{EnvFrame, RenderedFrame};
 use crate::sampling::env::EnvDistribution;
-use crate::sampling::rng::SampleStream;
+use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -105,7 +105,7 @@ pub struct FrameInput<'a> {
     /// The luminance distribution of `env`.
     pub distribution: &'a EnvDistribution,
     /// The frame's position in the sequence being rendered (0 for the first).
-    pub sequence_index: u32,
+    pub position: u32,
 }
 
 impl FrameInput<'_> {
@@ -211,7 +211,7 @@ pub trait Estimator: Send {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats);
+    ) -> (RenderedFrame, RenderStats);
 }
 
 /// The estimator for `method`, with the options in `config` that apply to it.
@@ -253,7 +253,7 @@ pub fn render_points<S: Scratch>(
     points: &ShadingPoints,
     input: &FrameInput<'_>,
     estimate: impl Fn(&SurfacePoint, u32, &mut S) -> PointEstimate + Sync,
-) -> (Frame, RenderStats) {
+) -> (RenderedFrame, RenderStats) {
     let mut no_state = vec![(); points.points().len()];
     render_points_with_state(points, input, &mut no_state, |p, index, _, scratch| {
         estimate(p, index, scratch)
@@ -280,13 +280,13 @@ pub fn render_points_with_state<T: Send, S: Scratch>(
     input: &FrameInput<'_>,
     state: &mut [T],
     estimate: impl Fn(&SurfacePoint, u32, &mut [T], &mut S) -> PointEstimate + Sync,
-) -> (Frame, RenderStats) {
+) -> (RenderedFrame, RenderStats) {
     let (w, h, spp) = (
         points.width() as usize,
         points.height() as usize,
         points.per_pixel() as usize,
     );
-    let mut frame = Frame::black(input.env.index, input.env.time, w as u32, h as u32);
+    let mut frame = RenderedFrame::black(input.env.number, input.env.time, w as u32, h as u32);
     let n = points.points().len();
     if w == 0 || h == 0 || n == 0 {
         return (frame, RenderStats::default());
@@ -337,15 +337,15 @@ pub fn render_points_with_state<T: Send, S: Scratch>(
     (frame, stats)
 }
 
-/// The random-number stream of sample `sample` at shading point `point` in this frame.
+/// The random numbers of sample `sample` at shading point `point` in this frame.
 #[inline]
-pub fn stream(
+pub fn sample_rng(
     config: &EstimatorConfig,
     input: &FrameInput<'_>,
     point: u32,
     sample: u32,
-) -> SampleStream {
-    SampleStream::new(config.seed, input.sequence_index, point, sample)
+) -> SampleRng {
+    SampleRng::new(config.seed, input.position, point, sample)
 }
 
 /// Whether the environment is visible from `p` in world direction `wi`: blocked by the surface

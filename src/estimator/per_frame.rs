@@ -17,10 +17,10 @@
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoints,
-    SurfacePoint, render_points, stream, visible,
+    SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
-use crate::frame::Frame;
+use crate::frame::RenderedFrame;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 
@@ -78,10 +78,10 @@ pub fn estimate_point(
         }
     };
     for k in 0..n_env {
-        let mut rng = stream(config, input, point, k);
+        let mut rng = sample_rng(config, input, point, k);
         let (wi_world, pdf_env, l) = input.sample_env(rng.next_vec2());
         out.shading_samples += 1;
-        let wi = p.frame.to_local(wi_world);
+        let wi = p.basis.to_local(wi_world);
         if wi.z <= 0.0 {
             continue;
         }
@@ -94,13 +94,13 @@ pub fn estimate_point(
         add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
     }
     for k in 0..n_brdf {
-        let mut rng = stream(config, input, point, n_env + k);
+        let mut rng = sample_rng(config, input, point, n_env + k);
         let u = rng.next_vec2();
         let Some(s) = p.material.sample(p.wo, u, rng.next_f32()) else {
             continue;
         };
         out.shading_samples += 1;
-        let wi_world = p.frame.to_world(s.wi);
+        let wi_world = p.basis.to_world(s.wi);
         let (l, pdf_env) = if ne > 0.0 {
             input.radiance_and_pdf(wi_world)
         } else {
@@ -128,7 +128,7 @@ impl Estimator for PerFrame {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats) {
+    ) -> (RenderedFrame, RenderStats) {
         let split = self.split();
         render_points::<()>(points, input, |p, index, _| {
             estimate_point(p, bvh, input, &self.config, index, split)

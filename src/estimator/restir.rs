@@ -171,10 +171,10 @@
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoints,
-    SurfacePoint, render_points_with_state, stream, visible,
+    SurfacePoint, render_points_with_state, sample_rng, visible,
 };
 use crate::brdf::Brdf;
-use crate::frame::{EnvFrame, Frame, luminance};
+use crate::frame::{EnvFrame, RenderedFrame, luminance};
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -254,14 +254,14 @@ struct At<'a> {
 /// `f_r cos θ` at world direction `wi_world`, or `None` below the shading horizon.
 #[inline]
 fn reflectance(p: &SurfacePoint, wi_world: Vec3) -> Option<Vec3> {
-    let wi = p.frame.to_local(wi_world);
+    let wi = p.basis.to_local(wi_world);
     (wi.z > 0.0).then(|| p.material.eval(p.wo, wi) * wi.z)
 }
 
 /// The spatiotemporal weighted-reservoir estimator, biased or unbiased (see the module docs). Its
 /// state is one flat array of `spp` reservoirs per shading point, kept across frames.
 ///
-/// Frames are expected in increasing `sequence_index`. A frame whose index does not exceed the
+/// Frames are expected in increasing `position`. A frame whose index does not exceed the
 /// last one rendered (a new sequence), or a change in the number of shading points or of
 /// `spp`, starts afresh with empty reservoirs.
 #[derive(Clone, Debug)]
@@ -273,8 +273,8 @@ pub struct Restir {
     reservoirs: Vec<Reservoir>,
     /// `(points, reservoirs per point)` the state was laid out for.
     layout: (usize, usize),
-    /// The sequence index of the last frame rendered.
-    last_sequence_index: Option<u32>,
+    /// The position of the last frame rendered.
+    last_position: Option<u32>,
     /// The last frame's environment (kept by the unbiased variant only).
     previous_env: Option<EnvFrame>,
 }
@@ -294,7 +294,7 @@ impl Restir {
             options,
             reservoirs: Vec::new(),
             layout: (0, 0),
-            last_sequence_index: None,
+            last_position: None,
             previous_env: None,
         }
     }
@@ -320,7 +320,7 @@ impl Restir {
     pub fn reset(&mut self) {
         self.reservoirs.clear();
         self.layout = (0, 0);
-        self.last_sequence_index = None;
+        self.last_position = None;
         self.previous_env = None;
     }
 
@@ -359,12 +359,10 @@ impl Restir {
     }
 
     /// Takes the state out for one frame, reinitialised if the points or the budget changed or
-    /// the sequence index did not advance (a new sequence).
+    /// the position did not advance (a new sequence).
     fn begin_frame(&mut self, n_points: usize, input: &FrameInput<'_>) -> Vec<Reservoir> {
         let layout = (n_points, self.slots_per_point());
-        let advanced = self
-            .last_sequence_index
-            .is_some_and(|last| input.sequence_index > last);
+        let advanced = self.last_position.is_some_and(|last| input.position > last);
         if layout != self.layout || !advanced {
             self.reset();
             self.reservoirs
@@ -377,13 +375,13 @@ impl Restir {
     /// Puts the state back and remembers the frame (and, unbiased, its environment).
     fn end_frame(&mut self, state: Vec<Reservoir>, input: &FrameInput<'_>) {
         self.reservoirs = state;
-        self.last_sequence_index = Some(input.sequence_index);
+        self.last_position = Some(input.position);
         if self.unbiased {
             let env = input.env;
             match &mut self.previous_env {
                 Some(prev) if prev.width() == env.width() && prev.height() == env.height() => {
                     prev.texels_mut().copy_from_slice(env.texels());
-                    prev.index = env.index;
+                    prev.number = env.number;
                     prev.time = env.time;
                 }
                 slot => *slot = Some(env.clone()),
@@ -472,11 +470,11 @@ impl Restir {
         let mut w_sum = 0.0f32;
         let mut current: Option<Selected> = None;
         for j in 0..m {
-            let mut rng = stream(&self.config, input, point, base.wrapping_add(j));
+            let mut rng = sample_rng(&self.config, input, point, base.wrapping_add(j));
             let u = rng.next_vec2();
             let (wi_world, wi, f, radiance, pdf_env, pdf_brdf) = if j < n_e {
                 let (direction, pdf_env, radiance) = input.sample_env(u);
-                let wi = p.frame.to_local(direction);
+                let wi = p.basis.to_local(direction);
                 out.shading_samples += 1;
                 if wi.z <= 0.0 {
                     continue;
@@ -493,7 +491,7 @@ impl Restir {
                     continue;
                 };
                 out.shading_samples += 1;
-                let wi_world = p.frame.to_world(s.wi);
+                let wi_world = p.basis.to_world(s.wi);
                 let (radiance, pdf_env) = input.radiance_and_pdf(wi_world);
                 (wi_world, s.wi, s.f, radiance, pdf_env, s.pdf)
             };
@@ -571,7 +569,7 @@ impl Restir {
             };
             total = w_c + w_p;
             if total > 0.0 && previous.is_some() {
-                let u = stream(&self.config, input, point, base.wrapping_add(m)).next_f32();
+                let u = sample_rng(&self.config, input, point, base.wrapping_add(m)).next_f32();
                 if u * total < w_p {
                     chosen = previous;
                 }
@@ -627,12 +625,12 @@ impl Estimator for Restir {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats) {
+    ) -> (RenderedFrame, RenderStats) {
         let (w, h) = (points.width(), points.height());
         let mut state = self.begin_frame(points.points().len(), input);
         let result = if w == 0 || h == 0 {
             (
-                Frame::black(input.env.index, input.env.time, w, h),
+                RenderedFrame::black(input.env.number, input.env.time, w, h),
                 RenderStats::default(),
             )
         } else if self.options.spatial_neighbours > 0 && self.config.spp > 0 {

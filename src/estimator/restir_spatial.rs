@@ -5,9 +5,9 @@
 use super::{At, Reservoir, Restir, reflectance};
 use crate::estimator::{
     FrameInput, PointEstimate, RenderStats, ShadingPoint, ShadingPoints, SurfacePoint,
-    render_points_with_state, stream, visible,
+    render_points_with_state, sample_rng, visible,
 };
-use crate::frame::{Frame, luminance};
+use crate::frame::{RenderedFrame, luminance};
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -31,7 +31,7 @@ const MAX_MATERIAL_DIFFERENCE: f32 = 0.1;
 /// on the samples, so restricting the MIS to the accepted neighbours keeps the unbiased
 /// variant unbiased.
 fn similar(p: &SurfacePoint, q: &SurfacePoint) -> bool {
-    p.frame.normal.dot(q.frame.normal) >= MIN_NORMAL_COSINE
+    p.basis.normal.dot(q.basis.normal) >= MIN_NORMAL_COSINE
         && (p.material.roughness - q.material.roughness).abs() <= MAX_MATERIAL_DIFFERENCE
         && (p.material.metallic - q.material.metallic).abs() <= MAX_MATERIAL_DIFFERENCE
 }
@@ -63,7 +63,7 @@ impl Restir {
         bvh: &Bvh,
         input: &FrameInput<'_>,
         state: &mut [Reservoir],
-    ) -> (Frame, RenderStats) {
+    ) -> (RenderedFrame, RenderStats) {
         let (w, per_pixel) = (points.width() as usize, points.per_pixel() as usize);
         let slots = self.slots_per_point();
         let row_slots = w * per_pixel * slots;
@@ -145,7 +145,7 @@ impl Restir {
 
         // Neighbours: uniform in a disk of `spatial_radius` pixels, a random point of that
         // pixel; off-image, background, duplicate or dissimilar ones are skipped.
-        let mut rng = stream(
+        let mut rng = sample_rng(
             &self.config,
             grid.input,
             index as u32,

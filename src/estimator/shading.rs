@@ -5,7 +5,7 @@
 //! traced once, when the points are built: while the camera and scene are static the points do
 //! not move between frames, which is what lets the particle filter keep particles per point.
 
-use crate::brdf::{Material, ShadingFrame};
+use crate::brdf::{Material, ShadingBasis};
 use crate::scene::bvh::offset_ray_origin;
 use crate::scene::camera::pixel_offsets;
 use crate::scene::{Hit, Scene};
@@ -21,7 +21,7 @@ pub struct SurfacePoint {
     /// surface itself.
     pub geometric_normal: Vec3,
     /// The shading frame (normal = +Z in local coordinates).
-    pub frame: ShadingFrame,
+    pub basis: ShadingBasis,
     /// Direction towards the viewer in the local shading frame.
     pub wo: Vec3,
     /// The BRDF at this point (textures already applied).
@@ -34,12 +34,12 @@ impl SurfacePoint {
     /// and tools place a shading point without a camera.
     pub fn new(position: Vec3, normal: Vec3, wo_world: Vec3, material: Material) -> Self {
         let normal = normal.normalize();
-        let frame = ShadingFrame::new(normal);
+        let basis = ShadingBasis::new(normal);
         SurfacePoint {
             origin: offset_ray_origin(position, normal),
             geometric_normal: normal,
-            frame,
-            wo: frame.to_local(wo_world.normalize()),
+            basis,
+            wo: basis.to_local(wo_world.normalize()),
             material,
         }
     }
@@ -129,12 +129,12 @@ fn shade_primary(scene: &Scene, origin: Vec3, dir: Vec3) -> ShadingPoint {
     } else {
         hit.geometric_normal
     };
-    let frame = ShadingFrame::new(n);
+    let basis = ShadingBasis::new(n);
     ShadingPoint::Surface(SurfacePoint {
         origin: offset_ray_origin(hit.position, hit.geometric_normal),
         geometric_normal: hit.geometric_normal,
-        frame,
-        wo: frame.to_local(wo_world),
+        basis,
+        wo: basis.to_local(wo_world),
         material: material_at(scene, &hit),
     })
 }

@@ -812,7 +812,7 @@ pub fn write_exr(
                     .filter(|v| v.is_finite() && v.abs() > 65504.0)
                     .count();
                 if clamped > 0 {
-                    tracing::warn!(path = %path.display(), frame = frame.index, clamped, "values beyond the half range were clamped to ±65504");
+                    tracing::warn!(path = %path.display(), frame = frame.number, clamped, "values beyond the half range were clamped to ±65504");
                 }
                 let half = |v: f32| {
                     f16::from_f32(if v.is_finite() {

@@ -23,7 +23,7 @@ use glam::Vec3;
 
 use super::{checked_texels, read_full};
 use crate::error::{Error, Result};
-use crate::frame::{EnvFrame, Frame};
+use crate::frame::{EnvFrame, RenderedFrame};
 
 /// The order of the rows of a PFM raster (see the module docs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -317,7 +317,7 @@ impl<W: Write> PfmWriter<W> {
     ///
     /// # Errors
     /// As [`PfmWriter::write_pixels`].
-    pub fn write_frame(&mut self, frame: &Frame) -> Result<()> {
+    pub fn write_frame(&mut self, frame: &RenderedFrame) -> Result<()> {
         self.write_pixels(frame.width, frame.height, &frame.pixels)
     }
 
@@ -390,7 +390,7 @@ mod tests {
                 .with_row_order(order);
             for k in 0..2 {
                 let back = r.next_frame().unwrap().unwrap();
-                assert_eq!(back.index, k);
+                assert_eq!(back.number, k);
                 let same =
                     back.texels().iter().zip(frame.texels()).all(|(a, b)| {
                         a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits)

@@ -16,7 +16,7 @@ pub mod tonemap;
 pub mod video;
 
 use crate::error::Result;
-use crate::frame::{EnvFrame, Frame};
+use crate::frame::{EnvFrame, RenderedFrame};
 use crate::io::exr::{ExrWriteOptions, write_exr};
 use crate::source::pattern::SequencePattern;
 
@@ -32,7 +32,7 @@ pub trait FrameSink: Send {
     ///
     /// # Errors
     /// Whatever the output fails with, naming the file and frame.
-    fn write(&mut self, frame: &Frame) -> Result<()>;
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()>;
 
     /// Completes the output: flushes buffers, writes trailers.
     ///
@@ -42,7 +42,7 @@ pub trait FrameSink: Send {
 }
 
 impl<S: FrameSink + ?Sized> FrameSink for Box<S> {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         (**self).write(frame)
     }
     fn finish(&mut self) -> Result<()> {
@@ -51,9 +51,9 @@ impl<S: FrameSink + ?Sized> FrameSink for Box<S> {
 }
 
 /// A rendered frame in the layout the EXR writer takes.
-fn as_env_frame(frame: &Frame) -> EnvFrame {
+fn as_env_frame(frame: &RenderedFrame) -> EnvFrame {
     EnvFrame::new(
-        frame.index,
+        frame.number,
         frame.time,
         frame.width,
         frame.height,
@@ -82,13 +82,13 @@ impl ExrSequenceSink {
 }
 
 impl FrameSink for ExrSequenceSink {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         write_exr(
-            self.pattern.path(frame.index),
+            self.pattern.path(frame.number),
             &as_env_frame(frame),
             &self.options,
         )
-        .map_err(|e| e.in_frame(frame.index))
+        .map_err(|e| e.in_frame(frame.number))
     }
 
     fn finish(&mut self) -> Result<()> {
@@ -111,9 +111,9 @@ impl PngSequenceSink {
 }
 
 impl FrameSink for PngSequenceSink {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
-        write_png(&self.pattern.path(frame.index), frame, &self.transform)
-            .map_err(|e| e.in_frame(frame.index))
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
+        write_png(&self.pattern.path(frame.number), frame, &self.transform)
+            .map_err(|e| e.in_frame(frame.number))
     }
 
     fn finish(&mut self) -> Result<()> {

@@ -1,7 +1,7 @@
 //! Tonemapped 8-bit sRGB PNG output.
 
 use super::tonemap::DisplayTransform;
-use crate::frame::Frame;
+use crate::frame::RenderedFrame;
 use crate::{Error, Result};
 use image::ImageEncoder;
 use std::path::Path;
@@ -10,7 +10,7 @@ use std::path::Path;
 ///
 /// # Errors
 /// [`Error::Io`] or [`Error::InvalidFile`] naming `path` when it cannot be written.
-pub fn write_png(path: &Path, frame: &Frame, transform: &DisplayTransform) -> Result<()> {
+pub fn write_png(path: &Path, frame: &RenderedFrame, transform: &DisplayTransform) -> Result<()> {
     let bytes = transform.to_srgb8_image(&frame.pixels);
     crate::io::write_atomically(path, |w| {
         image::codecs::png::PngEncoder::new(w)

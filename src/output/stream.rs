@@ -9,7 +9,7 @@ use std::io::{BufWriter, Stdout, Write};
 
 use super::FrameSink;
 use crate::error::Result;
-use crate::frame::Frame;
+use crate::frame::RenderedFrame;
 use crate::io::pfm::PfmWriter;
 
 /// The name errors give standard output.
@@ -27,7 +27,7 @@ impl PfmWriter<BufWriter<Stdout>> {
 
 /// A PFM stream; [`FrameSink::finish`] flushes it.
 impl<W: Write + Send> FrameSink for PfmWriter<W> {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         self.write_frame(frame)
     }
 

@@ -49,7 +49,7 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::frame::Frame;
+use crate::frame::RenderedFrame;
 use crate::io::video::colour::{self, Chromaticities};
 use crate::io::video::ffmpeg::{ffmpeg_error, ffmpeg_file_url, fill_plane, yuv420};
 use crate::io::video::{LINEAR_SCALE_TAG, quantise_linear};
@@ -584,24 +584,24 @@ impl VideoSink {
     /// [`Error::SizeMismatch`] when the frame's size is not the sink's; [`Error::InvalidFile`]
     /// naming the frame when called after [`Self::finish`] or when the encoder fails;
     /// [`Error::Io`] when the file cannot be written.
-    pub fn write(&mut self, frame: &Frame) -> Result<()> {
+    pub fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         if (frame.width, frame.height) != (self.width, self.height) {
             return Err(Error::SizeMismatch {
                 path: self.path.clone(),
-                frame: frame.index,
+                frame: frame.number,
                 expected: (self.width, self.height),
                 actual: (frame.width, frame.height),
             });
         }
         if frame.pixels.len() != self.width as usize * self.height as usize {
-            return Err(self.frame_error(frame.index, "pixel count is not width × height".into()));
+            return Err(self.frame_error(frame.number, "pixel count is not width × height".into()));
         }
         if self.encoding.is_none() {
-            return Err(self.frame_error(frame.index, "the video is already finished".into()));
+            return Err(self.frame_error(frame.number, "the video is already finished".into()));
         }
         let mut picture = self.picture(frame);
         picture.set_pts(Some(self.frames));
-        let index = frame.index;
+        let index = frame.number;
         let encoding = self.encoding.as_mut().expect("checked above");
         encoding
             .encoder
@@ -666,7 +666,7 @@ impl VideoSink {
     }
 
     /// The frame in the codec's pixel format; updates the light statistics for HDR10.
-    fn picture(&mut self, frame: &Frame) -> ffmpeg::frame::Video {
+    fn picture(&mut self, frame: &RenderedFrame) -> ffmpeg::frame::Video {
         let (w, h) = (self.width as usize, self.height as usize);
         let format = self.options.codec.pixel_format();
         let mut picture = ffmpeg::frame::Video::new(format, self.width, self.height);
@@ -814,7 +814,7 @@ fn replace_in_file(path: &Path, from: &[u8], to: &[u8]) -> Result<usize> {
 }
 
 impl super::FrameSink for VideoSink {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
+    fn write(&mut self, frame: &RenderedFrame) -> Result<()> {
         VideoSink::write(self, frame)
     }
 

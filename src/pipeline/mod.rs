@@ -2,7 +2,7 @@
 //! channels.
 //!
 //! ```text
-//! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──Frame──▶ encode
+//! source ──EnvFrame──▶ filter + CDF ──(EnvFrame, EnvDistribution)──▶ render ──RenderedFrame──▶ encode
 //!    ▲ EnvSource        ▲ Prepare           ◀── used distributions ──  ▲ RenderJob    ▲ FrameSinks
 //! ```
 //!
@@ -36,7 +36,7 @@
 //! ## Example
 //! ```
 //! use dynibl::estimator::{self, EstimatorConfig, Method, ShadingPoints};
-//! use dynibl::frame::Frame;
+//! use dynibl::frame::RenderedFrame;
 //! use dynibl::output::FrameSink;
 //! use dynibl::pipeline::{self, EnvPreparer, PipelineConfig, RenderJob};
 //! use dynibl::scene::{LoadOptions, Scene};
@@ -44,7 +44,7 @@
 //!
 //! struct Count(usize);
 //! impl FrameSink for Count {
-//!     fn write(&mut self, _: &Frame) -> dynibl::Result<()> { self.0 += 1; Ok(()) }
+//!     fn write(&mut self, _: &RenderedFrame) -> dynibl::Result<()> { self.0 += 1; Ok(()) }
 //!     fn finish(&mut self) -> dynibl::Result<()> { Ok(()) }
 //! }
 //!

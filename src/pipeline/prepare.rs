@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::Result;
 use crate::estimator::{Estimator, ShadingPoints};
-use crate::filter::{FilterConfig, FilterStats, FrameFilter, sanitize};
+use crate::filter::{FilterConfig, FilterStats, FrameFilter, sanitise};
 use crate::frame::EnvFrame;
 use crate::sampling::env::{EnvDistribution, EnvDistributionOptions};
 use crate::scene::bvh::Bvh;
@@ -161,8 +161,8 @@ impl Prepare for EnvPreparer {
         // Sanitise first, so that rotation's resampling never mixes invalid texels into good ones
         // (here rather than in the filter, which would warn once per frame).
         let mut frame = frame;
-        let stats = sanitize(&mut frame);
-        self.invalid.record(frame.index, stats);
+        let stats = sanitise(&mut frame);
+        self.invalid.record(frame.number, stats);
         let (env, _) = self.filter.process(frame);
         let env = if self.rotation_deg != 0.0 {
             rotate_about_y(&env, self.rotation_deg.to_radians())

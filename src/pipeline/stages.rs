@@ -15,7 +15,7 @@ use super::report::StageStats;
 use super::{Prepare, RenderJob, Stage, StageError};
 use crate::error::Result;
 use crate::estimator::FrameInput;
-use crate::frame::{EnvFrame, Frame};
+use crate::frame::{EnvFrame, RenderedFrame};
 use crate::output::FrameSink;
 use crate::sampling::env::EnvDistribution;
 use crate::source::EnvSource;
@@ -193,7 +193,7 @@ pub(crate) fn source(
                     };
                     let item = Item {
                         position: cursor.position,
-                        frame: frame.index,
+                        frame: frame.number,
                         value: frame,
                     };
                     if !send_timed(&tx, item, &mut stats) {
@@ -256,7 +256,7 @@ pub(crate) fn render<'s, 'a: 's>(
     recycle: Sender<EnvDistribution>,
     capacity: usize,
     (alive, downstream): Alive,
-) -> std::io::Result<(Receiver<Item<Frame>>, ScopedJoinHandle<'s, Outcome>)> {
+) -> std::io::Result<(Receiver<Item<RenderedFrame>>, ScopedJoinHandle<'s, Outcome>)> {
     let (tx, out) = bounded(capacity);
     let handle = thread::Builder::new()
         .name(format!("dynibl-{}", Stage::Render.name()))
@@ -274,7 +274,7 @@ pub(crate) fn render<'s, 'a: 's>(
                         let input = FrameInput {
                             env,
                             distribution,
-                            sequence_index: u32::try_from(item.position).unwrap_or(u32::MAX),
+                            position: u32::try_from(item.position).unwrap_or(u32::MAX),
                         };
                         let (image, work) = job.estimator.render(job.points, job.bvh, &input);
                         stats.shadow_rays += work.shadow_rays;
@@ -299,7 +299,7 @@ pub(crate) fn render<'s, 'a: 's>(
 /// also after a failure anywhere, so that what was written stays complete.
 pub(crate) fn encode<'s, 'a: 's>(
     scope: &'s Scope<'s, '_>,
-    rx: Receiver<Item<Frame>>,
+    rx: Receiver<Item<RenderedFrame>>,
     mut sinks: Vec<Box<dyn FrameSink + 'a>>,
     pool: Option<rayon::ThreadPool>,
     alive: Sender<()>,
@@ -310,14 +310,20 @@ pub(crate) fn encode<'s, 'a: 's>(
             let _alive = alive;
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
             let run = catch_unwind(AssertUnwindSafe(|| {
-                transform::<Frame, Frame>(&mut stats, &mut cursor, &rx, None, |item, _| {
-                    on_pool(pool.as_ref(), || {
-                        sinks
-                            .iter_mut()
-                            .try_for_each(|sink| sink.write(&item.value))
-                    })?;
-                    Ok(item)
-                })
+                transform::<RenderedFrame, RenderedFrame>(
+                    &mut stats,
+                    &mut cursor,
+                    &rx,
+                    None,
+                    |item, _| {
+                        on_pool(pool.as_ref(), || {
+                            sinks
+                                .iter_mut()
+                                .try_for_each(|sink| sink.write(&item.value))
+                        })?;
+                        Ok(item)
+                    },
+                )
             }));
             drop(rx);
             let mut result = outcome(stats, cursor, run);

@@ -18,8 +18,8 @@
 //!   IEEE TSE 17(9), 1991.
 
 use super::distribution::{
-    ONE_MINUS_EPSILON, Sample2D, cell_to_coord, coord_to_cell, in_unit_square, sanitised_row,
-    sanitize,
+    ONE_MINUS_EPSILON, Sample2D, cell_to_coord, coord_to_cell, in_unit_square, sanitise,
+    sanitised_row,
 };
 use glam::Vec2;
 use rayon::prelude::*;
@@ -165,22 +165,22 @@ impl AliasTable {
     /// If `weights` is empty.
     pub fn new(weights: &[f32]) -> Self {
         assert!(!weights.is_empty(), "AliasTable needs at least one outcome");
-        let w: Vec<f32> = weights.iter().map(|&x| sanitize(x)).collect();
-        Self::from_sanitized(&w)
+        let w: Vec<f32> = weights.iter().map(|&x| sanitise(x)).collect();
+        Self::from_sanitised(&w)
     }
 
-    fn from_sanitized(weights: &[f32]) -> Self {
+    fn from_sanitised(weights: &[f32]) -> Self {
         let mut t = AliasTable {
             bins: Vec::new(),
             pmf: Vec::new(),
             sum: 0.0,
         };
-        t.rebuild_sanitized(weights, &mut Scratch::default());
+        t.rebuild_sanitised(weights, &mut Scratch::default());
         t
     }
 
     /// Rebuilds the table for sanitised `weights`, reusing its memory.
-    fn rebuild_sanitized(&mut self, weights: &[f32], scratch: &mut Scratch) {
+    fn rebuild_sanitised(&mut self, weights: &[f32], scratch: &mut Scratch) {
         self.bins.resize(weights.len(), AliasBin::default());
         self.sum = build_bins(weights, &mut self.bins, scratch);
         self.pmf.clear();
@@ -292,11 +292,11 @@ impl AliasCore2D {
                 || (vec![0.0f32; w], Scratch::default()),
                 |(row, scratch), (j, ((b, mean), x))| {
                     fill(j as u32, row, x);
-                    *mean = sanitize((build_bins(row, b, scratch) / w as f64) as f32);
+                    *mean = sanitise((build_bins(row, b, scratch) / w as f64) as f32);
                 },
             );
         self.marginal
-            .rebuild_sanitized(&self.row_mean, &mut Scratch::default());
+            .rebuild_sanitised(&self.row_mean, &mut Scratch::default());
         let integral = self.marginal.sum / h as f64;
         let inv_integral = (1.0 / integral) as f32;
         self.inv_integral = (integral > 0.0 && inv_integral.is_finite()).then_some(inv_integral);

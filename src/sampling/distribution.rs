@@ -20,7 +20,7 @@ use rayon::prelude::*;
 pub const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
 
 /// Adapts a row-filling function for the 2-D tables' `rebuild_rows`: fills the stored row,
-/// sanitises it (see [`sanitize`]) and copies it into the row the table is built from.
+/// sanitises it (see [`sanitise`]) and copies it into the row the table is built from.
 pub(crate) fn sanitised_row<F>(fill: &F) -> impl Fn(u32, &mut [f32], &mut [f32]) + Sync + '_
 where
     F: Fn(u32, &mut [f32]) + Sync,
@@ -28,7 +28,7 @@ where
     move |j, row, stored| {
         fill(j, stored);
         for (r, s) in row.iter_mut().zip(stored.iter_mut()) {
-            *s = sanitize(*s);
+            *s = sanitise(*s);
             *r = *s;
         }
     }
@@ -37,7 +37,7 @@ where
 /// The importance of one function value: the value itself when it is a positive normal float,
 /// else 0 (negative, NaN, infinite and subnormal values carry no importance).
 #[inline]
-pub(crate) fn sanitize(x: f32) -> f32 {
+pub(crate) fn sanitise(x: f32) -> f32 {
     if x.is_finite() && x >= f32::MIN_POSITIVE {
         x
     } else {
@@ -215,11 +215,11 @@ impl Distribution1D {
     /// If `func` is empty.
     pub fn new(func: &[f32]) -> Self {
         assert!(!func.is_empty(), "Distribution1D needs at least one bin");
-        Self::from_sanitized(func.iter().map(|&f| sanitize(f)).collect())
+        Self::from_sanitised(func.iter().map(|&f| sanitise(f)).collect())
     }
 
-    /// Builds from values already passed through [`sanitize`].
-    pub(crate) fn from_sanitized(func: Vec<f32>) -> Self {
+    /// Builds from values already passed through [`sanitise`].
+    pub(crate) fn from_sanitised(func: Vec<f32>) -> Self {
         let mut d = Distribution1D {
             func,
             cdf: Vec::new(),
@@ -392,7 +392,7 @@ impl CdfTable2D {
                 |row, (j, ((cdf, integral), x))| {
                     fill(j as u32, row, x);
                     // ∫f(u, v_j) du = mean of row j; the marginal's function.
-                    *integral = sanitize(build_cdf(row, cdf) as f32);
+                    *integral = sanitise(build_cdf(row, cdf) as f32);
                 },
             );
         self.marginal.rebuild();

@@ -35,7 +35,7 @@
 //!   in multiple importance sampling", ACM TOG 38(6), 2019 (SIGGRAPH Asia).
 
 use super::alias::AliasCore2D;
-use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitize};
+use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitise};
 use super::latlong::{direction_at, direction_to_texel, direction_to_uv, uv_to_texel};
 use crate::frame::{EnvFrame, luminance};
 use glam::{Vec2, Vec3};
@@ -184,7 +184,7 @@ fn luminance_map(src: &[Vec3], dst: &mut [f32], f: impl Fn(f32) -> f32) {
     }
 }
 
-/// `Σ sanitize(L̄)` over a row, with eight independent accumulators (the vectoriser cannot
+/// `Σ sanitise(L̄)` over a row, with eight independent accumulators (the vectoriser cannot
 /// reorder a single floating-point sum).
 fn luminance_sum(row: &[Vec3]) -> f32 {
     let mut acc = [0.0f32; 8];
@@ -192,11 +192,11 @@ fn luminance_sum(row: &[Vec3]) -> f32 {
     let rest: f32 = chunks
         .remainder()
         .iter()
-        .map(|&c| sanitize(luminance(c)))
+        .map(|&c| sanitise(luminance(c)))
         .sum();
     for chunk in chunks {
         for (a, &c) in acc.iter_mut().zip(chunk) {
-            *a += sanitize(luminance(c));
+            *a += sanitise(luminance(c));
         }
     }
     acc.iter().sum::<f32>() + rest
@@ -281,7 +281,7 @@ impl EnvDistribution {
             self.replace_frame(frame.clone());
             return;
         }
-        self.frame.index = frame.index;
+        self.frame.number = frame.number;
         self.frame.time = frame.time;
         self.set_geometry(frame.width(), frame.height());
         let texels = self.frame.texels_mut();
@@ -360,7 +360,7 @@ impl EnvDistribution {
                 let s = rows.weight_scale[j as usize];
                 let src = frame.row(j);
                 copy(src, x);
-                luminance_map(src, row, |l| (sanitize(l) - offset).max(0.0) * s);
+                luminance_map(src, row, |l| (sanitise(l) - offset).max(0.0) * s);
             });
             sampler.weight_sum(w, h)
         };
@@ -399,7 +399,7 @@ impl EnvDistribution {
     fn pdf_of_radiance(&self, radiance: Vec3) -> f32 {
         match self.weights {
             Weights::Luminance { offset } => {
-                (sanitize(luminance(radiance)) - offset).max(0.0) * self.inv_weight_sum
+                (sanitise(luminance(radiance)) - offset).max(0.0) * self.inv_weight_sum
             }
             Weights::Uniform => self.inv_weight_sum,
         }

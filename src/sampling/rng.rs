@@ -35,17 +35,17 @@ pub fn u32_to_unit_f32(x: u32) -> f32 {
 /// draws the next dimension; four 32-bit values come out of each hash, so consecutive
 /// dimensions share one hash evaluation.
 #[derive(Clone, Debug)]
-pub struct SampleStream {
+pub struct SampleRng {
     key: UVec4,
     dimension: u32,
 }
 
-impl SampleStream {
+impl SampleRng {
     /// The stream for one key. `pixel` is the linear index of the shading point and `particle`
     /// the index of the sample or particle at it.
     #[inline]
     pub fn new(seed: u32, frame: u32, pixel: u32, particle: u32) -> Self {
-        SampleStream {
+        SampleRng {
             key: pcg4d(UVec4::new(seed, frame, pixel, particle)),
             dimension: 0,
         }
@@ -94,18 +94,18 @@ mod tests {
     #[test]
     fn deterministic_and_key_sensitive() {
         let a: Vec<u32> = {
-            let mut s = SampleStream::new(1, 2, 3, 4);
+            let mut s = SampleRng::new(1, 2, 3, 4);
             (0..8).map(|_| s.next_u32()).collect()
         };
-        let mut s = SampleStream::new(1, 2, 3, 4);
+        let mut s = SampleRng::new(1, 2, 3, 4);
         let b: Vec<u32> = (0..8).map(|_| s.next_u32()).collect();
         assert_eq!(a, b);
         for key in [(2, 2, 3, 4), (1, 3, 3, 4), (1, 2, 4, 4), (1, 2, 3, 5)] {
-            let mut t = SampleStream::new(key.0, key.1, key.2, key.3);
+            let mut t = SampleRng::new(key.0, key.1, key.2, key.3);
             let c: Vec<u32> = (0..8).map(|_| t.next_u32()).collect();
             assert_ne!(a, c, "{key:?}");
         }
-        let mut skip = SampleStream::new(1, 2, 3, 4).at_dimension(5);
+        let mut skip = SampleRng::new(1, 2, 3, 4).at_dimension(5);
         assert_eq!(skip.next_u32(), a[5]);
     }
 
@@ -116,7 +116,7 @@ mod tests {
         let mut buckets = [0u32; 64];
         let (mut sum, mut sum2) = (0.0f64, 0.0f64);
         for i in 0..n {
-            let mut s = SampleStream::new(7, 0, i / 4, 0).at_dimension((i % 4) * 3);
+            let mut s = SampleRng::new(7, 0, i / 4, 0).at_dimension((i % 4) * 3);
             let x = s.next_f32();
             assert!((0.0..1.0).contains(&x));
             sum += x as f64;

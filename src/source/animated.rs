@@ -75,7 +75,7 @@ pub fn rotate_about_y(frame: &EnvFrame, angle: f64) -> EnvFrame {
             }
         });
     EnvFrame::new(
-        frame.index,
+        frame.number,
         frame.time,
         frame.width(),
         frame.height(),
@@ -174,7 +174,7 @@ impl AnimatedImage {
         if scale != 1.0 {
             frame.texels_mut().par_iter_mut().for_each(|t| *t *= scale);
         }
-        frame.index = n;
+        frame.number = n;
         frame.time = time;
         Some(frame)
     }

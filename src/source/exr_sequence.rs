@@ -120,7 +120,7 @@ impl ExrSequence {
                 actual,
             });
         }
-        image.index = frame;
+        image.number = frame;
         image.time = (frame - self.frames[0]).unsigned_abs() as f64 / self.frame_rate;
         Ok(image)
     }

@@ -60,7 +60,7 @@ impl Default for StreamLayout {
 }
 
 /// A stream of concatenated PFM frames from any reader (see the module docs). Frame `k` of the
-/// stream (from 0) gets index `k` and time `k / frame_rate`.
+/// stream (from 0) gets number `k` and time `k / frame_rate`.
 pub struct PfmStream<R> {
     reader: BufReader<R>,
     name: PathBuf,
@@ -220,7 +220,7 @@ impl<R: Read + Send> EnvSource for PfmStream<R> {
 }
 
 /// A stream of headerless planar `gbrpf32le` frames of a given size from any reader (see the
-/// module docs). Frame `k` of the stream (from 0) gets index `k` and time `k / frame_rate`.
+/// module docs). Frame `k` of the stream (from 0) gets number `k` and time `k / frame_rate`.
 pub struct RawStream<R> {
     reader: BufReader<R>,
     name: PathBuf,

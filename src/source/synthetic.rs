@@ -17,7 +17,7 @@
 //!   periods with seed-dependent phases and positions;
 //! * a dim brownish ground below the horizon.
 //!
-//! Everything is a pure function of the configuration, the seed and the frame index, so
+//! Everything is a pure function of the configuration, the seed and the frame number, so
 //! [`SyntheticSource::frame_at`] gives random access and two sources with the same
 //! configuration produce identical frames. Rows are generated in parallel with rayon; nothing
 //! is allocated per texel, and the static ground is computed once. A 1024×512 frame takes

@@ -457,11 +457,11 @@ impl EnvSource for VideoSource {
             let frame = self.convert_picture(&picture)?;
             match &mut self.wanted {
                 Some(wanted) => {
-                    if wanted.remove(&frame.index) {
+                    if wanted.remove(&frame.number) {
                         return Ok(Some(frame));
                     }
                     // Frames past the last wanted one are never needed.
-                    if wanted.last().is_some_and(|&last| frame.index > last) {
+                    if wanted.last().is_some_and(|&last| frame.number > last) {
                         wanted.clear();
                     }
                 }

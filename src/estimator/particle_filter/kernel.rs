@@ -41,12 +41,12 @@
 //! acceptance).
 
 use super::normaliser::SharedDirections;
-use crate::brdf::{Brdf, BrdfSample, ShadingFrame};
+use crate::brdf::{Brdf, BrdfSample, ShadingBasis};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
 use crate::sampling::env::EnvDistribution;
 use crate::sampling::latlong::direction_to_texel;
-use crate::sampling::rng::SampleStream;
+use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::{Vec2, Vec3};
 
@@ -174,7 +174,7 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
     if wi.dot(point.geometric_normal) <= 0.0 {
         return Vec3::ZERO;
     }
-    let local = point.frame.to_local(wi);
+    let local = point.basis.to_local(wi);
     if local.z <= 0.0 {
         return Vec3::ZERO;
     }
@@ -185,7 +185,7 @@ pub fn f_cos(point: &SurfacePoint, wi: Vec3) -> Vec3 {
 /// geometric horizon (the sample's own local direction is above the shading one).
 #[inline]
 pub fn brdf_sample_f_cos(point: &SurfacePoint, s: &BrdfSample) -> (Vec3, Vec3) {
-    let wi = point.frame.to_world(s.wi);
+    let wi = point.basis.to_world(s.wi);
     let f = if wi.dot(point.geometric_normal) > 0.0 {
         s.f * s.wi.z
     } else {
@@ -358,7 +358,7 @@ pub fn sample_cone(axis: Vec3, one_minus_cos_max: f32, u: Vec2) -> Vec3 {
     // sin²α = (1 − cos α)(1 + cos α) = d (2 − d), exact for small angles.
     let sin_a = (d * (2.0 - d)).max(0.0).sqrt();
     let (sin_p, cos_p) = (std::f32::consts::TAU * u.y).sin_cos();
-    let frame = ShadingFrame::new(axis);
+    let frame = ShadingBasis::new(axis);
     frame
         .to_world(Vec3::new(sin_a * cos_p, sin_a * sin_p, 1.0 - d))
         .normalize()
@@ -453,7 +453,7 @@ pub fn mh_move(
     kind: MoveKind,
     ctx: &MoveContext<'_>,
     x: &mut Particle,
-    rng: &mut SampleStream,
+    rng: &mut SampleRng,
 ) -> MoveRecord {
     let p = ctx.point;
     let texels = &ctx.texels;
@@ -493,7 +493,7 @@ pub fn mh_move(
             record.pdf_brdf = if f == Vec3::ZERO {
                 0.0
             } else {
-                p.material.pdf(p.wo, p.frame.to_local(s.direction))
+                p.material.pdf(p.wo, p.basis.to_local(s.direction))
             };
             let pdf_env_x = texels.pdf(x.texel, x.wi);
             (s.direction, s.texel, f, s.radiance, pdf_env_x / s.pdf)
@@ -510,7 +510,7 @@ pub fn mh_move(
             let t = texels.index(y);
             record.pdf_env = texels.pdf(t, y);
             record.pdf_brdf = s.pdf;
-            let pdf_brdf_x = p.material.pdf(p.wo, p.frame.to_local(x.wi));
+            let pdf_brdf_x = p.material.pdf(p.wo, p.basis.to_local(x.wi));
             (y, t, f, texels.radiance(t), pdf_brdf_x / s.pdf)
         }
     };

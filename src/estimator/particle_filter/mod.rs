@@ -126,7 +126,7 @@
 //! [`ParticleFilter::last_stats`] reports the actual counts, acceptance rates, resampling
 //! frequency and ESS.
 //!
-//! Random numbers come from [`super::stream`] keyed by (seed, sequence index, point, sample) with
+//! Random numbers come from [`super::sample_rng`] keyed by (seed, position, point, sample) with
 //! disjoint sample ranges for BIR candidates, births, move rounds, the kernel choice and
 //! resampling, so images do not depend on thread scheduling.
 //!
@@ -151,11 +151,11 @@ pub use resample::ResamplingScheme;
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points, stream, visible,
+    ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
-use crate::frame::{EnvFrame, Frame, luminance};
-use crate::sampling::rng::SampleStream;
+use crate::frame::{EnvFrame, RenderedFrame, luminance};
+use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use kernel::{MoveContext, Texels, brdf_sample_f_cos, f_cos, mh_move};
@@ -406,7 +406,7 @@ const MAX_MOVES: u32 = 64;
 /// take them apart: below it, one shadow ray per point buys less than the particles it costs
 /// (`sunset.exr`, whose sun holds 2% of the mass).
 const SPLIT_MIN_SHARE: f32 = 0.1;
-/// The `frame` key of the bright texels' selection: outside any sequence index, so that a
+/// The `frame` key of the bright texels' selection: outside any frame position, so that a
 /// point picks the same place on a still sun in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
 /// Points per parallel task.
@@ -459,7 +459,7 @@ pub struct ParticleFilter {
     previous_shared: SharedDirections,
     /// Whether the previous frame took its bright texels apart.
     previous_split: bool,
-    last_sequence_index: Option<u32>,
+    last_position: Option<u32>,
     last_stats: PfStats,
 }
 
@@ -477,7 +477,7 @@ impl ParticleFilter {
             shared: SharedDirections::default(),
             previous_shared: SharedDirections::default(),
             previous_split: false,
-            last_sequence_index: None,
+            last_position: None,
             last_stats: PfStats::default(),
         }
     }
@@ -538,9 +538,7 @@ impl ParticleFilter {
         let fresh = self.states.len() != points.len()
             || self.particles.len() != points.len() * n
             || self.previous_env.is_none()
-            || self
-                .last_sequence_index
-                .is_none_or(|last| input.sequence_index <= last);
+            || self.last_position.is_none_or(|last| input.position <= last);
         if fresh {
             self.states.clear();
             self.states.resize(points.len(), PointState::default());
@@ -601,7 +599,7 @@ impl ParticleFilter {
                 )
             });
             let residual_samples = normaliser_options.residual_samples(carry.is_some());
-            let residual_frame = normaliser_options.residual_frame(input.sequence_index);
+            let residual_frame = normaliser_options.residual_frame(input.position);
             let ctx = FrameContext {
                 shared: &self.shared,
                 split,
@@ -652,7 +650,7 @@ impl ParticleFilter {
                 .reduce(Counters::default, Counters::add)
         };
         self.last_stats = counters.stats();
-        self.last_sequence_index = Some(input.sequence_index);
+        self.last_position = Some(input.position);
         match &mut self.previous_env {
             Some(prev)
                 if (prev.width(), prev.height()) == (input.env.width(), input.env.height()) =>
@@ -662,7 +660,7 @@ impl ParticleFilter {
                     .par_chunks_mut(1 << 14)
                     .zip(input.env.texels().par_chunks(1 << 14))
                     .for_each(|(to, from)| to.copy_from_slice(from));
-                prev.index = input.env.index;
+                prev.number = input.env.number;
                 prev.time = input.env.time;
             }
             _ => self.previous_env = Some(input.env.clone()),
@@ -681,7 +679,7 @@ impl Estimator for ParticleFilter {
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
-    ) -> (Frame, RenderStats) {
+    ) -> (RenderedFrame, RenderStats) {
         let stats = self.step(points.points(), bvh, input);
         // `step` made every point's estimate and counted the work: the pass only averages them.
         let radiance = &self.radiance;
@@ -824,7 +822,7 @@ impl FrameContext<'_> {
         scratch.weights.clear();
         let mut total = 0.0f64;
         for j in 0..m {
-            let mut rng = stream(config, input, index, j);
+            let mut rng = sample_rng(config, input, index, j);
             let from_env = rng.next_f32() < 0.5;
             let drawn = self.draw(p, from_env, true, &mut rng);
             acc.render.shading_samples += 1;
@@ -861,7 +859,7 @@ impl FrameContext<'_> {
         }
         scratch.ancestors.clear();
         scratch.ancestors.resize(n, 0);
-        let mut rng = stream(config, input, index, SAMPLE_INIT_RESAMPLE);
+        let mut rng = sample_rng(config, input, index, SAMPLE_INIT_RESAMPLE);
         let has_mass = total > 0.0;
         if !has_mass
             || !resample::resample(
@@ -920,7 +918,7 @@ impl FrameContext<'_> {
         p: &SurfacePoint,
         from_env: bool,
         brdf_pdf: bool,
-        rng: &mut SampleStream,
+        rng: &mut SampleRng,
     ) -> Option<Drawn> {
         let texels = &self.texels;
         let u = rng.next_vec2();
@@ -944,12 +942,7 @@ impl FrameContext<'_> {
 
     /// Draws one direction from the bright texels alone ([`SharedDirections::sample_bright`]);
     /// `None` without bright texels. Evaluates the BRDF's pdf only when `brdf_pdf` asks for it.
-    fn draw_bright(
-        &self,
-        p: &SurfacePoint,
-        brdf_pdf: bool,
-        rng: &mut SampleStream,
-    ) -> Option<Drawn> {
+    fn draw_bright(&self, p: &SurfacePoint, brdf_pdf: bool, rng: &mut SampleRng) -> Option<Drawn> {
         let (wi, texel) = self.shared.sample_bright(rng.next_vec2())?;
         Some(self.drawn_at(p, wi, texel, self.texels.pdf(texel, wi), brdf_pdf))
     }
@@ -968,7 +961,7 @@ impl FrameContext<'_> {
         let pdf_brdf = if f == Vec3::ZERO || !brdf_pdf {
             0.0
         } else {
-            p.material.pdf(p.wo, p.frame.to_local(wi))
+            p.material.pdf(p.wo, p.basis.to_local(wi))
         };
         Drawn {
             wi,
@@ -1104,7 +1097,7 @@ impl FrameContext<'_> {
         let rounds = options.moves as usize;
         let fraction = options.move_fraction;
         scratch.kinds.clear();
-        let mut choice = stream(self.config, self.input, index, SAMPLE_COMPONENTS);
+        let mut choice = sample_rng(self.config, self.input, index, SAMPLE_COMPONENTS);
         for _ in 0..rounds {
             let o = choice.next_f32();
             let first = scratch.kinds.len();
@@ -1196,7 +1189,7 @@ impl FrameContext<'_> {
         scratch.births.clear();
         let mut birth_total = 0.0f64;
         for j in 0..fresh {
-            let mut rng = stream(config, input, index, SAMPLE_FRESH + j);
+            let mut rng = sample_rng(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
             let drawn = if j < fresh_bright {
                 self.draw_bright(p, own.1 > 0.0, &mut rng)
@@ -1250,7 +1243,7 @@ impl FrameContext<'_> {
             if rounds == 0 {
                 break;
             }
-            let mut rng = stream(config, input, index, SAMPLE_MOVES + i as u32);
+            let mut rng = sample_rng(config, input, index, SAMPLE_MOVES + i as u32);
             for r in 0..rounds {
                 let Some(kind) = scratch.kinds[r * n + i] else {
                     continue;
@@ -1283,7 +1276,7 @@ impl FrameContext<'_> {
         let n = particles.len();
         scratch.ancestors.clear();
         scratch.ancestors.resize(n, 0);
-        let mut rng = stream(self.config, self.input, index, SAMPLE_RESAMPLE);
+        let mut rng = sample_rng(self.config, self.input, index, SAMPLE_RESAMPLE);
         if !resample::resample(
             self.options.resampling,
             &scratch.weights,
@@ -1379,8 +1372,7 @@ impl FrameContext<'_> {
             return total.max(Vec3::ZERO);
         }
         let rays = self.options.bright_rays;
-        let offset =
-            SampleStream::new(self.config.seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
+        let offset = SampleRng::new(self.config.seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
         let step = lum_total / rays as f32;
         let mut blocked = Vec3::ZERO;
         let (mut k, mut cumulative) = (0usize, 0.0f32);

@@ -82,7 +82,7 @@ use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
 use crate::sampling::distribution::Distribution2D;
 use crate::sampling::latlong;
-use crate::sampling::rng::SampleStream;
+use crate::sampling::rng::SampleRng;
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
@@ -132,12 +132,12 @@ impl NormaliserOptions {
         }
     }
 
-    /// The `frame` key of the residual's random numbers in the frame with sequence index
-    /// `sequence_index`: fresh numbers per frame when the residual is carried over, common
+    /// The `frame` key of the residual's random numbers in the frame with position
+    /// `position`: fresh numbers per frame when the residual is carried over, common
     /// random numbers otherwise.
-    pub fn residual_frame(&self, sequence_index: u32) -> u32 {
+    pub fn residual_frame(&self, position: u32) -> u32 {
         if self.memory > 0.0 {
-            sequence_index
+            position
         } else {
             CRN_FRAME
         }
@@ -172,7 +172,7 @@ pub const RESIDUAL_CHANGE_SCALE: f32 = 0.1;
 /// How many times the residual samples a frame draws when it carries no residual over.
 pub const FRESH_RESIDUAL_FACTOR: u32 = 4;
 
-/// The `frame` key of the normaliser's random streams: outside any sequence index, so the
+/// The `frame` key of the normaliser's random streams: outside any frame position, so the
 /// numbers are the same in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
 /// The first `sample` key of the residual's samples: apart from the particle filter's own
@@ -397,12 +397,12 @@ impl SharedDirections {
         // unbiased one-sample estimate of the texel's own integral).
         for &(t, _) in bright {
             let (i, j) = (t % w, t / w);
-            let u = SampleStream::new(seed, CRN_FRAME, BRIGHT_POINT, t).next_vec2();
+            let u = SampleRng::new(seed, CRN_FRAME, BRIGHT_POINT, t).next_vec2();
             dirs.push(in_texel(i, j, u), env.texel(i, j) * texel_solid_angle(j));
         }
 
         // The rest of the map: the lattice over its distribution and the lattice on the sphere.
-        let mut shifts = SampleStream::new(seed, CRN_FRAME, LATTICE_POINT, 0);
+        let mut shifts = SampleRng::new(seed, CRN_FRAME, LATTICE_POINT, 0);
         let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
         let uniform_pdf = 1.0 / (4.0 * std::f32::consts::PI);
         let mut push_rest = |d: Vec3| {
@@ -771,7 +771,7 @@ pub struct FrameNormaliser<'a> {
     /// The seed of the residual's samples.
     pub seed: u32,
     /// The `frame` key of the residual's samples: [`FrameNormaliser::CRN_FRAME`] for common random numbers
-    /// across frames, else the sequence index (fresh numbers, for a carried residual).
+    /// across frames, else the position (fresh numbers, for a carried residual).
     pub frame_key: u32,
     /// Residual samples per glossy point.
     pub residual: u32,
@@ -816,7 +816,7 @@ impl FrameNormaliser<'_> {
         } else {
             kd * cache.get(
                 self.shared,
-                p.frame.normal,
+                p.basis.normal,
                 p.geometric_normal,
                 self.include_bright,
             )
@@ -845,7 +845,7 @@ impl FrameNormaliser<'_> {
         let material = &p.material;
         // (f − k_d) cos θ at a world direction, 0 below either horizon.
         let residual_at = |wi: Vec3, f_pdf: Option<(Vec3, f32)>| {
-            let local = p.frame.to_local(wi);
+            let local = p.basis.to_local(wi);
             if local.z <= 0.0 || wi.dot(p.geometric_normal) <= 0.0 {
                 return None;
             }
@@ -871,7 +871,7 @@ impl FrameNormaliser<'_> {
         let (ne, nb) = (n_env as f32, n_brdf as f32);
         let (mut now, mut before) = (Vec3::ZERO, Vec3::ZERO);
         for s in 0..n {
-            let mut rng = SampleStream::new(seed, self.frame_key, point, RESIDUAL_SAMPLE + s);
+            let mut rng = SampleRng::new(seed, self.frame_key, point, RESIDUAL_SAMPLE + s);
             let (u, v) = (rng.next_vec2(), rng.next_vec2());
             let (wi, texel, f_pdf, pdf_env) = if s < n_env {
                 let Some(e) = texels.sample(u) else {
@@ -882,7 +882,7 @@ impl FrameNormaliser<'_> {
                 let Some(b) = material.sample(p.wo, u, v.x) else {
                     continue;
                 };
-                let wi = p.frame.to_world(b.wi);
+                let wi = p.basis.to_world(b.wi);
                 let texel = texels.index(wi);
                 (wi, texel, Some((b.f, b.pdf)), texels.pdf(texel, wi))
             };

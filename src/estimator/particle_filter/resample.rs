@@ -21,7 +21,7 @@
 //! space models", JCGS 5(1), 1996 (systematic/stratified). J. Liu, R. Chen, "Sequential Monte
 //! Carlo methods for dynamic systems", JASA 93, 1998 (residual).
 
-use crate::sampling::rng::SampleStream;
+use crate::sampling::rng::SampleRng;
 
 /// How offspring are drawn from the weighted particles.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -67,7 +67,7 @@ impl std::str::FromStr for ResamplingScheme {
 pub fn resample(
     scheme: ResamplingScheme,
     weights: &[f32],
-    rng: &mut SampleStream,
+    rng: &mut SampleRng,
     ancestors: &mut [u32],
 ) -> bool {
     let n = ancestors.len();
@@ -186,7 +186,7 @@ mod tests {
             ResamplingScheme::Residual,
         ] {
             for key in 0..200 {
-                let mut rng = SampleStream::new(1, 0, key, 0);
+                let mut rng = SampleRng::new(1, 0, key, 0);
                 let mut a = [u32::MAX; 8];
                 assert!(resample(scheme, &w, &mut rng, &mut a));
                 for &i in &a {
@@ -198,7 +198,7 @@ mod tests {
         assert!(!resample(
             ResamplingScheme::Systematic,
             &[0.0, f32::NAN, -1.0],
-            &mut SampleStream::new(0, 0, 0, 0),
+            &mut SampleRng::new(0, 0, 0, 0),
             &mut a
         ));
     }
@@ -210,7 +210,7 @@ mod tests {
         resample(
             ResamplingScheme::Residual,
             &w,
-            &mut SampleStream::new(0, 0, 0, 0),
+            &mut SampleRng::new(0, 0, 0, 0),
             &mut a,
         );
         assert_eq!(a, [0, 1, 1, 2]);

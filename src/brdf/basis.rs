@@ -1,4 +1,4 @@
-//! The local shading frame: an orthonormal basis around a surface normal, so that every BRDF can
+//! The shading basis: an orthonormal basis around a surface normal, so that every BRDF can
 //! be written with the normal along +Z (`cos θ = w.z`).
 
 use glam::Vec3;
@@ -19,7 +19,7 @@ use glam::Vec3;
 /// T. Duff, J. Burgess, P. Christensen, C. Hery, A. Kensler, M. Liani, R. Villemin,
 /// "Building an Orthonormal Basis, Revisited", JCGT 6(1), 2017.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ShadingFrame {
+pub struct ShadingBasis {
     /// The first tangent, local +X.
     pub tangent: Vec3,
     /// The second tangent, local +Y.
@@ -28,8 +28,8 @@ pub struct ShadingFrame {
     pub normal: Vec3,
 }
 
-impl ShadingFrame {
-    /// The frame around the unit normal `n` (the caller normalises it; the basis is orthonormal
+impl ShadingBasis {
+    /// The basis around the unit normal `n` (the caller normalises it; the basis is orthonormal
     /// only to the extent that `n` is of unit length).
     #[inline]
     pub fn new(n: Vec3) -> Self {
@@ -38,7 +38,7 @@ impl ShadingFrame {
         let b = n.x * n.y * a;
         let tangent = Vec3::new(1.0 + s * n.x * n.x * a, s * b, -s * n.x);
         let bitangent = Vec3::new(b, s + n.y * n.y * a, -n.y);
-        ShadingFrame {
+        ShadingBasis {
             tangent,
             bitangent,
             normal: n,
