@@ -136,6 +136,16 @@ pub enum Error {
         /// Why the value is rejected.
         reason: String,
     },
+
+    /// The GPU backend failed: no adapter, a device that was lost or ran out of memory, or a
+    /// kernel that could not be built.
+    #[error("GPU{}: {reason}", frame_suffix(*frame))]
+    Gpu {
+        /// The frame being rendered when it failed, if any.
+        frame: Option<i64>,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 /// `a-b`, or `a` alone when the span is one frame.
@@ -173,6 +183,14 @@ impl Error {
     pub fn output(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
         Error::Output {
             path: path.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// An [`Error::Gpu`], for `frame` when one was being rendered.
+    pub fn gpu(frame: Option<i64>, reason: impl Into<String>) -> Self {
+        Error::Gpu {
+            frame,
             reason: reason.into(),
         }
     }

@@ -29,6 +29,8 @@
 //! * [`output`]: writing rendered frames — tonemapped PNG, PFM streams and encoded video.
 //! * [`metrics`]: RMSE, relMSE, PSNR and the flicker metric tRMSE.
 //! * [`evaluation`]: the equal-rays / equal-time benchmark behind `dynibl evaluate`.
+//! * [`gpu`]: the wgpu backend — primary hits and estimators as compute kernels, the CPU path
+//!   their reference.
 //! * [`error`]: the crate's [`Error`], grouped by cause, naming the file and frame at fault.
 //!
 //! ## Conventions
@@ -55,6 +57,7 @@ pub mod estimator;
 pub mod evaluation;
 pub mod filter;
 pub mod frame;
+pub mod gpu;
 pub mod metrics;
 pub mod output;
 pub mod pipeline;

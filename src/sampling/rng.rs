@@ -1,9 +1,10 @@
 //! Counter-based random numbers.
 //!
 //! Every random number in dynibl is a pure function of `(seed, frame, pixel, particle,
-//! dimension)`, so results do not depend on thread scheduling or tile order. There is no GPU
-//! backend yet; the hash is plain 32-bit integer arithmetic so that one could evaluate the same
-//! function and draw the same numbers. The generator is the `pcg4d` hash of
+//! dimension)`, so results do not depend on thread scheduling or tile order. The hash is plain
+//! 32-bit integer arithmetic, and `shaders/rng.wgsl` is the same function in WGSL: the GPU
+//! backend draws the same numbers bit for bit (`tests/gpu.rs` compares the two on the adapter,
+//! and both against fixed known answers). The generator is the `pcg4d` hash of
 //! Jarzynski & Olano, "Hash Functions for GPU Rendering", JCGT 9(3), 2020, applied twice: once to
 //! the key to decorrelate neighbouring keys, once to the key's hash plus the dimension counter.
 

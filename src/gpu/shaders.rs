@@ -1,0 +1,54 @@
+//! The WGSL programs, embedded at compile time from the top-level `shaders/` folder.
+//!
+//! WGSL has no `#include`, so a [`Program`] is a list of files concatenated in order: shared
+//! libraries (`rng.wgsl`, …) first, the file with the entry points last. Every file in
+//! `shaders/` belongs to at least one program, and every program is parsed and validated by naga
+//! in the test suite (`tests/shaders.rs`), so a broken shader fails without an adapter.
+
+/// One WGSL file: its name in `shaders/` and its text.
+pub type ShaderFile = (&'static str, &'static str);
+
+macro_rules! shader_file {
+    ($name:literal) => {
+        (
+            $name,
+            include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/", $name)),
+        )
+    };
+}
+
+/// The counter-based random numbers (`src/sampling/rng.rs` ported bit for bit).
+pub const RNG: ShaderFile = shader_file!("rng.wgsl");
+
+/// A WGSL module made of several files.
+#[derive(Clone, Copy, Debug)]
+pub struct Program {
+    /// A name for labels and messages.
+    pub name: &'static str,
+    /// The files, in the order they are concatenated.
+    pub files: &'static [ShaderFile],
+}
+
+impl Program {
+    /// The module's source: the files joined, each preceded by a comment naming it.
+    pub fn source(&self) -> String {
+        let mut s = String::new();
+        for (name, text) in self.files {
+            s.push_str("// ---- ");
+            s.push_str(name);
+            s.push_str(" ----\n");
+            s.push_str(text);
+            s.push('\n');
+        }
+        s
+    }
+}
+
+/// The random-number known-answer kernel (tests compare it with the CPU).
+pub const RNG_TEST: Program = Program {
+    name: "rng_test",
+    files: &[RNG, shader_file!("rng_test.wgsl")],
+};
+
+/// Every program the backend builds.
+pub const PROGRAMS: &[Program] = &[RNG_TEST];
