@@ -33,3 +33,232 @@ pub struct RngAnswer {
 const _: () = assert!(size_of::<RngAnswer>() == 8);
 const _: () = assert!(offset_of!(RngAnswer, bits) == 0);
 const _: () = assert!(offset_of!(RngAnswer, unit) == 4);
+
+/// Marks an empty child slot of a [`BvhChild`] (its `index`).
+pub const EMPTY_CHILD: u32 = u32::MAX;
+
+/// One child of a [`BvhNode`] (`BvhChild` in `shaders/bvh.wgsl`): its box, decoded from the
+/// CWBVH's quantised planes, and either an inner node or a run of leaf triangles.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct BvhChild {
+    /// The box's low corner.
+    pub lo: [f32; 3],
+    /// 0 for an inner node (or an empty slot), else the number of leaf triangles.
+    pub count: u32,
+    /// The box's high corner.
+    pub hi: [f32; 3],
+    /// The inner node's index, the first leaf triangle's, or [`EMPTY_CHILD`].
+    pub index: u32,
+}
+const _: () = assert!(size_of::<BvhChild>() == 32);
+const _: () = assert!(offset_of!(BvhChild, lo) == 0);
+const _: () = assert!(offset_of!(BvhChild, count) == 12);
+const _: () = assert!(offset_of!(BvhChild, hi) == 16);
+const _: () = assert!(offset_of!(BvhChild, index) == 28);
+
+/// An 8-wide BVH node (`BvhNode` in WGSL).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct BvhNode {
+    /// The children; empty slots have `index == EMPTY_CHILD`.
+    pub children: [BvhChild; 8],
+}
+const _: () = assert!(size_of::<BvhNode>() == 256);
+const _: () = assert!(offset_of!(BvhNode, children) == 0);
+
+/// A triangle in BVH leaf order (`LeafTriangle` in WGSL).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct LeafTriangle {
+    /// Vertex 0.
+    pub v0: [f32; 3],
+    /// The triangle's index in the mesh.
+    pub mesh_index: u32,
+    /// Vertex 1.
+    pub v1: [f32; 3],
+    /// Padding.
+    pub _pad1: u32,
+    /// Vertex 2.
+    pub v2: [f32; 3],
+    /// Padding.
+    pub _pad2: u32,
+}
+const _: () = assert!(size_of::<LeafTriangle>() == 48);
+const _: () = assert!(offset_of!(LeafTriangle, v0) == 0);
+const _: () = assert!(offset_of!(LeafTriangle, mesh_index) == 12);
+const _: () = assert!(offset_of!(LeafTriangle, v1) == 16);
+const _: () = assert!(offset_of!(LeafTriangle, v2) == 32);
+
+/// What a hit record needs of a triangle, in mesh order (`TriangleAttributes` in
+/// `shaders/primary.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct TriangleAttributes {
+    /// Vertex 0.
+    pub p0: [f32; 3],
+    /// The material index.
+    pub material: u32,
+    /// Vertex 1.
+    pub p1: [f32; 3],
+    /// Padding.
+    pub _pad1: u32,
+    /// Vertex 2.
+    pub p2: [f32; 3],
+    /// Padding.
+    pub _pad2: u32,
+    /// The unit geometric normal (`TriangleMesh::geometric_normal`).
+    pub geometric_normal: [f32; 3],
+    /// Padding.
+    pub _pad3: u32,
+    /// Shading normal at vertex 0.
+    pub n0: [f32; 3],
+    /// Padding.
+    pub _pad4: u32,
+    /// Shading normal at vertex 1.
+    pub n1: [f32; 3],
+    /// Padding.
+    pub _pad5: u32,
+    /// Shading normal at vertex 2.
+    pub n2: [f32; 3],
+    /// Padding.
+    pub _pad6: u32,
+    /// Texture coordinates at vertex 0.
+    pub uv0: [f32; 2],
+    /// Texture coordinates at vertex 1.
+    pub uv1: [f32; 2],
+    /// Texture coordinates at vertex 2.
+    pub uv2: [f32; 2],
+    /// Padding to the struct's 16-byte alignment.
+    pub _pad7: [u32; 2],
+}
+const _: () = assert!(size_of::<TriangleAttributes>() == 144);
+const _: () = assert!(offset_of!(TriangleAttributes, material) == 12);
+const _: () = assert!(offset_of!(TriangleAttributes, p1) == 16);
+const _: () = assert!(offset_of!(TriangleAttributes, p2) == 32);
+const _: () = assert!(offset_of!(TriangleAttributes, geometric_normal) == 48);
+const _: () = assert!(offset_of!(TriangleAttributes, n0) == 64);
+const _: () = assert!(offset_of!(TriangleAttributes, n1) == 80);
+const _: () = assert!(offset_of!(TriangleAttributes, n2) == 96);
+const _: () = assert!(offset_of!(TriangleAttributes, uv0) == 112);
+const _: () = assert!(offset_of!(TriangleAttributes, uv1) == 120);
+const _: () = assert!(offset_of!(TriangleAttributes, uv2) == 128);
+
+/// A scene material (`Material` in `shaders/primary.wgsl`), its texture as a run of texels.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuMaterial {
+    /// The base-colour factor.
+    pub base_color: [f32; 3],
+    /// glTF metallic factor.
+    pub metallic: f32,
+    /// `KHR_materials_specular` colour.
+    pub specular_color: [f32; 3],
+    /// glTF roughness factor.
+    pub roughness: f32,
+    /// `KHR_materials_specular` factor.
+    pub specular_factor: f32,
+    /// The first texel of the base-colour texture.
+    pub texture_offset: u32,
+    /// The texture's width, 0 for no texture.
+    pub texture_width: u32,
+    /// The texture's height.
+    pub texture_height: u32,
+}
+const _: () = assert!(size_of::<GpuMaterial>() == 48);
+const _: () = assert!(offset_of!(GpuMaterial, metallic) == 12);
+const _: () = assert!(offset_of!(GpuMaterial, specular_color) == 16);
+const _: () = assert!(offset_of!(GpuMaterial, roughness) == 28);
+const _: () = assert!(offset_of!(GpuMaterial, specular_factor) == 32);
+const _: () = assert!(offset_of!(GpuMaterial, texture_offset) == 36);
+const _: () = assert!(offset_of!(GpuMaterial, texture_width) == 40);
+const _: () = assert!(offset_of!(GpuMaterial, texture_height) == 44);
+
+/// A camera ray (`CameraRay` in WGSL), generated on the host by `Camera::ray` so the GPU traces
+/// exactly the CPU's rays.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct CameraRay {
+    /// The ray's origin.
+    pub origin: [f32; 3],
+    /// Padding.
+    pub _pad0: u32,
+    /// The unit direction.
+    pub dir: [f32; 3],
+    /// Padding.
+    pub _pad1: u32,
+}
+const _: () = assert!(size_of::<CameraRay>() == 32);
+const _: () = assert!(offset_of!(CameraRay, dir) == 16);
+
+/// A count and padding: the parameters of the primary-hit kernel (`PrimaryParams`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct CountParams {
+    /// How many threads do work.
+    pub count: u32,
+    /// Padding to 16 bytes (uniform buffers).
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(size_of::<CountParams>() == 16);
+const _: () = assert!(offset_of!(CountParams, count) == 0);
+
+/// [`GpuPoint::kind`] of a camera ray that escaped.
+pub const POINT_BACKGROUND: u32 = 0;
+/// [`GpuPoint::kind`] of a surface point.
+pub const POINT_SURFACE: u32 = 1;
+
+/// A shading point (`GpuPoint` in `shaders/points.wgsl`): what `ShadingPoint` holds on the CPU.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuPoint {
+    /// Surfaces: the shadow-ray origin; background: the camera ray's direction.
+    pub origin: [f32; 3],
+    /// [`POINT_BACKGROUND`] or [`POINT_SURFACE`].
+    pub kind: u32,
+    /// The geometric normal, facing the viewer.
+    pub geometric_normal: [f32; 3],
+    /// The material index of the triangle hit.
+    pub material: u32,
+    /// The shading frame's tangent.
+    pub tangent: [f32; 3],
+    /// Padding.
+    pub _pad0: u32,
+    /// The shading frame's bitangent.
+    pub bitangent: [f32; 3],
+    /// Padding.
+    pub _pad1: u32,
+    /// The shading normal.
+    pub normal: [f32; 3],
+    /// Padding.
+    pub _pad2: u32,
+    /// Towards the viewer, in the shading frame.
+    pub wo: [f32; 3],
+    /// Padding.
+    pub _pad3: u32,
+    /// The base colour, texture applied.
+    pub base_color: [f32; 3],
+    /// Metallic factor.
+    pub metallic: f32,
+    /// Specular colour.
+    pub specular_color: [f32; 3],
+    /// Roughness.
+    pub roughness: f32,
+    /// Specular factor.
+    pub specular_factor: f32,
+    /// Padding to the struct's 16-byte alignment.
+    pub _pad4: [u32; 3],
+}
+const _: () = assert!(size_of::<GpuPoint>() == 144);
+const _: () = assert!(offset_of!(GpuPoint, kind) == 12);
+const _: () = assert!(offset_of!(GpuPoint, geometric_normal) == 16);
+const _: () = assert!(offset_of!(GpuPoint, material) == 28);
+const _: () = assert!(offset_of!(GpuPoint, tangent) == 32);
+const _: () = assert!(offset_of!(GpuPoint, bitangent) == 48);
+const _: () = assert!(offset_of!(GpuPoint, normal) == 64);
+const _: () = assert!(offset_of!(GpuPoint, wo) == 80);
+const _: () = assert!(offset_of!(GpuPoint, base_color) == 96);
+const _: () = assert!(offset_of!(GpuPoint, metallic) == 108);
+const _: () = assert!(offset_of!(GpuPoint, specular_color) == 112);
+const _: () = assert!(offset_of!(GpuPoint, roughness) == 124);
+const _: () = assert!(offset_of!(GpuPoint, specular_factor) == 128);

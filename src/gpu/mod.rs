@@ -12,6 +12,7 @@
 
 pub mod kernels;
 pub mod layout;
+pub mod scene;
 pub mod shaders;
 
 use crate::error::{Error, Result};

@@ -50,5 +50,18 @@ pub const RNG_TEST: Program = Program {
     files: &[RNG, shader_file!("rng_test.wgsl")],
 };
 
+/// The 8-wide BVH's closest-hit and any-hit queries (group 0).
+pub const BVH: ShaderFile = shader_file!("bvh.wgsl");
+/// The shading frame and ordered vector helpers.
+pub const FRAME: ShaderFile = shader_file!("frame.wgsl");
+/// The shading point struct.
+pub const POINTS: ShaderFile = shader_file!("points.wgsl");
+
+/// Primary hits: camera rays to shading points.
+pub const PRIMARY: Program = Program {
+    name: "primary",
+    files: &[BVH, FRAME, POINTS, shader_file!("primary.wgsl")],
+};
+
 /// Every program the backend builds.
-pub const PROGRAMS: &[Program] = &[RNG_TEST];
+pub const PROGRAMS: &[Program] = &[RNG_TEST, PRIMARY];

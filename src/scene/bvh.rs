@@ -225,6 +225,12 @@ impl Bvh {
         }
     }
 
+    /// The obvhs CWBVH (`None` for an empty mesh): its leaves index
+    /// `primitive_indices`, which holds mesh triangle indices. The GPU backend flattens it.
+    pub fn cwbvh(&self) -> Option<&CwBvh> {
+        self.cwbvh.as_ref()
+    }
+
     /// The mesh the BVH was built over.
     pub fn mesh(&self) -> &TriangleMesh {
         &self.mesh
