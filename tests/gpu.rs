@@ -4,14 +4,24 @@
 //! a missing adapter fails the suite: CI installs lavapipe (`scripts/install-deps`), so no adapter
 //! there means a broken install, not a machine without a GPU.
 
-use dynibl::estimator::{ShadingPoint, ShadingPoints};
+use dynibl::brdf::{Brdf, Material, ShadingFrame};
+use dynibl::estimator::per_frame::{PerFrame, estimate_point};
+use dynibl::estimator::{
+    EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints, SurfacePoint, visible,
+};
+use dynibl::frame::EnvFrame;
 use dynibl::gpu::GpuContext;
+use dynibl::gpu::estimator::GpuPerFrame;
 use dynibl::gpu::kernels::rng_answers;
-use dynibl::gpu::layout::{POINT_BACKGROUND, POINT_SURFACE, RngQuery};
+use dynibl::gpu::layout::{POINT_BACKGROUND, POINT_SURFACE, RngQuery, SAMPLE_NONE, SAMPLE_VISIBLE};
 use dynibl::gpu::scene::{GpuPoints, GpuScene, gpu_point};
+use dynibl::sampling::env::EnvDistribution;
 use dynibl::sampling::rng::SampleStream;
 use dynibl::scene::builtin::BUILTIN_SCENES;
+use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene, SceneMaterial, Texture, TextureId, pixel_offsets};
+use dynibl::source::EnvSource;
+use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::Vec3;
 use std::sync::OnceLock;
 
@@ -256,4 +266,319 @@ fn primary_hits_match_the_cpu_shading_points() {
             "{name}: base colour off by {worst_colour}"
         );
     }
+}
+
+/// A synthetic sky frame (sun, clouds) and its distribution.
+fn sky(width: u32, height: u32, frame: usize) -> (EnvFrame, EnvDistribution) {
+    let mut source = SyntheticSource::new(SyntheticConfig {
+        width,
+        height,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut env = source.next_frame().unwrap().unwrap();
+    for _ in 0..frame {
+        env = source.next_frame().unwrap().unwrap();
+    }
+    let dist = EnvDistribution::new(&env);
+    (env, dist)
+}
+
+fn mis_config(spp: u32, seed: u32) -> EstimatorConfig {
+    EstimatorConfig {
+        spp,
+        seed,
+        ..Default::default()
+    }
+}
+
+fn rel(a: f32, b: f32) -> f32 {
+    (a - b).abs() / a.abs().max(b.abs()).max(1e-30)
+}
+
+#[test]
+fn mis_samples_and_estimates_match_the_cpu_for_the_same_random_numbers() {
+    let Some(ctx) = context() else { return };
+    // Identical shading points (the CPU's, uploaded) and identical random numbers: the
+    // directions of all but 0.1 % of samples agree to 1e-5 and all to 1e-3, their BRDF values
+    // to 1e-4 and pdfs to 1e-3 (relative: a GGX lobe of α = 0.09 turns a 1e-6 change of
+    // direction into 5e-4 of pdf), and the visibility of all but 0.1 % of shadow rays is the
+    // same; each point's estimate agrees to 1e-3 relative for all but 1 % of points, and to
+    // 2e-2 for all (a grazing BRDF sample's cos θ / pdf is where rounding shows most). The GPU's sqrt, division, atan2 and acos are not libm's (sin and cos are our
+    // own, shaders/math.wgsl), so a direction can differ in its last bits, and an environment
+    // sample within a hair of a texel edge can be nudged back into its texel by a different
+    // amount (`sample_near_edge`).
+    let (env, dist) = sky(128, 64, 3);
+    for method in [Method::Mis, Method::Env, Method::Brdf] {
+        for (name, scene) in parity_scenes(24) {
+            let cpu_points = ShadingPoints::build(&scene, 2);
+            let config = mis_config(6, 11);
+            let input = FrameInput {
+                env: &env,
+                distribution: &dist,
+                sequence_index: 5,
+            };
+            let mut gpu = GpuPerFrame::with_points(
+                ctx,
+                method,
+                config,
+                GpuScene::new(ctx, &scene),
+                GpuPoints::from_cpu(ctx, &cpu_points),
+            )
+            .unwrap();
+            let split = PerFrame::new(method, config).split();
+            let spp = (split.0 + split.1) as usize;
+            let records = gpu.probe(ctx, &input).unwrap();
+            let results = gpu.point_results(ctx, &input).unwrap();
+            let (mut worst_dir, mut worst_pdf, mut worst_f) = (0.0f32, 0.0f32, 0.0f32);
+            let (mut samples, mut vis_mismatch, mut est_mismatch, mut surfaces) = (0, 0, 0, 0);
+            let mut dir_mismatch = 0;
+            let mut worst_est = 0.0f32;
+            for (k, p) in cpu_points.points().iter().enumerate() {
+                let ShadingPoint::Surface(p) = p else {
+                    continue;
+                };
+                surfaces += 1;
+                for s in 0..spp {
+                    let r = &records[k * spp + s];
+                    let mut rng = SampleStream::new(config.seed, 5, k as u32, s as u32);
+                    let (wi, pdf, f) = if s < split.0 as usize {
+                        let (wi, pdf, _) = input.sample_env(rng.next_vec2());
+                        let local = p.frame.to_local(wi);
+                        let f = if local.z > 0.0 {
+                            p.material.eval(p.wo, local)
+                        } else {
+                            Vec3::ZERO
+                        };
+                        (wi, pdf, f)
+                    } else {
+                        let u = rng.next_vec2();
+                        match p.material.sample(p.wo, u, rng.next_f32()) {
+                            Some(b) => (p.frame.to_world(b.wi), b.pdf, b.f),
+                            None => {
+                                assert_eq!(r.status, SAMPLE_NONE, "{name} point {k} sample {s}");
+                                continue;
+                            }
+                        }
+                    };
+                    assert_ne!(r.status, SAMPLE_NONE, "{name} point {k} sample {s}");
+                    samples += 1;
+                    let dd = max_diff(wi.to_array(), r.wi);
+                    if dd > 1e-5 {
+                        dir_mismatch += 1;
+                    }
+                    worst_dir = worst_dir.max(dd);
+                    let gpu_pdf = if s < split.0 as usize {
+                        r.pdf_env
+                    } else {
+                        r.pdf_brdf
+                    };
+                    worst_pdf = worst_pdf.max(rel(pdf, gpu_pdf));
+                    for c in 0..3 {
+                        worst_f = worst_f.max(rel(f[c], r.f[c]));
+                    }
+                    let visible = visible(p, scene.bvh(), wi);
+                    if visible != (r.status == SAMPLE_VISIBLE) {
+                        vis_mismatch += 1;
+                    }
+                }
+                let cpu = estimate_point(p, scene.bvh(), &input, &config, k as u32, split);
+                let g = &results[k];
+                let e = (0..3)
+                    .map(|c| {
+                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
+                    })
+                    .fold(0.0f32, f32::max);
+                worst_est = worst_est.max(e);
+                if e > 1e-3
+                    || cpu.shadow_rays != g.shadow_rays
+                    || cpu.shading_samples != g.shading_samples
+                {
+                    est_mismatch += 1;
+                }
+            }
+            eprintln!(
+                "{} {name}: {samples} samples: worst direction {worst_dir:.1e}, pdf {worst_pdf:.1e}, \
+                 f {worst_f:.1e}, {dir_mismatch} directions beyond 1e-5, {vis_mismatch} visibility \
+                 differences; {surfaces} points: worst estimate {worst_est:.1e}, {est_mismatch} \
+                 beyond 1e-3",
+                method.name()
+            );
+            assert!(samples > 0);
+            assert!(worst_dir <= 1e-3, "{name}: direction {worst_dir}");
+            assert!(
+                dir_mismatch * 1000 <= samples,
+                "{name}: {dir_mismatch} of {samples}"
+            );
+            assert!(worst_est <= 2e-2, "{name}: estimate {worst_est}");
+            assert!(worst_pdf <= 1e-3, "{name}: pdf {worst_pdf}");
+            assert!(worst_f <= 1e-4, "{name}: f {worst_f}");
+            assert!(
+                vis_mismatch * 1000 <= samples,
+                "{name}: {vis_mismatch} of {samples}"
+            );
+            assert!(
+                est_mismatch * 100 <= surfaces,
+                "{name}: {est_mismatch} of {surfaces}"
+            );
+        }
+    }
+}
+
+/// `count` copies of one surface point in a `count × 1` image, over an empty scene.
+fn furnace(
+    ctx: &GpuContext,
+    material: Material,
+    wo: Vec3,
+    count: u32,
+    spp: u32,
+) -> (GpuPerFrame, EnvFrame, EnvDistribution) {
+    let base = Scene::load("builtin:furnace-sphere", &LoadOptions::default()).unwrap();
+    let empty = Scene::from_parts(
+        TriangleMesh::new(),
+        vec![SceneMaterial::default()],
+        Vec::new(),
+        *base.camera(),
+    )
+    .unwrap();
+    let normal = Vec3::new(0.3, 0.9, -0.2).normalize();
+    let frame = ShadingFrame::new(normal);
+    let p = SurfacePoint::new(Vec3::ZERO, normal, frame.to_world(wo), material);
+    let points = vec![ShadingPoint::Surface(p); count as usize];
+    let gpu = GpuPerFrame::with_points(
+        ctx,
+        Method::Mis,
+        mis_config(spp, 3),
+        GpuScene::new(ctx, &empty),
+        GpuPoints::from_points(ctx, &points, (count, 1), 1),
+    )
+    .unwrap();
+    let env = EnvFrame::constant(64, 32, Vec3::ONE);
+    let dist = EnvDistribution::new(&env);
+    (gpu, env, dist)
+}
+
+#[test]
+fn mis_white_furnace_gives_the_albedo() {
+    let Some(ctx) = context() else { return };
+    // Under L = 1 with nothing in the way the estimate's mean is the directional albedo
+    // ∫ f cos dω: the Lambertian albedo, and for a GGX metal with F0 = 1 the single-scattering
+    // albedo (0.89703 at roughness 0.5, cos θo = 0.8, from the quadrature in tests/render.rs).
+    // The mean over 8192 independent points lies within 4.5 standard errors.
+    let albedo = Vec3::new(0.8, 0.5, 0.2);
+    let cases = [
+        (
+            "lambert",
+            Material::lambert(albedo),
+            Vec3::new(0.3, 0.1, 0.9).normalize(),
+            albedo,
+        ),
+        (
+            "ggx metal",
+            Material::metal(Vec3::ONE, 0.5),
+            Vec3::new(0.6, 0.0, 0.8),
+            Vec3::splat(0.89703),
+        ),
+    ];
+    for (name, material, wo, expected) in cases {
+        let n = 8192u32;
+        let (gpu, env, dist) = furnace(ctx, material, wo, n, 8);
+        let input = FrameInput {
+            env: &env,
+            distribution: &dist,
+            sequence_index: 0,
+        };
+        let results = gpu.point_results(ctx, &input).unwrap();
+        let mut sum = Vec3::ZERO;
+        let mut sum2 = Vec3::ZERO;
+        for r in &results {
+            let v = Vec3::from_array(r.radiance);
+            sum += v;
+            sum2 += v * v;
+        }
+        let nf = n as f32;
+        let mean = sum / nf;
+        let se = ((sum2 / nf - mean * mean).max(Vec3::ZERO) / (nf - 1.0)).powf(0.5);
+        eprintln!("furnace {name}: mean {mean} ± {se}, expected {expected}");
+        for c in 0..3 {
+            let tol = 4.5 * se[c] + 5e-4 * expected[c];
+            assert!(
+                (mean[c] - expected[c]).abs() <= tol,
+                "{name}: channel {c}: {} vs {} (±{tol})",
+                mean[c],
+                expected[c]
+            );
+        }
+    }
+}
+
+#[test]
+fn mis_agrees_with_a_high_budget_cpu_reference() {
+    let Some(ctx) = context() else { return };
+    // builtin:sphere-plane under the synthetic sky, 24 px wide: the GPU at 16 spp over 8 seeds
+    // against the CPU's MIS at 2048 spp. Per pixel z = (mean − ref) / σ with σ from the seeds'
+    // spread (and the reference's own share, 16·8/2048 of the GPU's variance per run); no pixel
+    // beyond 6σ, at most 1 % beyond 3.5σ, and the image mean within 4σ.
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: None,
+            default_width: 24,
+        },
+    )
+    .unwrap();
+    let (env, dist) = sky(128, 64, 7);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 0,
+    };
+    let points = ShadingPoints::build(&scene, 1);
+    let mut cpu = dynibl::estimator::estimator(Method::Mis, mis_config(2048, 1000));
+    let (reference, _) = cpu.render(&points, scene.bvh(), &input);
+    let runs = 8u32;
+    let mut gpu = GpuPerFrame::new(ctx, Method::Mis, mis_config(16, 0), &scene, 1).unwrap();
+    let n = reference.pixels.len();
+    let (mut sum, mut sum2) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+    for seed in 0..runs {
+        gpu.set_seed(seed);
+        let (frame, _) = gpu.render(ctx, &input).unwrap();
+        for (k, v) in frame.pixels.iter().enumerate() {
+            sum[k] += *v;
+            sum2[k] += *v * *v;
+        }
+    }
+    let r = runs as f32;
+    let (mut beyond, mut worst, mut total, mut total_var, mut count) =
+        (0, 0.0f32, 0.0f64, 0.0f64, 0);
+    for k in 0..n {
+        for c in 0..3 {
+            let mean = sum[k][c] / r;
+            let var_run = ((sum2[k][c] / r - mean * mean).max(0.0)) * r / (r - 1.0);
+            let var = var_run / r * (1.0 + 16.0 * r / 2048.0);
+            let diff = mean - reference.pixels[k][c];
+            total += diff as f64;
+            total_var += var as f64;
+            count += 1;
+            if var == 0.0 {
+                assert!(
+                    diff.abs() <= 1e-4 * reference.pixels[k][c].abs().max(1e-3),
+                    "pixel {k}"
+                );
+                continue;
+            }
+            let z = diff.abs() / var.sqrt();
+            worst = worst.max(z);
+            if z > 3.5 {
+                beyond += 1;
+            }
+        }
+    }
+    let z_mean = (total / (total_var.sqrt())).abs();
+    eprintln!(
+        "GPU vs CPU reference: worst |z| {worst:.2}, {beyond} of {count} beyond 3.5σ, image mean z {z_mean:.2}"
+    );
+    assert!(worst <= 6.0, "worst z {worst}");
+    assert!(beyond * 100 <= count, "{beyond} of {count} beyond 3.5σ");
+    assert!(z_mean <= 4.0, "image mean z {z_mean}");
 }

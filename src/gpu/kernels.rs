@@ -53,11 +53,26 @@ impl Kernel {
 
     /// A bind group for group `group` of this kernel, binding `buffers[k]` at binding `k`.
     pub fn bind(&self, ctx: &GpuContext, group: u32, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
+        let pairs: Vec<(u32, &wgpu::Buffer)> = buffers
             .iter()
             .enumerate()
+            .map(|(k, b)| (k as u32, *b))
+            .collect();
+        self.bind_at(ctx, group, &pairs)
+    }
+
+    /// A bind group for group `group` of this kernel from `(binding, buffer)` pairs (an entry
+    /// point's layout holds only the bindings it uses).
+    pub fn bind_at(
+        &self,
+        ctx: &GpuContext,
+        group: u32,
+        buffers: &[(u32, &wgpu::Buffer)],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
+            .iter()
             .map(|(k, b)| wgpu::BindGroupEntry {
-                binding: k as u32,
+                binding: *k,
                 resource: b.as_entire_binding(),
             })
             .collect();

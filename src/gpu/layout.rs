@@ -262,3 +262,112 @@ const _: () = assert!(offset_of!(GpuPoint, metallic) == 108);
 const _: () = assert!(offset_of!(GpuPoint, specular_color) == 112);
 const _: () = assert!(offset_of!(GpuPoint, roughness) == 124);
 const _: () = assert!(offset_of!(GpuPoint, specular_factor) == 128);
+
+/// An environment distribution's parameters (`EnvParams` in `shaders/env.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct EnvParams {
+    /// The distribution's width.
+    pub width: u32,
+    /// The distribution's height.
+    pub height: u32,
+    /// The rendered environment's width.
+    pub env_width: u32,
+    /// The rendered environment's height.
+    pub env_height: u32,
+    /// Where the conditional CDFs start in the tables (the marginal CDF is first).
+    pub conditional_offset: u32,
+    /// Where the `cos θ` bounds start in the tables.
+    pub cos_offset: u32,
+    /// 1 when the pdf is the constant `inv_weight_sum`.
+    pub uniform_weights: u32,
+    /// 1 when distribution and environment have the same resolution.
+    pub same_resolution: u32,
+    /// Subtracted from luminance before normalising (MIS compensation), else 0.
+    pub luminance_offset: f32,
+    /// The reciprocal of the weights' sum.
+    pub inv_weight_sum: f32,
+    /// See `SamplingTables::margin_frac_u`.
+    pub margin_frac_u: f32,
+    /// See `SamplingTables::edge_margin_cos`.
+    pub edge_margin_cos: f32,
+}
+const _: () = assert!(size_of::<EnvParams>() == 48);
+const _: () = assert!(offset_of!(EnvParams, conditional_offset) == 16);
+const _: () = assert!(offset_of!(EnvParams, same_resolution) == 28);
+const _: () = assert!(offset_of!(EnvParams, luminance_offset) == 32);
+const _: () = assert!(offset_of!(EnvParams, edge_margin_cos) == 44);
+
+/// The parameters of the per-frame estimator kernel (`MisParams` in `shaders/mis.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct MisParams {
+    /// Shading points.
+    pub point_count: u32,
+    /// The seed of the random numbers.
+    pub seed: u32,
+    /// The frame's position in the sequence.
+    pub sequence_index: u32,
+    /// Samples from the environment per point.
+    pub n_env: u32,
+    /// Samples from the BRDF per point.
+    pub n_brdf: u32,
+    /// Padding to the nested struct's 16-byte alignment.
+    pub _pad: [u32; 3],
+    /// The environment distribution.
+    pub env: EnvParams,
+}
+const _: () = assert!(size_of::<MisParams>() == 80);
+const _: () = assert!(offset_of!(MisParams, n_env) == 12);
+const _: () = assert!(offset_of!(MisParams, n_brdf) == 16);
+const _: () = assert!(offset_of!(MisParams, env) == 32);
+
+/// One shading point's estimate (`PointResult` in WGSL).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct PointResult {
+    /// The estimate of reflected radiance.
+    pub radiance: [f32; 3],
+    /// Shadow rays traced.
+    pub shadow_rays: u32,
+    /// Integrand evaluations.
+    pub shading_samples: u32,
+    /// Padding.
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(size_of::<PointResult>() == 32);
+const _: () = assert!(offset_of!(PointResult, shadow_rays) == 12);
+const _: () = assert!(offset_of!(PointResult, shading_samples) == 16);
+
+/// [`SampleRecord::status`]: the technique gave no direction.
+pub const SAMPLE_NONE: u32 = 0;
+/// [`SampleRecord::status`]: a direction whose shadow ray reaches the environment.
+pub const SAMPLE_VISIBLE: u32 = 2;
+/// [`SampleRecord::status`]: a direction whose shadow ray is blocked (or below the geometric
+/// horizon).
+pub const SAMPLE_BLOCKED: u32 = 3;
+
+/// One sample as the estimator kernel draws it (`SampleRecord` in WGSL), for parity tests.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct SampleRecord {
+    /// The world direction.
+    pub wi: [f32; 3],
+    /// [`SAMPLE_NONE`], [`SAMPLE_VISIBLE`] or [`SAMPLE_BLOCKED`].
+    pub status: u32,
+    /// The BRDF value (no cosine); 0 below the shading horizon.
+    pub f: [f32; 3],
+    /// The environment distribution's solid-angle pdf.
+    pub pdf_env: f32,
+    /// The environment's radiance.
+    pub radiance: [f32; 3],
+    /// The BRDF's solid-angle pdf (0 when the estimator has no BRDF samples and the sample
+    /// came from the environment).
+    pub pdf_brdf: f32,
+}
+const _: () = assert!(size_of::<SampleRecord>() == 48);
+const _: () = assert!(offset_of!(SampleRecord, status) == 12);
+const _: () = assert!(offset_of!(SampleRecord, f) == 16);
+const _: () = assert!(offset_of!(SampleRecord, pdf_env) == 28);
+const _: () = assert!(offset_of!(SampleRecord, radiance) == 32);
+const _: () = assert!(offset_of!(SampleRecord, pdf_brdf) == 44);

@@ -10,6 +10,7 @@
 //! On a machine without a GPU, Mesa's lavapipe (a Vulkan driver on the CPU, `llvmpipe`) is an
 //! adapter like any other; `scripts/install-deps` installs it, and CI runs the GPU tests on it.
 
+pub mod estimator;
 pub mod kernels;
 pub mod layout;
 pub mod scene;

@@ -250,13 +250,36 @@ impl GpuPoints {
     /// Uploads points built on the CPU (so that estimator kernels can be compared with the CPU
     /// estimators on identical points).
     pub fn from_cpu(ctx: &GpuContext, points: &ShadingPoints) -> Self {
-        let host: Vec<GpuPoint> = points.points().iter().map(gpu_point).collect();
+        Self::from_points(
+            ctx,
+            points.points(),
+            (points.width(), points.height()),
+            points.per_pixel(),
+        )
+    }
+
+    /// Uploads any points, `per_pixel` per pixel of a `width × height` image.
+    ///
+    /// # Panics
+    /// If `points.len() != width · height · per_pixel`.
+    pub fn from_points(
+        ctx: &GpuContext,
+        points: &[ShadingPoint],
+        (width, height): (u32, u32),
+        per_pixel: u32,
+    ) -> Self {
+        assert_eq!(
+            points.len(),
+            (width * height * per_pixel) as usize,
+            "points for a {width}×{height} image, {per_pixel} per pixel"
+        );
+        let host: Vec<GpuPoint> = points.iter().map(gpu_point).collect();
         GpuPoints {
             buffer: storage(ctx, "shading points", &host),
             points: host,
-            width: points.width(),
-            height: points.height(),
-            per_pixel: points.per_pixel(),
+            width,
+            height,
+            per_pixel,
         }
     }
 }

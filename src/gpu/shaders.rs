@@ -63,5 +63,28 @@ pub const PRIMARY: Program = Program {
     files: &[BVH, FRAME, POINTS, shader_file!("primary.wgsl")],
 };
 
+/// sin and cos to about an ulp (the built-ins may be off by 2^-11).
+pub const MATH: ShaderFile = shader_file!("math.wgsl");
+/// Environment importance sampling.
+pub const ENV: ShaderFile = shader_file!("env.wgsl");
+/// The glTF metallic-roughness BRDF.
+pub const BRDF: ShaderFile = shader_file!("brdf.wgsl");
+
+/// The per-frame estimators `env`, `brdf` and `mis` (`main`), and the per-sample probe of the
+/// parity tests (`probe`).
+pub const MIS: Program = Program {
+    name: "mis",
+    files: &[
+        RNG,
+        BVH,
+        FRAME,
+        POINTS,
+        MATH,
+        ENV,
+        BRDF,
+        shader_file!("mis.wgsl"),
+    ],
+};
+
 /// Every program the backend builds.
-pub const PROGRAMS: &[Program] = &[RNG_TEST, PRIMARY];
+pub const PROGRAMS: &[Program] = &[RNG_TEST, PRIMARY, MIS];

@@ -424,6 +424,16 @@ impl CdfTable2D {
 
     /// The conditional CDF of row `j` (`width + 1` entries).
     #[inline]
+    /// The marginal CDF over rows (`height + 1` entries).
+    pub(crate) fn marginal_cdf(&self) -> &[f32] {
+        &self.marginal.cdf
+    }
+
+    /// The conditional CDFs, `width + 1` entries per row, rows concatenated.
+    pub(crate) fn conditional_cdf(&self) -> &[f32] {
+        &self.conditional_cdf
+    }
+
     fn row_cdf(&self, j: usize) -> &[f32] {
         let w = self.width as usize + 1;
         &self.conditional_cdf[j * w..(j + 1) * w]

@@ -541,6 +541,49 @@ impl EnvDistribution {
     pub fn cos_theta_bounds(&self) -> &[f32] {
         &self.rows.cos_theta
     }
+
+    /// Everything [`Self::sample`] and [`Self::texel_pdf`] read, for a backend that draws the
+    /// same samples elsewhere (the GPU); `None` for the alias sampler, whose tables are not
+    /// exposed.
+    pub fn sampling_tables(&self) -> Option<SamplingTables<'_>> {
+        let Sampler::BinarySearch(table) = &self.sampler else {
+            return None;
+        };
+        Some(SamplingTables {
+            marginal_cdf: table.marginal_cdf(),
+            conditional_cdf: table.conditional_cdf(),
+            cos_theta: &self.rows.cos_theta,
+            luminance_offset: match self.weights {
+                Weights::Luminance { offset } => Some(offset),
+                Weights::Uniform => None,
+            },
+            inv_weight_sum: self.inv_weight_sum,
+            margin_frac_u: self.margin_frac_u,
+            edge_margin_cos: EDGE_MARGIN_COS,
+        })
+    }
+}
+
+/// The tables of an [`EnvDistribution`] with the binary-search sampler, as
+/// [`EnvDistribution::sampling_tables`] lends them.
+#[derive(Clone, Copy, Debug)]
+pub struct SamplingTables<'a> {
+    /// The CDF over rows, `height + 1` entries.
+    pub marginal_cdf: &'a [f32],
+    /// The CDF over the texels of each row, `width + 1` entries per row.
+    pub conditional_cdf: &'a [f32],
+    /// `cos θ` at the `height + 1` row boundaries.
+    pub cos_theta: &'a [f32],
+    /// The solid-angle pdf is `max(luminance − offset, 0) · inv_weight_sum` with this offset,
+    /// or the constant `inv_weight_sum` for `None` (uniform sampling).
+    pub luminance_offset: Option<f32>,
+    /// The reciprocal of the weights' sum (see `luminance_offset`).
+    pub inv_weight_sum: f32,
+    /// Positions closer than this fraction of a texel's width to its left or right edge are
+    /// re-checked against the texel their direction maps to.
+    pub margin_frac_u: f32,
+    /// The same margin in `cos θ` at the top and bottom edges.
+    pub edge_margin_cos: f32,
 }
 
 #[cfg(test)]
