@@ -21,6 +21,7 @@ use dynibl::scene::builtin::BUILTIN_SCENES;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene, SceneMaterial, Texture, TextureId, pixel_offsets};
 use dynibl::source::EnvSource;
+use dynibl::source::exr_io::read_exr;
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::Vec3;
 use std::sync::OnceLock;
@@ -581,4 +582,116 @@ fn mis_agrees_with_a_high_budget_cpu_reference() {
     assert!(worst <= 6.0, "worst z {worst}");
     assert!(beyond * 100 <= count, "{beyond} of {count} beyond 3.5σ");
     assert!(z_mean <= 4.0, "image mean z {z_mean}");
+}
+
+fn dynibl(args: &[&str], envs: &[(&str, &str)]) -> std::process::Output {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dynibl"));
+    cmd.args(args);
+    for (k, v) in envs {
+        cmd.env(k, v);
+    }
+    cmd.output().unwrap()
+}
+
+#[test]
+fn render_on_the_gpu_matches_the_cpu_render() {
+    let Some(_) = context() else { return };
+    // The same render (binary-search environment sampler on both) through the command line:
+    // --device gpu traces its own primary rays and runs the mis kernel; the images agree to
+    // 1e-3 in the mean relative difference and are not identical by accident of the device
+    // flag being ignored (the log names the adapter).
+    let dir = tempfile::tempdir().unwrap();
+    let mut images = Vec::new();
+    for device in ["cpu", "gpu"] {
+        let pattern = dir.path().join(format!("{device}.%04d.exr"));
+        let out = dynibl(
+            &[
+                "render",
+                "--scene",
+                "builtin:sphere-plane",
+                "--env",
+                "synthetic",
+                "--env-size",
+                "128x64",
+                "--frames",
+                "0-1",
+                "--method",
+                "mis",
+                "--spp",
+                "8",
+                "--size",
+                "32x32",
+                "--env-sampler",
+                "binary",
+                "--device",
+                device,
+                "-v",
+                "-o",
+                pattern.to_str().unwrap(),
+            ],
+            &[],
+        );
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{device}: {stderr}");
+        if device == "gpu" {
+            assert!(stderr.contains("rendering on"), "{stderr}");
+        }
+        images.push(read_exr(dir.path().join(format!("{device}.0001.exr"))).unwrap());
+    }
+    let (cpu, gpu) = (&images[0], &images[1]);
+    assert_eq!((cpu.width(), cpu.height()), (gpu.width(), gpu.height()));
+    let mut total = 0.0f64;
+    for (a, b) in cpu.texels().iter().zip(gpu.texels()) {
+        for c in 0..3 {
+            total += ((a[c] - b[c]).abs() / a[c].abs().max(1e-3)) as f64;
+        }
+    }
+    let mean = total / (3 * cpu.texels().len()) as f64;
+    eprintln!("CLI render: mean relative difference GPU vs CPU {mean:.2e}");
+    assert!(mean < 1e-3, "{mean}");
+}
+
+#[test]
+fn device_flag_without_an_adapter() {
+    // WGPU_BACKEND=gl asks for the one backend this build leaves out: no adapter, on any
+    // machine. `gpu` is one error line and exit status 1; `auto` says so in one line and
+    // renders on the CPU.
+    let dir = tempfile::tempdir().unwrap();
+    let run = |device: &str| {
+        let pattern = dir.path().join(format!("{device}.%04d.exr"));
+        dynibl(
+            &[
+                "render",
+                "--env",
+                "synthetic",
+                "--env-size",
+                "64x32",
+                "--frames",
+                "0",
+                "--size",
+                "16x16",
+                "--device",
+                device,
+                "-o",
+                pattern.to_str().unwrap(),
+            ],
+            &[("WGPU_BACKEND", "gl")],
+        )
+    };
+    let out = run("gpu");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("error")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(errors[0].contains("no GPU adapter"), "{stderr}");
+    let out = run("auto");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let notes: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("--device auto"))
+        .collect();
+    assert_eq!(notes.len(), 1, "{stderr}");
+    assert!(notes[0].contains("rendering on the CPU"), "{stderr}");
+    assert!(dir.path().join("auto.0000.exr").exists());
 }

@@ -3,6 +3,7 @@
 
 mod args;
 mod compare;
+mod device;
 mod evaluate;
 mod info;
 mod limits;

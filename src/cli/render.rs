@@ -1,12 +1,13 @@
 //! `dynibl render`: renders a scene under an environment stream, frame by frame.
 
 use super::args::{EnvArgs, EstimatorArgs};
+use super::device::{Device, Renderer};
 use super::limits::{self, MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP, RenderMemory};
 use super::outputs::{self, Output};
 use super::signals::Interrupt;
 use super::{CliError, parse_finite_f32, parse_image_size, progress, u32_in};
 use dynibl::Error;
-use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
+use dynibl::estimator::{EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::{EnvFrame, Frame};
 use dynibl::output::png::write_png;
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
@@ -78,6 +79,11 @@ pub struct RenderArgs {
     /// Both draw from the same distribution.
     #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
     env_sampler: EnvSampler,
+    /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf and mis; an error without an
+    /// adapter) or `auto` (the GPU when there is one, else the CPU). The GPU samples the
+    /// environment with the binary-search tables whatever --env-sampler says.
+    #[arg(long, value_enum, default_value_t = Device::Cpu)]
+    device: Device,
     #[command(flatten)]
     estimator: EstimatorArgs,
     #[command(flatten)]
@@ -156,7 +162,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         t0.elapsed()
     );
     let mut source = StopOnFlag::new(source, interrupt.flag());
-    let mut estimator = estimator::estimator(a.method, config);
+    let mut estimator = Renderer::new(a.device, a.method, config, &scene, a.pixel_samples)?;
     let exr_options = ExrWriteOptions {
         compression: a.compression,
         precision: if a.half {
@@ -184,6 +190,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
     let mut render_time = Duration::ZERO;
     let mut sequence_index = 0u32;
     let sampler = match a.env_sampler {
+        _ if estimator.is_gpu() => SamplerKind::BinarySearch,
         EnvSampler::Alias => SamplerKind::Alias,
         EnvSampler::Binary => SamplerKind::BinarySearch,
     };
@@ -208,7 +215,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
                 sequence_index,
             };
             let start = Instant::now();
-            let (image, stats) = estimator.render(&points, scene.bvh(), &input);
+            let (image, stats) = estimator.render(&points, scene.bvh(), &input)?;
             render_time += start.elapsed();
             totals += stats;
             if let Some(p) = &exr_pattern {

@@ -1,0 +1,113 @@
+//! `--device cpu|gpu|auto`: where the estimator runs, and the renderer that hides the
+//! difference from the command's frame loop.
+
+use dynibl::Error;
+use dynibl::estimator::{
+    self, Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints,
+};
+use dynibl::frame::Frame;
+use dynibl::gpu::GpuContext;
+use dynibl::gpu::estimator::GpuPerFrame;
+use dynibl::scene::{Bvh, Scene};
+
+/// Where to render, as the command line names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Device {
+    /// The CPU estimators (the reference).
+    Cpu,
+    /// The wgpu backend; an error when there is no adapter or the method has no GPU kernel.
+    Gpu,
+    /// The GPU when an adapter exists and the method has a kernel, else the CPU (saying why).
+    Auto,
+}
+
+/// Whether `method` has a GPU kernel.
+fn on_gpu(method: Method) -> bool {
+    matches!(method, Method::Env | Method::Brdf | Method::Mis)
+}
+
+/// The estimator, on the CPU or on the GPU with its own context, points and scene.
+pub enum Renderer {
+    /// The CPU estimator.
+    Cpu(Box<dyn Estimator>),
+    /// The GPU estimator and the context it runs on.
+    Gpu(Box<(GpuContext, GpuPerFrame)>),
+}
+
+impl Renderer {
+    /// The renderer `device` resolves to. The GPU one traces its own primary rays
+    /// (`pixel_samples` per pixel).
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] for `--device gpu` without an adapter or with a method that has no
+    /// GPU kernel, and when the GPU's setup fails.
+    pub fn new(
+        device: Device,
+        method: Method,
+        config: EstimatorConfig,
+        scene: &Scene,
+        pixel_samples: u32,
+    ) -> Result<Self, Error> {
+        let cpu = || Renderer::Cpu(estimator::estimator(method, config));
+        match device {
+            Device::Cpu => return Ok(cpu()),
+            Device::Gpu if !on_gpu(method) => {
+                return Err(Error::gpu(
+                    None,
+                    format!(
+                        "--method {} has no GPU kernel yet (env, brdf and mis have); use --device cpu",
+                        method.name()
+                    ),
+                ));
+            }
+            Device::Auto if !on_gpu(method) => {
+                eprintln!(
+                    "--device auto: --method {} has no GPU kernel; rendering on the CPU",
+                    method.name()
+                );
+                return Ok(cpu());
+            }
+            _ => {}
+        }
+        let ctx = match GpuContext::new() {
+            Ok(ctx) => ctx,
+            Err(e) if device == Device::Auto => {
+                eprintln!("--device auto: {e}; rendering on the CPU");
+                return Ok(cpu());
+            }
+            Err(e) => return Err(e),
+        };
+        tracing::info!("rendering on {}", ctx.description());
+        let gpu = GpuPerFrame::new(&ctx, method, config, scene, pixel_samples)?;
+        Ok(Renderer::Gpu(Box::new((ctx, gpu))))
+    }
+
+    /// Whether it renders on the GPU.
+    pub fn is_gpu(&self) -> bool {
+        matches!(self, Renderer::Gpu(_))
+    }
+
+    /// The method's name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Renderer::Cpu(e) => e.name(),
+            Renderer::Gpu(g) => g.1.name(),
+        }
+    }
+
+    /// Renders one frame (the GPU ignores `points` and `bvh`: it has its own on the device).
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device runs out of memory or is lost.
+    pub fn render(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<(Frame, RenderStats), Error> {
+        match self {
+            Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
+            Renderer::Gpu(g) => g.1.render(&g.0, input),
+        }
+    }
+}
