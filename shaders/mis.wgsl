@@ -6,7 +6,9 @@
 // does, and tracing a shadow ray only where the term is non-zero.
 //
 // Group 1: 0 parameters, 1 shading points, 2 env_tables, 3 dist_texels, 4 env_texels,
-// 5 per-point results (`main`), 6 per-sample records (`probe`, for the parity tests).
+// 5 per-point results (`main`, `bir`), 6 per-sample records (`probe`, for the parity tests).
+//
+// `bir` is bidirectional importance resampling (src/estimator/bir.rs) in the same module.
 //
 // Reference: E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo
 // Rendering", SIGGRAPH 1995.
@@ -17,9 +19,11 @@ struct MisParams {
     sequence_index: u32,
     n_env: u32,
     n_brdf: u32,
+    // BIR: candidates per point (M; the resampled count N is n_env + n_brdf) and their source
+    // (0 environment, 1 BRDF, 2 the defensive mixture of both).
+    candidates: u32,
+    bir_source: u32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
     env: EnvParams,
 }
 
@@ -180,4 +184,154 @@ fn probe(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
         }
     }
     records[t] = rec;
+}
+
+// ---- Bidirectional importance resampling (src/estimator/bir.rs) ----
+//
+// M candidates x_j ~ q from the environment, the BRDF or their mixture, weighted by the
+// unshadowed target p̂ = lum(f L cos) over q; N of them resampled systematically (one offset, N
+// evenly spaced points on the weights' CDF) and only those traced:
+//     F = (W / M) · (1/N) Σ_k f(y_k) L(y_k) cos θ_k V(y_k) / p̂(y_k),   W = Σ_j p̂(x_j) / q(x_j).
+// The CPU keeps the candidates in a list; here they are drawn twice from their counter-based
+// random numbers (once for W, once while walking the CDF), with the same arithmetic in the same
+// order, so no per-point storage is needed.
+//
+// References: D. Burke, A. Ghosh, W. Heidrich, "Bidirectional Importance Sampling for Direct
+// Illumination", EGSR 2005; J. Talbot, D. Cline, P. Egbert, "Importance Resampling for Global
+// Illumination", EGSR 2005.
+
+struct BirCandidate {
+    // 0: no candidate (q = 0 or no BRDF sample); 1: a candidate of zero target; 2: a candidate
+    // with p̂ > 0.
+    status: u32,
+    wi: vec3<f32>,
+    unshadowed: vec3<f32>,
+    target_value: f32,
+    q: f32,
+}
+
+fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate {
+    var c = BirCandidate(0u, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0.0);
+    let frame = point_frame(p);
+    var rng = sample_stream(params.seed, params.sequence_index, k, j);
+    let u = next_vec2(&rng);
+    var from_env = params.bir_source == 0u;
+    if params.bir_source == 2u {
+        from_env = next_f32(&rng) < 0.5;
+    }
+    var radiance: vec3<f32>;
+    if from_env {
+        let e = sample_env(u);
+        c.wi = e.direction;
+        c.q = e.pdf;
+        if params.bir_source == 2u {
+            c.q = 0.5 * (e.pdf + material_pdf(m, p.wo, to_local(frame, e.direction)));
+        }
+        if env.same_resolution != 0u {
+            radiance = e.radiance;
+        } else {
+            radiance = env_radiance(e.direction);
+        }
+    } else {
+        let b = material_sample(m, p.wo, u, next_f32(&rng));
+        if !b.valid {
+            return c;
+        }
+        c.wi = to_world(frame, b.wi);
+        if params.bir_source == 2u {
+            let lp = radiance_and_pdf(c.wi);
+            radiance = lp.xyz;
+            c.q = 0.5 * (lp.w + b.pdf);
+        } else {
+            radiance = env_radiance(c.wi);
+            c.q = b.pdf;
+        }
+    }
+    if !(c.q > 0.0) {
+        return c;
+    }
+    c.status = 1u;
+    let wi = to_local(frame, c.wi);
+    if wi.z <= 0.0 {
+        return c;
+    }
+    c.unshadowed = material_eval(m, p.wo, wi) * radiance * wi.z;
+    c.target_value = luminance(c.unshadowed);
+    if c.target_value > 0.0 {
+        c.status = 2u;
+    }
+    return c;
+}
+
+@compute @workgroup_size(64)
+fn bir(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    env = params.env;
+    let k = linear_index(gid, groups);
+    if k >= params.point_count {
+        return;
+    }
+    let p = points[k];
+    var out = PointResult(vec3<f32>(0.0), 0u, 0u, 0u, 0u, 0u);
+    if p.kind != POINT_SURFACE {
+        results[k] = out;
+        return;
+    }
+    let m = material_params(p);
+    let big_m = max(params.candidates, 1u);
+    let n = params.n_env + params.n_brdf;
+    // Pass 1: W and the number of candidates with p̂ > 0.
+    var total = 0.0;
+    var count = 0u;
+    for (var j = 0u; j < big_m; j++) {
+        let c = bir_candidate(k, p, m, j);
+        if c.status == 0u {
+            continue;
+        }
+        out.shading_samples += 1u;
+        if c.status == 2u {
+            total += c.target_value / c.q;
+            count += 1u;
+        }
+    }
+    if count == 0u || n == 0u || total != total || total <= 0.0 {
+        results[k] = out;
+        return;
+    }
+    var rng = sample_stream(params.seed, params.sequence_index, k, big_m);
+    let offset = next_f32(&rng);
+    // Pass 2: walk the CDF of the same candidates. `cur` is the `index`-th candidate with
+    // p̂ > 0 and `cumulative` the weights' sum up to it; `next_j` the next raw draw.
+    var next_j = 0u;
+    var running = 0.0;
+    var cur = BirCandidate(0u, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0.0);
+    loop {
+        cur = bir_candidate(k, p, m, next_j);
+        next_j += 1u;
+        if cur.status == 2u {
+            break;
+        }
+    }
+    running += cur.target_value / cur.q;
+    var index = 0u;
+    var sum = vec3<f32>(0.0);
+    for (var s = 0u; s < n; s++) {
+        let t = (f32(s) + offset) / f32(n) * total;
+        while index + 1u < count && running <= t {
+            loop {
+                cur = bir_candidate(k, p, m, next_j);
+                next_j += 1u;
+                if cur.status == 2u {
+                    break;
+                }
+            }
+            running += cur.target_value / cur.q;
+            index += 1u;
+        }
+        out.shadow_rays += 1u;
+        if visible(p, cur.wi) {
+            sum += cur.unshadowed / cur.target_value;
+        }
+    }
+    out.radiance = sum * (total / (f32(big_m) * f32(n)));
+    results[k] = out;
 }

@@ -5,6 +5,7 @@
 //! there means a broken install, not a machine without a GPU.
 
 use dynibl::brdf::{Brdf, Material, ShadingFrame};
+use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::per_frame::{PerFrame, estimate_point};
 use dynibl::estimator::{
     EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints, SurfacePoint, visible,
@@ -694,4 +695,104 @@ fn device_flag_without_an_adapter() {
     assert_eq!(notes.len(), 1, "{stderr}");
     assert!(notes[0].contains("rendering on the CPU"), "{stderr}");
     assert!(dir.path().join("auto.0000.exr").exists());
+}
+
+#[test]
+fn bir_estimates_match_the_cpu_for_the_same_random_numbers() {
+    let Some(ctx) = context() else { return };
+    // BIR from each candidate source, M = 24 candidates resampled to N = 4, on the CPU's points:
+    // the same shadow-ray and candidate counts at all but 1 % of points, estimates within 1e-3
+    // relative at all but 5 % (all, for environment candidates), and the sum over all points
+    // within 5e-4. Single points with BRDF candidates can differ by much more (0.7 was seen at
+    // roughness 0.05, α = 0.0025, in builtin:roughness-row). BIR amplifies
+    // rounding: the BRDF's pdf differs from the CPU's by up to 1e-3 (see the mis test), which
+    // moves the weights' sum W, and a threshold of the systematic resampling that falls near a
+    // candidate's cumulative weight then picks its neighbour, changing one of the N samples. A
+    // grazing BRDF candidate is the worst case: its weight f L cos / pdf divides the cosine of
+    // the round trip local → world → local by the sampled one, both near zero.
+    let (env, dist) = sky(128, 64, 2);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        sequence_index: 1,
+    };
+    for source in [
+        CandidateSource::Env,
+        CandidateSource::Brdf,
+        CandidateSource::Both,
+    ] {
+        for (name, scene) in parity_scenes(24) {
+            let cpu_points = ShadingPoints::build(&scene, 2);
+            let config = EstimatorConfig {
+                spp: 4,
+                candidates: 24,
+                seed: 9,
+                ..Default::default()
+            };
+            let gpu = GpuPerFrame::with_points(
+                ctx,
+                Method::Bir(source),
+                config,
+                GpuScene::new(ctx, &scene),
+                GpuPoints::from_cpu(ctx, &cpu_points),
+            )
+            .unwrap();
+            let results = gpu.point_results(ctx, &input).unwrap();
+            let (mut worst, mut mismatch, mut surfaces) = (0.0f32, 0, 0);
+            let (mut counts_differ, mut total_rel) = (0, 0.0f64);
+            let (mut sum_cpu, mut sum_gpu) = (0.0f64, 0.0f64);
+            let mut scratch = Vec::new();
+            for (k, p) in cpu_points.points().iter().enumerate() {
+                let ShadingPoint::Surface(p) = p else {
+                    continue;
+                };
+                surfaces += 1;
+                let cpu = bir::estimate_point(
+                    source,
+                    p,
+                    scene.bvh(),
+                    &input,
+                    &config,
+                    k as u32,
+                    &mut scratch,
+                );
+                let g = &results[k];
+                let e = (0..3)
+                    .map(|c| {
+                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
+                    })
+                    .fold(0.0f32, f32::max);
+                worst = worst.max(e);
+                total_rel += e as f64;
+                sum_cpu += cpu.radiance.element_sum() as f64;
+                sum_gpu += g.radiance.iter().sum::<f32>() as f64;
+                if e > 1e-3 {
+                    mismatch += 1;
+                }
+                if cpu.shadow_rays != g.shadow_rays || cpu.shading_samples != g.shading_samples {
+                    counts_differ += 1;
+                }
+            }
+            let mean = total_rel / surfaces as f64;
+            let sum_rel = (sum_gpu - sum_cpu).abs() / sum_cpu;
+            eprintln!(
+                "{} {name}: {surfaces} points, worst estimate {worst:.1e}, mean {mean:.1e}, \
+                 {mismatch} beyond 1e-3, {counts_differ} with other counts; sum over points \
+                 {sum_rel:.1e}",
+                Method::Bir(source).name()
+            );
+            assert!(
+                counts_differ * 100 <= surfaces,
+                "{name}: {counts_differ} of {surfaces}"
+            );
+            assert!(
+                mismatch * 20 <= surfaces,
+                "{name}: {mismatch} of {surfaces}"
+            );
+            assert!(sum_rel <= 5e-4, "{name}: sum over points {sum_rel}");
+            if source == CandidateSource::Env {
+                assert!(worst <= 1e-3, "{name}: {worst}");
+            }
+        }
+    }
 }

@@ -23,7 +23,10 @@ pub enum Device {
 
 /// Whether `method` has a GPU kernel.
 fn on_gpu(method: Method) -> bool {
-    matches!(method, Method::Env | Method::Brdf | Method::Mis)
+    matches!(
+        method,
+        Method::Env | Method::Brdf | Method::Mis | Method::Bir(_)
+    )
 }
 
 /// The estimator, on the CPU or on the GPU with its own context, points and scene.
@@ -55,7 +58,7 @@ impl Renderer {
                 return Err(Error::gpu(
                     None,
                     format!(
-                        "--method {} has no GPU kernel yet (env, brdf and mis have); use --device cpu",
+                        "--method {} has no GPU kernel yet (env, brdf, mis and bir have); use --device cpu",
                         method.name()
                     ),
                 ));

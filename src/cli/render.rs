@@ -79,7 +79,7 @@ pub struct RenderArgs {
     /// Both draw from the same distribution.
     #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
     env_sampler: EnvSampler,
-    /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf and mis; an error without an
+    /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
     /// adapter) or `auto` (the GPU when there is one, else the CPU). The GPU samples the
     /// environment with the binary-search tables whatever --env-sampler says.
     #[arg(long, value_enum, default_value_t = Device::Cpu)]

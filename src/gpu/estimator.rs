@@ -1,14 +1,18 @@
-//! The per-frame estimators `env`, `brdf` and `mis` on the GPU (`shaders/mis.wgsl`): the
+//! The per-frame estimators `env`, `brdf`, `mis` and BIR on the GPU (`shaders/mis.wgsl`): the
 //! shading points stay on the device for the whole run, each frame uploads the environment and
 //! its sampling tables, runs one thread per shading point and reads back one estimate per point;
 //! the host averages each pixel's points as `estimator::render_points` does.
 
 use super::GpuContext;
 use super::kernels::{Kernel, output, storage, submit_and_read, uniform};
-use super::layout::{EnvParams, MisParams, POINT_SURFACE, PointResult, SampleRecord};
+use super::layout::{
+    BIR_FROM_BOTH, BIR_FROM_BRDF, BIR_FROM_ENV, EnvParams, MisParams, POINT_SURFACE, PointResult,
+    SampleRecord,
+};
 use super::scene::{GpuPoints, GpuScene};
 use super::shaders::MIS;
 use crate::error::{Error, Result};
+use crate::estimator::bir::CandidateSource;
 use crate::estimator::per_frame::PerFrame;
 use crate::estimator::{EstimatorConfig, FrameInput, Method, RenderStats};
 use crate::frame::Frame;
@@ -81,6 +85,8 @@ impl GpuEnvironment {
 #[derive(Debug)]
 pub struct GpuPerFrame {
     split: (u32, u32),
+    /// BIR's candidate source, `None` for the per-frame sampling methods.
+    bir: Option<CandidateSource>,
     config: EstimatorConfig,
     name: &'static str,
     scene: GpuScene,
@@ -91,7 +97,7 @@ pub struct GpuPerFrame {
 
 impl GpuPerFrame {
     /// Uploads `scene`, traces its primary rays on the GPU (`per_pixel` per pixel) and builds the
-    /// kernel; `method` is [`Method::Env`], [`Method::Brdf`] or [`Method::Mis`].
+    /// kernel; `method` is [`Method::Env`], [`Method::Brdf`], [`Method::Mis`] or [`Method::Bir`].
     ///
     /// # Errors
     /// [`Error::Gpu`] when a kernel cannot be built or run, or for another method.
@@ -110,8 +116,8 @@ impl GpuPerFrame {
     /// The estimator over points already on the device (traced, or uploaded from the CPU's).
     ///
     /// # Errors
-    /// [`Error::Gpu`] when the kernel cannot be built, or for a method other than `env`, `brdf`
-    /// or `mis`.
+    /// [`Error::Gpu`] when the kernel cannot be built, or for a method other than `env`, `brdf`,
+    /// `mis` or BIR.
     pub fn with_points(
         ctx: &GpuContext,
         method: Method,
@@ -119,22 +125,29 @@ impl GpuPerFrame {
         scene: GpuScene,
         points: GpuPoints,
     ) -> Result<Self> {
-        if !matches!(method, Method::Env | Method::Brdf | Method::Mis) {
-            return Err(Error::gpu(
-                None,
-                format!(
-                    "method `{}` has no GPU kernel yet (env, brdf and mis do)",
-                    method.name()
-                ),
-            ));
-        }
+        let (split, bir, entry) = match method {
+            Method::Env | Method::Brdf | Method::Mis => {
+                (PerFrame::new(method, config).split(), None, "main")
+            }
+            Method::Bir(source) => ((config.spp, 0), Some(source), "bir"),
+            _ => {
+                return Err(Error::gpu(
+                    None,
+                    format!(
+                        "method `{}` has no GPU kernel yet (env, brdf, mis and bir do)",
+                        method.name()
+                    ),
+                ));
+            }
+        };
         Ok(GpuPerFrame {
-            split: PerFrame::new(method, config).split(),
+            split,
+            bir,
             config,
             name: method.name(),
             scene,
             points,
-            main: Kernel::new(ctx, &MIS, "main")?,
+            main: Kernel::new(ctx, &MIS, entry)?,
             probe: None,
         })
     }
@@ -161,6 +174,12 @@ impl GpuPerFrame {
             sequence_index: input.sequence_index,
             n_env: self.split.0,
             n_brdf: self.split.1,
+            candidates: self.config.candidates.max(1),
+            bir_source: match self.bir {
+                Some(CandidateSource::Brdf) => BIR_FROM_BRDF,
+                Some(CandidateSource::Both) => BIR_FROM_BOTH,
+                _ => BIR_FROM_ENV,
+            },
             env: env.params,
             ..Default::default()
         }
@@ -219,7 +238,14 @@ impl GpuPerFrame {
     ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the kernel cannot be built or run.
+    ///
+    /// # Panics
+    /// For BIR, whose samples are not probed.
     pub fn probe(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<Vec<SampleRecord>> {
+        assert!(
+            self.bir.is_none(),
+            "the probe draws the per-frame methods' samples"
+        );
         if self.probe.is_none() {
             self.probe = Some(Kernel::new(ctx, &MIS, "probe")?);
         }

@@ -298,6 +298,13 @@ const _: () = assert!(offset_of!(EnvParams, same_resolution) == 28);
 const _: () = assert!(offset_of!(EnvParams, luminance_offset) == 32);
 const _: () = assert!(offset_of!(EnvParams, edge_margin_cos) == 44);
 
+/// [`MisParams::bir_source`]: candidates from the environment distribution.
+pub const BIR_FROM_ENV: u32 = 0;
+/// [`MisParams::bir_source`]: candidates from the BRDF.
+pub const BIR_FROM_BRDF: u32 = 1;
+/// [`MisParams::bir_source`]: candidates from the mixture ½ p_env + ½ p_brdf.
+pub const BIR_FROM_BOTH: u32 = 2;
+
 /// The parameters of the per-frame estimator kernel (`MisParams` in `shaders/mis.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
@@ -312,14 +319,20 @@ pub struct MisParams {
     pub n_env: u32,
     /// Samples from the BRDF per point.
     pub n_brdf: u32,
+    /// BIR: candidates per point (`M`; the `N` resampled are `n_env + n_brdf`).
+    pub candidates: u32,
+    /// BIR: where candidates come from: [`BIR_FROM_ENV`], [`BIR_FROM_BRDF`] or [`BIR_FROM_BOTH`].
+    pub bir_source: u32,
     /// Padding to the nested struct's 16-byte alignment.
-    pub _pad: [u32; 3],
+    pub _pad: u32,
     /// The environment distribution.
     pub env: EnvParams,
 }
 const _: () = assert!(size_of::<MisParams>() == 80);
 const _: () = assert!(offset_of!(MisParams, n_env) == 12);
 const _: () = assert!(offset_of!(MisParams, n_brdf) == 16);
+const _: () = assert!(offset_of!(MisParams, candidates) == 20);
+const _: () = assert!(offset_of!(MisParams, bir_source) == 24);
 const _: () = assert!(offset_of!(MisParams, env) == 32);
 
 /// One shading point's estimate (`PointResult` in WGSL).
