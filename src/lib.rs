@@ -28,6 +28,8 @@
 //!   frame (`env`, `brdf`, `mis`, `bir`) and temporal (`pf`, `restir`).
 //! * [`pipeline`]: the pipelined streamer — source, filter + CDF rebuild, render and encode on
 //!   threads of their own joined by bounded channels — with its profile and early stop.
+//! * [`gpu`]: the wgpu backend — primary hits and estimators as compute kernels, the CPU path
+//!   their reference.
 //! * [`output`]: the last stage, [`FrameSink`](output::FrameSink)s writing rendered frames —
 //!   EXR and tonemapped PNG sequences, PFM streams on standard output and encoded video.
 //! * [`metrics`]: RMSE, relMSE, PSNR and the flicker metric tRMSE.
@@ -58,6 +60,7 @@ pub mod estimator;
 pub mod evaluation;
 pub mod filter;
 pub mod frame;
+pub mod gpu;
 pub mod io;
 pub mod metrics;
 pub mod output;

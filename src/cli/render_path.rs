@@ -8,6 +8,7 @@
 
 use super::CliError;
 use super::args::{EnvArgs, RenderOptions};
+use super::device::{Device, Renderer};
 use super::limits::{self, RenderMemory};
 use super::outputs::{self, Output, OutputLocks};
 use super::progress;
@@ -20,6 +21,7 @@ use dynibl::io::pfm::PfmWriter;
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
 use dynibl::output::{ExrSequenceSink, FrameSink, PngSequenceSink};
 use dynibl::pipeline::{EnvPreparer, Prepare, RenderJob, StopOnFlag};
+use dynibl::sampling::env::SamplerKind;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::EnvSource;
 use dynibl::source::pattern::SequencePattern;
@@ -183,6 +185,8 @@ pub struct RenderPath<'a> {
     pub outputs: Outputs,
     /// How they run.
     pub schedule: Schedule,
+    /// Where the estimator runs (the GPU only one by one).
+    pub device: Device,
 }
 
 /// The assembled run, for the command's driver: the source (ending early on a signal), the
@@ -196,6 +200,8 @@ pub struct Run<'a> {
     pub job: RenderJob<'a>,
     /// Every output, then the progress bar.
     pub sinks: Vec<Box<dyn FrameSink>>,
+    /// The GPU estimator that renders instead of `job.estimator`, when `--device` chose it.
+    pub gpu: Option<Renderer>,
 }
 
 /// What a run leaves its command: the driver's result, the estimator's name, the signal
@@ -232,6 +238,7 @@ impl RenderPath<'_> {
             options: r,
             outputs,
             schedule,
+            device,
         } = self;
         let interrupt = Interrupt::install();
         let started = Instant::now();
@@ -272,11 +279,28 @@ impl RenderPath<'_> {
         );
         // The same preparation in both schedules: sanitise, smooth, rotate, and rebuild the
         // sampling distribution in the buffers of a used one.
-        let prepare =
-            EnvPreparer::new(r.env.filter(), r.env.env_rotation, r.distribution_options())?;
+        let renderer = Renderer::new(
+            device,
+            r.method,
+            r.estimator_config(),
+            &scene,
+            r.pixel_samples,
+        )?;
+        let mut distribution = r.distribution_options();
+        if renderer.is_gpu() {
+            distribution.sampler = SamplerKind::BinarySearch;
+        }
+        let prepare = EnvPreparer::new(r.env.filter(), r.env.env_rotation, distribution)?;
         let invalid = prepare.invalid_texels();
-        let estimator = estimator::estimator(r.method, r.estimator_config());
-        let method = estimator.name();
+        let method = renderer.name();
+        let (estimator, gpu) = match renderer {
+            Renderer::Cpu(estimator) => (estimator, None),
+            // The pipeline's job keeps a CPU estimator; one by one, the GPU renders instead.
+            gpu => (
+                estimator::estimator(r.method, r.estimator_config()),
+                Some(gpu),
+            ),
+        };
         let mut sinks = outputs.sinks(r, method, &points, &*source)?;
         let source = Box::new(StopOnFlag::new(source, interrupt.flag()));
         let bar = progress::frames(source.len_hint(), schedule.label());
@@ -292,6 +316,7 @@ impl RenderPath<'_> {
             prepare,
             job,
             sinks,
+            gpu,
         });
         bar.finish_and_clear();
         if let Some(summary) = invalid.summary() {
@@ -332,6 +357,7 @@ impl Run<'_> {
             mut prepare,
             mut job,
             mut sinks,
+            mut gpu,
         } = self;
         let mut frames = 0u32;
         let mut stats = RenderStats::default();
@@ -346,7 +372,10 @@ impl Run<'_> {
                     position: frames,
                 };
                 let start = Instant::now();
-                let (image, work) = job.estimator.render(job.points, job.bvh, &input);
+                let (image, work) = match &mut gpu {
+                    Some(gpu) => gpu.render(job.points, job.bvh, &input)?,
+                    None => job.estimator.render(job.points, job.bvh, &input),
+                };
                 render_time += start.elapsed();
                 stats += work;
                 for sink in &mut sinks {
