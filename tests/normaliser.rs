@@ -212,6 +212,7 @@ fn luminance_d(v: DVec3) -> f64 {
 
 #[test]
 fn normaliser_is_unbiased_per_channel_on_real_hdris() {
+    let [dielectric, metal] = glossy_points();
     let points = [
         SurfacePoint::new(
             Vec3::ZERO,
@@ -219,18 +220,8 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             Vec3::new(-0.5, 1.0, 0.3),
             Material::lambert(Vec3::new(0.8, 0.6, 0.4)),
         ),
-        SurfacePoint::new(
-            Vec3::ZERO,
-            Vec3::new(0.3, 0.5, -0.8),
-            Vec3::new(0.2, 0.8, -0.4),
-            Material::dielectric(Vec3::new(0.8, 0.3, 0.2), 0.3),
-        ),
-        SurfacePoint::new(
-            Vec3::ZERO,
-            Vec3::new(-0.7, 0.6, 0.2),
-            Vec3::new(-0.2, 0.9, 0.4),
-            Material::metal(Vec3::new(0.9, 0.7, 0.5), 0.4),
-        ),
+        dielectric,
+        metal,
     ];
     for name in ["sunset.exr", "city.exr"] {
         let env = hdri(name);
