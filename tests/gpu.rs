@@ -595,10 +595,17 @@ fn dynibl(args: &[&str], envs: &[(&str, &str)]) -> std::process::Output {
 }
 
 #[test]
-fn render_on_the_gpu_matches_the_cpu_render() {
+fn render_and_stream_on_the_gpu_match_the_cpu() {
     let Some(_) = context() else { return };
-    // The same render (binary-search environment sampler on both) through the command line:
-    // --device gpu traces its own primary rays and runs the mis kernel; the images agree to
+    for command in ["render", "stream"] {
+        gpu_matches_cpu_through(command);
+    }
+}
+
+/// One command's render on the GPU against the CPU's.
+fn gpu_matches_cpu_through(command: &str) {
+    // The same render (binary-search environment sampler on both) through the command line
+    // (`render` one by one, `stream` through the pipeline): --device gpu traces its own primary rays and runs the mis kernel; the images agree to
     // 1e-3 in the mean relative difference and are not identical by accident of the device
     // flag being ignored (the log names the adapter).
     let dir = tempfile::tempdir().unwrap();
@@ -607,7 +614,7 @@ fn render_on_the_gpu_matches_the_cpu_render() {
         let pattern = dir.path().join(format!("{device}.%04d.exr"));
         let out = dynibl(
             &[
-                "render",
+                command,
                 "--scene",
                 "builtin:sphere-plane",
                 "--env",
@@ -633,7 +640,7 @@ fn render_on_the_gpu_matches_the_cpu_render() {
             &[],
         );
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "{device}: {stderr}");
+        assert!(out.status.success(), "{command} {device}: {stderr}");
         if device == "gpu" {
             assert!(stderr.contains("rendering on"), "{stderr}");
         }
@@ -648,8 +655,8 @@ fn render_on_the_gpu_matches_the_cpu_render() {
         }
     }
     let mean = total / (3 * cpu.texels().len()) as f64;
-    eprintln!("CLI render: mean relative difference GPU vs CPU {mean:.2e}");
-    assert!(mean < 1e-3, "{mean}");
+    eprintln!("{command}: mean relative difference GPU vs CPU {mean:.2e}");
+    assert!(mean < 1e-3, "{command}: {mean}");
 }
 
 #[test]

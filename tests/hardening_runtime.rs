@@ -266,7 +266,10 @@ fn the_pipeline_refuses_configurations_past_its_limits_before_reading() {
         })
         .unwrap();
         let job = RenderJob {
-            estimator: estimator::estimator(Method::Mis, EstimatorConfig::default()),
+            estimator: Box::new(estimator::estimator(
+                Method::Mis,
+                EstimatorConfig::default(),
+            )),
             points: &points,
             bvh: scene.bvh(),
         };

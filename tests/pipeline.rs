@@ -164,7 +164,7 @@ fn pipeline_renders_what_frame_by_frame_rendering_renders() {
             );
             let sink = Collect::default();
             let job = RenderJob {
-                estimator: estimator::estimator(method, config()),
+                estimator: Box::new(estimator::estimator(method, config())),
                 points: &points,
                 bvh: scene.bvh(),
             };
@@ -343,7 +343,7 @@ fn run_failing(inject: Inject, at: i64, dir: &Path) -> (PipelineError, bool, boo
         Box::new(collect.clone()),
     ];
     let job = RenderJob {
-        estimator: est,
+        estimator: Box::new(est),
         points: &points,
         bvh: scene.bvh(),
     };
@@ -489,7 +489,7 @@ fn a_slow_sink_bounds_the_frames_in_flight_and_is_named_the_bottleneck() {
             let scene = scene(8, 8);
             let points = ShadingPoints::build(&scene, 1);
             let job = RenderJob {
-                estimator: estimator::estimator(Method::Env, config()),
+                estimator: Box::new(estimator::estimator(Method::Env, config())),
                 points: &points,
                 bvh: scene.bvh(),
             };
@@ -578,7 +578,7 @@ fn an_empty_source_finishes_the_sinks() {
         let scene = scene(8, 8);
         let points = ShadingPoints::build(&scene, 1);
         let job = RenderJob {
-            estimator: estimator::estimator(Method::Mis, config()),
+            estimator: Box::new(estimator::estimator(Method::Mis, config())),
             points: &points,
             bvh: scene.bvh(),
         };
@@ -634,10 +634,10 @@ fn a_source_blocked_in_a_read_is_left_behind_after_a_failure() {
         let scene = scene(8, 8);
         let points = ShadingPoints::build(&scene, 1);
         let job = RenderJob {
-            estimator: Box::new(PanickingEstimator {
+            estimator: Box::new(Box::new(PanickingEstimator {
                 inner: estimator::estimator(Method::Env, config()),
                 at: 1,
-            }),
+            })),
             points: &points,
             bvh: scene.bvh(),
         };

@@ -315,13 +315,13 @@ fn a_cut_stream_stops_the_pipeline_after_writing_the_frames_before_the_cut() {
     .unwrap();
     let points = ShadingPoints::build(&scene, 1);
     let job = RenderJob {
-        estimator: estimator::estimator(
+        estimator: Box::new(estimator::estimator(
             Method::Mis,
             EstimatorConfig {
                 spp: 2,
                 ..Default::default()
             },
-        ),
+        )),
         points: &points,
         bvh: scene.bvh(),
     };

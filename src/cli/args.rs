@@ -2,6 +2,7 @@
 //! ([`RenderOptions`]), the synthetic sky's parameters, the environment source with its
 //! filtering, and the options of the stateful estimators.
 
+use super::device::Device;
 use super::limits::{MAX_CANDIDATES, MAX_PIXEL_SAMPLES, MAX_SPP};
 use super::{
     f32_in, f32_positive_up_to, parse_finite_f32, parse_finite_f64, parse_frames, parse_image_size,
@@ -488,6 +489,11 @@ pub struct RenderOptions {
     /// Both draw from the same distribution.
     #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
     pub env_sampler: EnvSampler,
+    /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
+    /// adapter) or `auto` (the GPU when there is one, else the CPU). The GPU samples the
+    /// environment with the binary-search tables whatever --env-sampler says.
+    #[arg(long, value_enum, default_value_t = Device::Cpu)]
+    pub device: Device,
     #[command(flatten)]
     pub estimator: EstimatorArgs,
     #[command(flatten)]

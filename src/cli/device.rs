@@ -8,6 +8,7 @@ use dynibl::estimator::{
 use dynibl::frame::RenderedFrame;
 use dynibl::gpu::GpuContext;
 use dynibl::gpu::estimator::GpuPerFrame;
+use dynibl::pipeline::FrameRenderer;
 use dynibl::scene::{Bvh, Scene};
 
 /// Where to render, as the command line names it.
@@ -112,5 +113,20 @@ impl Renderer {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
             Renderer::Gpu(g) => g.1.render(&g.0, input),
         }
+    }
+}
+
+impl FrameRenderer for Renderer {
+    fn name(&self) -> &'static str {
+        Renderer::name(self)
+    }
+
+    fn render_frame(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<(RenderedFrame, RenderStats), Error> {
+        self.render(points, bvh, input)
     }
 }

@@ -4,7 +4,6 @@
 
 use super::CliError;
 use super::args::RenderOptions;
-use super::device::Device;
 use super::render_path::{Environment, OneByOne, Outputs, RenderPath, Schedule};
 use dynibl::Error;
 use dynibl::source::pattern::SequencePattern;
@@ -32,17 +31,6 @@ pub struct RenderArgs {
         help_heading = None::<&str>
     )]
     output: Option<String>,
-    /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
-    /// adapter) or `auto` (the GPU when there is one, else the CPU). The GPU samples the
-    /// environment with the binary-search tables whatever --env-sampler says.
-    #[arg(
-        long,
-        value_enum,
-        default_value_t = Device::Cpu,
-        display_order = DEVICE_DISPLAY_ORDER,
-        help_heading = None::<&str>
-    )]
-    device: Device,
 }
 
 /// The display order of `-o`, which lists it where it always was: between --pixel-samples and
@@ -50,9 +38,6 @@ pub struct RenderArgs {
 /// [`RenderOptions`], is 7; `-o` takes the same number and goes before it by name (checked by
 /// the test below).
 const OUTPUT_DISPLAY_ORDER: usize = 7;
-/// The display order of `--device`: beside --env-sampler (the thirteenth of [`RenderOptions`]),
-/// the other option on how the frames are rendered.
-const DEVICE_DISPLAY_ORDER: usize = 12;
 
 pub fn run(a: RenderArgs) -> Result<(), CliError> {
     let r = &a.render;
@@ -75,7 +60,6 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             ..Outputs::default()
         },
         schedule: Schedule::OneByOne,
-        device: a.device,
     };
     let ran = path.run(|| Ok(Environment::open(&r.env)?), |run| run.one_by_one())?;
     let OneByOne {

@@ -8,13 +8,13 @@
 
 use super::CliError;
 use super::args::{EnvArgs, RenderOptions};
-use super::device::{Device, Renderer};
+use super::device::Renderer;
 use super::limits::{self, RenderMemory};
 use super::outputs::{self, Output, OutputLocks};
 use super::progress;
 use super::signals::Interrupt;
 use dynibl::Error;
-use dynibl::estimator::{self, FrameInput, RenderStats, ShadingPoints};
+use dynibl::estimator::{FrameInput, RenderStats, ShadingPoints};
 use dynibl::frame::RenderedFrame;
 use dynibl::io::pfm::PfmRowOrder;
 use dynibl::io::pfm::PfmWriter;
@@ -185,8 +185,6 @@ pub struct RenderPath<'a> {
     pub outputs: Outputs,
     /// How they run.
     pub schedule: Schedule,
-    /// Where the estimator runs (the GPU only one by one).
-    pub device: Device,
 }
 
 /// The assembled run, for the command's driver: the source (ending early on a signal), the
@@ -200,8 +198,6 @@ pub struct Run<'a> {
     pub job: RenderJob<'a>,
     /// Every output, then the progress bar.
     pub sinks: Vec<Box<dyn FrameSink>>,
-    /// The GPU estimator that renders instead of `job.estimator`, when `--device` chose it.
-    pub gpu: Option<Renderer>,
 }
 
 /// What a run leaves its command: the driver's result, the estimator's name, the signal
@@ -238,7 +234,6 @@ impl RenderPath<'_> {
             options: r,
             outputs,
             schedule,
-            device,
         } = self;
         let interrupt = Interrupt::install();
         let started = Instant::now();
@@ -280,7 +275,7 @@ impl RenderPath<'_> {
         // The same preparation in both schedules: sanitise, smooth, rotate, and rebuild the
         // sampling distribution in the buffers of a used one.
         let renderer = Renderer::new(
-            device,
+            r.device,
             r.method,
             r.estimator_config(),
             &scene,
@@ -293,21 +288,13 @@ impl RenderPath<'_> {
         let prepare = EnvPreparer::new(r.env.filter(), r.env.env_rotation, distribution)?;
         let invalid = prepare.invalid_texels();
         let method = renderer.name();
-        let (estimator, gpu) = match renderer {
-            Renderer::Cpu(estimator) => (estimator, None),
-            // The pipeline's job keeps a CPU estimator; one by one, the GPU renders instead.
-            gpu => (
-                estimator::estimator(r.method, r.estimator_config()),
-                Some(gpu),
-            ),
-        };
         let mut sinks = outputs.sinks(r, method, &points, &*source)?;
         let source = Box::new(StopOnFlag::new(source, interrupt.flag()));
         let bar = progress::frames(source.len_hint(), schedule.label());
         sinks.push(Box::new(ProgressSink(bar.clone())));
 
         let job = RenderJob {
-            estimator,
+            estimator: Box::new(renderer),
             points: &points,
             bvh: scene.bvh(),
         };
@@ -316,7 +303,6 @@ impl RenderPath<'_> {
             prepare,
             job,
             sinks,
-            gpu,
         });
         bar.finish_and_clear();
         if let Some(summary) = invalid.summary() {
@@ -357,7 +343,6 @@ impl Run<'_> {
             mut prepare,
             mut job,
             mut sinks,
-            mut gpu,
         } = self;
         let mut frames = 0u32;
         let mut stats = RenderStats::default();
@@ -372,10 +357,7 @@ impl Run<'_> {
                     position: frames,
                 };
                 let start = Instant::now();
-                let (image, work) = match &mut gpu {
-                    Some(gpu) => gpu.render(job.points, job.bvh, &input)?,
-                    None => job.estimator.render(job.points, job.bvh, &input),
-                };
+                let (image, work) = job.estimator.render_frame(job.points, job.bvh, &input)?;
                 render_time += start.elapsed();
                 stats += work;
                 for sink in &mut sinks {

@@ -4,7 +4,6 @@
 //! assembled by the render path `dynibl render` shares ([`super::render_path`]).
 
 use super::args::RenderOptions;
-use super::device::Device;
 use super::render_path::{Environment, Outputs, RenderPath, Schedule, VideoOutput};
 use super::{CliError, f32_in, parse_positive_f64, parse_size, usize_in};
 use dynibl::Error;
@@ -174,7 +173,6 @@ pub fn run(a: StreamArgs) -> Result<(), CliError> {
         options: r,
         outputs,
         schedule: Schedule::Pipelined { queue: a.queue },
-        device: Device::Cpu,
     };
     let open = || {
         let env = open_source(&a)?;

@@ -52,7 +52,7 @@
 //! let points = ShadingPoints::build(&scene, 1);
 //! let sky = SyntheticSource::new(SyntheticConfig { width: 32, height: 16, frames: 3, ..Default::default() }).unwrap();
 //! let job = RenderJob {
-//!     estimator: estimator::estimator(Method::Mis, EstimatorConfig { spp: 2, ..Default::default() }),
+//!     estimator: Box::new(estimator::estimator(Method::Mis, EstimatorConfig { spp: 2, ..Default::default() })),
 //!     points: &points,
 //!     bvh: scene.bvh(),
 //! };
@@ -67,7 +67,7 @@ pub mod report;
 mod stages;
 pub mod stop;
 
-pub use prepare::{EnvPreparer, InvalidTexels, Prepare, RenderJob};
+pub use prepare::{EnvPreparer, FrameRenderer, InvalidTexels, Prepare, RenderJob};
 pub use report::{PipelineReport, QueueReport, StageReport};
 pub use stop::StopOnFlag;
 

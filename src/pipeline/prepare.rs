@@ -6,9 +6,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::Result;
-use crate::estimator::{Estimator, ShadingPoints};
+use crate::estimator::{Estimator, FrameInput, RenderStats, ShadingPoints};
 use crate::filter::{FilterConfig, FilterStats, FrameFilter, sanitise};
-use crate::frame::EnvFrame;
+use crate::frame::{EnvFrame, RenderedFrame};
 use crate::sampling::env::{EnvDistribution, EnvDistributionOptions};
 use crate::scene::bvh::Bvh;
 use crate::source::animated::rotate_about_y;
@@ -182,11 +182,46 @@ impl Prepare for EnvPreparer {
     }
 }
 
+/// What the render stage runs: a CPU [`Estimator`] (boxed; it cannot fail), or a backend whose
+/// frames can fail, such as the GPU's (out of memory, device lost), with an error naming the
+/// frame.
+pub trait FrameRenderer: Send {
+    /// The method's name.
+    fn name(&self) -> &'static str;
+
+    /// Renders one frame at `points` (see [`Estimator::render`]).
+    ///
+    /// # Errors
+    /// Whatever the backend fails with; never for a CPU estimator.
+    fn render_frame(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<(RenderedFrame, RenderStats)>;
+}
+
+impl<E: Estimator + ?Sized> FrameRenderer for Box<E> {
+    fn name(&self) -> &'static str {
+        (**self).name()
+    }
+
+    fn render_frame(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<(RenderedFrame, RenderStats)> {
+        Ok(self.render(points, bvh, input))
+    }
+}
+
 /// The render stage's work: an estimator (with whatever state it carries between frames) and
 /// the shading points and geometry it renders.
 pub struct RenderJob<'a> {
-    /// The estimator.
-    pub estimator: Box<dyn Estimator + 'a>,
+    /// The estimator: `Box::new(estimator::estimator(..))` on the CPU, or another
+    /// [`FrameRenderer`].
+    pub estimator: Box<dyn FrameRenderer + 'a>,
     /// The shading points of the image.
     pub points: &'a ShadingPoints,
     /// The scene's geometry, for shadow rays.

@@ -276,7 +276,8 @@ pub(crate) fn render<'s, 'a: 's>(
                             distribution,
                             position: u32::try_from(item.position).unwrap_or(u32::MAX),
                         };
-                        let (image, work) = job.estimator.render(job.points, job.bvh, &input);
+                        let (image, work) =
+                            job.estimator.render_frame(job.points, job.bvh, &input)?;
                         stats.shadow_rays += work.shadow_rays;
                         stats.shading_samples += work.shading_samples;
                         let (_, distribution) = item.value;
