@@ -1,5 +1,5 @@
-// The glTF metallic-roughness material of src/brdf/material.rs in the local shading frame
-// (normal = +Z): a GGX specular lobe with separable Smith masking-shadowing and Schlick's
+// The glTF metallic-roughness material of src/brdf/material.rs in the shading basis's local
+// coordinates (normal = +Z): a GGX specular lobe with separable Smith masking-shadowing and Schlick's
 // Fresnel (src/brdf/ggx.rs), and a Lambertian diffuse lobe (src/brdf/lambert.rs), sampled one
 // lobe at a time with the one-sample mixture density. Same operations in the same order as
 // the CPU, so the same random numbers give the same directions up to rounding.

@@ -2,8 +2,9 @@
 // point, n_env directions from the environment distribution and n_brdf from the BRDF, combined
 // with the balance heuristic,
 //     F = Σ_k f(ω_k) L(ω_k) cos θ_k V(ω_k) / (n_env p_env(ω_k) + n_brdf p_brdf(ω_k)),
-// each sample k drawing its random numbers from the stream (seed, frame, point, k) as the CPU
-// does, and tracing a shadow ray only where the term is non-zero.
+// each sample k drawing its random numbers from the counter-based generator keyed by
+// (seed, position, point, k) as the CPU does, and tracing a shadow ray only where the term is
+// non-zero.
 //
 // Group 1: 0 parameters, 1 shading points, 2 env_tables, 3 dist_texels, 4 env_texels,
 // 5 per-point results (`main`, `bir`), 6 per-sample records (`probe`, for the parity tests).
@@ -59,8 +60,8 @@ var<private> env: EnvParams;
 @group(1) @binding(5) var<storage, read_write> results: array<PointResult>;
 @group(1) @binding(6) var<storage, read_write> records: array<SampleRecord>;
 
-fn point_frame(p: GpuPoint) -> Frame {
-    return Frame(p.tangent, p.bitangent, p.normal);
+fn point_basis(p: GpuPoint) -> ShadingBasis {
+    return ShadingBasis(p.tangent, p.bitangent, p.normal);
 }
 
 fn any_nonzero(v: vec3<f32>) -> bool {
@@ -80,7 +81,7 @@ fn radiance_and_pdf(d: vec3<f32>) -> vec4<f32> {
 // Sample `s` of point `k`: technique env for s < n_env, else BRDF. The term's integrand parts.
 fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
     var rec = SampleRecord(vec3<f32>(0.0), 0u, vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
-    let frame = point_frame(p);
+    let basis = point_basis(p);
     var rng = sample_rng(params.seed, params.position, k, s);
     if s < params.n_env {
         let e = sample_env(next_vec2(&rng));
@@ -92,7 +93,7 @@ fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
         } else {
             rec.radiance = env_radiance(e.direction);
         }
-        let wi = to_local(frame, e.direction);
+        let wi = to_local(basis, e.direction);
         if wi.z > 0.0 {
             rec.f = material_eval(m, p.wo, wi);
             if params.n_brdf > 0u {
@@ -107,7 +108,7 @@ fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
         return rec;
     }
     rec.status = 1u;
-    rec.wi = to_world(frame, b.wi);
+    rec.wi = to_world(basis, b.wi);
     rec.f = b.f;
     rec.pdf_brdf = b.pdf;
     if params.n_env > 0u {
@@ -144,14 +145,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let m = material_params(p);
     let ne = f32(params.n_env);
     let nb = f32(params.n_brdf);
-    let frame = point_frame(p);
+    let basis = point_basis(p);
     for (var s = 0u; s < params.n_env + params.n_brdf; s++) {
         let rec = draw(k, p, m, s);
         if rec.status == 0u {
             continue;
         }
         out.shading_samples += 1u;
-        let cos = to_local(frame, rec.wi).z;
+        let cos = to_local(basis, rec.wi).z;
         let denom = ne * rec.pdf_env + nb * rec.pdf_brdf;
         if cos <= 0.0 || denom <= 0.0 || !any_nonzero(rec.f) || !any_nonzero(rec.radiance) {
             continue;
@@ -212,7 +213,7 @@ struct BirCandidate {
 
 fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate {
     var c = BirCandidate(0u, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0.0);
-    let frame = point_frame(p);
+    let basis = point_basis(p);
     var rng = sample_rng(params.seed, params.position, k, j);
     let u = next_vec2(&rng);
     var from_env = params.bir_source == 0u;
@@ -225,7 +226,7 @@ fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate
         c.wi = e.direction;
         c.q = e.pdf;
         if params.bir_source == 2u {
-            c.q = 0.5 * (e.pdf + material_pdf(m, p.wo, to_local(frame, e.direction)));
+            c.q = 0.5 * (e.pdf + material_pdf(m, p.wo, to_local(basis, e.direction)));
         }
         if env.same_resolution != 0u {
             radiance = e.radiance;
@@ -237,7 +238,7 @@ fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate
         if !b.valid {
             return c;
         }
-        c.wi = to_world(frame, b.wi);
+        c.wi = to_world(basis, b.wi);
         if params.bir_source == 2u {
             let lp = radiance_and_pdf(c.wi);
             radiance = lp.xyz;
@@ -251,7 +252,7 @@ fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate
         return c;
     }
     c.status = 1u;
-    let wi = to_local(frame, c.wi);
+    let wi = to_local(basis, c.wi);
     if wi.z <= 0.0 {
         return c;
     }

@@ -90,20 +90,20 @@ impl Renderer {
     pub fn is_gpu(&self) -> bool {
         matches!(self, Renderer::Gpu(_))
     }
+}
 
-    /// The method's name.
-    pub fn name(&self) -> &'static str {
+impl FrameRenderer for Renderer {
+    fn name(&self) -> &'static str {
         match self {
             Renderer::Cpu(e) => e.name(),
             Renderer::Gpu(g) => g.1.name(),
         }
     }
 
-    /// Renders one frame (the GPU ignores `points` and `bvh`: it has its own on the device).
-    ///
-    /// # Errors
-    /// [`Error::Gpu`] naming the frame when the device runs out of memory or is lost.
-    pub fn render(
+    /// Renders one frame (the GPU ignores `points` and `bvh`: it has its own on the device);
+    /// on the GPU, [`Error::Gpu`] naming the frame when the device runs out of memory or is
+    /// lost.
+    fn render_frame(
         &mut self,
         points: &ShadingPoints,
         bvh: &Bvh,
@@ -113,20 +113,5 @@ impl Renderer {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
             Renderer::Gpu(g) => g.1.render(&g.0, input),
         }
-    }
-}
-
-impl FrameRenderer for Renderer {
-    fn name(&self) -> &'static str {
-        Renderer::name(self)
-    }
-
-    fn render_frame(
-        &mut self,
-        points: &ShadingPoints,
-        bvh: &Bvh,
-        input: &FrameInput<'_>,
-    ) -> Result<(RenderedFrame, RenderStats), Error> {
-        self.render(points, bvh, input)
     }
 }

@@ -20,6 +20,7 @@ use dynibl::io::pfm::PfmRowOrder;
 use dynibl::io::pfm::PfmWriter;
 use dynibl::output::video::{self, FrameRate, VideoCodec, VideoSinkOptions};
 use dynibl::output::{ExrSequenceSink, FrameSink, PngSequenceSink};
+use dynibl::pipeline::FrameRenderer;
 use dynibl::pipeline::{EnvPreparer, Prepare, RenderJob, StopOnFlag};
 use dynibl::sampling::env::SamplerKind;
 use dynibl::scene::{LoadOptions, Scene};

@@ -53,14 +53,14 @@ pub const RNG_TEST: Program = Program {
 /// The 8-wide BVH's closest-hit and any-hit queries (group 0).
 pub const BVH: ShaderFile = shader_file!("bvh.wgsl");
 /// The shading frame and ordered vector helpers.
-pub const FRAME: ShaderFile = shader_file!("frame.wgsl");
+pub const BASIS: ShaderFile = shader_file!("basis.wgsl");
 /// The shading point struct.
 pub const POINTS: ShaderFile = shader_file!("points.wgsl");
 
 /// Primary hits: camera rays to shading points.
 pub const PRIMARY: Program = Program {
     name: "primary",
-    files: &[BVH, FRAME, POINTS, shader_file!("primary.wgsl")],
+    files: &[BVH, BASIS, POINTS, shader_file!("primary.wgsl")],
 };
 
 /// sin and cos to about an ulp (the built-ins may be off by 2^-11).
@@ -77,7 +77,7 @@ pub const MIS: Program = Program {
     files: &[
         RNG,
         BVH,
-        FRAME,
+        BASIS,
         POINTS,
         MATH,
         ENV,

@@ -101,7 +101,8 @@
 //! particles', so the expectation of `lum(Ẑ) · Σ W (1 − V) h_c` factors into
 //! `Z · E[Σ W (1 − V) h_c]`. (The last frame's `Ẑ`, whose errors this frame's shares through
 //! common lattice shifts and the carried residual, shapes the particle distribution — see below
-//! — and so reaches the weighted mean only through its `O(1/N)` self-normalisation term.) The weighted mean is taken over a particle system weighted for
+//! — and so reaches the weighted mean only through its `O(1/N)` self-normalisation term.) The
+//! weighted mean is taken over a particle system weighted for
 //! `π_t` (BIR; capped reweighting plus births; unbiased resampling; `π_t`-invariant moves, which
 //! preserve proper weighting exactly), so its bias is that of SMC's self-normalisation, `O(1/N)`,
 //! and it vanishes where `V` is constant over the support of `π_t`. Nothing of the estimate's

@@ -770,8 +770,9 @@ pub struct FrameNormaliser<'a> {
     pub shared: &'a SharedDirections,
     /// The seed of the residual's samples.
     pub seed: u32,
-    /// The `frame` key of the residual's samples: [`FrameNormaliser::CRN_FRAME`] for common random numbers
-    /// across frames, else the position (fresh numbers, for a carried residual).
+    /// The `frame` key of the residual's samples: [`FrameNormaliser::CRN_FRAME`] for common
+    /// random numbers across frames, else the frame's position (fresh numbers, for a carried
+    /// residual); [`NormaliserOptions::residual_frame`] picks it.
     pub frame_key: u32,
     /// Residual samples per glossy point.
     pub residual: u32,
