@@ -136,6 +136,8 @@ struct EnvSample {
     pdf: f32,
     // The distribution frame's radiance of the texel sampled.
     radiance: vec3<f32>,
+    // That texel, (i, j) in the distribution's resolution.
+    texel: vec2<u32>,
 }
 
 fn sample_env(u: vec2<f32>) -> EnvSample {
@@ -163,5 +165,5 @@ fn sample_env(u: vec2<f32>) -> EnvSample {
         }
     }
     let radiance = dist_texel(texel.x, texel.y);
-    return EnvSample(at.direction, pdf_of_radiance(radiance), radiance);
+    return EnvSample(at.direction, pdf_of_radiance(radiance), radiance, texel);
 }

@@ -8,6 +8,7 @@ use dynibl::estimator::{
 use dynibl::frame::RenderedFrame;
 use dynibl::gpu::GpuContext;
 use dynibl::gpu::estimator::GpuPerFrame;
+use dynibl::gpu::particle_filter::GpuParticleFilter;
 use dynibl::pipeline::FrameRenderer;
 use dynibl::scene::{Bvh, Scene};
 
@@ -26,8 +27,25 @@ pub enum Device {
 fn on_gpu(method: Method) -> bool {
     matches!(
         method,
-        Method::Env | Method::Brdf | Method::Mis | Method::Bir(_)
+        Method::Env | Method::Brdf | Method::Mis | Method::Bir(_) | Method::ParticleFilter
     )
+}
+
+/// A GPU estimator: a per-frame one, or the particle filter with its state on the device.
+pub enum GpuEstimator {
+    /// `env`, `brdf`, `mis`, `bir`.
+    PerFrame(GpuPerFrame),
+    /// `pf`.
+    Filter(GpuParticleFilter),
+}
+
+impl GpuEstimator {
+    fn name(&self) -> &'static str {
+        match self {
+            GpuEstimator::PerFrame(e) => e.name(),
+            GpuEstimator::Filter(e) => e.name(),
+        }
+    }
 }
 
 /// The estimator, on the CPU or on the GPU with its own context, points and scene.
@@ -35,7 +53,7 @@ pub enum Renderer {
     /// The CPU estimator.
     Cpu(Box<dyn Estimator>),
     /// The GPU estimator and the context it runs on.
-    Gpu(Box<(GpuContext, GpuPerFrame)>),
+    Gpu(Box<(GpuContext, GpuEstimator)>),
 }
 
 impl Renderer {
@@ -59,7 +77,7 @@ impl Renderer {
                 return Err(Error::gpu(
                     None,
                     format!(
-                        "--method {} has no GPU kernel yet (env, brdf, mis and bir have); use --device cpu",
+                        "--method {} has no GPU kernel yet (env, brdf, mis, bir and pf have); use --device cpu",
                         method.name()
                     ),
                 ));
@@ -82,7 +100,18 @@ impl Renderer {
             Err(e) => return Err(e),
         };
         tracing::info!("rendering on {}", ctx.description());
-        let gpu = GpuPerFrame::new(&ctx, method, config, scene, pixel_samples)?;
+        let gpu = match method {
+            Method::ParticleFilter => {
+                GpuEstimator::Filter(GpuParticleFilter::new(&ctx, config, scene, pixel_samples)?)
+            }
+            _ => GpuEstimator::PerFrame(GpuPerFrame::new(
+                &ctx,
+                method,
+                config,
+                scene,
+                pixel_samples,
+            )?),
+        };
         Ok(Renderer::Gpu(Box::new((ctx, gpu))))
     }
 
@@ -111,7 +140,13 @@ impl FrameRenderer for Renderer {
     ) -> Result<(RenderedFrame, RenderStats), Error> {
         match self {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
-            Renderer::Gpu(g) => g.1.render(&g.0, input),
+            Renderer::Gpu(g) => {
+                let (ctx, gpu) = &mut **g;
+                match gpu {
+                    GpuEstimator::PerFrame(e) => e.render(ctx, input),
+                    GpuEstimator::Filter(e) => e.render(ctx, input),
+                }
+            }
         }
     }
 }

@@ -28,8 +28,50 @@ pub struct GpuEnvironment {
     env_texels: wgpu::Buffer,
 }
 
-fn texels4(texels: &[Vec3]) -> Vec<[f32; 4]> {
+/// Texels as the kernels read them (`vec4<f32>`, the fourth component unused).
+pub(crate) fn texels4(texels: &[Vec3]) -> Vec<[f32; 4]> {
     texels.iter().map(|c| c.extend(0.0).to_array()).collect()
+}
+
+/// The parameters of `input`'s distribution and its tables flattened for `env_tables`
+/// (marginal CDF, conditional CDFs, `cos θ` bounds).
+///
+/// # Errors
+/// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler (the GPU
+/// samples the binary-search tables only).
+pub(crate) fn env_tables(input: &FrameInput<'_>) -> Result<(EnvParams, Vec<f32>)> {
+    let dist = input.distribution;
+    let tables = dist.sampling_tables().ok_or_else(|| {
+        Error::gpu(
+            Some(input.env.number),
+            "the GPU samples environment distributions with the binary-search sampler only",
+        )
+    })?;
+    let mut flat = Vec::with_capacity(
+        tables.marginal_cdf.len() + tables.conditional_cdf.len() + tables.cos_theta.len(),
+    );
+    flat.extend_from_slice(tables.marginal_cdf);
+    let conditional_offset = flat.len() as u32;
+    flat.extend_from_slice(tables.conditional_cdf);
+    let cos_offset = flat.len() as u32;
+    flat.extend_from_slice(tables.cos_theta);
+    let (width, height) = (dist.width(), dist.height());
+    let (env_width, env_height) = (input.env.width(), input.env.height());
+    let params = EnvParams {
+        width,
+        height,
+        env_width,
+        env_height,
+        conditional_offset,
+        cos_offset,
+        uniform_weights: u32::from(tables.luminance_offset.is_none()),
+        same_resolution: u32::from((width, height) == (env_width, env_height)),
+        luminance_offset: tables.luminance_offset.unwrap_or(0.0),
+        inv_weight_sum: tables.inv_weight_sum,
+        margin_frac_u: tables.margin_frac_u,
+        edge_margin_cos: tables.edge_margin_cos,
+    };
+    Ok((params, flat))
 }
 
 impl GpuEnvironment {
@@ -40,41 +82,15 @@ impl GpuEnvironment {
     /// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler (the GPU
     /// samples the binary-search tables only).
     pub fn upload(ctx: &GpuContext, input: &FrameInput<'_>) -> Result<Self> {
-        let dist = input.distribution;
-        let tables = dist.sampling_tables().ok_or_else(|| {
-            Error::gpu(
-                Some(input.env.number),
-                "the GPU samples environment distributions with the binary-search sampler only",
-            )
-        })?;
-        let mut flat = Vec::with_capacity(
-            tables.marginal_cdf.len() + tables.conditional_cdf.len() + tables.cos_theta.len(),
-        );
-        flat.extend_from_slice(tables.marginal_cdf);
-        let conditional_offset = flat.len() as u32;
-        flat.extend_from_slice(tables.conditional_cdf);
-        let cos_offset = flat.len() as u32;
-        flat.extend_from_slice(tables.cos_theta);
-        let (width, height) = (dist.width(), dist.height());
-        let (env_width, env_height) = (input.env.width(), input.env.height());
-        let params = EnvParams {
-            width,
-            height,
-            env_width,
-            env_height,
-            conditional_offset,
-            cos_offset,
-            uniform_weights: u32::from(tables.luminance_offset.is_none()),
-            same_resolution: u32::from((width, height) == (env_width, env_height)),
-            luminance_offset: tables.luminance_offset.unwrap_or(0.0),
-            inv_weight_sum: tables.inv_weight_sum,
-            margin_frac_u: tables.margin_frac_u,
-            edge_margin_cos: tables.edge_margin_cos,
-        };
+        let (params, flat) = env_tables(input)?;
         Ok(GpuEnvironment {
             params,
             tables: storage(ctx, "env tables", &flat),
-            dist_texels: storage(ctx, "distribution texels", &texels4(dist.frame().texels())),
+            dist_texels: storage(
+                ctx,
+                "distribution texels",
+                &texels4(input.distribution.frame().texels()),
+            ),
             env_texels: storage(ctx, "environment texels", &texels4(input.env.texels())),
         })
     }
@@ -275,34 +291,38 @@ impl GpuPerFrame {
         input: &FrameInput<'_>,
     ) -> Result<(RenderedFrame, RenderStats)> {
         let results = self.point_results(ctx, input)?;
-        let GpuPoints {
-            width,
-            height,
-            per_pixel,
-            ..
-        } = self.points;
-        let spp = per_pixel as usize;
-        let mut frame = RenderedFrame::black(input.env.number, input.env.time, width, height);
-        let mut stats = RenderStats::default();
-        let per_pixel = self
-            .points
-            .points
-            .chunks_exact(spp)
-            .zip(results.chunks_exact(spp));
-        for (out, (points, results)) in frame.pixels.iter_mut().zip(per_pixel) {
-            let mut sum = Vec3::ZERO;
-            for (p, r) in points.iter().zip(results) {
-                sum += if p.kind == POINT_SURFACE {
-                    stats.shadow_rays += u64::from(r.shadow_rays);
-                    stats.shading_samples += u64::from(r.shading_samples);
-                    stats.surface_points += 1;
-                    Vec3::from_array(r.radiance)
-                } else {
-                    input.env.radiance(Vec3::from_array(p.origin))
-                };
-            }
-            *out = sum / spp as f32;
-        }
-        Ok((frame, stats))
+        Ok(assemble_frame(&self.points, &results, input))
     }
+}
+
+/// The frame from every point's result: each pixel the mean of its points, background points
+/// showing the environment (looked up on the host, as the CPU does), with the work counted.
+pub(crate) fn assemble_frame(
+    points: &GpuPoints,
+    results: &[PointResult],
+    input: &FrameInput<'_>,
+) -> (RenderedFrame, RenderStats) {
+    let (width, height, per_pixel) = (points.width, points.height, points.per_pixel);
+    let spp = per_pixel as usize;
+    let mut frame = RenderedFrame::black(input.env.number, input.env.time, width, height);
+    let mut stats = RenderStats::default();
+    let per_pixel = points
+        .points
+        .chunks_exact(spp)
+        .zip(results.chunks_exact(spp));
+    for (out, (points, results)) in frame.pixels.iter_mut().zip(per_pixel) {
+        let mut sum = Vec3::ZERO;
+        for (p, r) in points.iter().zip(results) {
+            sum += if p.kind == POINT_SURFACE {
+                stats.shadow_rays += u64::from(r.shadow_rays);
+                stats.shading_samples += u64::from(r.shading_samples);
+                stats.surface_points += 1;
+                Vec3::from_array(r.radiance)
+            } else {
+                input.env.radiance(Vec3::from_array(p.origin))
+            };
+        }
+        *out = sum / spp as f32;
+    }
+    (frame, stats)
 }

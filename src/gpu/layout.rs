@@ -384,3 +384,143 @@ const _: () = assert!(offset_of!(SampleRecord, f) == 16);
 const _: () = assert!(offset_of!(SampleRecord, pdf_env) == 28);
 const _: () = assert!(offset_of!(SampleRecord, radiance) == 32);
 const _: () = assert!(offset_of!(SampleRecord, pdf_brdf) == 44);
+
+/// The parameters of the particle filter's kernel (`PfParams` in `shaders/pf.wgsl`): the
+/// frame's distribution, the filter's options, and where the frame's shared tables sit in the
+/// kernel's `tables` and `words` buffers.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct PfParams {
+    /// The frame's environment distribution.
+    pub env: EnvParams,
+    /// Shading points.
+    pub point_count: u32,
+    /// The seed.
+    pub seed: u32,
+    /// The frame's position in the sequence.
+    pub position: u32,
+    /// Particles per point, `N`.
+    pub n: u32,
+    /// BIR candidates at initialisation, `M`.
+    pub candidates: u32,
+    /// 1 when every point initialises (no previous frame).
+    pub initialise: u32,
+    /// 1 when the bright texels are apart.
+    pub split: u32,
+    /// 1 when the previous frame had this frame's size.
+    pub same_size: u32,
+    /// Rounds of moves, `K`.
+    pub moves: u32,
+    /// The resampling scheme: 0 systematic, 1 stratified, 2 residual.
+    pub resampling: u32,
+    /// Shadow rays towards the bright texels.
+    pub bright_rays: u32,
+    /// The normaliser's residual samples.
+    pub residual_samples: u32,
+    /// The `frame` key of the residual samples.
+    pub residual_frame: u32,
+    /// 1 when the distribution is MIS-compensated.
+    pub compensated: u32,
+    /// The normaliser's shared directions, bright texels' first.
+    pub shared_count: u32,
+    /// The bright texels.
+    pub bright_count: u32,
+    /// 1 when the rest of the map carries no light.
+    pub rest_empty: u32,
+    /// Offset of the rest distribution's marginal CDF in `tables`.
+    pub rest_marginal: u32,
+    /// Offset of its conditional CDFs.
+    pub rest_conditional: u32,
+    /// Offset of its density per texel.
+    pub rest_pdf: u32,
+    /// Offset of the per-row `1 / (W H Ω_j)`.
+    pub pdf_scale: u32,
+    /// Offset of the bright texels' masses.
+    pub bright_masses: u32,
+    /// Offset of the previous frame's bright mask in `words` (the current one is at 0).
+    pub previous_mask: u32,
+    /// Offset of the bright texels' indices in `words`.
+    pub bright_texels: u32,
+    /// The previous frame's width.
+    pub previous_width: u32,
+    /// The previous frame's height.
+    pub previous_height: u32,
+    /// 1 when the previous frame took its bright texels apart.
+    pub previous_split: u32,
+    /// 1 when the last frame's residual is carried over.
+    pub carry: u32,
+    /// The share of the particles that move in a round.
+    pub move_fraction: f32,
+    /// The random walk's probability among the kernels.
+    pub p_walk: f32,
+    /// The environment kernel's probability.
+    pub p_env: f32,
+    /// The BRDF kernel's probability.
+    pub p_brdf: f32,
+    /// The random walk's target acceptance rate.
+    pub target_acceptance: f32,
+    /// Resample when `ESS < τ N`.
+    pub ess_threshold: f32,
+    /// Births per particle.
+    pub birth_fraction: f32,
+    /// `α_t` of the carried residual.
+    pub carry_alpha: f32,
+    /// The bright texels' luminance mass.
+    pub bright_mass: f32,
+    /// Padding to the uniform's 16-byte size multiple.
+    pub _pad: [u32; 3],
+}
+const _: () = assert!(size_of::<PfParams>() == 208);
+const _: () = assert!(offset_of!(PfParams, point_count) == 48);
+const _: () = assert!(offset_of!(PfParams, carry) == 156);
+const _: () = assert!(offset_of!(PfParams, move_fraction) == 160);
+const _: () = assert!(offset_of!(PfParams, bright_mass) == 192);
+
+/// [`GpuParticle::texel_visibility`]'s top two bits: visibility not traced yet.
+pub const VISIBILITY_UNKNOWN: u32 = 0;
+/// The environment is visible along the particle.
+pub const VISIBILITY_VISIBLE: u32 = 1;
+/// The particle's direction is blocked.
+pub const VISIBILITY_BLOCKED: u32 = 2;
+
+/// One direction particle on the device (`Particle` in `shaders/pf.wgsl`, the twin of
+/// `particle_filter::Particle`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuParticle {
+    /// The direction.
+    pub wi: [f32; 3],
+    /// The log-weight (a large negative number for none).
+    pub log_weight: f32,
+    /// `f_r cos θ`.
+    pub f_cos: [f32; 3],
+    /// `γ_t` at the particle.
+    pub target: f32,
+    /// `f_r cos θ · L_t`.
+    pub unshadowed: [f32; 3],
+    /// The texel in the low 30 bits, the visibility (`VISIBILITY_*`) in the top two.
+    pub texel_visibility: u32,
+}
+const _: () = assert!(size_of::<GpuParticle>() == 48);
+const _: () = assert!(offset_of!(GpuParticle, log_weight) == 12);
+const _: () = assert!(offset_of!(GpuParticle, target) == 28);
+const _: () = assert!(offset_of!(GpuParticle, texel_visibility) == 44);
+
+/// A shading point's filter state besides its particles (`PointState` in `shaders/pf.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuPointState {
+    /// The normaliser's carried residual `R̂_{t−1}`.
+    pub residual: [f32; 3],
+    /// `lum(Ẑ)` of the last frame.
+    pub z: f32,
+    /// The random walk's half-angle, radians.
+    pub walk_angle: f32,
+    /// The share of the last frame's mass that had appeared.
+    pub appearing_share: f32,
+    /// Padding.
+    pub _pad: [u32; 2],
+}
+const _: () = assert!(size_of::<GpuPointState>() == 32);
+const _: () = assert!(offset_of!(GpuPointState, z) == 12);
+const _: () = assert!(offset_of!(GpuPointState, walk_angle) == 16);

@@ -13,6 +13,7 @@
 pub mod estimator;
 pub mod kernels;
 pub mod layout;
+pub mod particle_filter;
 pub mod scene;
 pub mod shaders;
 

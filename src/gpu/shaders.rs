@@ -86,5 +86,20 @@ pub const MIS: Program = Program {
     ],
 };
 
+/// The particle filter (`pf`), one thread per shading point.
+pub const PF: Program = Program {
+    name: "pf",
+    files: &[
+        RNG,
+        BVH,
+        BASIS,
+        POINTS,
+        MATH,
+        ENV,
+        BRDF,
+        shader_file!("pf.wgsl"),
+    ],
+};
+
 /// Every program the backend builds.
-pub const PROGRAMS: &[Program] = &[RNG_TEST, PRIMARY, MIS];
+pub const PROGRAMS: &[Program] = &[RNG_TEST, PRIMARY, MIS, PF];

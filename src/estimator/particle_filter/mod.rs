@@ -406,7 +406,7 @@ const MAX_MOVES: u32 = 64;
 /// The least share of the map's luminance mass in its bright texels for the particle filter to
 /// take them apart: below it, one shadow ray per point buys less than the particles it costs
 /// (`sunset.exr`, whose sun holds 2% of the mass).
-const SPLIT_MIN_SHARE: f32 = 0.1;
+pub(crate) const SPLIT_MIN_SHARE: f32 = 0.1;
 /// The `frame` key of the bright texels' selection: outside any frame position, so that a
 /// point picks the same place on a still sun in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
@@ -422,7 +422,7 @@ const SAMPLE_COMPONENTS: u32 = u32::MAX - 2;
 const SAMPLE_BRIGHT: u32 = u32::MAX - 3;
 
 /// The options with every field clamped into its documented range.
-fn sanitised(o: PfOptions) -> PfOptions {
+pub(crate) fn sanitised(o: PfOptions) -> PfOptions {
     let unit = |x: f32, lo: f32, hi: f32, default: f32| {
         if x.is_finite() {
             x.clamp(lo, hi)

@@ -485,6 +485,44 @@ impl SharedDirections {
         }
     }
 
+    /// Every shared direction with its weight `w_j,c`, the bright texels' first (one each), in
+    /// the order the cosine sums add them.
+    pub fn directions(&self) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
+        let d = &self.dirs;
+        (0..d.x.len()).map(move |j| {
+            (
+                Vec3::new(d.x[j], d.y[j], d.z[j]),
+                Vec3::new(d.r[j], d.g[j], d.b[j]),
+            )
+        })
+    }
+
+    /// The bright texels (linear index, ascending) with their luminance masses `lum(L) Ω`.
+    pub fn bright_texels(&self) -> &[(u32, f32)] {
+        &self.bright
+    }
+
+    /// The bright texels as a bit per linear texel `t` (bit `t % 64` of word `t / 64`).
+    pub fn bright_mask(&self) -> &[u64] {
+        &self.mask
+    }
+
+    /// The bright texels' luminance mass `Σ_B lum(L) Ω`.
+    pub fn bright_mass(&self) -> f32 {
+        self.bright_mass
+    }
+
+    /// Per row `j`, `1 / (W H Ω_j)`: the rest distribution's density in `[0,1)²` to solid angle.
+    pub fn pdf_scale(&self) -> &[f32] {
+        &self.pdf_scale
+    }
+
+    /// The distribution `p'_e` of the map without its bright texels; `None` when that rest
+    /// carries no light.
+    pub fn rest_distribution(&self) -> Option<&Distribution2D> {
+        self.rest.as_ref().filter(|_| !self.rest_empty)
+    }
+
     /// The bright texels' share of the map's luminance mass `Σ lum(L) Ω`.
     pub fn bright_share(&self) -> f32 {
         self.bright_share
