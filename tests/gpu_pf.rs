@@ -389,3 +389,63 @@ fn pf_white_furnace_gives_the_albedo() {
         }
     }
 }
+
+#[test]
+fn render_pf_on_the_gpu_matches_the_cpu_through_the_command_line() {
+    let Some(_) = context() else { return };
+    // `dynibl render --method pf` over 6 frames of the synthetic sky (a moving sun, drifting
+    // clouds) on both devices with the binary-search sampler: the same random numbers, so the
+    // last frame's pixels agree to 0.2% in the mean relative difference (measured: 7e-5, from
+    // the few points whose trajectories part), and the log names the adapter.
+    let dir = tempfile::tempdir().unwrap();
+    let mut images = Vec::new();
+    for device in ["cpu", "gpu"] {
+        let pattern = dir.path().join(format!("{device}.%04d.exr"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dynibl"))
+            .args([
+                "render",
+                "--scene",
+                "builtin:sphere-plane",
+                "--env",
+                "synthetic",
+                "--env-size",
+                "128x64",
+                "--frames",
+                "0-5",
+                "--method",
+                "pf",
+                "--spp",
+                "8",
+                "--size",
+                "32x32",
+                "--env-sampler",
+                "binary",
+                "--device",
+                device,
+                "-v",
+                "-o",
+                pattern.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{device}: {stderr}");
+        if device == "gpu" {
+            assert!(stderr.contains("rendering on"), "{stderr}");
+        }
+        images.push(
+            dynibl::io::exr::read_exr(dir.path().join(format!("{device}.0005.exr"))).unwrap(),
+        );
+    }
+    let (cpu, gpu) = (&images[0], &images[1]);
+    assert_eq!((cpu.width(), cpu.height()), (gpu.width(), gpu.height()));
+    let mut total = 0.0f64;
+    for (a, b) in cpu.texels().iter().zip(gpu.texels()) {
+        for c in 0..3 {
+            total += ((a[c] - b[c]).abs() / a[c].abs().max(1e-3)) as f64;
+        }
+    }
+    let mean = total / (3 * cpu.texels().len()) as f64;
+    eprintln!("render pf: mean relative difference GPU vs CPU {mean:.2e}");
+    assert!(mean < 2e-3, "{mean}");
+}
