@@ -1,8 +1,13 @@
-//! The GPU backend against the CPU path, side by side in one run: ms/frame of `mis` and `bir`
+//! The GPU backend against the CPU path, side by side in one run: ms/frame of `mis`, `bir` and
+//! the particle filter `pf`
 //! on `builtin:sphere-plane` under a 1024×512 synthetic frame, on the CPU (every core) and on
 //! whatever adapter wgpu finds (Mesa's lavapipe on a machine without a GPU), with the
 //! adapter's name. The GPU's time is a whole frame as `dynibl render --device gpu` spends it:
-//! the environment's upload, the kernel, the read-back and the pixel averaging.
+//! the environment's upload, the kernel, the read-back and the pixel averaging. `pf` runs a
+//! sequence (the synthetic sky's frames one after another, so that every frame after the first
+//! reweights, moves and carries its particles), and its time is the best frame after the first;
+//! for pf the host's per-frame share (the normaliser's shared tables, built on the CPU for both
+//! devices) is inside both figures.
 //!
 //! Run with `cargo bench --bench gpu` (`DYNIBL_BENCH_QUICK=1`: 128×128 and fewer runs). Without
 //! an adapter it prints one line saying so and measures the CPU alone.
@@ -11,6 +16,7 @@ use dynibl::estimator::bir::CandidateSource;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use dynibl::gpu::GpuContext;
 use dynibl::gpu::estimator::GpuPerFrame;
+use dynibl::gpu::particle_filter::GpuParticleFilter;
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -48,7 +54,7 @@ fn main() {
     .expect("built-in scene");
     let points = ShadingPoints::build(&scene, 1);
     let sky = SyntheticSource::new(SyntheticConfig {
-        frames: 1,
+        frames: 16,
         ..Default::default()
     })
     .expect("default sky");
@@ -82,6 +88,16 @@ fn main() {
         ("mis 8 spp", Method::Mis, 8, 64),
         ("bir 4 of 32", Method::Bir(CandidateSource::Both), 4, 32),
     ];
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let row = |label: &str, cpu: Duration, gpu: Option<Duration>| match gpu {
+        Some(g) => println!(
+            "  {label:<14} {:>12.1} {:>12.1} {:>10.2}",
+            ms(cpu),
+            ms(g),
+            ms(g) / ms(cpu)
+        ),
+        None => println!("  {label:<14} {:>12.1} {:>12} {:>10}", ms(cpu), "-", "-"),
+    };
     for (label, method, spp, candidates) in cases {
         let config = EstimatorConfig {
             spp,
@@ -100,20 +116,49 @@ fn main() {
                 std::hint::black_box(gpu.render(ctx, &input).expect("GPU frame"));
             })
         });
-        let ms = |d: Duration| d.as_secs_f64() * 1e3;
-        match gpu_time {
-            Some(g) => println!(
-                "  {label:<14} {:>12.1} {:>12.1} {:>10.2}",
-                ms(cpu_time),
-                ms(g),
-                ms(g) / ms(cpu_time)
-            ),
-            None => println!(
-                "  {label:<14} {:>12.1} {:>12} {:>10}",
-                ms(cpu_time),
-                "-",
-                "-"
-            ),
-        }
+        row(label, cpu_time, gpu_time);
     }
+
+    // The particle filter over a sequence: frames 1.. of the synthetic sky (the sun moves).
+    let frames: Vec<_> = (0..=runs as i64).map(|t| sky.frame_at(t)).collect();
+    let dists: Vec<_> = frames
+        .iter()
+        .map(|f| EnvDistribution::with_options(f, BINARY))
+        .collect();
+    let inputs: Vec<FrameInput<'_>> = frames
+        .iter()
+        .zip(&dists)
+        .enumerate()
+        .map(|(t, (env, distribution))| FrameInput {
+            env,
+            distribution,
+            position: t as u32,
+        })
+        .collect();
+    let sequence_best = |mut frame: Box<dyn FnMut(&FrameInput<'_>) + '_>| {
+        let mut best = Duration::MAX;
+        for (t, input) in inputs.iter().enumerate() {
+            let start = Instant::now();
+            frame(input);
+            if t > 0 {
+                best = best.min(start.elapsed());
+            }
+        }
+        best
+    };
+    let config = EstimatorConfig {
+        spp: 16,
+        ..EstimatorConfig::default()
+    };
+    let mut cpu = estimator::estimator(Method::ParticleFilter, config);
+    let cpu_time = sequence_best(Box::new(|input| {
+        std::hint::black_box(cpu.render(&points, scene.bvh(), input));
+    }));
+    let gpu_time = ctx.as_ref().map(|ctx| {
+        let mut gpu = GpuParticleFilter::new(ctx, config, &scene, 1).expect("GPU kernel");
+        sequence_best(Box::new(|input| {
+            std::hint::black_box(gpu.render(ctx, input).expect("GPU frame"));
+        }))
+    });
+    row("pf 16", cpu_time, gpu_time);
 }
