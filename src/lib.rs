@@ -68,6 +68,7 @@ pub mod pipeline;
 pub mod sampling;
 pub mod scene;
 pub mod source;
+pub mod tile;
 
 pub use error::{Error, Result};
 pub use frame::EnvFrame;

@@ -21,6 +21,7 @@ use dynibl::sampling::env::{EnvDistributionOptions, SamplerKind};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::synthetic::SyntheticConfig;
 use dynibl::source::{self, EnvSource, SourceOptions};
+use dynibl::tile::{Region, parse_tile};
 use std::path::PathBuf;
 
 /// Parameters of the built-in synthetic sky.
@@ -494,11 +495,25 @@ pub struct RenderOptions {
     /// environment with the binary-search tables whatever --env-sampler says.
     #[arg(long, value_enum, default_value_t = Device::Cpu)]
     pub device: Device,
+    /// Render only tile I of N (counted from 0): the image cut into N bands of whole rows, every
+    /// frame, with that band's own temporal state. `dynibl assemble` puts the tiles back
+    /// together, bit for bit the whole image's render (restir's spatial reuse stops at a
+    /// tile's edge; see the README). On --device cpu.
+    #[arg(long, value_name = "I/N", value_parser = parse_tile, conflicts_with = "region")]
+    pub tile: Option<(u32, u32)>,
+    /// Render only the rectangle of pixels X0 ≤ x < X1, Y0 ≤ y < Y1 of the image (as --tile).
+    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    pub region: Option<Region>,
     #[command(flatten)]
     pub estimator: EstimatorArgs,
     #[command(flatten)]
     pub env: EnvArgs,
 }
+
+/// The EXR attribute holding the whole image's size, `WIDTHxHEIGHT`.
+pub const IMAGE_SIZE_ATTRIBUTE: &str = "dynibl.imageSize";
+/// The EXR attribute holding the region of the whole image a file holds, `x0,y0,x1,y1`.
+pub const REGION_ATTRIBUTE: &str = "dynibl.region";
 
 /// The environment sampler, as the command line names it.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -518,7 +533,47 @@ impl RenderOptions {
         })
     }
 
-    /// The EXR encoding, with the run's parameters as header attributes.
+    /// The part of the `width × height` image to render: `--tile`, `--region` or the whole.
+    ///
+    /// # Errors
+    /// [`dynibl::Error::Config`] naming the flag when the tile or region does not fit the image.
+    pub fn region(&self, (width, height): (u32, u32)) -> Result<Region> {
+        if let Some((i, n)) = self.tile {
+            return Region::tile(i, n, width, height);
+        }
+        match self.region {
+            Some(r) => {
+                r.check_inside(width, height, "--region")?;
+                Ok(r)
+            }
+            None => Ok(Region::full(width, height)),
+        }
+    }
+
+    /// The options of the chosen method that shape its images beyond the budget and seed, as
+    /// text (empty for the per-frame methods), so that `dynibl assemble` can check that tiles
+    /// were rendered alike.
+    fn method_options(&self) -> String {
+        let config = self.estimator_config();
+        match self.method {
+            Method::ParticleFilter => format!("{:?}", config.pf),
+            Method::Restir { .. } => format!("{:?}", config.restir),
+            _ => String::new(),
+        }
+    }
+
+    /// The frames the run renders, as text: `--frames`, else `--frame-count`'s count from 0
+    /// (or every frame of a sequence, video or stream).
+    fn frames_text(&self) -> String {
+        match &self.env.frames {
+            Some(r) => r.to_string(),
+            None => format!("default, count {}", self.env.frame_count()),
+        }
+    }
+
+    /// The EXR encoding, with the run's parameters as header attributes: method, budget, seed,
+    /// scene, environment, frames, filtering and method options (which the tiles of one image
+    /// share), the whole image's size and the region of it the file holds.
     pub fn exr_options(
         &self,
         estimator: &str,
@@ -526,6 +581,7 @@ impl RenderOptions {
         env: &str,
     ) -> ExrWriteOptions {
         let config = self.estimator_config();
+        let (width, height) = points.image_size();
         ExrWriteOptions {
             compression: self.compression,
             precision: if self.half {
@@ -541,8 +597,22 @@ impl RenderOptions {
                 ("dynibl.seed".into(), self.seed.to_string()),
                 ("dynibl.scene".into(), self.scene.clone()),
                 ("dynibl.environment".into(), env.into()),
+                ("dynibl.frames".into(), self.frames_text()),
+                ("dynibl.filter".into(), self.filter_text()),
+                ("dynibl.methodOptions".into(), self.method_options()),
+                (IMAGE_SIZE_ATTRIBUTE.into(), format!("{width}x{height}")),
+                (REGION_ATTRIBUTE.into(), points.region().to_string()),
             ],
         }
+    }
+
+    /// What is done to the environment before sampling, as text: smoothing, sampling size,
+    /// rotation, sampler.
+    fn filter_text(&self) -> String {
+        format!(
+            "ema {:?}, sampling size {:?}, rotation {}, sampler {:?}",
+            self.env.ema, self.env.sampling_size, self.env.env_rotation, self.env_sampler
+        )
     }
 
     /// The exposure and tone curve of the PNGs (and of an SDR video).

@@ -26,6 +26,27 @@ pub struct CompareArgs {
     /// Frames to compare (oiiotool syntax).
     #[arg(long, value_parser = parse_frames)]
     frames: Option<FrameRange>,
+    /// Also check that every pixel is bit for bit the same (the same 32-bit float per channel);
+    /// exit with status 1, naming the first pixel that differs, when one is not.
+    #[arg(long)]
+    exact: bool,
+}
+
+/// The pixels of two images of one size whose bits differ: how many, and the first (its index
+/// and both values).
+fn bit_differences(
+    a: &[glam::Vec3],
+    b: &[glam::Vec3],
+) -> (u64, Option<(usize, glam::Vec3, glam::Vec3)>) {
+    let bits = |v: &glam::Vec3| v.to_array().map(f32::to_bits);
+    let mut differing = a
+        .iter()
+        .zip(b)
+        .enumerate()
+        .filter(|(_, (x, y))| bits(x) != bits(y));
+    let first = differing.next().map(|(i, (x, y))| (i, *x, *y));
+    let count = u64::from(first.is_some()) + differing.count() as u64;
+    (count, first)
 }
 
 fn files(spec: &str, numbers: &[i64]) -> Result<Vec<PathBuf>, CliError> {
@@ -63,6 +84,8 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     let mut flicker = FlickerAccumulator::default();
     let mut first_size = None;
     let (mut mse, mut rel, mut peak) = (0.0, 0.0, 0.0f64);
+    let (mut differing_frames, mut differing_pixels) = (0u64, 0u64);
+    let mut first_difference: Option<String> = None;
     for ((pa, pb), &n) in fa.iter().zip(&fb).zip(&numbers) {
         let in_frame = |e: Error| if fa.len() > 1 { e.in_frame(n) } else { e };
         let ia = read_image(pa).map_err(in_frame)?;
@@ -98,6 +121,21 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
             }
             .into());
         }
+        if a.exact {
+            let (count, first) = bit_differences(ia.texels(), ib.texels());
+            if let Some((i, va, vb)) = first {
+                differing_frames += 1;
+                differing_pixels += count;
+                first_difference.get_or_insert_with(|| {
+                    let w = ia.width() as usize;
+                    format!(
+                        "first in frame {n}, pixel ({}, {}): A {va} ≠ B {vb}",
+                        i % w,
+                        i / w
+                    )
+                });
+            }
+        }
         let e = image_error(ia.texels(), ib.texels());
         flicker.push(ia.texels(), ib.texels());
         mse += e.mse;
@@ -128,6 +166,21 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     )?;
     if let Some(t) = flicker.trmse() {
         writeln!(out, "tRMSE {t:.6e}")?;
+    }
+    if a.exact {
+        match first_difference {
+            None => writeln!(out, "bit-identical: every pixel of {} frames", fa.len())?,
+            Some(first) => {
+                return Err(Error::config(
+                    "--exact",
+                    format!(
+                        "not bit-identical: {differing_pixels} pixels differ in {differing_frames} of {} frames; {first}",
+                        fa.len()
+                    ),
+                )
+                .into());
+            }
+        }
     }
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! and by `resolve` functions), then one resolution into the library's configuration.
 
 mod args;
+mod assemble;
 mod compare;
 mod device;
 mod evaluate;
@@ -58,6 +59,7 @@ enum Command {
     Stream(stream::StreamArgs),
     Compare(compare::CompareArgs),
     Evaluate(evaluate::EvaluateArgs),
+    Assemble(assemble::AssembleArgs),
 }
 
 /// Runs the parsed command.
@@ -69,6 +71,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Stream(a) => stream::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Evaluate(a) => evaluate::run(a),
+        Command::Assemble(a) => assemble::run(a),
     }
 }
 

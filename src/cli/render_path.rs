@@ -8,7 +8,7 @@
 
 use super::CliError;
 use super::args::{EnvArgs, RenderOptions};
-use super::device::Renderer;
+use super::device::{Device, Renderer};
 use super::limits::{self, RenderMemory};
 use super::outputs::{self, Output, OutputLocks};
 use super::progress;
@@ -245,8 +245,11 @@ impl RenderPath<'_> {
                 ..Default::default()
             },
         )?;
-        let size = (scene.camera().width(), scene.camera().height());
-        limits::check_render_size(size, r.pixel_samples)?;
+        let image = (scene.camera().width(), scene.camera().height());
+        limits::check_render_size(image, r.pixel_samples)?;
+        let region = r.region(image)?;
+        let size = (region.width(), region.height());
+        let device = tile_device(r.device, region.is_full(image.0, image.1))?;
         let Environment {
             source,
             mut inputs,
@@ -263,12 +266,14 @@ impl RenderPath<'_> {
             frames_in_flight: schedule.frames_in_flight(),
         };
         limits::ensure_memory(&schedule.describe(size, memory.points()), memory.bytes())?;
-        let points = ShadingPoints::build(&scene, r.pixel_samples);
+        let points = ShadingPoints::build_region(&scene, r.pixel_samples, region)?;
         tracing::info!(
-            "scene {}: {}x{}, {} triangles, {} surface points, ready in {:.2?}",
+            "scene {}: {}x{} (region {region} of {}x{}), {} triangles, {} surface points, ready in {:.2?}",
             r.scene,
             points.width(),
             points.height(),
+            image.0,
+            image.1,
             scene.mesh().len(),
             points.surface_count(),
             started.elapsed()
@@ -276,7 +281,7 @@ impl RenderPath<'_> {
         // The same preparation in both schedules: sanitise, smooth, rotate, and rebuild the
         // sampling distribution in the buffers of a used one.
         let renderer = Renderer::new(
-            r.device,
+            device,
             r.method,
             r.estimator_config(),
             &scene,
@@ -398,6 +403,25 @@ impl FrameSink for ProgressSink {
 
     fn finish(&mut self) -> dynibl::Result<()> {
         Ok(())
+    }
+}
+
+/// The device a run of the whole image (`full`) or of a tile or region runs on: the GPU
+/// backend traces the whole image's primary rays on the device, so a part of the image renders
+/// on the CPU — `auto` says so and uses it, `gpu` is an error.
+fn tile_device(device: Device, full: bool) -> Result<Device, Error> {
+    match device {
+        _ if full => Ok(device),
+        Device::Cpu => Ok(Device::Cpu),
+        Device::Auto => {
+            eprintln!("--device auto: --tile and --region render on the CPU");
+            Ok(Device::Cpu)
+        }
+        Device::Gpu => Err(Error::config(
+            "--device",
+            "the GPU backend renders whole images only; render --tile or --region with \
+             --device cpu (or auto)",
+        )),
     }
 }
 

@@ -18,7 +18,9 @@
 //! point's estimate), use its stateless form [`render_points`].
 //!
 //! Random numbers come from [`SampleRng`] keyed by (seed, frame, shading point, sample), so
-//! an image does not depend on thread count or scheduling.
+//! an image does not depend on thread count or scheduling. The shading point's key is its
+//! index among the whole image's points ([`ShadingPoints::key`]), so that a region of the image
+//! rendered on its own (a tile) gets the whole image's numbers for its pixels.
 
 pub mod bir;
 pub mod particle_filter;
@@ -246,7 +248,7 @@ pub trait Scratch: Default + Send {}
 impl<T: Default + Send> Scratch for T {}
 
 /// Renders a frame by estimating every surface point independently with `estimate(point,
-/// point_index, scratch)` and averaging each pixel's points; background points show the
+/// point_key, scratch)` and averaging each pixel's points; background points show the
 /// environment. Rows run in parallel; `S` is per-worker scratch space. The per-pixel loop is
 /// [`render_points_with_state`]'s, with no state.
 pub fn render_points<S: Scratch>(
@@ -261,7 +263,9 @@ pub fn render_points<S: Scratch>(
 }
 
 /// Renders a frame of a stateful estimator: every surface point is estimated with
-/// `estimate(point, point_index, point_state, scratch)`, where `point_state` is the point's
+/// `estimate(point, point_key, point_state, scratch)`, where `point_key` is the point's index
+/// among the whole image's points ([`ShadingPoints::key`], the key of its random numbers, which
+/// is its index in `points` unless they cover only a region) and `point_state` is the point's
 /// share of `state` — `slots = state.len() / points.points().len()` consecutive entries per
 /// shading point, background points' included (point `i`'s are `state[i * slots .. (i + 1) *
 /// slots]`), so each point may update its own state in place.
@@ -314,7 +318,7 @@ pub fn render_points_with_state<T: Send, S: Scratch>(
                             let local = (x * spp + k) * slots;
                             let e = estimate(
                                 s,
-                                (first + k) as u32,
+                                points.pixel_key(x, y, k),
                                 &mut row_state[local..local + slots],
                                 scratch,
                             );

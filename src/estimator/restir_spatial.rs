@@ -85,7 +85,7 @@ impl Restir {
                         p,
                         bvh,
                         input,
-                        point: index as u32,
+                        point: points.key(index),
                     };
                     let mut e = PointEstimate::default();
                     for k in 0..slots {
@@ -109,14 +109,16 @@ impl Restir {
             slots,
         };
         let (frame, mut stats) =
-            render_points_with_state::<_, ()>(points, input, state, |p, index, kept, _| {
-                let pixel = index as usize / per_pixel;
+            render_points_with_state::<_, ()>(points, input, state, |p, key, kept, _| {
+                let index = points
+                    .index_of_key(key)
+                    .expect("the points of the region have keys in it");
+                let pixel = index / per_pixel;
                 let (x, y) = (pixel % w, pixel / w);
                 let mut e = PointEstimate::default();
                 let mut radiance = Vec3::ZERO;
                 for (k, r) in kept.iter_mut().enumerate() {
-                    radiance +=
-                        self.spatial_reservoir(&grid, p, (x, y, index as usize), k, r, &mut e);
+                    radiance += self.spatial_reservoir(&grid, p, (x, y, index, key), k, r, &mut e);
                 }
                 e.radiance = radiance / slots as f32;
                 e
@@ -125,14 +127,21 @@ impl Restir {
         (frame, stats)
     }
 
-    /// The spatial resampling of reservoir `k` of point `index` (at pixel `(x, y)`), its
-    /// shading and the reservoir kept for the next frame (written to `kept`). Returns
-    /// `f̃_t(y) V(y) W` of this reservoir.
+    /// The spatial resampling of reservoir `k` of point `index` (at pixel `(x, y)` of the
+    /// rendered region; its key `key`), its shading and the reservoir kept for the next frame
+    /// (written to `kept`). Returns `f̃_t(y) V(y) W` of this reservoir.
+    ///
+    /// Neighbours are drawn on the rendered region's grid: a region rendered on its own (a tile)
+    /// draws the whole image's neighbours for its points, and skips those beyond its edge as the
+    /// whole image skips those beyond the image's. Reuse stops at the tile's edge, so a point
+    /// within `spatial_radius` pixels of it — and, as reservoirs carry reuse forward, within
+    /// `(t + 1)` radii at frame `t` — differs from the whole image's render in its random
+    /// outcome, not in expectation: the neighbour choice still depends on geometry only.
     fn spatial_reservoir(
         &self,
         grid: &Grid<'_>,
         p: &SurfacePoint,
-        (x, y, index): (usize, usize, usize),
+        (x, y, index, key): (usize, usize, usize, u32),
         k: usize,
         kept: &mut Reservoir,
         est: &mut PointEstimate,
@@ -148,7 +157,7 @@ impl Restir {
         let mut rng = sample_rng(
             &self.config,
             grid.input,
-            index as u32,
+            key,
             SPATIAL_STREAM.wrapping_add(k as u32),
         );
         let mut inputs = [0usize; MAX_INPUTS];

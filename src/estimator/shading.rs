@@ -9,6 +9,7 @@ use crate::brdf::{Material, ShadingBasis};
 use crate::scene::bvh::offset_ray_origin;
 use crate::scene::camera::pixel_offsets;
 use crate::scene::{Hit, Scene};
+use crate::tile::Region;
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -54,26 +55,52 @@ pub enum ShadingPoint {
     Background(Vec3),
 }
 
-/// All shading points of an image, `per_pixel` consecutive ones per pixel, pixels row-major.
+/// The shading points of an image, or of a [`Region`] of it: `per_pixel` consecutive ones per
+/// pixel, pixels row-major within the region.
+///
+/// Each point has a *key*, its index among the whole image's points (pixel `(x, y)` of a
+/// `W`-wide image, sub-pixel position `k`: `(y · W + x) · per_pixel + k`). The estimators key
+/// their random numbers by it, so that a region renders its pixels exactly as the whole image
+/// does; for the whole image a point's key is its index in [`Self::points`].
 #[derive(Clone, Debug)]
 pub struct ShadingPoints {
     width: u32,
     height: u32,
     per_pixel: u32,
     points: Vec<ShadingPoint>,
+    image: (u32, u32),
+    region: Region,
 }
 
 impl ShadingPoints {
     /// Traces the primary rays of `scene`'s camera, `per_pixel` fixed rays per pixel (at least 1).
     pub fn build(scene: &Scene, per_pixel: u32) -> Self {
         let camera = scene.camera();
-        let (width, height) = (camera.width(), camera.height());
+        let region = Region::full(camera.width(), camera.height());
+        Self::trace(scene, per_pixel, region)
+    }
+
+    /// The points of `region` of `scene`'s camera image: the same rays, and so the same points
+    /// bit for bit, as [`Self::build`] traces for those pixels.
+    ///
+    /// # Errors
+    /// [`crate::Error::Config`] naming `--region` when the region is empty or reaches outside
+    /// the image.
+    pub fn build_region(scene: &Scene, per_pixel: u32, region: Region) -> crate::Result<Self> {
+        let camera = scene.camera();
+        region.check_inside(camera.width(), camera.height(), "--region")?;
+        Ok(Self::trace(scene, per_pixel, region))
+    }
+
+    fn trace(scene: &Scene, per_pixel: u32, region: Region) -> Self {
+        let camera = scene.camera();
+        let (width, height) = (region.width(), region.height());
         let per_pixel = per_pixel.max(1);
         let offsets = pixel_offsets(per_pixel);
         let points: Vec<ShadingPoint> = (0..width * height)
             .into_par_iter()
             .flat_map_iter(|p| {
-                let (x, y) = (p % width, p / width);
+                let (x, y) = (region.x0 + p % width, region.y0 + p / width);
                 offsets.iter().map(move |&sub| {
                     let (origin, dir) = camera.ray(x, y, sub);
                     shade_primary(scene, origin, dir)
@@ -85,17 +112,63 @@ impl ShadingPoints {
             height,
             per_pixel,
             points,
+            image: (camera.width(), camera.height()),
+            region,
         }
     }
 
-    /// Image width in pixels.
+    /// Width in pixels of what is rendered (the region's).
     pub fn width(&self) -> u32 {
         self.width
     }
 
-    /// Image height in pixels.
+    /// Height in pixels of what is rendered (the region's).
     pub fn height(&self) -> u32 {
         self.height
+    }
+
+    /// The size of the whole image the region belongs to.
+    pub fn image_size(&self) -> (u32, u32) {
+        self.image
+    }
+
+    /// The rectangle of the whole image these points cover.
+    pub fn region(&self) -> Region {
+        self.region
+    }
+
+    /// The key (index among the whole image's points) of the point at `index` in
+    /// [`Self::points`].
+    #[inline]
+    pub fn key(&self, index: usize) -> u32 {
+        let s = self.per_pixel as usize;
+        let (pixel, k) = (index / s, index % s);
+        let (x, y) = (pixel % self.width as usize, pixel / self.width as usize);
+        self.pixel_key(x, y, k)
+    }
+
+    /// The key of sub-pixel point `k` of the region's pixel `(x, y)` (counted from the
+    /// region's top-left corner).
+    #[inline]
+    pub fn pixel_key(&self, x: usize, y: usize, k: usize) -> u32 {
+        let global_x = self.region.x0 as usize + x;
+        let global_y = self.region.y0 as usize + y;
+        ((global_y * self.image.0 as usize + global_x) * self.per_pixel as usize + k) as u32
+    }
+
+    /// The index in [`Self::points`] of the point with key `key`, if it is in the region.
+    #[inline]
+    pub fn index_of_key(&self, key: u32) -> Option<usize> {
+        let s = self.per_pixel as usize;
+        let (pixel, k) = (key as usize / s, key as usize % s);
+        let (x, y) = (pixel % self.image.0 as usize, pixel / self.image.0 as usize);
+        let r = self.region;
+        let inside = (r.x0 as usize..r.x1 as usize).contains(&x)
+            && (r.y0 as usize..r.y1 as usize).contains(&y);
+        inside.then(|| {
+            let (lx, ly) = (x - r.x0 as usize, y - r.y0 as usize);
+            (ly * self.width as usize + lx) * s + k
+        })
     }
 
     /// Shading points per pixel.

@@ -152,7 +152,7 @@ pub use resample::ResamplingScheme;
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
+    ShadingPoints, SurfacePoint, render_points_with_state, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
@@ -524,14 +524,16 @@ impl ParticleFilter {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (Vec<Vec3>, RenderStats) {
-        let stats = self.step(points, bvh, input);
+        let stats = self.step(points, |i| i as u32, bvh, input);
         (self.radiance.clone(), stats)
     }
 
-    /// Advances every point by one frame, leaving the estimates in `self.radiance`.
+    /// Advances every point by one frame, leaving the estimates in `self.radiance`; point `i`
+    /// draws the random numbers of key `key(i)` (its index among the whole image's points).
     fn step<P: AsSurface>(
         &mut self,
         points: &[P],
+        key: impl Fn(usize) -> u32 + Sync,
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> RenderStats {
@@ -635,7 +637,7 @@ impl ParticleFilter {
                             let Some(s) = p.surface() else {
                                 continue;
                             };
-                            let index = (c * CHUNK + k) as u32;
+                            let index = key(c * CHUNK + k);
                             out[k] = ctx.step_point(
                                 s,
                                 index,
@@ -681,13 +683,18 @@ impl Estimator for ParticleFilter {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
-        let stats = self.step(points.points(), bvh, input);
-        // `step` made every point's estimate and counted the work: the pass only averages them.
-        let radiance = &self.radiance;
-        let (frame, _) = render_points::<()>(points, input, |_, index, _| PointEstimate {
-            radiance: radiance[index as usize],
-            ..PointEstimate::default()
-        });
+        let stats = self.step(points.points(), |i| points.key(i), bvh, input);
+        // `step` made every point's estimate and counted the work: the pass only averages them
+        // (each point's estimate is its one-entry share of the state).
+        let (frame, _) = render_points_with_state::<_, ()>(
+            points,
+            input,
+            &mut self.radiance,
+            |_, _, radiance, _| PointEstimate {
+                radiance: radiance[0],
+                ..PointEstimate::default()
+            },
+        );
         (frame, stats)
     }
 }
