@@ -67,6 +67,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         frames,
         stats,
         render_time,
+        prepare_time,
     } = ran.value;
     result?;
     if let Some(signal) = ran.interrupt.received() {
@@ -77,10 +78,11 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
     }
     let secs = render_time.as_secs_f64().max(1e-9);
     eprintln!(
-        "{} frames with {} at {} spp: {:.1} ms/frame rendering, {:.2} M shadow rays/s, {:.2} M shading samples/s, {:.2?} in all",
+        "{} frames with {} at {} spp: {:.1} ms/frame reading and preparing, {:.1} ms/frame rendering, {:.2} M shadow rays/s, {:.2} M shading samples/s, {:.2?} in all",
         frames,
         ran.method,
         r.spp,
+        1e3 * prepare_time.as_secs_f64() / frames.max(1) as f64,
         1e3 * secs / frames.max(1) as f64,
         stats.shadow_rays as f64 / secs / 1e6,
         stats.shading_samples as f64 / secs / 1e6,

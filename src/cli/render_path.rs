@@ -335,6 +335,10 @@ pub struct OneByOne {
     pub stats: RenderStats,
     /// Time spent in the estimator.
     pub render_time: Duration,
+    /// Time spent reading and preparing the environment frames (decoding, sanitising,
+    /// smoothing, rotating, building the sampling distribution): the fixed cost per frame that
+    /// every tile of an image pays whatever its size.
+    pub prepare_time: Duration,
 }
 
 impl Run<'_> {
@@ -353,10 +357,16 @@ impl Run<'_> {
         let mut frames = 0u32;
         let mut stats = RenderStats::default();
         let mut render_time = Duration::ZERO;
+        let mut prepare_time = Duration::ZERO;
         let mut spare = None;
         let mut result = (|| -> Result<(), Error> {
-            while let Some(frame) = source.next_frame()? {
+            loop {
+                let start = Instant::now();
+                let Some(frame) = source.next_frame()? else {
+                    break;
+                };
                 let (env, distribution) = prepare.prepare(frame, spare.take())?;
+                prepare_time += start.elapsed();
                 let input = FrameInput {
                     env: &env,
                     distribution: &distribution,
@@ -388,6 +398,7 @@ impl Run<'_> {
             frames,
             stats,
             render_time,
+            prepare_time,
         }
     }
 }
