@@ -9,6 +9,7 @@ mod common;
 use common::config;
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use dynibl::frame::{EnvFrame, luminance};
+use dynibl::io::exr::{Compression, SampleKind, exr_info};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -320,23 +321,11 @@ fn path(dir: &Path, rel: &str) -> String {
 fn render_tiles_and_assemble_from_the_command_line() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let common = [
-        "render",
-        "--size",
-        "40x30",
-        "--frame-count",
-        "4",
-        "--env-size",
-        "64x32",
-        "--method",
-        "pf",
-        "--spp",
-        "4",
-        "--pixel-samples",
-        "2",
-    ];
+    let common = "render --size 40x30 --frame-count 4 --env-size 64x32 --method pf --spp 4 \
+                  --pixel-samples 2 --half --compression piz";
+    let common: Vec<&str> = common.split_whitespace().collect();
     let run = |extra: &[&str], out: &str| {
-        let mut args: Vec<&str> = common.to_vec();
+        let mut args: Vec<&str> = common.clone();
         args.extend_from_slice(extra);
         args.extend_from_slice(&["-o", out]);
         dynibl(&args)
@@ -367,6 +356,17 @@ fn render_tiles_and_assemble_from_the_command_line() {
         same.contains("bit-identical: every pixel of 4 frames"),
         "{same}"
     );
+    // The whole frames keep the tiles' encoding and attributes, with the whole image as region.
+    let info = exr_info(d.join("asm/f.0003.exr")).unwrap();
+    assert_eq!(info.compression, Some(Compression::Piz));
+    assert!(info.channels.iter().all(|c| c.sample == SampleKind::Half));
+    let attr = |name: &str| {
+        let a = info.attributes.iter().find(|(n, _)| n == name);
+        a.map(|(_, v)| v.clone())
+    };
+    assert_eq!(attr("dynibl.region").as_deref(), Some("0,0,40,30"));
+    assert_eq!(attr("dynibl.imageSize").as_deref(), Some("40x30"));
+    assert_eq!(attr("dynibl.method").as_deref(), Some("pf"));
 
     // A whole render with another seed is not bit-identical.
     ok(&run(&["--seed", "1"], &path(d, "other/f.%04d.exr")));
