@@ -21,12 +21,17 @@
 
 use crate::estimator::{self, Estimator, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use crate::frame::EnvFrame;
+use crate::gpu::GpuContext;
+use crate::gpu::estimator::{GpuPerFrame, has_kernel};
+use crate::gpu::scene::{GpuPoints, GpuScene};
 use crate::metrics::{FlickerAccumulator, image_error};
 use crate::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
+use crate::scene::Scene;
 use crate::scene::bvh::Bvh;
 use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
 use crate::{Error, Result};
 use glam::Vec3;
+use std::collections::HashMap;
 use std::time::Instant;
 
 /// What "time" means at equal time.
@@ -334,6 +339,73 @@ pub struct Evaluation<'a> {
     pub base: EstimatorConfig,
     /// The clock of the time per frame.
     pub clock: Clock,
+    /// Where the methods with a GPU kernel run: on the GPU when given, else on the CPU.
+    pub gpu: Option<GpuRuns<'a>>,
+}
+
+/// The GPU side of an evaluation: the context, the distributions of the frames in the
+/// binary-search form the GPU samples (the same distributions as the CPU's), and one kernel per
+/// method over the CPU's own shading points, reconfigured for each run's budget and seed.
+pub struct GpuRuns<'a> {
+    ctx: GpuContext,
+    scene: &'a Scene,
+    points: &'a ShadingPoints,
+    distributions: Vec<EnvDistribution>,
+    kernels: HashMap<&'static str, GpuPerFrame>,
+}
+
+impl<'a> GpuRuns<'a> {
+    /// Runs on `ctx` over `scene` (its geometry, uploaded once per method) at `points`, under
+    /// `frames`.
+    pub fn new(
+        ctx: GpuContext,
+        scene: &'a Scene,
+        points: &'a ShadingPoints,
+        frames: &[EnvFrame],
+    ) -> Self {
+        GpuRuns {
+            ctx,
+            scene,
+            points,
+            distributions: distributions(frames, SamplerKind::BinarySearch),
+            kernels: HashMap::new(),
+        }
+    }
+
+    /// The adapter's name and backend.
+    pub fn description(&self) -> String {
+        self.ctx.description()
+    }
+
+    /// The renderer of `method` configured with `config`, its kernel built on first use.
+    fn renderer(&mut self, method: Method, config: EstimatorConfig) -> Result<RunRenderer<'_>> {
+        let kernel = match self.kernels.entry(method.name()) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                let scene = GpuScene::new(&self.ctx, self.scene);
+                let points = GpuPoints::from_cpu(&self.ctx, self.points);
+                e.insert(GpuPerFrame::with_points(
+                    &self.ctx, method, config, scene, points,
+                )?)
+            }
+        };
+        kernel.configure(config);
+        Ok(RunRenderer::Gpu {
+            ctx: &self.ctx,
+            kernel,
+            distributions: &self.distributions,
+        })
+    }
+}
+
+/// One run's renderer: a CPU estimator, or a GPU kernel with its context and distributions.
+enum RunRenderer<'r> {
+    Cpu(Box<dyn Estimator>),
+    Gpu {
+        ctx: &'r GpuContext,
+        kernel: &'r mut GpuPerFrame,
+        distributions: &'r [EnvDistribution],
+    },
 }
 
 /// How close a calibrated budget must come to its target, relative.
@@ -341,10 +413,11 @@ pub const CALIBRATION_TOLERANCE: f64 = 0.05;
 /// The most runs calibration spends on one method.
 const CALIBRATION_RUNS: usize = 6;
 
-/// The distributions the renderer uses by default (alias sampling) for `frames`.
-pub fn distributions(frames: &[EnvFrame]) -> Vec<EnvDistribution> {
+/// The distributions of `frames` sampled by `sampler` (the renderer's default is
+/// [`SamplerKind::Alias`]; the GPU samples [`SamplerKind::BinarySearch`]).
+pub fn distributions(frames: &[EnvFrame], sampler: SamplerKind) -> Vec<EnvDistribution> {
     let options = EnvDistributionOptions {
-        sampler: SamplerKind::Alias,
+        sampler,
         compensated: false,
     };
     frames
@@ -387,8 +460,13 @@ pub fn render_reference(
 }
 
 impl Evaluation<'_> {
-    /// Runs `spec` with budget `knob` over every seed and frame.
-    pub fn run(&self, spec: &MethodSpec, knob: Knob, budget: Budget) -> Row {
+    /// Runs `spec` with budget `knob` over every seed and frame, on the GPU when [`Self::gpu`]
+    /// is given and the method has a kernel there (its time per frame is then the GPU's: the
+    /// upload, the kernel, the read-back and the pixel averaging).
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when a GPU run fails.
+    pub fn run(&mut self, spec: &MethodSpec, knob: Knob, budget: Budget) -> Result<Row> {
         let n_frames = self.frames.len();
         let n_pixels = self.reference.first().map_or(0, Vec::len);
         let mut mse_per_frame = vec![0.0f64; n_frames];
@@ -399,18 +477,34 @@ impl Evaluation<'_> {
         let (mut rays, mut surface) = (0u64, 0u64);
         let mut fastest = f64::INFINITY;
         for seed in 0..self.seeds {
-            let mut est = spec.build(knob, 1000 + seed, &self.base);
+            let config = EstimatorConfig {
+                spp: knob.spp,
+                candidates: knob.candidates,
+                seed: 1000 + seed,
+                ..self.base
+            };
+            let mut renderer = match &mut self.gpu {
+                Some(gpu) if has_kernel(spec.method) => gpu.renderer(spec.method, config)?,
+                _ => RunRenderer::Cpu(spec.build(knob, config.seed, &self.base)),
+            };
             let mut seconds = 0.0f64;
             let mut flicker = FlickerAccumulator::default();
             let mut signed = 0.0;
             for k in 0..n_frames {
+                let distribution = match &renderer {
+                    RunRenderer::Gpu { distributions, .. } => &distributions[k],
+                    RunRenderer::Cpu(_) => &self.distributions[k],
+                };
                 let input = FrameInput {
                     env: &self.frames[k],
-                    distribution: &self.distributions[k],
+                    distribution,
                     position: k as u32,
                 };
                 let t = self.clock.now();
-                let (image, stats) = est.render(self.points, self.bvh, &input);
+                let (image, stats) = match &mut renderer {
+                    RunRenderer::Cpu(est) => est.render(self.points, self.bvh, &input),
+                    RunRenderer::Gpu { ctx, kernel, .. } => kernel.render(ctx, &input)?,
+                };
                 seconds += self.clock.now() - t;
                 rays += stats.shadow_rays;
                 surface += stats.surface_points;
@@ -442,7 +536,7 @@ impl Evaluation<'_> {
             .map(|b| (b - mean_seed_bias).powi(2))
             .sum::<f64>()
             / (s - 1.0).max(1.0);
-        Row {
+        Ok(Row {
             method: spec.label.to_string(),
             budget,
             spp: knob.spp,
@@ -456,26 +550,29 @@ impl Evaluation<'_> {
             bias,
             bias_stderr: (var / s).sqrt(),
             rmse_per_frame: mse_per_frame.iter().map(|m| (m / s).sqrt()).collect(),
-        }
+        })
     }
 
     /// Runs `spec` with its budget adjusted until `measure(row)` is within
     /// [`CALIBRATION_TOLERANCE`] of `target` (module documentation), starting from `start`;
     /// returns the run closest to the target. `measure` must grow with the budget (rays or
     /// time per frame).
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when a GPU run fails.
     pub fn calibrate(
-        &self,
+        &mut self,
         spec: &MethodSpec,
         budget: Budget,
         start: Knob,
         base_spp: u32,
         target: f64,
         measure: impl Fn(&Row) -> f64,
-    ) -> Row {
+    ) -> Result<Row> {
         let mut level = spec.level(budget, start, base_spp).max(1);
         let mut tried: Vec<(u32, Row)> = Vec::new();
         for _ in 0..CALIBRATION_RUNS {
-            let row = self.run(spec, spec.knob(budget, level, base_spp), budget);
+            let row = self.run(spec, spec.knob(budget, level, base_spp), budget)?;
             let value = measure(&row);
             tried.push((level, row));
             let ratio = value / target;
@@ -497,10 +594,10 @@ impl Evaluation<'_> {
             level = next;
         }
         let error = |r: &Row| (measure(r) / target - 1.0).abs();
-        tried
+        Ok(tried
             .into_iter()
             .map(|(_, r)| r)
             .min_by(|a, b| error(a).total_cmp(&error(b)))
-            .expect("at least one run")
+            .expect("at least one run"))
     }
 }

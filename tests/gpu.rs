@@ -803,3 +803,133 @@ fn bir_estimates_match_the_cpu_for_the_same_random_numbers() {
         }
     }
 }
+
+/// The rows of an `evaluate` CSV as (header → value) maps.
+fn csv_rows(dir: &std::path::Path) -> Vec<std::collections::HashMap<String, String>> {
+    let csv = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "csv"))
+        .expect("a CSV is written");
+    let text = std::fs::read_to_string(csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn evaluate_on_the_gpu_matches_the_cpu_and_names_methods_without_a_kernel() {
+    let Some(_) = context() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let evaluate = |device: &str, methods: &str, out: &str| {
+        let out = dir.path().join(out);
+        let o = dynibl(
+            &[
+                "evaluate",
+                "--sequence",
+                "sun-slow",
+                "--env-size",
+                "128x64",
+                "--frames",
+                "0-2",
+                "--size",
+                "24x24",
+                "--spp",
+                "4",
+                "--reference-spp",
+                "256",
+                "--seeds",
+                "6",
+                "--no-equal-time",
+                "--methods",
+                methods,
+                "--device",
+                device,
+                "--env-sampler",
+                "binary",
+                "-o",
+                out.to_str().unwrap(),
+            ],
+            &[],
+        );
+        (o, out)
+    };
+    // The same methods on both devices, the CPU sampling the environment with the GPU's
+    // binary-search tables: the same random numbers give the same samples (the parity tests
+    // above bound the differences per point), so the error against the reference agrees to
+    // 2 % in RMSE and the traced rays to 0.5 %, where independent runs of 6 seeds differ by
+    // 10-30 % in RMSE (a sun in the sky). A kernel that ignored the seed or the frame, or
+    // dropped or doubled samples, fails.
+    let (cpu, cpu_dir) = evaluate("cpu", "env,mis,bir", "cpu");
+
+    assert!(
+        cpu.status.success(),
+        "{}",
+        String::from_utf8_lossy(&cpu.stderr)
+    );
+    let (gpu, gpu_dir) = evaluate("gpu", "env,mis,bir", "gpu");
+    let stderr = String::from_utf8_lossy(&gpu.stderr);
+    assert!(gpu.status.success(), "{stderr}");
+    assert!(stderr.contains("evaluating on"), "{stderr}");
+    let (cpu_rows, gpu_rows) = (csv_rows(&cpu_dir), csv_rows(&gpu_dir));
+    assert_eq!(cpu_rows.len(), 3);
+    assert_eq!(gpu_rows.len(), 3);
+    for (c, g) in cpu_rows.iter().zip(&gpu_rows) {
+        assert_eq!(c["method"], g["method"]);
+        let num = |r: &std::collections::HashMap<String, String>, k: &str| -> f64 {
+            r[k].parse().unwrap()
+        };
+        let ratio = num(g, "rmse") / num(c, "rmse");
+        eprintln!(
+            "{}: RMSE GPU {:.4e} CPU {:.4e} (ratio {ratio:.3}); rays/pt GPU {} CPU {}; ms/frame GPU {} CPU {}",
+            c["method"],
+            num(g, "rmse"),
+            num(c, "rmse"),
+            g["rays_per_point"],
+            c["rays_per_point"],
+            g["ms_per_frame"],
+            c["ms_per_frame"]
+        );
+        assert!((ratio - 1.0).abs() < 0.02, "{}: {ratio}", c["method"]);
+        let rays = num(g, "rays_per_point") / num(c, "rays_per_point");
+        assert!(
+            (rays - 1.0).abs() < 5e-3,
+            "{}: rays ratio {rays}",
+            c["method"]
+        );
+        assert!(num(g, "ms_per_frame") > 0.0);
+    }
+    // A method without a GPU kernel: an error naming it under `gpu`, before any work; one line
+    // and the CPU under `auto`.
+    let (o, _) = evaluate("gpu", "mis,pf", "gpu-pf");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("error")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("--method pf has no GPU kernel"),
+        "{stderr}"
+    );
+    let (o, out) = evaluate("auto", "mis,pf", "auto-pf");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let notes: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("--device auto"))
+        .collect();
+    assert_eq!(notes.len(), 1, "{stderr}");
+    assert!(
+        notes[0].contains("--method pf") && notes[0].contains("on the CPU"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("evaluating on"), "{stderr}");
+    assert_eq!(csv_rows(&out).len(), 2);
+}

@@ -7,7 +7,7 @@ use dynibl::estimator::{
 };
 use dynibl::frame::RenderedFrame;
 use dynibl::gpu::GpuContext;
-use dynibl::gpu::estimator::GpuPerFrame;
+use dynibl::gpu::estimator::{GpuPerFrame, has_kernel};
 use dynibl::pipeline::FrameRenderer;
 use dynibl::scene::{Bvh, Scene};
 
@@ -22,12 +22,52 @@ pub enum Device {
     Auto,
 }
 
-/// Whether `method` has a GPU kernel.
-fn on_gpu(method: Method) -> bool {
-    matches!(
-        method,
-        Method::Env | Method::Brdf | Method::Mis | Method::Bir(_)
-    )
+/// Whether `method` runs on the GPU under `device` (which must not be `cpu`), `doing` naming
+/// what the CPU then does instead ("rendering", "evaluating it"): `--device gpu` with a method
+/// that has no GPU kernel is an error naming the method, `--device auto` says in one line that
+/// the method runs on the CPU.
+///
+/// # Errors
+/// [`Error::Gpu`] for `--device gpu` and a method without a GPU kernel.
+pub fn method_on_gpu(device: Device, method: Method, doing: &str) -> Result<bool, Error> {
+    match device {
+        Device::Cpu => Ok(false),
+        _ if has_kernel(method) => Ok(true),
+        Device::Gpu => Err(Error::gpu(
+            None,
+            format!(
+                "--method {} has no GPU kernel yet (env, brdf, mis and bir have); use --device cpu",
+                method.name()
+            ),
+        )),
+        Device::Auto => {
+            eprintln!(
+                "--device auto: --method {} has no GPU kernel; {doing} on the CPU",
+                method.name()
+            );
+            Ok(false)
+        }
+    }
+}
+
+/// The GPU context `device` asks for: none for `cpu`; for `gpu`, the first adapter's or an
+/// error; for `auto`, the first adapter's, or none, saying in one line that `doing` runs on the
+/// CPU.
+///
+/// # Errors
+/// [`Error::Gpu`] for `--device gpu` without an adapter or when the device cannot be opened.
+pub fn gpu_context(device: Device, doing: &str) -> Result<Option<GpuContext>, Error> {
+    if device == Device::Cpu {
+        return Ok(None);
+    }
+    match (device, GpuContext::new()) {
+        (_, Ok(ctx)) => Ok(Some(ctx)),
+        (Device::Auto, Err(e)) => {
+            eprintln!("--device auto: {e}; {doing} on the CPU");
+            Ok(None)
+        }
+        (_, Err(e)) => Err(e),
+    }
 }
 
 /// The estimator, on the CPU or on the GPU with its own context, points and scene.
@@ -53,33 +93,11 @@ impl Renderer {
         pixel_samples: u32,
     ) -> Result<Self, Error> {
         let cpu = || Renderer::Cpu(estimator::estimator(method, config));
-        match device {
-            Device::Cpu => return Ok(cpu()),
-            Device::Gpu if !on_gpu(method) => {
-                return Err(Error::gpu(
-                    None,
-                    format!(
-                        "--method {} has no GPU kernel yet (env, brdf, mis and bir have); use --device cpu",
-                        method.name()
-                    ),
-                ));
-            }
-            Device::Auto if !on_gpu(method) => {
-                eprintln!(
-                    "--device auto: --method {} has no GPU kernel; rendering on the CPU",
-                    method.name()
-                );
-                return Ok(cpu());
-            }
-            _ => {}
+        if !method_on_gpu(device, method, "rendering")? {
+            return Ok(cpu());
         }
-        let ctx = match GpuContext::new() {
-            Ok(ctx) => ctx,
-            Err(e) if device == Device::Auto => {
-                eprintln!("--device auto: {e}; rendering on the CPU");
-                return Ok(cpu());
-            }
-            Err(e) => return Err(e),
+        let Some(ctx) = gpu_context(device, "rendering")? else {
+            return Ok(cpu());
         };
         tracing::info!("rendering on {}", ctx.description());
         let gpu = GpuPerFrame::new(&ctx, method, config, scene, pixel_samples)?;

@@ -1,14 +1,18 @@
 //! `dynibl evaluate`: every method against a cached high-budget reference, at equal shadow rays
 //! and at equal wall time, as a table, CSV, JSON and a PNG plot of error per frame.
 
-use super::args::EstimatorArgs;
+use super::args::{EnvSampler, EstimatorArgs};
+use super::device::{self, Device};
 use super::{CliError, parse_frames, parse_size};
 use dynibl::Error;
 use dynibl::estimator::{EstimatorConfig, ShadingPoints};
-use dynibl::evaluation::{self, ALL_METHODS, Budget, Clock, Evaluation, Knob, MethodSpec, Row};
+use dynibl::evaluation::{
+    self, ALL_METHODS, Budget, Clock, Evaluation, GpuRuns, Knob, MethodSpec, Row,
+};
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
 use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
+use dynibl::sampling::env::SamplerKind;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
 use dynibl::source::{self, SourceOptions};
@@ -81,6 +85,17 @@ pub struct EvaluateArgs {
     /// Output folder for the table, the plot and the cached reference.
     #[arg(short, long, default_value = "out/evaluate")]
     output: PathBuf,
+    /// Where the methods run: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
+    /// adapter or for a method without a GPU kernel) or `auto` (the GPU when there is one, each
+    /// method without a kernel on the CPU, saying so). The table's times are then the GPU's; the
+    /// GPU samples the environment with the binary-search tables, the reference stays the CPU's.
+    #[arg(long, value_enum, default_value_t = Device::Cpu)]
+    device: Device,
+    /// The CPU methods' environment sampler: `alias` or `binary` (binary search over CDFs, as
+    /// the GPU samples; the same random numbers then give the GPU's samples). Both draw from
+    /// the same distribution.
+    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
+    env_sampler: EnvSampler,
     #[command(flatten)]
     estimator: EstimatorArgs,
 }
@@ -310,6 +325,12 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         .iter()
         .map(|l| MethodSpec::parse(l))
         .collect::<Result<Vec<_>, _>>()?;
+    // Every method's device is known before any work: `gpu` and a method without a kernel
+    // fail here, `auto` says once per such method that it runs on the CPU.
+    let mut any_on_gpu = false;
+    for spec in &specs {
+        any_on_gpu |= device::method_on_gpu(a.device, spec.method, "evaluating it")?;
+    }
     let scene = Scene::load(
         &a.scene,
         &LoadOptions {
@@ -319,17 +340,33 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     )?;
     let points = ShadingPoints::build(&scene, 1);
     let frames = sequence_frames(&a)?;
-    let distributions = evaluation::distributions(&frames);
+    // The reference samples with the alias tables whatever --env-sampler says, so that one
+    // cached reference serves both.
+    let distributions = evaluation::distributions(&frames, SamplerKind::Alias);
+    // The adapter before the reference, so that a missing one fails at once.
+    let ctx = if any_on_gpu {
+        device::gpu_context(a.device, "evaluating")?
+    } else {
+        None
+    };
     let reference = load_or_render_reference(&a, &points, &scene, &frames, &distributions)?;
-    let eval = Evaluation {
+    let gpu = ctx.map(|ctx| GpuRuns::new(ctx, &scene, &points, &frames));
+    if let Some(gpu) = &gpu {
+        eprintln!("evaluating on {}", gpu.description());
+    }
+    let mut eval = Evaluation {
         points: &points,
         bvh: scene.bvh(),
         frames: &frames,
-        distributions,
+        distributions: match a.env_sampler {
+            EnvSampler::Alias => distributions,
+            EnvSampler::Binary => evaluation::distributions(&frames, SamplerKind::BinarySearch),
+        },
         reference: &reference,
         seeds: a.seeds,
         base: a.estimator.apply(EstimatorConfig::default()),
         clock: a.clock,
+        gpu,
     };
 
     // The budgets: MIS at --spp sets the rays and the time per frame to match.
@@ -338,7 +375,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         &mis,
         mis.knob(Budget::EqualRays, a.spp, a.spp),
         Budget::EqualRays,
-    );
+    )?;
     let (target_rays, target_ms) = (mis_row.rays_per_point, mis_row.ms_per_frame);
     eprintln!(
         "budget: MIS at {} spp, {target_rays:.2} rays/pt/frame, {target_ms:.1} ms/frame",
@@ -356,7 +393,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         } else {
             eval.calibrate(spec, Budget::EqualRays, start, a.spp, target_rays, |r| {
                 r.rays_per_point
-            })
+            })?
         };
         bar.inc(1);
         bar.println(format!(
@@ -390,7 +427,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
                     rays_row.spp,
                     target_ms,
                     |r| r.ms_per_frame,
-                )
+                )?
             };
             bar.inc(1);
             bar.println(format!(

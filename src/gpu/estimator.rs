@@ -80,10 +80,34 @@ impl GpuEnvironment {
     }
 }
 
+/// Whether `method` has a GPU kernel (here: `env`, `brdf`, `mis` and the BIR variants).
+pub fn has_kernel(method: Method) -> bool {
+    matches!(
+        method,
+        Method::Env | Method::Brdf | Method::Mis | Method::Bir(_)
+    )
+}
+
+/// How `method` with `config` splits its samples between the environment and the BRDF, and
+/// BIR's candidate source; `None` for a method without a kernel here.
+fn split_of(
+    method: Method,
+    config: EstimatorConfig,
+) -> Option<((u32, u32), Option<CandidateSource>)> {
+    match method {
+        Method::Env | Method::Brdf | Method::Mis => {
+            Some((PerFrame::new(method, config).split(), None))
+        }
+        Method::Bir(source) => Some(((config.spp, 0), Some(source))),
+        _ => None,
+    }
+}
+
 /// The per-frame estimators `env`, `brdf` and `mis` on the GPU, with the scene and its shading
 /// points resident on the device.
 #[derive(Debug)]
 pub struct GpuPerFrame {
+    method: Method,
     split: (u32, u32),
     /// BIR's candidate source, `None` for the per-frame sampling methods.
     bir: Option<CandidateSource>,
@@ -125,22 +149,18 @@ impl GpuPerFrame {
         scene: GpuScene,
         points: GpuPoints,
     ) -> Result<Self> {
-        let (split, bir, entry) = match method {
-            Method::Env | Method::Brdf | Method::Mis => {
-                (PerFrame::new(method, config).split(), None, "main")
-            }
-            Method::Bir(source) => ((config.spp, 0), Some(source), "bir"),
-            _ => {
-                return Err(Error::gpu(
-                    None,
-                    format!(
-                        "method `{}` has no GPU kernel yet (env, brdf, mis and bir do)",
-                        method.name()
-                    ),
-                ));
-            }
+        let Some((split, bir)) = split_of(method, config) else {
+            return Err(Error::gpu(
+                None,
+                format!(
+                    "method `{}` has no GPU kernel yet (env, brdf, mis and bir do)",
+                    method.name()
+                ),
+            ));
         };
+        let entry = if bir.is_some() { "bir" } else { "main" };
         Ok(GpuPerFrame {
+            method,
             split,
             bir,
             config,
@@ -155,6 +175,14 @@ impl GpuPerFrame {
     /// Changes the seed of the random numbers (independent runs over the same points).
     pub fn set_seed(&mut self, seed: u32) {
         self.config.seed = seed;
+    }
+
+    /// Changes the budget and seed (`spp`, `candidates`, `seed` of `config`): the same method
+    /// over the same points at another budget, as a fresh estimator with `config` would run.
+    pub fn configure(&mut self, config: EstimatorConfig) {
+        let (split, _) = split_of(self.method, config).expect("a method with a kernel");
+        self.split = split;
+        self.config = config;
     }
 
     /// The method's name.
