@@ -93,7 +93,7 @@ fn main() {
             std::hint::black_box(cpu.render(&points, scene.bvh(), &input));
         });
         let gpu_time = ctx.as_ref().map(|ctx| {
-            let gpu = GpuPerFrame::new(ctx, method, config, &scene, 1).expect("GPU kernel");
+            let mut gpu = GpuPerFrame::new(ctx, method, config, &scene, 1).expect("GPU kernel");
             // One frame first: pipeline compilation and the first upload are not per frame.
             gpu.render(ctx, &input).expect("GPU frame");
             best_of(runs, || {

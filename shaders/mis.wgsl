@@ -9,6 +9,10 @@
 // Group 1: 0 parameters, 1 shading points, 2 env_tables, 3 dist_texels, 4 env_texels,
 // 5 per-point results (`main`, `bir`), 6 per-sample records (`probe`, for the parity tests).
 //
+// A dispatch covers one tile of consecutive points (`point_count` of them, the first being the
+// image's point `first_point`): the buffers hold the tile's points, results and records, and
+// the random numbers are keyed by the image's point index, `first_point + k`.
+//
 // `bir` is bidirectional importance resampling (src/estimator/bir.rs) in the same module.
 //
 // Reference: E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo
@@ -24,7 +28,7 @@ struct MisParams {
     // (0 environment, 1 BRDF, 2 the defensive mixture of both).
     candidates: u32,
     bir_source: u32,
-    _pad0: u32,
+    first_point: u32,
     env: EnvParams,
 }
 
@@ -78,11 +82,12 @@ fn radiance_and_pdf(d: vec3<f32>) -> vec4<f32> {
     return vec4<f32>(env_radiance(d), env_pdf(d));
 }
 
-// Sample `s` of point `k`: technique env for s < n_env, else BRDF. The term's integrand parts.
+// Sample `s` of the tile's point `k`: technique env for s < n_env, else BRDF. The term's
+// integrand parts.
 fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
     var rec = SampleRecord(vec3<f32>(0.0), 0u, vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     let basis = point_basis(p);
-    var rng = sample_rng(params.seed, params.position, k, s);
+    var rng = sample_rng(params.seed, params.position, params.first_point + k, s);
     if s < params.n_env {
         let e = sample_env(next_vec2(&rng));
         rec.status = 1u;
@@ -214,7 +219,7 @@ struct BirCandidate {
 fn bir_candidate(k: u32, p: GpuPoint, m: MaterialParams, j: u32) -> BirCandidate {
     var c = BirCandidate(0u, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0.0);
     let basis = point_basis(p);
-    var rng = sample_rng(params.seed, params.position, k, j);
+    var rng = sample_rng(params.seed, params.position, params.first_point + k, j);
     let u = next_vec2(&rng);
     var from_env = params.bir_source == 0u;
     if params.bir_source == 2u {
@@ -298,7 +303,7 @@ fn bir(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) g
         results[k] = out;
         return;
     }
-    var rng = sample_rng(params.seed, params.position, k, big_m);
+    var rng = sample_rng(params.seed, params.position, params.first_point + k, big_m);
     let offset = next_f32(&rng);
     // Pass 2: walk the CDF of the same candidates. `cur` is the `index`-th candidate with
     // p̂ > 0 and `cumulative` the weights' sum up to it; `next_j` the next raw draw.

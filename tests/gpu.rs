@@ -484,7 +484,7 @@ fn mis_white_furnace_gives_the_albedo() {
     ];
     for (name, material, wo, expected) in cases {
         let n = 8192u32;
-        let (gpu, env, dist) = furnace(ctx, material, wo, n, 8);
+        let (mut gpu, env, dist) = furnace(ctx, material, wo, n, 8);
         let input = FrameInput {
             env: &env,
             distribution: &dist,
@@ -493,7 +493,7 @@ fn mis_white_furnace_gives_the_albedo() {
         let results = gpu.point_results(ctx, &input).unwrap();
         let mut sum = Vec3::ZERO;
         let mut sum2 = Vec3::ZERO;
-        for r in &results {
+        for r in results {
             let v = Vec3::from_array(r.radiance);
             sum += v;
             sum2 += v * v;
@@ -736,7 +736,7 @@ fn bir_estimates_match_the_cpu_for_the_same_random_numbers() {
                 seed: 9,
                 ..Default::default()
             };
-            let gpu = GpuPerFrame::with_points(
+            let mut gpu = GpuPerFrame::with_points(
                 ctx,
                 Method::Bir(source),
                 config,
@@ -932,4 +932,158 @@ fn evaluate_on_the_gpu_matches_the_cpu_and_names_methods_without_a_kernel() {
     );
     assert!(stderr.contains("evaluating on"), "{stderr}");
     assert_eq!(csv_rows(&out).len(), 2);
+}
+
+/// The bits of every pixel of an image.
+fn pixel_bits(frame: &dynibl::frame::RenderedFrame) -> Vec<[u32; 3]> {
+    frame
+        .pixels
+        .iter()
+        .map(|p| p.to_array().map(f32::to_bits))
+        .collect()
+}
+
+#[test]
+fn persistent_double_buffers_render_the_images_of_fresh_buffers_bit_for_bit() {
+    let Some(ctx) = context() else { return };
+    // One estimator over seven frames of a moving sky, whose size changes at frame 4 and back
+    // at frame 6 (both sets of buffers are re-created, then reused): each frame's image is, bit
+    // for bit, the image of an estimator built for that frame alone, whose buffers are all new.
+    // A set bound to the previous frame's environment, a stale parameter block or a bind group
+    // left over a re-created buffer would change the image.
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((32, 24)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let sizes = [
+        (128, 64),
+        (128, 64),
+        (128, 64),
+        (128, 64),
+        (64, 32),
+        (64, 32),
+        (128, 64),
+    ];
+    let frames: Vec<(EnvFrame, EnvDistribution)> = sizes
+        .iter()
+        .enumerate()
+        .map(|(k, &(w, h))| sky(w, h, 3 * k))
+        .collect();
+    for method in [Method::Mis, Method::Bir(CandidateSource::Both)] {
+        let config = EstimatorConfig {
+            spp: 4,
+            candidates: 16,
+            seed: 7,
+            ..Default::default()
+        };
+        let mut persistent = GpuPerFrame::new(ctx, method, config, &scene, 2).unwrap();
+        for (k, (env, dist)) in frames.iter().enumerate() {
+            let input = FrameInput {
+                env,
+                distribution: dist,
+                position: k as u32,
+            };
+            let (image, stats) = persistent.render(ctx, &input).unwrap();
+            let mut fresh = GpuPerFrame::new(ctx, method, config, &scene, 2).unwrap();
+            let (expected, expected_stats) = fresh.render(ctx, &input).unwrap();
+            assert!(stats.shadow_rays > 0);
+            assert_eq!(
+                stats.shadow_rays, expected_stats.shadow_rays,
+                "{method:?} frame {k}"
+            );
+            assert!(
+                pixel_bits(&image) == pixel_bits(&expected),
+                "{method:?} frame {k}: the persistent buffers' image differs"
+            );
+            if k > 0 {
+                assert_ne!(
+                    pixel_bits(&image),
+                    pixel_bits(&persistent_first(ctx, method, config, &scene, &frames)),
+                    "{method:?} frame {k} repeats frame 0"
+                );
+            }
+        }
+    }
+}
+
+/// Frame 0's image by a fresh estimator (frames must differ from it, or the comparison above
+/// would pass with a stuck environment).
+fn persistent_first(
+    ctx: &GpuContext,
+    method: Method,
+    config: EstimatorConfig,
+    scene: &Scene,
+    frames: &[(EnvFrame, EnvDistribution)],
+) -> dynibl::frame::RenderedFrame {
+    let mut gpu = GpuPerFrame::new(ctx, method, config, scene, 2).unwrap();
+    let input = FrameInput {
+        env: &frames[0].0,
+        distribution: &frames[0].1,
+        position: 0,
+    };
+    gpu.render(ctx, &input).unwrap().0
+}
+
+#[test]
+fn tiles_beyond_the_limits_give_the_images_of_one_tile_bit_for_bit() {
+    let Some(ctx) = context() else { return };
+    // A 64×64 image split into tiles of at most 1000 points (960, whole workgroups): 5 tiles
+    // of primary hits, per-frame estimates and probe records, each its own dispatch over its
+    // own buffers. The shading points, the images of mis and BIR and mis's samples are bit for
+    // bit those of one tile; a tile whose random numbers were keyed by its local index, a
+    // misplaced tile or a short last one would differ.
+    let tiled = GpuContext::new().unwrap().with_max_points_per_tile(1000);
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((64, 64)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let one = GpuPoints::trace(ctx, &GpuScene::new(ctx, &scene), &scene, 1).unwrap();
+    let many = GpuPoints::trace(&tiled, &GpuScene::new(&tiled, &scene), &scene, 1).unwrap();
+    assert_eq!(one.tiles.len(), 1);
+    assert_eq!(many.tiles.len(), 5);
+    assert_eq!(many.tiles[4].start, 4 * 960);
+    assert_eq!(many.tiles[4].count, 4096 - 4 * 960);
+    let bytes = |p: &GpuPoints| bytemuck::cast_slice::<_, u8>(&p.points).to_vec();
+    assert!(bytes(&one) == bytes(&many), "tiled primary hits differ");
+    let (env, dist) = sky(128, 64, 2);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        position: 5,
+    };
+    let config = EstimatorConfig {
+        spp: 4,
+        candidates: 16,
+        seed: 11,
+        ..Default::default()
+    };
+    for method in [Method::Mis, Method::Bir(CandidateSource::Both)] {
+        let mut a = GpuPerFrame::new(ctx, method, config, &scene, 1).unwrap();
+        let mut b = GpuPerFrame::new(&tiled, method, config, &scene, 1).unwrap();
+        assert_eq!(b.points().tiles.len(), 5);
+        let (ia, sa) = a.render(ctx, &input).unwrap();
+        let (ib, sb) = b.render(&tiled, &input).unwrap();
+        assert_eq!(sa.shadow_rays, sb.shadow_rays);
+        assert!(
+            pixel_bits(&ia) == pixel_bits(&ib),
+            "{method:?}: tiled image differs"
+        );
+        if method == Method::Mis {
+            let ra = a.probe(ctx, &input).unwrap();
+            let rb = b.probe(&tiled, &input).unwrap();
+            assert_eq!(ra.len(), 4096 * 4);
+            assert!(
+                bytemuck::cast_slice::<_, u8>(&ra) == bytemuck::cast_slice::<_, u8>(&rb),
+                "tiled probe records differ"
+            );
+        }
+    }
 }

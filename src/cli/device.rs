@@ -129,7 +129,10 @@ impl FrameRenderer for Renderer {
     ) -> Result<(RenderedFrame, RenderStats), Error> {
         match self {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
-            Renderer::Gpu(g) => g.1.render(&g.0, input),
+            Renderer::Gpu(g) => {
+                let (ctx, gpu) = &mut **g;
+                gpu.render(ctx, input)
+            }
         }
     }
 }

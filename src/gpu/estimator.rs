@@ -4,7 +4,10 @@
 //! the host averages each pixel's points as `estimator::render_points` does.
 
 use super::GpuContext;
-use super::kernels::{Kernel, output, storage, submit_and_read, uniform};
+use super::kernels::{
+    Kernel, ReadBack, ensure_buffer, output, staging, submit_and_read_all, uniform, write_storage,
+    write_uniform,
+};
 use super::layout::{
     BIR_FROM_BOTH, BIR_FROM_BRDF, BIR_FROM_ENV, EnvParams, MisParams, POINT_SURFACE, PointResult,
     SampleRecord,
@@ -18,66 +21,161 @@ use crate::estimator::{EstimatorConfig, FrameInput, Method, RenderStats};
 use crate::frame::RenderedFrame;
 use crate::scene::Scene;
 use glam::Vec3;
+use std::mem::size_of;
 
 /// One environment frame and its distribution on the device.
 #[derive(Debug)]
 pub struct GpuEnvironment {
-    params: EnvParams,
-    tables: wgpu::Buffer,
-    dist_texels: wgpu::Buffer,
-    env_texels: wgpu::Buffer,
+    /// The distribution's and the environment's sizes and constants (`EnvParams` in
+    /// `shaders/env.wgsl`).
+    pub params: EnvParams,
+    /// The marginal CDF, the conditional CDFs and the rows' cos θ, one after another
+    /// (`env_tables`).
+    pub tables: wgpu::Buffer,
+    /// The texels of the frame the distribution was built from (`dist_texels`).
+    pub dist_texels: wgpu::Buffer,
+    /// The environment's texels (`env_texels`).
+    pub env_texels: wgpu::Buffer,
 }
 
-fn texels4(texels: &[Vec3]) -> Vec<[f32; 4]> {
-    texels.iter().map(|c| c.extend(0.0).to_array()).collect()
+/// `input`'s environment in the layout of the buffers: the parameters, the tables, and the two
+/// frames' texels padded to four floats, written into the host vectors given (kept from frame
+/// to frame).
+fn flatten(
+    input: &FrameInput<'_>,
+    tables_out: &mut Vec<f32>,
+    dist_out: &mut Vec<[f32; 4]>,
+    env_out: &mut Vec<[f32; 4]>,
+) -> Result<EnvParams> {
+    let dist = input.distribution;
+    let tables = dist.sampling_tables().ok_or_else(|| {
+        Error::gpu(
+            Some(input.env.number),
+            "the GPU samples environment distributions with the binary-search sampler only",
+        )
+    })?;
+    tables_out.clear();
+    tables_out.extend_from_slice(tables.marginal_cdf);
+    let conditional_offset = tables_out.len() as u32;
+    tables_out.extend_from_slice(tables.conditional_cdf);
+    let cos_offset = tables_out.len() as u32;
+    tables_out.extend_from_slice(tables.cos_theta);
+    let texels4 = |out: &mut Vec<[f32; 4]>, texels: &[Vec3]| {
+        out.clear();
+        out.extend(texels.iter().map(|c| c.extend(0.0).to_array()));
+    };
+    texels4(dist_out, dist.frame().texels());
+    texels4(env_out, input.env.texels());
+    let (width, height) = (dist.width(), dist.height());
+    let (env_width, env_height) = (input.env.width(), input.env.height());
+    Ok(EnvParams {
+        width,
+        height,
+        env_width,
+        env_height,
+        conditional_offset,
+        cos_offset,
+        uniform_weights: u32::from(tables.luminance_offset.is_none()),
+        same_resolution: u32::from((width, height) == (env_width, env_height)),
+        luminance_offset: tables.luminance_offset.unwrap_or(0.0),
+        inv_weight_sum: tables.inv_weight_sum,
+        margin_frac_u: tables.margin_frac_u,
+        edge_margin_cos: tables.edge_margin_cos,
+    })
+}
+
+/// The limit on one storage binding, checked before an environment's buffers are made: the
+/// environment is not tiled (every point may sample any texel).
+fn check_binding(ctx: &GpuContext, frame: i64, what: &str, bytes: usize) -> Result<()> {
+    let limit = u64::from(ctx.device().limits().max_storage_buffer_binding_size);
+    if bytes as u64 > limit {
+        return Err(Error::gpu(
+            Some(frame),
+            format!(
+                "the {what} take {bytes} bytes, more than the adapter's {limit} bytes per storage \
+                 buffer; use a smaller environment"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl GpuEnvironment {
     /// Uploads `input`'s environment, the frame its distribution was built from, and the
-    /// distribution's tables.
+    /// distribution's tables, into new buffers.
     ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler (the GPU
-    /// samples the binary-search tables only).
+    /// samples the binary-search tables only) or a buffer exceeds the adapter's limits.
     pub fn upload(ctx: &GpuContext, input: &FrameInput<'_>) -> Result<Self> {
-        let dist = input.distribution;
-        let tables = dist.sampling_tables().ok_or_else(|| {
-            Error::gpu(
-                Some(input.env.number),
-                "the GPU samples environment distributions with the binary-search sampler only",
-            )
-        })?;
-        let mut flat = Vec::with_capacity(
-            tables.marginal_cdf.len() + tables.conditional_cdf.len() + tables.cos_theta.len(),
-        );
-        flat.extend_from_slice(tables.marginal_cdf);
-        let conditional_offset = flat.len() as u32;
-        flat.extend_from_slice(tables.conditional_cdf);
-        let cos_offset = flat.len() as u32;
-        flat.extend_from_slice(tables.cos_theta);
-        let (width, height) = (dist.width(), dist.height());
-        let (env_width, env_height) = (input.env.width(), input.env.height());
-        let params = EnvParams {
-            width,
-            height,
-            env_width,
-            env_height,
-            conditional_offset,
-            cos_offset,
-            uniform_weights: u32::from(tables.luminance_offset.is_none()),
-            same_resolution: u32::from((width, height) == (env_width, env_height)),
-            luminance_offset: tables.luminance_offset.unwrap_or(0.0),
-            inv_weight_sum: tables.inv_weight_sum,
-            margin_frac_u: tables.margin_frac_u,
-            edge_margin_cos: tables.edge_margin_cos,
-        };
-        Ok(GpuEnvironment {
-            params,
-            tables: storage(ctx, "env tables", &flat),
-            dist_texels: storage(ctx, "distribution texels", &texels4(dist.frame().texels())),
-            env_texels: storage(ctx, "environment texels", &texels4(input.env.texels())),
-        })
+        let mut slot = None;
+        let mut host = EnvHost::default();
+        Self::write(ctx, &mut slot, &mut host, input)?;
+        Ok(slot.expect("written above"))
     }
+
+    /// Writes `input`'s environment into `slot` with `queue.write_buffer`, reusing its buffers
+    /// while their sizes hold (re-created, or created in an empty slot, when they change);
+    /// `host` is the host-side staging kept with the slot. Returns whether a buffer was
+    /// re-created (bind groups over the slot must then be rebuilt).
+    ///
+    /// # Errors
+    /// As [`Self::upload`].
+    pub fn write(
+        ctx: &GpuContext,
+        slot: &mut Option<GpuEnvironment>,
+        host: &mut EnvHost,
+        input: &FrameInput<'_>,
+    ) -> Result<bool> {
+        let params = flatten(input, &mut host.tables, &mut host.dist, &mut host.env)?;
+        let frame = input.env.number;
+        check_binding(ctx, frame, "environment tables", 4 * host.tables.len())?;
+        check_binding(ctx, frame, "distribution texels", 16 * host.dist.len())?;
+        check_binding(ctx, frame, "environment texels", 16 * host.env.len())?;
+        let (mut tables, mut dist_texels, mut env_texels) = match slot.take() {
+            Some(e) => (Some(e.tables), Some(e.dist_texels), Some(e.env_texels)),
+            None => (None, None, None),
+        };
+        let mut created = write_storage(ctx, &mut tables, "env tables", &host.tables);
+        created |= write_storage(ctx, &mut dist_texels, "distribution texels", &host.dist);
+        created |= write_storage(ctx, &mut env_texels, "environment texels", &host.env);
+        *slot = Some(GpuEnvironment {
+            params,
+            tables: tables.expect("written above"),
+            dist_texels: dist_texels.expect("written above"),
+            env_texels: env_texels.expect("written above"),
+        });
+        Ok(created)
+    }
+}
+
+/// The host's copies of an environment in the buffers' layout, kept from frame to frame so
+/// that writing one allocates nothing once the sizes settle.
+#[derive(Debug, Default)]
+pub struct EnvHost {
+    tables: Vec<f32>,
+    dist: Vec<[f32; 4]>,
+    env: Vec<[f32; 4]>,
+}
+
+/// One tile's per-frame buffers: its parameters, its results and their read-back, and the bind
+/// group over them, the tile's points and the set's environment.
+#[derive(Debug, Default)]
+struct TileBuffers {
+    params: Option<wgpu::Buffer>,
+    results: Option<wgpu::Buffer>,
+    staging: Option<wgpu::Buffer>,
+    group: Option<wgpu::BindGroup>,
+}
+
+/// One of the two sets of per-frame buffers, used by every other frame: while the kernel of
+/// frame t reads one set, frame t + 1's environment is written into the other, so the queue
+/// need not hold frame t + 1's upload behind frame t's render.
+#[derive(Debug, Default)]
+struct FrameSet {
+    env: Option<GpuEnvironment>,
+    host: EnvHost,
+    tiles: Vec<TileBuffers>,
 }
 
 /// Whether `method` has a GPU kernel (here: `env`, `brdf`, `mis` and the BIR variants).
@@ -116,7 +214,14 @@ pub struct GpuPerFrame {
     scene: GpuScene,
     points: GpuPoints,
     main: Kernel,
+    /// Group 0 of `main`: the scene.
+    scene_group: wgpu::BindGroup,
     probe: Option<Kernel>,
+    /// The two sets of per-frame buffers, and the one the next frame uses.
+    sets: [FrameSet; 2],
+    next_set: usize,
+    /// The results of the last frame, kept for their memory.
+    results: Vec<PointResult>,
 }
 
 impl GpuPerFrame {
@@ -159,6 +264,8 @@ impl GpuPerFrame {
             ));
         };
         let entry = if bir.is_some() { "bir" } else { "main" };
+        let main = Kernel::new(ctx, &MIS, entry)?;
+        let scene_group = main.bind(ctx, 0, &[&scene.nodes, &scene.triangles]);
         Ok(GpuPerFrame {
             method,
             split,
@@ -167,8 +274,12 @@ impl GpuPerFrame {
             name: method.name(),
             scene,
             points,
-            main: Kernel::new(ctx, &MIS, entry)?,
+            main,
+            scene_group,
             probe: None,
+            sets: Default::default(),
+            next_set: 0,
+            results: Vec::new(),
         })
     }
 
@@ -195,9 +306,16 @@ impl GpuPerFrame {
         &self.points
     }
 
-    fn params(&self, input: &FrameInput<'_>, env: &GpuEnvironment) -> MisParams {
+    /// The parameters of the tile of `count` points from `first_point`.
+    fn params(
+        &self,
+        input: &FrameInput<'_>,
+        env: &EnvParams,
+        (first_point, count): (u32, u32),
+    ) -> MisParams {
         MisParams {
-            point_count: self.points.points.len() as u32,
+            point_count: count,
+            first_point,
             seed: self.config.seed,
             position: input.position,
             n_env: self.split.0,
@@ -208,61 +326,108 @@ impl GpuPerFrame {
                 Some(CandidateSource::Both) => BIR_FROM_BOTH,
                 _ => BIR_FROM_ENV,
             },
-            env: env.params,
-            ..Default::default()
+            env: *env,
         }
     }
 
-    fn groups(
-        &self,
-        ctx: &GpuContext,
-        kernel: &Kernel,
-        params: &wgpu::Buffer,
-        env: &GpuEnvironment,
-        out: (u32, &wgpu::Buffer),
-    ) -> [wgpu::BindGroup; 2] {
-        [
-            kernel.bind(ctx, 0, &[&self.scene.nodes, &self.scene.triangles]),
-            kernel.bind_at(
-                ctx,
-                1,
-                &[
-                    (0, params),
-                    (1, &self.points.buffer),
-                    (2, &env.tables),
-                    (3, &env.dist_texels),
-                    (4, &env.env_texels),
-                    out,
-                ],
-            ),
-        ]
-    }
-
-    /// Every shading point's estimate for frame `input` (zero for background points).
+    /// Every shading point's estimate for frame `input` (zero for background points): the
+    /// environment written into the next set of buffers, one dispatch per tile of points, and
+    /// the results read back through the set's persistent staging buffers.
     ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the device runs out of memory or is lost.
     pub fn point_results(
-        &self,
+        &mut self,
         ctx: &GpuContext,
         input: &FrameInput<'_>,
-    ) -> Result<Vec<PointResult>> {
-        let env = GpuEnvironment::upload(ctx, input)?;
-        let params = uniform(ctx, "mis params", &self.params(input, &env));
-        let count = self.points.points.len();
-        let results = output::<PointResult>(ctx, "point results", count);
-        let [g0, g1] = self.groups(ctx, &self.main, &params, &env, (5, &results));
+    ) -> Result<&[PointResult]> {
+        let frame = input.env.number;
+        let oom = ctx
+            .device()
+            .push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let prepared = self.prepare_set(ctx, input);
+        if let Some(e) = pollster::block_on(oom.pop()) {
+            return Err(Error::gpu(Some(frame), format!("out of GPU memory: {e}")));
+        }
+        let set = prepared?;
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some(self.name),
             });
-        self.main.dispatch(&mut encoder, &[&g0, &g1], count as u32);
-        submit_and_read(ctx, encoder, &results, count, Some(input.env.number))
+        let set = &self.sets[set];
+        for (tile, buffers) in self.points.tiles.iter().zip(&set.tiles) {
+            let group = buffers.group.as_ref().expect("prepared");
+            self.main
+                .dispatch(&mut encoder, &[&self.scene_group, group], tile.count);
+        }
+        let reads: Vec<ReadBack<'_>> = self
+            .points
+            .tiles
+            .iter()
+            .zip(&set.tiles)
+            .map(|(tile, b)| ReadBack {
+                src: b.results.as_ref().expect("prepared"),
+                staging: b.staging.as_ref().expect("prepared"),
+                count: tile.count as usize,
+            })
+            .collect();
+        self.results.clear();
+        submit_and_read_all(ctx, encoder, &reads, Some(frame), &mut self.results)?;
+        Ok(&self.results)
+    }
+
+    /// Writes frame `input` into the next set of buffers (re-creating only those whose sizes
+    /// changed, and the bind groups over them) and returns the set's index.
+    fn prepare_set(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<usize> {
+        let index = self.next_set;
+        self.next_set = 1 - index;
+        let mut set = std::mem::take(&mut self.sets[index]);
+        let result = self.write_set(ctx, input, &mut set);
+        self.sets[index] = set;
+        result.map(|()| index)
+    }
+
+    fn write_set(
+        &self,
+        ctx: &GpuContext,
+        input: &FrameInput<'_>,
+        set: &mut FrameSet,
+    ) -> Result<()> {
+        let env_created = GpuEnvironment::write(ctx, &mut set.env, &mut set.host, input)?;
+        let env = set.env.as_ref().expect("written above");
+        set.tiles
+            .resize_with(self.points.tiles.len(), TileBuffers::default);
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
+        for (tile, b) in self.points.tiles.iter().zip(&mut set.tiles) {
+            let params = self.params(input, &env.params, (tile.start, tile.count));
+            write_uniform(ctx, &mut b.params, "mis params", &params);
+            let bytes = (size_of::<PointResult>() * tile.count as usize) as u64;
+            let results_created = ensure_buffer(ctx, &mut b.results, "point results", bytes, usage);
+            if b.staging.as_ref().is_none_or(|s| s.size() < bytes) {
+                b.staging = Some(staging(ctx, "point results read-back", bytes));
+            }
+            if env_created || results_created || b.group.is_none() {
+                b.group = Some(self.main.bind_at(
+                    ctx,
+                    1,
+                    &[
+                        (0, b.params.as_ref().expect("written above")),
+                        (1, &tile.buffer),
+                        (2, &env.tables),
+                        (3, &env.dist_texels),
+                        (4, &env.env_texels),
+                        (5, b.results.as_ref().expect("ensured above")),
+                    ],
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Every sample of every point as the kernel draws it, `spp` consecutive records per
-    /// point, with its visibility: for comparing directions and pdfs with the CPU.
+    /// point, with its visibility: for comparing directions and pdfs with the CPU. One
+    /// dispatch per tile of points, into buffers of its own (not the per-frame sets).
     ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the kernel cannot be built or run.
@@ -279,17 +444,59 @@ impl GpuPerFrame {
         }
         let kernel = self.probe.as_ref().expect("built above");
         let env = GpuEnvironment::upload(ctx, input)?;
-        let params = uniform(ctx, "mis params", &self.params(input, &env));
-        let count = self.points.points.len() * (self.split.0 + self.split.1) as usize;
-        let records = output::<SampleRecord>(ctx, "sample records", count);
-        let [g0, g1] = self.groups(ctx, kernel, &params, &env, (6, &records));
+        let spp = (self.split.0 + self.split.1) as usize;
+        let g0 = kernel.bind(ctx, 0, &[&self.scene.nodes, &self.scene.triangles]);
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("probe"),
             });
-        kernel.dispatch(&mut encoder, &[&g0, &g1], count as u32);
-        submit_and_read(ctx, encoder, &records, count, Some(input.env.number))
+        let mut outputs = Vec::new();
+        for tile in &self.points.tiles {
+            let params = uniform(
+                ctx,
+                "mis params",
+                &self.params(input, &env.params, (tile.start, tile.count)),
+            );
+            let count = tile.count as usize * spp;
+            check_binding(
+                ctx,
+                input.env.number,
+                "probe's records",
+                count * size_of::<SampleRecord>(),
+            )?;
+            let records = output::<SampleRecord>(ctx, "sample records", count);
+            let g1 = kernel.bind_at(
+                ctx,
+                1,
+                &[
+                    (0, &params),
+                    (1, &tile.buffer),
+                    (2, &env.tables),
+                    (3, &env.dist_texels),
+                    (4, &env.env_texels),
+                    (6, &records),
+                ],
+            );
+            kernel.dispatch(&mut encoder, &[&g0, &g1], count as u32);
+            let staging = staging(
+                ctx,
+                "sample records read-back",
+                (count * size_of::<SampleRecord>()) as u64,
+            );
+            outputs.push((records, staging, count));
+        }
+        let reads: Vec<ReadBack<'_>> = outputs
+            .iter()
+            .map(|(src, staging, count)| ReadBack {
+                src,
+                staging,
+                count: *count,
+            })
+            .collect();
+        let mut out = Vec::new();
+        submit_and_read_all(ctx, encoder, &reads, Some(input.env.number), &mut out)?;
+        Ok(out)
     }
 
     /// Renders frame `input`: each pixel the mean of its points, background points showing the
@@ -298,11 +505,12 @@ impl GpuPerFrame {
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the device runs out of memory or is lost.
     pub fn render(
-        &self,
+        &mut self,
         ctx: &GpuContext,
         input: &FrameInput<'_>,
     ) -> Result<(RenderedFrame, RenderStats)> {
-        let results = self.point_results(ctx, input)?;
+        self.point_results(ctx, input)?;
+        let results = &self.results;
         let GpuPoints {
             width,
             height,

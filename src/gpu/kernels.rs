@@ -144,6 +144,84 @@ pub fn output<T: Pod>(ctx: &GpuContext, label: &str, count: usize) -> wgpu::Buff
     })
 }
 
+/// A buffer the host reads kernel results back through (`MAP_READ`), of `bytes` bytes.
+pub fn staging(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
+    ctx.device().create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(4),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// `slot`'s buffer, re-created (zeroed) with `usage` when it is missing or not `bytes` long;
+/// whether it was re-created. Persistent buffers are kept this way from frame to frame while
+/// their sizes hold.
+pub fn ensure_buffer(
+    ctx: &GpuContext,
+    slot: &mut Option<wgpu::Buffer>,
+    label: &str,
+    bytes: u64,
+    usage: wgpu::BufferUsages,
+) -> bool {
+    let bytes = bytes.max(4).next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+    if slot.as_ref().is_some_and(|b| b.size() == bytes) {
+        return false;
+    }
+    *slot = Some(ctx.device().create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes,
+        usage,
+        mapped_at_creation: false,
+    }));
+    true
+}
+
+/// Writes `data` into `slot`'s storage buffer with `queue.write_buffer`, re-creating the buffer
+/// only when its size changes (one zeroed value for empty `data`, as [`storage`]); whether it
+/// was re-created.
+pub fn write_storage<T: Pod>(
+    ctx: &GpuContext,
+    slot: &mut Option<wgpu::Buffer>,
+    label: &str,
+    data: &[T],
+) -> bool {
+    let zero = [T::zeroed()];
+    let bytes: &[u8] = bytemuck::cast_slice(if data.is_empty() { &zero[..] } else { data });
+    let usage =
+        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
+    let created = ensure_buffer(ctx, slot, label, bytes.len() as u64, usage);
+    let buffer = slot.as_ref().expect("ensured above");
+    // write_buffer wants a multiple of 4 bytes; every Pod here is made of 4-byte fields.
+    ctx.queue().write_buffer(buffer, 0, bytes);
+    created
+}
+
+/// Writes `value` into `slot`'s uniform buffer, re-creating it only when missing.
+pub fn write_uniform<T: Pod>(
+    ctx: &GpuContext,
+    slot: &mut Option<wgpu::Buffer>,
+    label: &str,
+    value: &T,
+) {
+    let bytes = bytemuck::bytes_of(value);
+    let usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+    ensure_buffer(ctx, slot, label, bytes.len() as u64, usage);
+    ctx.queue()
+        .write_buffer(slot.as_ref().expect("ensured above"), 0, bytes);
+}
+
+/// One read-back: `count` values of `T` from the start of `src`, through `staging` (at least as
+/// long).
+pub struct ReadBack<'b> {
+    /// The buffer the kernel wrote.
+    pub src: &'b wgpu::Buffer,
+    /// The `MAP_READ` buffer it is copied to.
+    pub staging: &'b wgpu::Buffer,
+    /// Values to read.
+    pub count: usize,
+}
+
 /// Submits `encoder` after copying the first `count` values of `src` to a staging buffer, waits,
 /// and returns them. `frame` names the frame in errors (out of memory, device lost).
 ///
@@ -152,31 +230,64 @@ pub fn output<T: Pod>(ctx: &GpuContext, label: &str, count: usize) -> wgpu::Buff
 /// lost.
 pub fn submit_and_read<T: Pod>(
     ctx: &GpuContext,
-    mut encoder: wgpu::CommandEncoder,
+    encoder: wgpu::CommandEncoder,
     src: &wgpu::Buffer,
     count: usize,
     frame: Option<i64>,
 ) -> Result<Vec<T>> {
-    let device = ctx.device();
-    let size = (std::mem::size_of::<T>() * count) as u64;
-    if size == 0 {
-        ctx.queue().submit(Some(encoder.finish()));
-        return Ok(Vec::new());
+    let oom = ctx
+        .device()
+        .push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let bytes = (std::mem::size_of::<T>() * count) as u64;
+    let staging = staging(ctx, "read-back", bytes);
+    if let Some(e) = pollster::block_on(oom.pop()) {
+        return Err(Error::gpu(frame, format!("out of GPU memory: {e}")));
     }
+    let mut out = Vec::with_capacity(count);
+    submit_and_read_all(
+        ctx,
+        encoder,
+        &[ReadBack {
+            src,
+            staging: &staging,
+            count,
+        }],
+        frame,
+        &mut out,
+    )?;
+    Ok(out)
+}
+
+/// Submits `encoder` after copying each read-back's values to its staging buffer, waits, and
+/// appends them to `out` in order. `frame` names the frame in errors.
+///
+/// # Errors
+/// [`Error::Gpu`] when the submission runs out of memory, fails validation or the device is
+/// lost.
+pub fn submit_and_read_all<T: Pod>(
+    ctx: &GpuContext,
+    mut encoder: wgpu::CommandEncoder,
+    reads: &[ReadBack<'_>],
+    frame: Option<i64>,
+    out: &mut Vec<T>,
+) -> Result<()> {
+    let device = ctx.device();
+    let size = |r: &ReadBack<'_>| (std::mem::size_of::<T>() * r.count) as u64;
     let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
     let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let staging = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("read-back"),
-        size,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    encoder.copy_buffer_to_buffer(src, 0, &staging, 0, size);
+    for r in reads.iter().filter(|r| size(r) > 0) {
+        encoder.copy_buffer_to_buffer(r.src, 0, r.staging, 0, size(r));
+    }
     ctx.queue().submit(Some(encoder.finish()));
     let (tx, rx) = std::sync::mpsc::channel();
-    staging.map_async(wgpu::MapMode::Read, .., move |r| {
-        let _ = tx.send(r);
-    });
+    for (k, r) in reads.iter().enumerate().filter(|(_, r)| size(r) > 0) {
+        let tx = tx.clone();
+        r.staging
+            .map_async(wgpu::MapMode::Read, ..size(r), move |result| {
+                let _ = tx.send((k, result));
+            });
+    }
+    drop(tx);
     let polled = device.poll(wgpu::PollType::wait_indefinitely());
     let validation = pollster::block_on(validation.pop());
     let oom = pollster::block_on(oom.pop());
@@ -187,28 +298,34 @@ pub fn submit_and_read<T: Pod>(
         return Err(Error::gpu(frame, format!("{e}")));
     }
     polled.map_err(|e| Error::gpu(frame, format!("the device was lost or timed out: {e}")))?;
-    match rx.recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => {
-            return Err(Error::gpu(
-                frame,
-                format!("cannot read the result back: {e}"),
-            ));
-        }
-        Err(_) => {
-            return Err(Error::gpu(
-                frame,
-                "the device was lost before the result was read",
-            ));
-        }
+    let mapped = reads.iter().filter(|r| size(r) > 0).count();
+    let mut results: Vec<_> = rx.try_iter().collect();
+    if results.len() < mapped {
+        return Err(Error::gpu(
+            frame,
+            "the device was lost before the result was read",
+        ));
     }
-    let view = staging
-        .get_mapped_range(..)
-        .map_err(|e| Error::gpu(frame, format!("cannot read the result back: {e}")))?;
-    let out = bytemuck::pod_collect_to_vec(&view);
-    drop(view);
-    staging.unmap();
-    Ok(out)
+    results.sort_by_key(|(k, _)| *k);
+    if let Some((_, Err(e))) = results.iter().find(|(_, r)| r.is_err()) {
+        return Err(Error::gpu(
+            frame,
+            format!("cannot read the result back: {e}"),
+        ));
+    }
+    for r in reads.iter().filter(|r| size(r) > 0) {
+        let view = r
+            .staging
+            .get_mapped_range(..size(r))
+            .map_err(|e| Error::gpu(frame, format!("cannot read the result back: {e}")))?;
+        match bytemuck::try_cast_slice::<u8, T>(&view) {
+            Ok(values) => out.extend_from_slice(values),
+            Err(_) => out.extend(bytemuck::pod_collect_to_vec::<u8, T>(&view)),
+        }
+        drop(view);
+        r.staging.unmap();
+    }
+    Ok(())
 }
 
 /// The random-number known-answer kernel (`shaders/rng_test.wgsl`): each query's 32 bits and

@@ -323,8 +323,9 @@ pub struct MisParams {
     pub candidates: u32,
     /// BIR: where candidates come from: [`BIR_FROM_ENV`], [`BIR_FROM_BRDF`] or [`BIR_FROM_BOTH`].
     pub bir_source: u32,
-    /// Padding to the nested struct's 16-byte alignment.
-    pub _pad: u32,
+    /// The index among all the image's points of the tile's first point (`point_count` is the
+    /// tile's): the random numbers are keyed by the image's index, so tiles change nothing.
+    pub first_point: u32,
     /// The environment distribution.
     pub env: EnvParams,
 }
@@ -333,6 +334,7 @@ const _: () = assert!(offset_of!(MisParams, n_env) == 12);
 const _: () = assert!(offset_of!(MisParams, n_brdf) == 16);
 const _: () = assert!(offset_of!(MisParams, candidates) == 20);
 const _: () = assert!(offset_of!(MisParams, bir_source) == 24);
+const _: () = assert!(offset_of!(MisParams, first_point) == 28);
 const _: () = assert!(offset_of!(MisParams, env) == 32);
 
 /// One shading point's estimate (`PointResult` in WGSL).

@@ -25,6 +25,8 @@ pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
+    /// A cap on the shading points per tile below what the limits allow (tests of tiling).
+    max_points_per_tile: Option<u32>,
 }
 
 impl GpuContext {
@@ -68,7 +70,48 @@ impl GpuContext {
             device,
             queue,
             info,
+            max_points_per_tile: None,
         })
+    }
+
+    /// The same context with at most `points` shading points per tile (rounded down to whole
+    /// workgroups, at least one), fewer than the adapter's limits need: renders split into more
+    /// tiles, with the same results.
+    pub fn with_max_points_per_tile(mut self, points: u32) -> Self {
+        self.max_points_per_tile = Some(points);
+        self
+    }
+
+    /// The most shading points one tile holds when each point takes `bytes_per_point` bytes in
+    /// the largest of a kernel's per-point buffers: every buffer of a tile within the adapter's
+    /// `max_storage_buffer_binding_size` and `max_buffer_size` (lavapipe: 128 MiB and 256 MiB),
+    /// a whole number of workgroups, and at most [`Self::with_max_points_per_tile`]'s cap. A
+    /// tile's dispatch spreads its workgroups over x and y, so that no dimension exceeds
+    /// 65 535 groups.
+    pub fn points_per_tile(&self, bytes_per_point: u64) -> u32 {
+        let limits = self.device.limits();
+        let bytes = u64::from(limits.max_storage_buffer_binding_size)
+            .min(limits.max_buffer_size)
+            .max(1);
+        let group = u64::from(kernels::WORKGROUP_SIZE);
+        let by_limits = (bytes / bytes_per_point.max(1)).min(u64::from(u32::MAX));
+        let cap = self.max_points_per_tile.map_or(u64::MAX, u64::from);
+        let points = by_limits.min(cap) / group * group;
+        points.max(group) as u32
+    }
+
+    /// `count` consecutive points split into tiles of at most
+    /// [`Self::points_per_tile`]`(bytes_per_point)`: each tile's first point and count, one
+    /// empty tile for no points.
+    pub fn tiles(&self, count: usize, bytes_per_point: u64) -> Vec<(u32, u32)> {
+        let per_tile = self.points_per_tile(bytes_per_point) as usize;
+        if count == 0 {
+            return vec![(0, 0)];
+        }
+        (0..count)
+            .step_by(per_tile)
+            .map(|start| (start as u32, per_tile.min(count - start) as u32))
+            .collect()
     }
 
     /// The adapter's name and backend, e.g. `llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)`.

@@ -4,7 +4,7 @@
 //! per run.
 
 use super::GpuContext;
-use super::kernels::{Kernel, output, storage, submit_and_read, uniform};
+use super::kernels::{Kernel, ReadBack, output, staging, storage, submit_and_read_all, uniform};
 use super::layout::{
     BvhChild, BvhNode, CameraRay, CountParams, EMPTY_CHILD, GpuMaterial, GpuPoint, LeafTriangle,
     POINT_BACKGROUND, POINT_SURFACE, TriangleAttributes,
@@ -160,12 +160,24 @@ impl GpuScene {
     }
 }
 
-/// The shading points of an image on the device, `per_pixel` consecutive ones per pixel, with
-/// the host's copy.
+/// A run of consecutive shading points in its own storage buffer: the unit of the kernels'
+/// dispatches, so that no buffer exceeds the adapter's limits ([`GpuContext::points_per_tile`]).
+#[derive(Debug)]
+pub struct PointTile {
+    /// The index of the tile's first point among all the image's points.
+    pub start: u32,
+    /// Points in the tile.
+    pub count: u32,
+    /// The tile's points (storage, read by the estimator kernels).
+    pub buffer: wgpu::Buffer,
+}
+
+/// The shading points of an image on the device, `per_pixel` consecutive ones per pixel, in
+/// tiles of consecutive points, with the host's copy.
 #[derive(Debug)]
 pub struct GpuPoints {
-    /// The points (storage, read by the estimator kernels).
-    pub buffer: wgpu::Buffer,
+    /// The points in order, tile by tile (one tile unless the image exceeds the limits).
+    pub tiles: Vec<PointTile>,
     /// The same points on the host.
     pub points: Vec<GpuPoint>,
     /// Image width.
@@ -176,10 +188,14 @@ pub struct GpuPoints {
     pub per_pixel: u32,
 }
 
+/// The bytes each point takes in the largest of the per-point buffers (points, results, camera
+/// rays), which sets the points per tile.
+pub(crate) const POINT_BYTES: u64 = size_of::<GpuPoint>() as u64;
+
 impl GpuPoints {
     /// Traces the primary rays of `scene`'s camera on the GPU, `per_pixel` (at least 1) fixed
     /// rays per pixel at the CPU's sub-pixel positions: the GPU twin of
-    /// [`ShadingPoints::build`].
+    /// [`ShadingPoints::build`]. One dispatch per tile of points.
     ///
     /// # Errors
     /// [`crate::Error::Gpu`] when the kernel cannot be built or run.
@@ -207,39 +223,63 @@ impl GpuPoints {
             })
             .collect();
         let kernel = Kernel::new(ctx, &PRIMARY, "main")?;
-        let count = rays.len();
-        let params = uniform(
-            ctx,
-            "primary params",
-            &CountParams {
-                count: count as u32,
-                ..Default::default()
-            },
-        );
-        let rays = storage(ctx, "camera rays", &rays);
-        let buffer = output::<GpuPoint>(ctx, "shading points", count);
         let g0 = kernel.bind(ctx, 0, &[&gpu_scene.nodes, &gpu_scene.triangles]);
-        let g1 = kernel.bind(
-            ctx,
-            1,
-            &[
-                &params,
-                &gpu_scene.attributes,
-                &gpu_scene.materials,
-                &gpu_scene.texels,
-                &rays,
-                &buffer,
-            ],
-        );
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("primary"),
             });
-        kernel.dispatch(&mut encoder, &[&g0, &g1], count as u32);
-        let points = submit_and_read(ctx, encoder, &buffer, count, None)?;
+        let mut tiles = Vec::new();
+        let mut stagings = Vec::new();
+        for (start, count) in ctx.tiles(rays.len(), POINT_BYTES) {
+            let tile_rays = &rays[start as usize..(start + count) as usize];
+            let params = uniform(
+                ctx,
+                "primary params",
+                &CountParams {
+                    count,
+                    ..Default::default()
+                },
+            );
+            let rays = storage(ctx, "camera rays", tile_rays);
+            let buffer = output::<GpuPoint>(ctx, "shading points", count as usize);
+            let g1 = kernel.bind(
+                ctx,
+                1,
+                &[
+                    &params,
+                    &gpu_scene.attributes,
+                    &gpu_scene.materials,
+                    &gpu_scene.texels,
+                    &rays,
+                    &buffer,
+                ],
+            );
+            kernel.dispatch(&mut encoder, &[&g0, &g1], count);
+            stagings.push(staging(
+                ctx,
+                "shading points read-back",
+                POINT_BYTES * u64::from(count),
+            ));
+            tiles.push(PointTile {
+                start,
+                count,
+                buffer,
+            });
+        }
+        let reads: Vec<ReadBack<'_>> = tiles
+            .iter()
+            .zip(&stagings)
+            .map(|(t, s)| ReadBack {
+                src: &t.buffer,
+                staging: s,
+                count: t.count as usize,
+            })
+            .collect();
+        let mut points = Vec::with_capacity(rays.len());
+        submit_and_read_all(ctx, encoder, &reads, None, &mut points)?;
         Ok(GpuPoints {
-            buffer,
+            tiles,
             points,
             width,
             height,
@@ -274,8 +314,21 @@ impl GpuPoints {
             "points for a {width}×{height} image, {per_pixel} per pixel"
         );
         let host: Vec<GpuPoint> = points.iter().map(gpu_point).collect();
+        let tiles = ctx
+            .tiles(host.len(), POINT_BYTES)
+            .into_iter()
+            .map(|(start, count)| PointTile {
+                start,
+                count,
+                buffer: storage(
+                    ctx,
+                    "shading points",
+                    &host[start as usize..(start + count) as usize],
+                ),
+            })
+            .collect();
         GpuPoints {
-            buffer: storage(ctx, "shading points", &host),
+            tiles,
             points: host,
             width,
             height,
