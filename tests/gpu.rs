@@ -8,7 +8,8 @@ use dynibl::brdf::{Brdf, Material, ShadingBasis};
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::per_frame::{PerFrame, estimate_point};
 use dynibl::estimator::{
-    EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints, SurfacePoint, visible,
+    EstimatorConfig, FrameInput, KernelClock, Method, ShadingPoint, ShadingPoints, SurfacePoint,
+    visible,
 };
 use dynibl::frame::EnvFrame;
 use dynibl::gpu::GpuContext;
@@ -1083,6 +1084,50 @@ fn tiles_beyond_the_limits_give_the_images_of_one_tile_bit_for_bit() {
             assert!(
                 bytemuck::cast_slice::<_, u8>(&ra) == bytemuck::cast_slice::<_, u8>(&rb),
                 "tiled probe records differ"
+            );
+        }
+    }
+}
+
+#[test]
+fn kernel_times_come_from_timestamps_or_the_host_clock() {
+    let Some(ctx) = context() else { return };
+    // Each frame's kernel time is positive and within the wall time of the render call that
+    // ran it (the passes run between its submission and its read-back), by timestamp queries
+    // where the device has them and by the host's clock per submit otherwise (forced here on a
+    // second context), and it reaches the pipeline's counters through the frame's stats.
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((48, 32)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let (env, dist) = sky(128, 64, 1);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        position: 0,
+    };
+    let host = GpuContext::new().unwrap().without_timestamps();
+    let expected = if ctx.has_timestamps() {
+        KernelClock::Timestamps
+    } else {
+        KernelClock::HostSubmit
+    };
+    for (ctx, clock) in [(ctx, expected), (&host, KernelClock::HostSubmit)] {
+        let mut gpu = GpuPerFrame::new(ctx, Method::Mis, mis_config(8, 1), &scene, 1).unwrap();
+        for _ in 0..2 {
+            let t = std::time::Instant::now();
+            let (_, stats) = gpu.render(ctx, &input).unwrap();
+            let wall = t.elapsed().as_nanos() as u64;
+            assert_eq!(stats.kernel_clock, Some(clock));
+            assert_eq!(gpu.kernel_time(), (stats.kernel_ns, clock));
+            assert!(
+                stats.kernel_ns > 0 && stats.kernel_ns <= wall,
+                "{clock:?}: kernel {} ns, call {wall} ns",
+                stats.kernel_ns
             );
         }
     }

@@ -86,6 +86,13 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
         stats.shading_samples as f64 / secs / 1e6,
         ran.started.elapsed()
     );
+    if let Some(clock) = stats.kernel_clock {
+        eprintln!(
+            "render kernels: {:.3} ms/frame on the GPU ({})",
+            stats.kernel_ns as f64 * 1e-6 / f64::from(frames.max(1)),
+            clock.describe()
+        );
+    }
     Ok(())
 }
 

@@ -159,6 +159,31 @@ pub struct RenderStats {
     pub shading_samples: u64,
     /// Shading points that are surfaces.
     pub surface_points: u64,
+    /// Time of the frame's GPU kernels in nanoseconds (0 on the CPU), measured by
+    /// `kernel_clock`.
+    pub kernel_ns: u64,
+    /// How `kernel_ns` was measured; `None` on the CPU.
+    pub kernel_clock: Option<KernelClock>,
+}
+
+/// How the time of GPU kernels is measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelClock {
+    /// Timestamp queries written by the GPU at the start and end of each compute pass.
+    Timestamps,
+    /// The host's wall clock from a submission to its completion (adapters without timestamp
+    /// queries), read-back copies included.
+    HostSubmit,
+}
+
+impl KernelClock {
+    /// How the profile names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            KernelClock::Timestamps => "GPU timestamps",
+            KernelClock::HostSubmit => "host wall clock per submit; timestamps unsupported",
+        }
+    }
 }
 
 impl std::ops::AddAssign for RenderStats {
@@ -166,6 +191,8 @@ impl std::ops::AddAssign for RenderStats {
         self.shadow_rays += o.shadow_rays;
         self.shading_samples += o.shading_samples;
         self.surface_points += o.surface_points;
+        self.kernel_ns += o.kernel_ns;
+        self.kernel_clock = self.kernel_clock.or(o.kernel_clock);
     }
 }
 

@@ -5,8 +5,8 @@
 
 use super::GpuContext;
 use super::kernels::{
-    Kernel, ReadBack, ensure_buffer, output, staging, submit_and_read_all, uniform, write_storage,
-    write_uniform,
+    Kernel, PassTimer, ReadBack, ensure_buffer, output, staging, submit_and_read_all, uniform,
+    write_storage, write_uniform,
 };
 use super::layout::{
     BIR_FROM_BOTH, BIR_FROM_BRDF, BIR_FROM_ENV, EnvParams, MisParams, POINT_SURFACE, PointResult,
@@ -17,7 +17,7 @@ use super::shaders::MIS;
 use crate::error::{Error, Result};
 use crate::estimator::bir::CandidateSource;
 use crate::estimator::per_frame::PerFrame;
-use crate::estimator::{EstimatorConfig, FrameInput, Method, RenderStats};
+use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
 use crate::frame::RenderedFrame;
 use crate::scene::Scene;
 use glam::Vec3;
@@ -222,6 +222,10 @@ pub struct GpuPerFrame {
     next_set: usize,
     /// The results of the last frame, kept for their memory.
     results: Vec<PointResult>,
+    /// Times the kernel's passes.
+    timer: PassTimer,
+    /// The last frame's kernel time in nanoseconds and its clock.
+    kernel_time: (u64, KernelClock),
 }
 
 impl GpuPerFrame {
@@ -280,6 +284,8 @@ impl GpuPerFrame {
             sets: Default::default(),
             next_set: 0,
             results: Vec::new(),
+            timer: PassTimer::default(),
+            kernel_time: (0, KernelClock::HostSubmit),
         })
     }
 
@@ -299,6 +305,11 @@ impl GpuPerFrame {
     /// The method's name.
     pub fn name(&self) -> &'static str {
         self.name
+    }
+
+    /// The last frame's kernel time in nanoseconds (all its tiles) and how it was measured.
+    pub fn kernel_time(&self) -> (u64, KernelClock) {
+        self.kernel_time
     }
 
     /// The shading points on the device.
@@ -356,11 +367,17 @@ impl GpuPerFrame {
                 label: Some(self.name),
             });
         let set = &self.sets[set];
-        for (tile, buffers) in self.points.tiles.iter().zip(&set.tiles) {
+        self.timer.start(ctx, self.points.tiles.len() as u32);
+        for (k, (tile, buffers)) in self.points.tiles.iter().zip(&set.tiles).enumerate() {
             let group = buffers.group.as_ref().expect("prepared");
-            self.main
-                .dispatch(&mut encoder, &[&self.scene_group, group], tile.count);
+            self.main.dispatch_timed(
+                &mut encoder,
+                &[&self.scene_group, group],
+                tile.count,
+                self.timer.pass(k as u32),
+            );
         }
+        self.timer.resolve(&mut encoder);
         let reads: Vec<ReadBack<'_>> = self
             .points
             .tiles
@@ -374,6 +391,7 @@ impl GpuPerFrame {
             .collect();
         self.results.clear();
         submit_and_read_all(ctx, encoder, &reads, Some(frame), &mut self.results)?;
+        self.kernel_time = self.timer.finish(ctx);
         Ok(&self.results)
     }
 
@@ -519,7 +537,11 @@ impl GpuPerFrame {
         } = self.points;
         let spp = per_pixel as usize;
         let mut frame = RenderedFrame::black(input.env.number, input.env.time, width, height);
-        let mut stats = RenderStats::default();
+        let mut stats = RenderStats {
+            kernel_ns: self.kernel_time.0,
+            kernel_clock: Some(self.kernel_time.1),
+            ..RenderStats::default()
+        };
         let per_pixel = self
             .points
             .points

@@ -6,6 +6,7 @@ use super::GpuContext;
 use super::layout::{RngAnswer, RngQuery};
 use super::shaders::{Program, RNG_TEST};
 use crate::error::{Error, Result};
+use crate::estimator::KernelClock;
 use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
@@ -92,12 +93,23 @@ impl Kernel {
         groups: &[&wgpu::BindGroup],
         threads: u32,
     ) {
+        self.dispatch_timed(encoder, groups, threads, None);
+    }
+
+    /// [`Self::dispatch`] in a pass that writes `timestamps` (from [`PassTimer::pass`]).
+    pub fn dispatch_timed(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        groups: &[&wgpu::BindGroup],
+        threads: u32,
+        timestamps: Option<wgpu::ComputePassTimestampWrites<'_>>,
+    ) {
         let n = threads.div_ceil(WORKGROUP_SIZE).max(1);
         let x = n.min(65_535);
         let y = n.div_ceil(x);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some(self.name),
-            timestamp_writes: None,
+            timestamp_writes: timestamps,
         });
         pass.set_pipeline(&self.pipeline);
         for (k, g) in groups.iter().enumerate() {
@@ -326,6 +338,105 @@ pub fn submit_and_read_all<T: Pod>(
         r.staging.unmap();
     }
     Ok(())
+}
+
+/// The GPU time of a submission's compute passes: timestamp queries at each pass's start and
+/// end where the device has them ([`GpuContext::has_timestamps`]), else the host's wall clock
+/// from [`Self::start`] to [`Self::finish`] (the submission and its wait). Its buffers are kept
+/// from one submission to the next.
+#[derive(Debug, Default)]
+pub struct PassTimer {
+    queries: Option<wgpu::QuerySet>,
+    capacity: u32,
+    passes: u32,
+    resolve: Option<wgpu::Buffer>,
+    staging: Option<wgpu::Buffer>,
+    started: Option<std::time::Instant>,
+}
+
+impl PassTimer {
+    /// Starts timing a submission of `passes` compute passes.
+    pub fn start(&mut self, ctx: &GpuContext, passes: u32) {
+        self.passes = passes;
+        self.started = Some(std::time::Instant::now());
+        if !ctx.has_timestamps() || passes == 0 {
+            return;
+        }
+        if self.capacity < 2 * passes {
+            self.capacity = 2 * passes;
+            self.queries = Some(ctx.device().create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: self.capacity,
+            }));
+        }
+        let bytes = 8 * u64::from(2 * passes);
+        let usage = wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC;
+        ensure_buffer(ctx, &mut self.resolve, "timestamps", bytes, usage);
+        if self.staging.as_ref().is_none_or(|s| s.size() < bytes) {
+            self.staging = Some(staging(ctx, "timestamps read-back", bytes));
+        }
+    }
+
+    /// The timestamp writes of pass `k` (< the `passes` of [`Self::start`]); none without
+    /// timestamps.
+    pub fn pass(&self, k: u32) -> Option<wgpu::ComputePassTimestampWrites<'_>> {
+        self.queries.as_ref().filter(|_| k < self.passes).map(|q| {
+            wgpu::ComputePassTimestampWrites {
+                query_set: q,
+                beginning_of_pass_write_index: Some(2 * k),
+                end_of_pass_write_index: Some(2 * k + 1),
+            }
+        })
+    }
+
+    /// Records the resolution of the timestamps into `encoder`, after the passes.
+    pub fn resolve(&self, encoder: &mut wgpu::CommandEncoder) {
+        if let (Some(q), Some(resolve), Some(staging)) =
+            (&self.queries, &self.resolve, &self.staging)
+            && self.passes > 0
+        {
+            encoder.resolve_query_set(q, 0..2 * self.passes, resolve, 0);
+            encoder.copy_buffer_to_buffer(resolve, 0, staging, 0, 8 * u64::from(2 * self.passes));
+        }
+    }
+
+    /// The passes' time in nanoseconds and how it was measured, once the submission is done
+    /// (after [`submit_and_read_all`]); the host's time since [`Self::start`] without
+    /// timestamps, or when they cannot be read.
+    pub fn finish(&mut self, ctx: &GpuContext) -> (u64, KernelClock) {
+        let host = self
+            .started
+            .take()
+            .map_or(0, |t| t.elapsed().as_nanos() as u64);
+        if self.queries.is_none() || self.passes == 0 {
+            return (host, KernelClock::HostSubmit);
+        }
+        let staging = self.staging.as_ref().expect("made with the queries");
+        let bytes = 8 * u64::from(2 * self.passes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
+            let _ = tx.send(r);
+        });
+        let polled = ctx.device().poll(wgpu::PollType::wait_indefinitely());
+        if polled.is_err() || !matches!(rx.try_recv(), Ok(Ok(()))) {
+            return (host, KernelClock::HostSubmit);
+        }
+        let ticks: Vec<u64> = match staging.get_mapped_range(..bytes) {
+            Ok(view) => bytemuck::pod_collect_to_vec(&view),
+            Err(_) => {
+                staging.unmap();
+                return (host, KernelClock::HostSubmit);
+            }
+        };
+        staging.unmap();
+        let period = f64::from(ctx.queue().get_timestamp_period());
+        let ticks: u64 = ticks
+            .chunks_exact(2)
+            .map(|p| p[1].saturating_sub(p[0]))
+            .sum();
+        ((ticks as f64 * period) as u64, KernelClock::Timestamps)
+    }
 }
 
 /// The random-number known-answer kernel (`shaders/rng_test.wgsl`): each query's 32 bits and

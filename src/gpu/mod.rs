@@ -27,6 +27,8 @@ pub struct GpuContext {
     info: wgpu::AdapterInfo,
     /// A cap on the shading points per tile below what the limits allow (tests of tiling).
     max_points_per_tile: Option<u32>,
+    /// Whether the device writes timestamp queries in compute passes.
+    timestamps: bool,
 }
 
 impl GpuContext {
@@ -46,16 +48,29 @@ impl GpuContext {
         Self::with_adapter(adapter)
     }
 
-    /// A context on a given adapter.
+    /// A context on a given adapter, with timestamp queries where the adapter has them (else
+    /// saying once, in the log, that kernel times are the host's wall clock per submit).
     ///
     /// # Errors
     /// [`Error::Gpu`] when the device cannot be created.
     pub fn with_adapter(adapter: wgpu::Adapter) -> Result<Self> {
         let info = adapter.get_info();
         let limits = adapter.limits();
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        if !timestamps {
+            tracing::info!(
+                "{}: timestamps unsupported; kernel times are the host's wall clock per submit",
+                info.name
+            );
+        }
+        let required_features = if timestamps {
+            wgpu::Features::TIMESTAMP_QUERY
+        } else {
+            wgpu::Features::empty()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("dynibl"),
-            required_features: wgpu::Features::empty(),
+            required_features,
             required_limits: limits,
             ..Default::default()
         }))
@@ -71,7 +86,20 @@ impl GpuContext {
             queue,
             info,
             max_points_per_tile: None,
+            timestamps,
         })
+    }
+
+    /// The same context timing kernels by the host's clock per submit even where the device has
+    /// timestamp queries (the fallback of adapters without them).
+    pub fn without_timestamps(mut self) -> Self {
+        self.timestamps = false;
+        self
+    }
+
+    /// Whether kernels are timed by timestamp queries (else by the host's clock per submit).
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps
     }
 
     /// The same context with at most `points` shading points per tile (rounded down to whole

@@ -4,7 +4,9 @@
 //! per run.
 
 use super::GpuContext;
-use super::kernels::{Kernel, ReadBack, output, staging, storage, submit_and_read_all, uniform};
+use super::kernels::{
+    Kernel, PassTimer, ReadBack, output, staging, storage, submit_and_read_all, uniform,
+};
 use super::layout::{
     BvhChild, BvhNode, CameraRay, CountParams, EMPTY_CHILD, GpuMaterial, GpuPoint, LeafTriangle,
     POINT_BACKGROUND, POINT_SURFACE, TriangleAttributes,
@@ -231,7 +233,10 @@ impl GpuPoints {
             });
         let mut tiles = Vec::new();
         let mut stagings = Vec::new();
-        for (start, count) in ctx.tiles(rays.len(), POINT_BYTES) {
+        let ranges = ctx.tiles(rays.len(), POINT_BYTES);
+        let mut timer = PassTimer::default();
+        timer.start(ctx, ranges.len() as u32);
+        for (k, (start, count)) in ranges.into_iter().enumerate() {
             let tile_rays = &rays[start as usize..(start + count) as usize];
             let params = uniform(
                 ctx,
@@ -255,7 +260,7 @@ impl GpuPoints {
                     &buffer,
                 ],
             );
-            kernel.dispatch(&mut encoder, &[&g0, &g1], count);
+            kernel.dispatch_timed(&mut encoder, &[&g0, &g1], count, timer.pass(k as u32));
             stagings.push(staging(
                 ctx,
                 "shading points read-back",
@@ -267,6 +272,7 @@ impl GpuPoints {
                 buffer,
             });
         }
+        timer.resolve(&mut encoder);
         let reads: Vec<ReadBack<'_>> = tiles
             .iter()
             .zip(&stagings)
@@ -278,6 +284,14 @@ impl GpuPoints {
             .collect();
         let mut points = Vec::with_capacity(rays.len());
         submit_and_read_all(ctx, encoder, &reads, None, &mut points)?;
+        let (ns, clock) = timer.finish(ctx);
+        tracing::info!(
+            "primary hits: {} points in {} tile(s), {:.3} ms ({})",
+            points.len(),
+            tiles.len(),
+            ns as f64 * 1e-6,
+            clock.describe()
+        );
         Ok(GpuPoints {
             tiles,
             points,

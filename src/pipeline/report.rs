@@ -30,6 +30,8 @@ pub(crate) struct StageStats {
     pub queue_max: usize,
     pub shadow_rays: u64,
     pub shading_samples: u64,
+    pub kernel_ns: u64,
+    pub kernel_clock: Option<crate::estimator::KernelClock>,
 }
 
 impl StageStats {
@@ -140,6 +142,11 @@ pub struct PipelineReport {
     pub shadow_rays: u64,
     /// Integrand evaluations of the render stage.
     pub shading_samples: u64,
+    /// Mean time of the render stage's GPU kernels per frame, ms (none on the CPU).
+    pub kernel_ms_per_frame: Option<f64>,
+    /// How the kernels were timed: `GPU timestamps`, or the host's wall clock per submit where
+    /// the adapter has no timestamp queries (none on the CPU).
+    pub kernel_clock: Option<&'static str>,
 }
 
 impl PipelineReport {
@@ -181,6 +188,10 @@ impl PipelineReport {
             },
             shadow_rays: render.shadow_rays,
             shading_samples: render.shading_samples,
+            kernel_ms_per_frame: render
+                .kernel_clock
+                .map(|_| render.kernel_ns as f64 * 1e-6 / render.frames.max(1) as f64),
+            kernel_clock: render.kernel_clock.map(|c| c.describe()),
         }
     }
 
@@ -234,6 +245,9 @@ impl fmt::Display for PipelineReport {
                 queue,
                 if s.finished { "" } else { " (left blocked)" }
             )?;
+        }
+        if let (Some(ms), Some(clock)) = (self.kernel_ms_per_frame, self.kernel_clock) {
+            writeln!(f, "render kernels: {ms:.3} ms/frame on the GPU ({clock})")?;
         }
         let b = self.stage(self.bottleneck);
         write!(

@@ -280,6 +280,8 @@ pub(crate) fn render<'s, 'a: 's>(
                             job.estimator.render_frame(job.points, job.bvh, &input)?;
                         stats.shadow_rays += work.shadow_rays;
                         stats.shading_samples += work.shading_samples;
+                        stats.kernel_ns += work.kernel_ns;
+                        stats.kernel_clock = stats.kernel_clock.or(work.kernel_clock);
                         let (_, distribution) = item.value;
                         // A full or closed return channel only costs the filter an allocation.
                         let _ = recycle.try_send(distribution);
