@@ -87,7 +87,7 @@ fn flatten(
 /// The limit on one storage binding, checked before an environment's buffers are made: the
 /// environment is not tiled (every point may sample any texel).
 fn check_binding(ctx: &GpuContext, frame: i64, what: &str, bytes: usize) -> Result<()> {
-    let limit = u64::from(ctx.device().limits().max_storage_buffer_binding_size);
+    let limit = ctx.device().limits().max_storage_buffer_binding_size;
     if bytes as u64 > limit {
         return Err(Error::gpu(
             Some(frame),

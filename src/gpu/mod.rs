@@ -118,7 +118,8 @@ impl GpuContext {
     /// 65 535 groups.
     pub fn points_per_tile(&self, bytes_per_point: u64) -> u32 {
         let limits = self.device.limits();
-        let bytes = u64::from(limits.max_storage_buffer_binding_size)
+        let bytes = limits
+            .max_storage_buffer_binding_size
             .min(limits.max_buffer_size)
             .max(1);
         let group = u64::from(kernels::WORKGROUP_SIZE);
