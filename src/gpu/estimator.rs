@@ -168,9 +168,10 @@ struct TileBuffers {
     group: Option<wgpu::BindGroup>,
 }
 
-/// One of the two sets of per-frame buffers, used by every other frame: while the kernel of
-/// frame t reads one set, frame t + 1's environment is written into the other, so the queue
-/// need not hold frame t + 1's upload behind frame t's render.
+/// One of the two sets of per-frame buffers, used by every other frame: frame t + 1's
+/// environment is written into the set frame t's kernel does not read, so its upload never
+/// has to wait for frame t's render (each frame is still read back before the next is given,
+/// so today the two meet only in the queue).
 #[derive(Debug, Default)]
 struct FrameSet {
     env: Option<GpuEnvironment>,
@@ -420,7 +421,7 @@ impl GpuPerFrame {
         for (tile, b) in self.points.tiles.iter().zip(&mut set.tiles) {
             let params = self.params(input, &env.params, (tile.start, tile.count));
             write_uniform(ctx, &mut b.params, "mis params", &params);
-            let bytes = (size_of::<PointResult>() * tile.count as usize) as u64;
+            let bytes = (size_of::<PointResult>() * tile.count.max(1) as usize) as u64;
             let results_created = ensure_buffer(ctx, &mut b.results, "point results", bytes, usage);
             if b.staging.as_ref().is_none_or(|s| s.size() < bytes) {
                 b.staging = Some(staging(ctx, "point results read-back", bytes));

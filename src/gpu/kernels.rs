@@ -310,8 +310,10 @@ pub fn submit_and_read_all<T: Pod>(
         return Err(Error::gpu(frame, format!("{e}")));
     }
     polled.map_err(|e| Error::gpu(frame, format!("the device was lost or timed out: {e}")))?;
+    // Another thread's poll may be the one that runs a callback (the device is shared), so
+    // wait for each; a callback dropped unrun (a lost device) ends the channel.
     let mapped = reads.iter().filter(|r| size(r) > 0).count();
-    let mut results: Vec<_> = rx.try_iter().collect();
+    let mut results: Vec<_> = (0..mapped).map_while(|_| rx.recv().ok()).collect();
     if results.len() < mapped {
         return Err(Error::gpu(
             frame,
@@ -419,7 +421,7 @@ impl PassTimer {
             let _ = tx.send(r);
         });
         let polled = ctx.device().poll(wgpu::PollType::wait_indefinitely());
-        if polled.is_err() || !matches!(rx.try_recv(), Ok(Ok(()))) {
+        if polled.is_err() || !matches!(rx.recv(), Ok(Ok(()))) {
             return (host, KernelClock::HostSubmit);
         }
         let ticks: Vec<u64> = match staging.get_mapped_range(..bytes) {
