@@ -2,13 +2,15 @@
 //! on `builtin:sphere-plane` under a 1024×512 synthetic frame, on the CPU (every core) and on
 //! whatever adapter wgpu finds (Mesa's lavapipe on a machine without a GPU), with the
 //! adapter's name. The GPU's time is a whole frame as `dynibl render --device gpu` spends it:
-//! the environment's upload, the kernel, the read-back and the pixel averaging.
+//! the environment's upload, the kernel, the read-back and the pixel averaging; the kernel
+//! column is the kernel alone, the least over the runs (timestamp queries where the adapter has
+//! them, else the host's clock per submit, marked `*`).
 //!
 //! Run with `cargo bench --bench gpu` (`DYNIBL_BENCH_QUICK=1`: 128×128 and fewer runs). Without
 //! an adapter it prints one line saying so and measures the CPU alone.
 
 use dynibl::estimator::bir::CandidateSource;
-use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
+use dynibl::estimator::{self, EstimatorConfig, FrameInput, KernelClock, Method, ShadingPoints};
 use dynibl::gpu::GpuContext;
 use dynibl::gpu::estimator::GpuPerFrame;
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
@@ -75,8 +77,8 @@ fn main() {
         ctx.as_ref().map_or("none".into(), GpuContext::description)
     );
     println!(
-        "  {:<14} {:>12} {:>12} {:>10}",
-        "method", "CPU ms/frame", "GPU ms/frame", "GPU ÷ CPU"
+        "  {:<14} {:>12} {:>12} {:>10} {:>10}",
+        "method", "CPU ms/frame", "GPU ms/frame", "GPU ÷ CPU", "kernel ms"
     );
     let cases = [
         ("mis 8 spp", Method::Mis, 8, 64),
@@ -96,17 +98,27 @@ fn main() {
             let mut gpu = GpuPerFrame::new(ctx, method, config, &scene, 1).expect("GPU kernel");
             // One frame first: pipeline compilation and the first upload are not per frame.
             gpu.render(ctx, &input).expect("GPU frame");
-            best_of(runs, || {
+            let mut kernel = (u64::MAX, KernelClock::Timestamps);
+            let time = best_of(runs, || {
                 std::hint::black_box(gpu.render(ctx, &input).expect("GPU frame"));
-            })
+                let (ns, clock) = gpu.kernel_time();
+                kernel = (kernel.0.min(ns), clock);
+            });
+            (time, kernel)
         });
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
         match gpu_time {
-            Some(g) => println!(
-                "  {label:<14} {:>12.1} {:>12.1} {:>10.2}",
+            Some((g, (kernel_ns, clock))) => println!(
+                "  {label:<14} {:>12.1} {:>12.1} {:>10.2} {:>9.1}{}",
                 ms(cpu_time),
                 ms(g),
-                ms(g) / ms(cpu_time)
+                ms(g) / ms(cpu_time),
+                kernel_ns as f64 * 1e-6,
+                if clock == KernelClock::Timestamps {
+                    " "
+                } else {
+                    "*"
+                }
             ),
             None => println!(
                 "  {label:<14} {:>12.1} {:>12} {:>10}",
