@@ -1146,3 +1146,56 @@ fn kernel_times_come_from_timestamps_or_the_host_clock() {
         }
     }
 }
+
+#[test]
+fn evaluate_device_flag_without_an_adapter() {
+    // As `render` (device_flag_without_an_adapter): no adapter under WGPU_BACKEND=gl. `gpu` is
+    // one error line, before the reference is rendered; `auto` says so in one line and
+    // evaluates on the CPU.
+    let dir = tempfile::tempdir().unwrap();
+    let run = |device: &str| {
+        let out = dir.path().join(device);
+        dynibl(
+            &[
+                "evaluate",
+                "--env-size",
+                "64x32",
+                "--frames",
+                "0-1",
+                "--size",
+                "8x8",
+                "--spp",
+                "2",
+                "--reference-spp",
+                "16",
+                "--seeds",
+                "2",
+                "--no-equal-time",
+                "--methods",
+                "mis",
+                "--device",
+                device,
+                "-o",
+                out.to_str().unwrap(),
+            ],
+            &[("WGPU_BACKEND", "gl")],
+        )
+    };
+    let out = run("gpu");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("error")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(errors[0].contains("no GPU adapter"), "{stderr}");
+    assert!(!stderr.contains("reference"), "{stderr}");
+    let out = run("auto");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let notes: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("--device auto"))
+        .collect();
+    assert_eq!(notes.len(), 1, "{stderr}");
+    assert!(notes[0].contains("evaluating on the CPU"), "{stderr}");
+    assert!(stderr.contains("reference"), "{stderr}");
+}
