@@ -1199,3 +1199,42 @@ fn evaluate_device_flag_without_an_adapter() {
     assert!(notes[0].contains("evaluating on the CPU"), "{stderr}");
     assert!(stderr.contains("reference"), "{stderr}");
 }
+
+#[test]
+fn tiles_fit_the_adapters_limits_and_cover_every_point() {
+    let Some(ctx) = context() else { return };
+    // Whatever the adapter's limits: a tile's largest buffer fits one storage binding and one
+    // buffer, it is whole workgroups and a 1-D dispatch (at most 65 535 groups on lavapipe), and
+    // the tiles of a 1920×1080 image cover its points once, in order. On lavapipe (128 MiB per
+    // binding) that image's 144-byte points need three tiles.
+    let limits = ctx.device().limits();
+    let binding = limits
+        .max_storage_buffer_binding_size
+        .min(limits.max_buffer_size);
+    let groups = u64::from(limits.max_compute_workgroups_per_dimension);
+    for bytes in [1u64, 32, 144, 48 * 16] {
+        let n = u64::from(ctx.points_per_tile(bytes));
+        assert!(n * bytes <= binding, "{bytes} B/point: {n} points");
+        assert_eq!(n % 64, 0);
+        assert!(n / 64 <= groups);
+    }
+    let count = 1920 * 1080;
+    let tiles = ctx.tiles(count, 144);
+    let mut next = 0u32;
+    for &(start, n) in &tiles {
+        assert_eq!(start, next);
+        assert!(n > 0 && n <= ctx.points_per_tile(144));
+        next += n;
+    }
+    assert_eq!(next as usize, count);
+    eprintln!(
+        "{} B per binding and buffer, {groups} groups per dimension: 1920x1080 in {} tile(s) of up to {} points",
+        binding,
+        tiles.len(),
+        ctx.points_per_tile(144)
+    );
+    if binding == 128 << 20 {
+        assert_eq!(tiles.len(), 3);
+    }
+    assert_eq!(ctx.tiles(0, 144), vec![(0, 0)]);
+}

@@ -113,9 +113,10 @@ impl GpuContext {
     /// The most shading points one tile holds when each point takes `bytes_per_point` bytes in
     /// the largest of a kernel's per-point buffers: every buffer of a tile within the adapter's
     /// `max_storage_buffer_binding_size` and `max_buffer_size` (lavapipe: 128 MiB and 256 MiB),
-    /// a whole number of workgroups, and at most [`Self::with_max_points_per_tile`]'s cap. A
-    /// tile's dispatch spreads its workgroups over x and y, so that no dimension exceeds
-    /// 65 535 groups.
+    /// a whole number of workgroups, at most `max_compute_workgroups_per_dimension` (65 535)
+    /// of them, so that a tile of one thread per point is a 1-D dispatch, and at most
+    /// [`Self::with_max_points_per_tile`]'s cap. (A dispatch of more threads than that, such as
+    /// the parity tests' probe of several threads per point, spreads its groups over x and y.)
     pub fn points_per_tile(&self, bytes_per_point: u64) -> u32 {
         let limits = self.device.limits();
         let bytes = limits
@@ -123,7 +124,8 @@ impl GpuContext {
             .min(limits.max_buffer_size)
             .max(1);
         let group = u64::from(kernels::WORKGROUP_SIZE);
-        let by_limits = (bytes / bytes_per_point.max(1)).min(u64::from(u32::MAX));
+        let by_limits = (bytes / bytes_per_point.max(1))
+            .min(u64::from(limits.max_compute_workgroups_per_dimension) * group);
         let cap = self.max_points_per_tile.map_or(u64::MAX, u64::from);
         let points = by_limits.min(cap) / group * group;
         points.max(group) as u32
