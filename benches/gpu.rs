@@ -3,17 +3,15 @@
 //! on `builtin:sphere-plane` under a 1024×512 synthetic frame, on the CPU (every core) and on
 //! whatever adapter wgpu finds (Mesa's lavapipe on a machine without a GPU), with the
 //! adapter's name. The GPU's time is a whole frame as `dynibl render --device gpu` spends it:
-//! the environment's upload, the kernel, the read-back and the pixel averaging. `pf` runs a
-//! sequence (the synthetic sky's frames one after another, so that every frame after the first
-//! reweights, moves and carries its particles), and its time is the best frame after the first;
-//! for pf the host's per-frame share (the normaliser's shared tables, built on the CPU for both
-//! devices) is inside both figures.
+//! the environment's upload, the kernel, the read-back and the pixel averaging; the kernel
+//! column is the kernel alone, the least over the runs (timestamp queries where the adapter has
+//! them, else the host's clock per submit, marked `*`).
 //!
 //! Run with `cargo bench --bench gpu` (`DYNIBL_BENCH_QUICK=1`: 128×128 and fewer runs). Without
 //! an adapter it prints one line saying so and measures the CPU alone.
 
 use dynibl::estimator::bir::CandidateSource;
-use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
+use dynibl::estimator::{self, EstimatorConfig, FrameInput, KernelClock, Method, ShadingPoints};
 use dynibl::gpu::GpuContext;
 use dynibl::gpu::estimator::GpuPerFrame;
 use dynibl::gpu::particle_filter::GpuParticleFilter;
@@ -81,20 +79,26 @@ fn main() {
         ctx.as_ref().map_or("none".into(), GpuContext::description)
     );
     println!(
-        "  {:<14} {:>12} {:>12} {:>10}",
-        "method", "CPU ms/frame", "GPU ms/frame", "GPU ÷ CPU"
+        "  {:<14} {:>12} {:>12} {:>10} {:>10}",
+        "method", "CPU ms/frame", "GPU ms/frame", "GPU ÷ CPU", "kernel ms"
     );
     let cases = [
         ("mis 8 spp", Method::Mis, 8, 64),
         ("bir 4 of 32", Method::Bir(CandidateSource::Both), 4, 32),
     ];
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    let row = |label: &str, cpu: Duration, gpu: Option<Duration>| match gpu {
-        Some(g) => println!(
-            "  {label:<14} {:>12.1} {:>12.1} {:>10.2}",
+    let row = |label: &str, cpu: Duration, gpu: Option<(Duration, (u64, KernelClock))>| match gpu {
+        Some((g, (kernel_ns, clock))) => println!(
+            "  {label:<14} {:>12.1} {:>12.1} {:>10.2} {:>9.1}{}",
             ms(cpu),
             ms(g),
-            ms(g) / ms(cpu)
+            ms(g) / ms(cpu),
+            kernel_ns as f64 * 1e-6,
+            if clock == KernelClock::Timestamps {
+                " "
+            } else {
+                "*"
+            }
         ),
         None => println!("  {label:<14} {:>12.1} {:>12} {:>10}", ms(cpu), "-", "-"),
     };
@@ -109,17 +113,22 @@ fn main() {
             std::hint::black_box(cpu.render(&points, scene.bvh(), &input));
         });
         let gpu_time = ctx.as_ref().map(|ctx| {
-            let gpu = GpuPerFrame::new(ctx, method, config, &scene, 1).expect("GPU kernel");
+            let mut gpu = GpuPerFrame::new(ctx, method, config, &scene, 1).expect("GPU kernel");
             // One frame first: pipeline compilation and the first upload are not per frame.
             gpu.render(ctx, &input).expect("GPU frame");
-            best_of(runs, || {
+            let mut kernel = (u64::MAX, KernelClock::Timestamps);
+            let time = best_of(runs, || {
                 std::hint::black_box(gpu.render(ctx, &input).expect("GPU frame"));
-            })
+                let (ns, clock) = gpu.kernel_time();
+                kernel = (kernel.0.min(ns), clock);
+            });
+            (time, kernel)
         });
         row(label, cpu_time, gpu_time);
     }
 
-    // The particle filter over a sequence: frames 1.. of the synthetic sky (the sun moves).
+    // The particle filter over a sequence: the synthetic sky's frames one after another (the sun
+    // moves), its time the best frame after the first.
     let frames: Vec<_> = (0..=runs as i64).map(|t| sky.frame_at(t)).collect();
     let dists: Vec<_> = frames
         .iter()
@@ -135,30 +144,31 @@ fn main() {
             position: t as u32,
         })
         .collect();
-    let sequence_best = |mut frame: Box<dyn FnMut(&FrameInput<'_>) + '_>| {
-        let mut best = Duration::MAX;
-        for (t, input) in inputs.iter().enumerate() {
-            let start = Instant::now();
-            frame(input);
-            if t > 0 {
-                best = best.min(start.elapsed());
-            }
-        }
-        best
-    };
     let config = EstimatorConfig {
         spp: 16,
         ..EstimatorConfig::default()
     };
     let mut cpu = estimator::estimator(Method::ParticleFilter, config);
-    let cpu_time = sequence_best(Box::new(|input| {
+    let mut cpu_time = Duration::MAX;
+    for (t, input) in inputs.iter().enumerate() {
+        let start = Instant::now();
         std::hint::black_box(cpu.render(&points, scene.bvh(), input));
-    }));
+        if t > 0 {
+            cpu_time = cpu_time.min(start.elapsed());
+        }
+    }
     let gpu_time = ctx.as_ref().map(|ctx| {
         let mut gpu = GpuParticleFilter::new(ctx, config, &scene, 1).expect("GPU kernel");
-        sequence_best(Box::new(|input| {
+        let mut best = (Duration::MAX, (u64::MAX, KernelClock::Timestamps));
+        for (t, input) in inputs.iter().enumerate() {
+            let start = Instant::now();
             std::hint::black_box(gpu.render(ctx, input).expect("GPU frame"));
-        }))
+            if t > 0 {
+                let (ns, clock) = gpu.kernel_time();
+                best = (best.0.min(start.elapsed()), (best.1.0.min(ns), clock));
+            }
+        }
+        best
     });
     row("pf 16", cpu_time, gpu_time);
 }

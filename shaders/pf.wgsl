@@ -17,7 +17,7 @@
 // total, once while resampling) instead of being kept, and a dead log-weight is a large negative
 // number rather than −∞ (WGSL does not promise infinities).
 //
-// Group 1: 0 parameters, 1 shading points, 2 f32 tables, 3 distribution texels, 4 environment
+// Group 1 (per tile of points): 0 parameters, 1 shading points, 2 f32 tables, 3 distribution texels, 4 environment
 // texels, 5 the previous frame's texels, 6 shared directions, 7 u32 words (bright masks, bright
 // texels), 8 particles, 9 point states, 10 per-point results.
 
@@ -75,9 +75,11 @@ struct PfParams {
     birth_fraction: f32,
     carry_alpha: f32,
     bright_mass: f32,
+    // The tile's first point's index in the image (the random numbers' point key), and in the
+    // tile's buffer of shading points.
+    first_point: u32,
+    point_offset: u32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 struct Particle {
@@ -1189,13 +1191,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if k >= params.point_count {
         return;
     }
-    let p = points[k];
+    let p = points[params.point_offset + k];
     var out = PointResult(vec3<f32>(0.0), 0u, 0u, 0u, 0u, 0u);
     if p.kind != POINT_SURFACE || params.n == 0u {
         results[k] = out;
         return;
     }
-    let s = Surface(p, material_params(p), point_basis(p), k);
+    let s = Surface(p, material_params(p), point_basis(p), params.first_point + k);
     let n = min(params.n, MAX_N);
     let base = k * params.n;
     var state = states[k];

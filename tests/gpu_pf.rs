@@ -449,3 +449,50 @@ fn render_pf_on_the_gpu_matches_the_cpu_through_the_command_line() {
     eprintln!("render pf: mean relative difference GPU vs CPU {mean:.2e}");
     assert!(mean < 2e-3, "{mean}");
 }
+
+#[test]
+fn pf_in_tiles_is_bit_for_bit_one_tile() {
+    let Some(ctx) = context() else { return };
+    // The filter's state in tiles: with at most 48 KiB per per-point buffer, the 32×32 image's
+    // shading points (144 bytes each) come in tiles of 320, 320, 320 and 64, and the filter's particles (8 × 48
+    // bytes a point) in tiles of 128 points inside them, at offsets 0, 128, 256 of each. Over 5
+    // frames of a spinning HDRI every pixel is bit for bit the one-tile render's: a tile whose
+    // random numbers were keyed by its local index, or that read the wrong points, would
+    // differ.
+    let tiled = GpuContext::new().unwrap().with_max_tile_bytes(48 * 1024);
+    let (scene, points) = scene(32);
+    let frames = sunset(30.0, 5, None);
+    let mut one = gpu_filter(ctx, &scene, &points, 3, 8);
+    let mut many = GpuParticleFilter::with_points(
+        &tiled,
+        config(8, 3),
+        GpuScene::new(&tiled, &scene),
+        GpuPoints::from_cpu(&tiled, &points),
+    )
+    .unwrap();
+    assert!(many.points().tiles.len() > 1, "points in one tile");
+    assert!(
+        many.tiles() > many.points().tiles.len(),
+        "no tile inside a tile of points"
+    );
+    for (t, env) in frames.iter().enumerate() {
+        let dist = EnvDistribution::new(env);
+        let input = FrameInput {
+            env,
+            distribution: &dist,
+            position: t as u32,
+        };
+        let (a, _) = one.render(ctx, &input).unwrap();
+        let (b, _) = many.render(&tiled, &input).unwrap();
+        let bits = |f: &dynibl::frame::RenderedFrame| -> Vec<u32> {
+            f.pixels
+                .iter()
+                .flat_map(|p| p.to_array().map(f32::to_bits))
+                .collect()
+        };
+        assert!(
+            bits(&a) == bits(&b),
+            "frame {t}: tiles differ from one tile"
+        );
+    }
+}

@@ -10,23 +10,33 @@
 //! and the previous frame's texels and bright mask. Only the environment frame and these tables
 //! cross to the device each frame; the particles never come back.
 //!
+//! The particles, states and results are split into tiles of points within the adapter's
+//! storage-binding limits (at 16 particles a point's particles take 768 bytes: lavapipe's
+//! 128 MiB binding holds 174,762 points, so 1920×1080 runs in 12 tiles), each its own
+//! dispatch, the random numbers keyed by the point's index in the image. The frame's tables go
+//! into two persistent sets of buffers that alternate by frame (written with `write_buffer`,
+//! re-created only when a size changes); the previous frame's texels are the other set's.
+//!
 //! Limits: at most [`MAX_PARTICLES`] particles per point and a birth fraction of at most 1 (the
 //! kernel keeps the births and the resampling's copies in fixed-size arrays per thread), and the
 //! binary-search environment sampler (as the other GPU kernels).
 
 use super::GpuContext;
-use super::estimator::{assemble_frame, env_tables, texels4};
-use super::kernels::{Kernel, output, storage, submit_and_read, uniform};
+use super::estimator::{EnvHost, assemble_frame, check_binding, flatten};
+use super::kernels::{
+    Kernel, PassTimer, ReadBack, output, staging, submit_and_read_all, write_storage, write_uniform,
+};
 use super::layout::{GpuParticle, GpuPointState, PfParams, PointResult};
 use super::scene::{GpuPoints, GpuScene};
 use super::shaders::PF;
 use crate::error::{Error, Result};
 use crate::estimator::particle_filter::normaliser::{Carry, SharedDirections};
 use crate::estimator::particle_filter::{PfOptions, ResamplingScheme, SPLIT_MIN_SHARE, sanitised};
-use crate::estimator::{EstimatorConfig, FrameInput, Method, RenderStats};
+use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
 use crate::frame::{EnvFrame, RenderedFrame};
 use crate::scene::Scene;
 use rayon::prelude::*;
+use std::mem::size_of;
 
 /// The most particles per shading point the GPU filter runs (`MAX_N` in `shaders/pf.wgsl`).
 pub const MAX_PARTICLES: u32 = 64;
@@ -40,27 +50,113 @@ pub struct GpuPfStats {
     pub resampled_points: u64,
 }
 
+/// One tile of points and its resident state: particles, point states and results.
+#[derive(Debug)]
+struct FilterTile {
+    /// Which tile of [`GpuPoints::tiles`] holds the points, and the first point's offset in it.
+    points_tile: usize,
+    offset: u32,
+    /// The first point's index in the image, and the points in this tile.
+    first_point: u32,
+    count: u32,
+    particles: wgpu::Buffer,
+    states: wgpu::Buffer,
+    results: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    params: Option<wgpu::Buffer>,
+}
+
+/// One of the two alternating sets of per-frame buffers.
+#[derive(Debug, Default)]
+struct FrameSet {
+    host: EnvHost,
+    tables: Option<wgpu::Buffer>,
+    dist_texels: Option<wgpu::Buffer>,
+    env_texels: Option<wgpu::Buffer>,
+    dirs: Option<wgpu::Buffer>,
+    words: Option<wgpu::Buffer>,
+}
+
 /// The particle filter on the GPU, with the scene, its shading points and every point's
 /// particles resident on the device.
 #[derive(Debug)]
 pub struct GpuParticleFilter {
     config: EstimatorConfig,
     options: PfOptions,
-    scene: GpuScene,
+    /// The scene's buffers, which `scene_group` binds.
+    _scene: GpuScene,
     points: GpuPoints,
     kernel: Kernel,
-    particles: wgpu::Buffer,
-    states: wgpu::Buffer,
-    results: wgpu::Buffer,
-    /// The previous frame on the host (its change against this one sets the carry) and on the
-    /// device (the births' `γ_{t−1}` and the carried residual read it).
+    scene_group: wgpu::BindGroup,
+    tiles: Vec<FilterTile>,
+    sets: [FrameSet; 2],
+    next_set: usize,
+    /// The previous frame on the host (its change against this one sets the carry); on the
+    /// device it is the other set's texels.
     previous_env: Option<EnvFrame>,
-    previous_texels: wgpu::Buffer,
     shared: SharedDirections,
     previous_shared: SharedDirections,
     previous_split: bool,
     last_position: Option<u32>,
     last_stats: GpuPfStats,
+    results: Vec<PointResult>,
+    timer: PassTimer,
+    kernel_time: (u64, KernelClock),
+}
+
+/// The options' limits on the GPU.
+fn check_options(config: &EstimatorConfig, options: &PfOptions) -> Result<()> {
+    if config.spp > MAX_PARTICLES {
+        return Err(Error::gpu(
+            None,
+            format!(
+                "the GPU particle filter runs at most {MAX_PARTICLES} particles per point \
+                 (--spp {}); use --device cpu",
+                config.spp
+            ),
+        ));
+    }
+    if options.birth_fraction > 1.0 {
+        return Err(Error::gpu(
+            None,
+            format!(
+                "the GPU particle filter allows a birth fraction of at most 1 (got {}); use \
+                 --device cpu",
+                options.birth_fraction
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The tiles of the filter's state over `points` with `n` particles per point: each tile of
+/// points split further so that its particles fit the adapter's limits.
+fn filter_tiles(ctx: &GpuContext, points: &GpuPoints, n: u32) -> Vec<FilterTile> {
+    let bytes_per_point = (size_of::<GpuParticle>() as u64 * u64::from(n.max(1)))
+        .max(size_of::<GpuPointState>() as u64)
+        .max(size_of::<PointResult>() as u64);
+    let mut tiles = Vec::new();
+    for (k, t) in points.tiles.iter().enumerate() {
+        for (offset, count) in ctx.tiles(t.count as usize, bytes_per_point) {
+            let c = count as usize;
+            tiles.push(FilterTile {
+                points_tile: k,
+                offset,
+                first_point: t.start + offset,
+                count,
+                particles: output::<GpuParticle>(ctx, "particles", c * n as usize),
+                states: output::<GpuPointState>(ctx, "particle filter states", c),
+                results: output::<PointResult>(ctx, "point results", c),
+                staging: staging(
+                    ctx,
+                    "point results read-back",
+                    (size_of::<PointResult>() * c.max(1)) as u64,
+                ),
+                params: None,
+            });
+        }
+    }
+    tiles
 }
 
 impl GpuParticleFilter {
@@ -92,43 +188,27 @@ impl GpuParticleFilter {
         points: GpuPoints,
     ) -> Result<Self> {
         let options = sanitised(config.pf);
-        if config.spp > MAX_PARTICLES {
-            return Err(Error::gpu(
-                None,
-                format!(
-                    "the GPU particle filter runs at most {MAX_PARTICLES} particles per point \
-                     (--spp {}); use --device cpu",
-                    config.spp
-                ),
-            ));
-        }
-        if options.birth_fraction > 1.0 {
-            return Err(Error::gpu(
-                None,
-                format!(
-                    "the GPU particle filter allows a birth fraction of at most 1 (got {}); use \
-                     --device cpu",
-                    options.birth_fraction
-                ),
-            ));
-        }
-        let count = points.points.len();
-        let n = config.spp as usize;
+        check_options(&config, &options)?;
+        let kernel = Kernel::new(ctx, &PF, "main")?;
+        let scene_group = kernel.bind(ctx, 0, &[&scene.nodes, &scene.triangles]);
         Ok(GpuParticleFilter {
             config,
             options,
-            kernel: Kernel::new(ctx, &PF, "main")?,
-            particles: output::<GpuParticle>(ctx, "particles", count * n),
-            states: output::<GpuPointState>(ctx, "particle filter states", count),
-            results: output::<PointResult>(ctx, "point results", count),
+            tiles: filter_tiles(ctx, &points, config.spp),
+            kernel,
+            scene_group,
+            sets: Default::default(),
+            next_set: 0,
             previous_env: None,
-            previous_texels: storage::<[f32; 4]>(ctx, "previous texels", &[]),
             shared: SharedDirections::default(),
             previous_shared: SharedDirections::default(),
             previous_split: false,
             last_position: None,
             last_stats: GpuPfStats::default(),
-            scene,
+            results: Vec::new(),
+            timer: PassTimer::default(),
+            kernel_time: (0, KernelClock::HostSubmit),
+            _scene: scene,
             points,
         })
     }
@@ -146,9 +226,32 @@ impl GpuParticleFilter {
         self.last_position = None;
     }
 
+    /// Changes the budget, seed and options (`config`) and starts afresh, as a new filter with
+    /// `config` would.
+    ///
+    /// # Errors
+    /// As [`GpuParticleFilter::new`], for options beyond the GPU filter's limits.
+    pub fn configure(&mut self, ctx: &GpuContext, config: EstimatorConfig) -> Result<()> {
+        let options = sanitised(config.pf);
+        check_options(&config, &options)?;
+        if config.spp != self.config.spp {
+            self.tiles = filter_tiles(ctx, &self.points, config.spp);
+        }
+        self.config = config;
+        self.options = options;
+        self.previous_env = None;
+        self.last_position = None;
+        Ok(())
+    }
+
     /// The shading points on the device.
     pub fn points(&self) -> &GpuPoints {
         &self.points
+    }
+
+    /// The tiles the filter's state is split into (each its own dispatch).
+    pub fn tiles(&self) -> usize {
+        self.tiles.len()
     }
 
     /// What the last frame did.
@@ -156,21 +259,38 @@ impl GpuParticleFilter {
         self.last_stats
     }
 
+    /// The last frame's kernel time in nanoseconds (all its tiles) and how it was measured.
+    pub fn kernel_time(&self) -> (u64, KernelClock) {
+        self.kernel_time
+    }
+
     /// Advances every point by one frame and returns each point's result (zero for background
     /// points). Frames must come in sequence order; a position at or before the last one's
     /// starts the filter afresh, as on the CPU.
     ///
     /// # Errors
-    /// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler, or the
-    /// device runs out of memory or is lost.
+    /// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler, a table
+    /// exceeds the adapter's limits, or the device runs out of memory or is lost.
     pub fn point_results(
         &mut self,
         ctx: &GpuContext,
         input: &FrameInput<'_>,
-    ) -> Result<Vec<PointResult>> {
+    ) -> Result<&[PointResult]> {
         let env = input.env;
+        let frame = env.number;
         let (w, h) = (env.width(), env.height());
-        let (env_params, mut tables) = env_tables(input)?;
+        let index = self.next_set;
+        let mut set = std::mem::take(&mut self.sets[index]);
+        let mut host = std::mem::take(&mut set.host);
+        let env_params = flatten(input, &mut host.tables, &mut host.dist, &mut host.env);
+        set.host = host;
+        let env_params = match env_params {
+            Ok(p) => p,
+            Err(e) => {
+                self.sets[index] = set;
+                return Err(e);
+            }
+        };
         let fresh = self.previous_env.is_none()
             || self.last_position.is_none_or(|last| input.position <= last);
         let options = self.options;
@@ -200,9 +320,10 @@ impl GpuParticleFilter {
         let residual_samples = normaliser.residual_samples(carry.is_some());
         let residual_frame = normaliser.residual_frame(input.position);
 
-        // The rest distribution, its density per texel, the row scales and the bright masses
-        // after the full distribution's tables.
+        // After the full distribution's tables: the rest distribution's CDFs and density per
+        // texel, the row scales and the bright masses.
         let shared = &self.shared;
+        let tables = &mut set.host.tables;
         let rest = shared.rest_distribution();
         let rest_marginal = tables.len() as u32;
         if let Some(rest) = rest {
@@ -215,14 +336,14 @@ impl GpuParticleFilter {
             }
         }
         let rest_pdf = tables.len() as u32;
-        let mut densities = vec![0.0f32; (w * h) as usize];
+        let start = tables.len();
+        tables.resize(start + (w * h) as usize, 0.0);
         if rest.is_some() {
-            densities
+            tables[start..]
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(t, d)| *d = shared.rest_pdf(t as u32));
         }
-        tables.extend_from_slice(&densities);
         let pdf_scale = tables.len() as u32;
         tables.extend_from_slice(shared.pdf_scale());
         let bright_masses = tables.len() as u32;
@@ -237,8 +358,7 @@ impl GpuParticleFilter {
             v.resize(v.len().max(len), 0);
             v
         };
-        let texel_words = (w as usize * h as usize).div_ceil(32);
-        let mut words = mask_words(shared.bright_mask(), texel_words);
+        let mut words = mask_words(shared.bright_mask(), (w as usize * h as usize).div_ceil(32));
         let previous_mask = words.len() as u32;
         let (pw, ph) = previous_env.map_or((w, h), |p| (p.width(), p.height()));
         let previous_words = (pw as usize * ph as usize).div_ceil(32);
@@ -249,16 +369,15 @@ impl GpuParticleFilter {
         });
         let bright_texels = words.len() as u32;
         words.extend(shared.bright_texels().iter().map(|&(t, _)| t));
-
         let dirs: Vec<[f32; 4]> = shared
             .directions()
             .flat_map(|(d, wt)| [d.extend(0.0).to_array(), wt.extend(0.0).to_array()])
             .collect();
+
         let probabilities = options.kernel.probabilities();
-        let point_count = self.points.points.len() as u32;
         let params = PfParams {
             env: env_params,
-            point_count,
+            point_count: 0,
             seed: self.config.seed,
             position: input.position,
             n: self.config.spp,
@@ -299,52 +418,115 @@ impl GpuParticleFilter {
             birth_fraction: options.birth_fraction,
             carry_alpha,
             bright_mass: shared.bright_mass(),
-            _pad: [0; 3],
+            first_point: 0,
+            point_offset: 0,
+            _pad: 0,
         };
 
-        let params = uniform(ctx, "pf params", &params);
-        let tables = storage(ctx, "pf tables", &tables);
-        let dist_texels = storage(
+        // Into this frame's set of buffers; the other set holds the previous frame's texels.
+        let checked = [
+            ("sampling tables", 4 * set.host.tables.len()),
+            ("distribution texels", 16 * set.host.dist.len()),
+            ("environment texels", 16 * set.host.env.len()),
+            ("shared directions", 16 * dirs.len()),
+            ("bright masks", 4 * words.len()),
+        ]
+        .into_iter()
+        .try_for_each(|(what, bytes)| check_binding(ctx, frame, what, bytes));
+        if let Err(e) = checked {
+            self.sets[index] = set;
+            return Err(e);
+        }
+        let oom = ctx
+            .device()
+            .push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        write_storage(ctx, &mut set.tables, "pf tables", &set.host.tables);
+        write_storage(
             ctx,
+            &mut set.dist_texels,
             "distribution texels",
-            &texels4(input.distribution.frame().texels()),
+            &set.host.dist,
         );
-        let env_texels = storage(ctx, "environment texels", &texels4(env.texels()));
-        let dirs = storage(ctx, "shared directions", &dirs);
-        let words = storage(ctx, "pf words", &words);
-        let kernel = &self.kernel;
-        let g0 = kernel.bind(ctx, 0, &[&self.scene.nodes, &self.scene.triangles]);
-        let g1 = kernel.bind(
+        write_storage(
             ctx,
-            1,
-            &[
-                &params,
-                &self.points.buffer,
-                &tables,
-                &dist_texels,
-                &env_texels,
-                &self.previous_texels,
-                &dirs,
-                &words,
-                &self.particles,
-                &self.states,
-                &self.results,
-            ],
+            &mut set.env_texels,
+            "environment texels",
+            &set.host.env,
         );
+        write_storage(ctx, &mut set.dirs, "shared directions", &dirs);
+        write_storage(ctx, &mut set.words, "pf words", &words);
+        for tile in &mut self.tiles {
+            let p = PfParams {
+                point_count: tile.count,
+                first_point: tile.first_point,
+                point_offset: tile.offset,
+                ..params
+            };
+            write_uniform(ctx, &mut tile.params, "pf params", &p);
+        }
+        self.sets[index] = set;
+        self.next_set = 1 - index;
+        let set = &self.sets[index];
+        let other = &self.sets[1 - index];
+        let previous_texels = if previous_env.is_some() {
+            other.env_texels.as_ref()
+        } else {
+            None
+        }
+        .unwrap_or(set.env_texels.as_ref().expect("written above"));
+        let groups: Vec<wgpu::BindGroup> = self
+            .tiles
+            .iter()
+            .map(|tile| {
+                self.kernel.bind(
+                    ctx,
+                    1,
+                    &[
+                        tile.params.as_ref().expect("written above"),
+                        &self.points.tiles[tile.points_tile].buffer,
+                        set.tables.as_ref().expect("written above"),
+                        set.dist_texels.as_ref().expect("written above"),
+                        set.env_texels.as_ref().expect("written above"),
+                        previous_texels,
+                        set.dirs.as_ref().expect("written above"),
+                        set.words.as_ref().expect("written above"),
+                        &tile.particles,
+                        &tile.states,
+                        &tile.results,
+                    ],
+                )
+            })
+            .collect();
+        if let Some(e) = pollster::block_on(oom.pop()) {
+            return Err(Error::gpu(Some(frame), format!("out of GPU memory: {e}")));
+        }
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pf") });
-        kernel.dispatch(&mut encoder, &[&g0, &g1], point_count);
-        let results: Vec<PointResult> = submit_and_read(
-            ctx,
-            encoder,
-            &self.results,
-            point_count as usize,
-            Some(env.number),
-        )?;
+        self.timer.start(ctx, self.tiles.len() as u32);
+        for (k, (tile, group)) in self.tiles.iter().zip(&groups).enumerate() {
+            self.kernel.dispatch_timed(
+                &mut encoder,
+                &[&self.scene_group, group],
+                tile.count,
+                self.timer.pass(k as u32),
+            );
+        }
+        self.timer.resolve(&mut encoder);
+        let reads: Vec<ReadBack<'_>> = self
+            .tiles
+            .iter()
+            .map(|t| ReadBack {
+                src: &t.results,
+                staging: &t.staging,
+                count: t.count as usize,
+            })
+            .collect();
+        self.results.clear();
+        submit_and_read_all(ctx, encoder, &reads, Some(frame), &mut self.results)?;
+        self.kernel_time = self.timer.finish(ctx);
 
         // This frame becomes the previous one.
-        self.previous_texels = env_texels;
         match &mut self.previous_env {
             Some(prev) if (prev.width(), prev.height()) == (w, h) => {
                 prev.texels_mut()
@@ -358,12 +540,12 @@ impl GpuParticleFilter {
         }
         self.last_position = Some(input.position);
         let mut stats = GpuPfStats::default();
-        for r in &results {
+        for r in &self.results {
             stats.initialised_points += u64::from(r._pad[0] & 1);
             stats.resampled_points += u64::from((r._pad[0] >> 1) & 1);
         }
         self.last_stats = stats;
-        Ok(results)
+        Ok(&self.results)
     }
 
     /// Renders frame `input`: each pixel the mean of its points' estimates.
@@ -375,7 +557,12 @@ impl GpuParticleFilter {
         ctx: &GpuContext,
         input: &FrameInput<'_>,
     ) -> Result<(RenderedFrame, RenderStats)> {
-        let results = self.point_results(ctx, input)?;
-        Ok(assemble_frame(&self.points, &results, input))
+        self.point_results(ctx, input)?;
+        Ok(assemble_frame(
+            &self.points,
+            &self.results,
+            input,
+            self.kernel_time,
+        ))
     }
 }
