@@ -877,26 +877,27 @@ fn evaluate_on_the_gpu_matches_the_cpu_and_names_methods_without_a_kernel() {
         );
         (o, out)
     };
-    // The same methods on both devices, the CPU sampling the environment with the GPU's
+    // The same methods (the particle filter among them) on both devices, the CPU sampling the
+    // environment with the GPU's
     // binary-search tables: the same random numbers give the same samples (the parity tests
     // above bound the differences per point), so the error against the reference agrees to
     // 2 % in RMSE and the traced rays to 0.5 %, where independent runs of 6 seeds differ by
     // 10-30 % in RMSE (a sun in the sky). A kernel that ignored the seed or the frame, or
     // dropped or doubled samples, fails.
-    let (cpu, cpu_dir) = evaluate("cpu", "env,mis,bir", "cpu");
+    let (cpu, cpu_dir) = evaluate("cpu", "env,mis,bir,pf", "cpu");
 
     assert!(
         cpu.status.success(),
         "{}",
         String::from_utf8_lossy(&cpu.stderr)
     );
-    let (gpu, gpu_dir) = evaluate("gpu", "env,mis,bir", "gpu");
+    let (gpu, gpu_dir) = evaluate("gpu", "env,mis,bir,pf", "gpu");
     let stderr = String::from_utf8_lossy(&gpu.stderr);
     assert!(gpu.status.success(), "{stderr}");
     assert!(stderr.contains("evaluating on"), "{stderr}");
     let (cpu_rows, gpu_rows) = (csv_rows(&cpu_dir), csv_rows(&gpu_dir));
-    assert_eq!(cpu_rows.len(), 3);
-    assert_eq!(gpu_rows.len(), 3);
+    assert_eq!(cpu_rows.len(), 4);
+    assert_eq!(gpu_rows.len(), 4);
     for (c, g) in cpu_rows.iter().zip(&gpu_rows) {
         assert_eq!(c["method"], g["method"]);
         let num = |r: &std::collections::HashMap<String, String>, k: &str| -> f64 {
