@@ -26,31 +26,10 @@ use dynibl::scene::{LoadOptions, Scene, SceneMaterial, Texture, TextureId, pixel
 use dynibl::source::EnvSource;
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::Vec3;
-use std::sync::OnceLock;
 
-/// One context for the whole test binary (tests run on threads; the device is shared).
-fn context() -> Option<&'static GpuContext> {
-    static CONTEXT: OnceLock<Option<GpuContext>> = OnceLock::new();
-    let ctx = CONTEXT.get_or_init(|| match GpuContext::new() {
-        Ok(ctx) => {
-            eprintln!("GPU tests on {}", ctx.description());
-            Some(ctx)
-        }
-        Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!(
-                    "CI=true but {e}: install Mesa's lavapipe (scripts/install-deps installs \
-                     mesa-vulkan-drivers and libvulkan1)"
-                );
-            }
-            None
-        }
-    });
-    if ctx.is_none() {
-        eprintln!("skipped: no GPU adapter (install mesa-vulkan-drivers for lavapipe)");
-    }
-    ctx.as_ref()
-}
+mod common;
+
+use common::gpu_context as context;
 
 #[test]
 fn rng_matches_the_cpu_bit_for_bit() {
@@ -655,15 +634,7 @@ fn gpu_matches_cpu_through(command: &str) {
         }
         images.push(read_exr(dir.path().join(format!("{device}.0001.exr"))).unwrap());
     }
-    let (cpu, gpu) = (&images[0], &images[1]);
-    assert_eq!((cpu.width(), cpu.height()), (gpu.width(), gpu.height()));
-    let mut total = 0.0f64;
-    for (a, b) in cpu.texels().iter().zip(gpu.texels()) {
-        for c in 0..3 {
-            total += ((a[c] - b[c]).abs() / a[c].abs().max(1e-3)) as f64;
-        }
-    }
-    let mean = total / (3 * cpu.texels().len()) as f64;
+    let mean = common::mean_relative_difference(&images[0], &images[1]);
     eprintln!("{command}: mean relative difference GPU vs CPU {mean:.2e}");
     assert!(mean < 1e-3, "{command}: {mean}");
 }

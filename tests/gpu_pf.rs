@@ -23,30 +23,11 @@ use dynibl::gpu::scene::{GpuPoints, GpuScene};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene, SceneMaterial};
-use dynibl::source::{self, SourceOptions};
 use glam::Vec3;
-use std::sync::OnceLock;
 
-/// One context for the whole test binary.
-fn context() -> Option<&'static GpuContext> {
-    static CONTEXT: OnceLock<Option<GpuContext>> = OnceLock::new();
-    let ctx = CONTEXT.get_or_init(|| match GpuContext::new() {
-        Ok(ctx) => {
-            eprintln!("GPU tests on {}", ctx.description());
-            Some(ctx)
-        }
-        Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true but {e}: install Mesa's lavapipe (scripts/install-deps)");
-            }
-            None
-        }
-    });
-    if ctx.is_none() {
-        eprintln!("skipped: no GPU adapter (install mesa-vulkan-drivers for lavapipe)");
-    }
-    ctx.as_ref()
-}
+mod common;
+
+use common::gpu_context as context;
 
 fn config(spp: u32, seed: u32) -> EstimatorConfig {
     EstimatorConfig {
@@ -57,14 +38,19 @@ fn config(spp: u32, seed: u32) -> EstimatorConfig {
 }
 
 fn scene(width: u32) -> (Scene, ShadingPoints) {
+    scene_named("builtin:sphere-plane", width)
+}
+
+/// Scene `name` at `width`², one shading point per pixel.
+fn scene_named(name: &str, width: u32) -> (Scene, ShadingPoints) {
     let scene = Scene::load(
-        "builtin:sphere-plane",
+        name,
         &LoadOptions {
             size: Some((width, width)),
             ..Default::default()
         },
     )
-    .expect("built-in scene");
+    .expect("scene loads");
     let points = ShadingPoints::build(&scene, 1);
     (scene, points)
 }
@@ -72,21 +58,7 @@ fn scene(width: u32) -> (Scene, ShadingPoints) {
 /// `frames` frames of `fixtures/hdri/sunset.exr` spinning at `deg_per_s` (30 frames/s); with
 /// `switch_at`, the texels above 1% of the peak (the sun) are black before that frame.
 fn sunset(deg_per_s: f64, frames: usize, switch_at: Option<usize>) -> Vec<EnvFrame> {
-    let path = format!("{}/fixtures/hdri/sunset.exr", env!("CARGO_MANIFEST_DIR"));
-    let mut src = source::open(
-        &path,
-        &SourceOptions {
-            frame_count: frames,
-            rotation_deg_per_s: deg_per_s,
-            ..Default::default()
-        },
-    )
-    .expect("fixture opens");
-    let mut out = Vec::new();
-    while let Some(mut f) = src.next_frame().expect("fixture frame") {
-        dynibl::filter::sanitise(&mut f);
-        out.push(f);
-    }
+    let mut out = common::spinning_hdri("sunset.exr", deg_per_s, frames);
     if let Some(at) = switch_at {
         let peak = out[0]
             .texels()
@@ -129,50 +101,70 @@ fn surface_pixels(points: &ShadingPoints) -> Vec<usize> {
 #[test]
 fn pf_matches_the_cpu_point_by_point_for_the_same_random_numbers() {
     let Some(ctx) = context() else { return };
-    // sphere-plane at 32², 8 particles, sunset.exr spinning at 30°/s for 8 frames. A point's
-    // estimate matches when it is within 1e-3 relative (1e-5 of the image mean absolute):
-    // frame 0 (BIR and the normaliser) must match at 98% of the points and every later frame at
-    // 95% (measured: 99.1% and 97.9–99.2%). The rest differ because a direction on a texel's
-    // edge can map to the neighbouring texel (the GPU's atan2 and acos are less exact than the
-    // CPU's), or rounding flips an acceptance or an ancestor; such a point then follows its
-    // own trajectory. The image means agree within 0.1%.
-    let (scene, points) = scene(32);
+    // sphere-plane and the glTF scene (a gold metal, a rough dielectric, a red cube on a grid)
+    // at 32², 8 particles, sunset.exr spinning at 30°/s for 8 frames. A point's estimate
+    // matches when it is within 1e-3 relative (1e-5 of the image mean absolute). The rest
+    // differ because a direction on a texel's edge can map to the neighbouring texel (the
+    // GPU's atan2 and acos are less exact than the CPU's), or rounding flips an acceptance or
+    // an ancestor, after which a point follows its own trajectory; and on the glTF scene's
+    // gold metal, whose GGX lobe is narrow, the GPU's transcendental functions alone move 10–15%
+    // of the points by 1–3e-3 (their sum moves by 0.2%). Required share of matching points
+    // (measured on lavapipe): sphere-plane frame 0 (BIR and the normaliser) 98% (99.1%), later
+    // frames 95% (97.9–99.2%); the glTF scene 93% (95.2%) and 92% (95.1–96.9%). The image means
+    // agree within 0.1% on both.
     let frames = sunset(30.0, 8, None);
-    let mut cpu = estimator::estimator(Method::ParticleFilter, config(8, 5));
-    let mut gpu = gpu_filter(ctx, &scene, &points, 5, 8);
-    let surface = surface_pixels(&points);
-    for (t, env) in frames.iter().enumerate() {
-        let dist = EnvDistribution::new(env);
-        let input = FrameInput {
-            env,
-            distribution: &dist,
-            position: t as u32,
-        };
-        let (a, _) = cpu.render(&points, scene.bvh(), &input);
-        let (b, _) = gpu.render(ctx, &input).expect("GPU frame");
-        let mean = |f: &[Vec3]| {
-            surface.iter().map(|&k| luminance(f[k]) as f64).sum::<f64>() / surface.len() as f64
-        };
-        let (ma, mb) = (mean(&a.pixels), mean(&b.pixels));
-        let floor = 1e-5 * ma as f32;
-        let matching = surface
-            .iter()
-            .filter(|&&k| {
-                (0..3).all(|c| {
-                    let (x, y) = (a.pixels[k][c], b.pixels[k][c]);
-                    (x - y).abs() <= 1e-3 * x.abs().max(y.abs()) + floor
+    let gltf = format!(
+        "{}/fixtures/scenes/three-materials.gltf",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    for (name, first, later) in [
+        ("builtin:sphere-plane", 0.98, 0.95),
+        (gltf.as_str(), 0.93, 0.92),
+    ] {
+        let (scene, points) = scene_named(name, 32);
+        let mut cpu = estimator::estimator(Method::ParticleFilter, config(8, 5));
+        let mut gpu = gpu_filter(ctx, &scene, &points, 5, 8);
+        let surface = surface_pixels(&points);
+        for (t, env) in frames.iter().enumerate() {
+            let dist = EnvDistribution::new(env);
+            let input = FrameInput {
+                env,
+                distribution: &dist,
+                position: t as u32,
+            };
+            let (a, _) = cpu.render(&points, scene.bvh(), &input);
+            let (b, _) = gpu.render(ctx, &input).expect("GPU frame");
+            let mean = |f: &[Vec3]| {
+                surface.iter().map(|&k| luminance(f[k]) as f64).sum::<f64>() / surface.len() as f64
+            };
+            let (ma, mb) = (mean(&a.pixels), mean(&b.pixels));
+            let floor = 1e-5 * ma as f32;
+            let matching = surface
+                .iter()
+                .filter(|&&k| {
+                    (0..3).all(|c| {
+                        let (x, y) = (a.pixels[k][c], b.pixels[k][c]);
+                        (x - y).abs() <= 1e-3 * x.abs().max(y.abs()) + floor
+                    })
                 })
-            })
-            .count();
-        let share = matching as f64 / surface.len() as f64;
-        eprintln!(
-            "frame {t}: {:.2}% of {} points match, means {ma:.5} (CPU) {mb:.5} (GPU)",
-            100.0 * share,
-            surface.len()
-        );
-        let need = if t == 0 { 0.98 } else { 0.95 };
-        assert!(share >= need, "frame {t}: {:.2}% match", 100.0 * share);
-        assert!((ma - mb).abs() <= 1e-3 * ma, "frame {t}: means {ma} {mb}");
+                .count();
+            let share = matching as f64 / surface.len() as f64;
+            eprintln!(
+                "{name} frame {t}: {:.2}% of {} points match, means {ma:.5} (CPU) {mb:.5} (GPU)",
+                100.0 * share,
+                surface.len()
+            );
+            let need = if t == 0 { first } else { later };
+            assert!(
+                share >= need,
+                "{name} frame {t}: {:.2}% match",
+                100.0 * share
+            );
+            assert!(
+                (ma - mb).abs() <= 1e-3 * ma,
+                "{name} frame {t}: means {ma} {mb}"
+            );
+        }
     }
 }
 
@@ -391,63 +383,58 @@ fn pf_white_furnace_gives_the_albedo() {
 }
 
 #[test]
-fn render_pf_on_the_gpu_matches_the_cpu_through_the_command_line() {
+fn render_and_stream_pf_on_the_gpu_match_the_cpu() {
     let Some(_) = context() else { return };
-    // `dynibl render --method pf` over 6 frames of the synthetic sky (a moving sun, drifting
-    // clouds) on both devices with the binary-search sampler: the same random numbers, so the
-    // last frame's pixels agree to 0.2% in the mean relative difference (measured: 7e-5, from
-    // the few points whose trajectories part), and the log names the adapter.
-    let dir = tempfile::tempdir().unwrap();
-    let mut images = Vec::new();
-    for device in ["cpu", "gpu"] {
-        let pattern = dir.path().join(format!("{device}.%04d.exr"));
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dynibl"))
-            .args([
-                "render",
-                "--scene",
-                "builtin:sphere-plane",
-                "--env",
-                "synthetic",
-                "--env-size",
-                "128x64",
-                "--frames",
-                "0-5",
-                "--method",
-                "pf",
-                "--spp",
-                "8",
-                "--size",
-                "32x32",
-                "--env-sampler",
-                "binary",
-                "--device",
-                device,
-                "-v",
-                "-o",
-                pattern.to_str().unwrap(),
-            ])
-            .output()
-            .unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "{device}: {stderr}");
-        if device == "gpu" {
-            assert!(stderr.contains("rendering on"), "{stderr}");
+    // `dynibl render` (frame by frame) and `dynibl stream` (through the pipeline) with
+    // `--method pf` over 6 frames of the synthetic sky (a moving sun, drifting clouds) on both
+    // devices with the binary-search sampler: the same random numbers, so the last frame's
+    // pixels agree to 0.2% in the mean relative difference (measured: 7e-5 on both, from the
+    // few points whose trajectories part), and the log names the adapter.
+    for command in ["render", "stream"] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut images = Vec::new();
+        for device in ["cpu", "gpu"] {
+            let pattern = dir.path().join(format!("{device}.%04d.exr"));
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_dynibl"))
+                .args([
+                    command,
+                    "--scene",
+                    "builtin:sphere-plane",
+                    "--env",
+                    "synthetic",
+                    "--env-size",
+                    "128x64",
+                    "--frames",
+                    "0-5",
+                    "--method",
+                    "pf",
+                    "--spp",
+                    "8",
+                    "--size",
+                    "32x32",
+                    "--env-sampler",
+                    "binary",
+                    "--device",
+                    device,
+                    "-v",
+                    "-o",
+                    pattern.to_str().unwrap(),
+                ])
+                .output()
+                .unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert!(out.status.success(), "{command} {device}: {stderr}");
+            if device == "gpu" {
+                assert!(stderr.contains("rendering on"), "{stderr}");
+            }
+            images.push(
+                dynibl::io::exr::read_exr(dir.path().join(format!("{device}.0005.exr"))).unwrap(),
+            );
         }
-        images.push(
-            dynibl::io::exr::read_exr(dir.path().join(format!("{device}.0005.exr"))).unwrap(),
-        );
+        let mean = common::mean_relative_difference(&images[0], &images[1]);
+        eprintln!("{command} pf: mean relative difference GPU vs CPU {mean:.2e}");
+        assert!(mean < 2e-3, "{command}: {mean}");
     }
-    let (cpu, gpu) = (&images[0], &images[1]);
-    assert_eq!((cpu.width(), cpu.height()), (gpu.width(), gpu.height()));
-    let mut total = 0.0f64;
-    for (a, b) in cpu.texels().iter().zip(gpu.texels()) {
-        for c in 0..3 {
-            total += ((a[c] - b[c]).abs() / a[c].abs().max(1e-3)) as f64;
-        }
-    }
-    let mean = total / (3 * cpu.texels().len()) as f64;
-    eprintln!("render pf: mean relative difference GPU vs CPU {mean:.2e}");
-    assert!(mean < 2e-3, "{mean}");
 }
 
 #[test]

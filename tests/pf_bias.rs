@@ -16,11 +16,12 @@
 //! particles). The filter before this design measured +1.3% at frame 1 and +2.8–3.1% from frame
 //! 5 on in this setting.
 
+mod common;
+
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::scene::{LoadOptions, Scene};
-use dynibl::source::{self, SourceOptions};
 use glam::Vec3;
 use rayon::prelude::*;
 use statrs::distribution::{ContinuousCDF, Normal};
@@ -33,10 +34,6 @@ const REFERENCE_SPP: u32 = 4096;
 const ALLOWED: f64 = 0.005;
 /// The bias the test must be able to detect, relative.
 const DETECT: f64 = 0.01;
-
-fn fixture(name: &str) -> String {
-    format!("{}/fixtures/hdri/{name}", env!("CARGO_MANIFEST_DIR"))
-}
 
 fn scene() -> (Scene, ShadingPoints) {
     let scene = Scene::load(
@@ -201,21 +198,7 @@ fn check_bias(label: &str, frames: &[EnvFrame], checks: &[u32]) -> f64 {
 
 /// `frames` frames of fixture `name` spinning at `deg_per_s` (30 frames per second).
 fn spinning(name: &str, deg_per_s: f64, frames: usize) -> Vec<EnvFrame> {
-    let mut src = source::open(
-        &fixture(name),
-        &SourceOptions {
-            frame_count: frames,
-            rotation_deg_per_s: deg_per_s,
-            ..Default::default()
-        },
-    )
-    .expect("fixture opens");
-    let mut out = Vec::new();
-    while let Some(mut f) = src.next_frame().expect("fixture frame") {
-        dynibl::filter::sanitise(&mut f);
-        out.push(f);
-    }
-    out
+    common::spinning_hdri(name, deg_per_s, frames)
 }
 
 /// Fixture `name` with the texels brighter than 1% of its peak (the sun) scaled by

@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests: estimator parameters, a tessellated sphere, a sky
-//! with a small bright sun, and Pearson's chi-square statistic with pooling of small cells.
+//! with a small bright sun, Pearson's chi-square statistic with pooling of small cells, the
+//! fixture HDRIs spinning, and the GPU context of the GPU tests.
 //!
 //! Each test file that uses them declares `mod common;`; a file uses only some of them.
 #![allow(dead_code)]
@@ -112,4 +113,64 @@ pub fn dynibl_with_stdin(args: &[&str], stdin: Vec<u8>) -> std::process::Output 
     let out = child.wait_with_output().unwrap();
     writer.join().unwrap();
     out
+}
+
+/// `frames` frames of `fixtures/hdri/{name}` spinning about +Y at `deg_per_s` (30 frames per
+/// second), sanitised as the renderer's filter stage does.
+pub fn spinning_hdri(name: &str, deg_per_s: f64, frames: usize) -> Vec<EnvFrame> {
+    let path = format!("{}/fixtures/hdri/{name}", env!("CARGO_MANIFEST_DIR"));
+    let mut src = dynibl::source::open(
+        &path,
+        &dynibl::source::SourceOptions {
+            frame_count: frames,
+            rotation_deg_per_s: deg_per_s,
+            ..Default::default()
+        },
+    )
+    .expect("fixture opens");
+    let mut out = Vec::new();
+    while let Some(mut f) = src.next_frame().expect("fixture frame") {
+        dynibl::filter::sanitise(&mut f);
+        out.push(f);
+    }
+    out
+}
+
+/// One GPU context for the whole test binary (tests run on threads; the device is shared), or
+/// `None` with one skip line when there is no adapter — except under `CI=true`, where CI
+/// installs lavapipe (`scripts/install-deps`), so no adapter means a broken install: a panic.
+pub fn gpu_context() -> Option<&'static dynibl::gpu::GpuContext> {
+    static CONTEXT: std::sync::OnceLock<Option<dynibl::gpu::GpuContext>> =
+        std::sync::OnceLock::new();
+    let ctx = CONTEXT.get_or_init(|| match dynibl::gpu::GpuContext::new() {
+        Ok(ctx) => {
+            eprintln!("GPU tests on {}", ctx.description());
+            Some(ctx)
+        }
+        Err(e) => {
+            if std::env::var("CI").is_ok_and(|v| v == "true") {
+                panic!(
+                    "CI=true but {e}: install Mesa's lavapipe (scripts/install-deps installs \
+                     mesa-vulkan-drivers and libvulkan1)"
+                );
+            }
+            None
+        }
+    });
+    if ctx.is_none() {
+        eprintln!("skipped: no GPU adapter (install mesa-vulkan-drivers for lavapipe)");
+    }
+    ctx.as_ref()
+}
+
+/// The mean over texels and channels of `|a − b| / max(|a|, 10⁻³)`.
+pub fn mean_relative_difference(a: &EnvFrame, b: &EnvFrame) -> f64 {
+    assert_eq!((a.width(), a.height()), (b.width(), b.height()));
+    let mut total = 0.0f64;
+    for (x, y) in a.texels().iter().zip(b.texels()) {
+        for c in 0..3 {
+            total += ((x[c] - y[c]).abs() / x[c].abs().max(1e-3)) as f64;
+        }
+    }
+    total / (3 * a.texels().len()) as f64
 }
