@@ -189,6 +189,7 @@ fn mean_and_se(values: &[f64]) -> (f64, f64) {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)] // frame and region index the cells of means[side][frame][region]
 fn pf_over_30_frames_is_statistically_the_cpu_filter() {
     let Some(ctx) = context() else { return };
     // sphere-plane at 32², 8 particles, sunset.exr spinning at 30°/s with its sun switched on at

@@ -189,10 +189,10 @@ impl GpuContext {
 /// its state on the device ([`particle_filter::GpuParticleFilter`]).
 #[derive(Debug)]
 pub enum GpuEstimator {
-    /// `env`, `brdf`, `mis`, `bir`.
-    PerFrame(estimator::GpuPerFrame),
+    /// `env`, `brdf`, `mis`, `bir` (each variant boxed: they hold kilobytes of buffer handles).
+    PerFrame(Box<estimator::GpuPerFrame>),
     /// `pf`.
-    Filter(particle_filter::GpuParticleFilter),
+    Filter(Box<particle_filter::GpuParticleFilter>),
 }
 
 impl GpuEstimator {
@@ -209,12 +209,12 @@ impl GpuEstimator {
         points: scene::GpuPoints,
     ) -> Result<Self> {
         Ok(match method {
-            crate::estimator::Method::ParticleFilter => GpuEstimator::Filter(
+            crate::estimator::Method::ParticleFilter => GpuEstimator::Filter(Box::new(
                 particle_filter::GpuParticleFilter::with_points(ctx, config, scene, points)?,
-            ),
-            _ => GpuEstimator::PerFrame(estimator::GpuPerFrame::with_points(
+            )),
+            _ => GpuEstimator::PerFrame(Box::new(estimator::GpuPerFrame::with_points(
                 ctx, method, config, scene, points,
-            )?),
+            )?)),
         })
     }
 
