@@ -403,24 +403,38 @@ impl Evaluation<'_> {
             let mut seconds = 0.0f64;
             let mut flicker = FlickerAccumulator::default();
             let mut signed = 0.0;
-            for k in 0..n_frames {
-                let input = FrameInput {
-                    env: &self.frames[k],
-                    distribution: &self.distributions[k],
-                    position: k as u32,
-                };
+            // Frames come back in order, later than they went in for a method that looks
+            // ahead (the smoother), the last ones from `drain`.
+            let mut written = 0usize;
+            for k in 0..=n_frames {
                 let t = self.clock.now();
-                let (image, stats) = est.render(self.points, self.bvh, &input);
+                let done = if k < n_frames {
+                    let input = FrameInput {
+                        env: &self.frames[k],
+                        distribution: &self.distributions[k],
+                        position: k as u32,
+                    };
+                    est.submit(self.points, self.bvh, &input)
+                } else {
+                    est.drain(self.points, self.bvh)
+                };
                 seconds += self.clock.now() - t;
-                rays += stats.shadow_rays;
-                surface += stats.surface_points;
-                let e = image_error(&image.pixels, &self.reference[k]);
-                mse_per_frame[k] += e.mse;
-                rel_mse += e.rel_mse;
-                signed += e.mean_signed;
-                flicker.push(&image.pixels, &self.reference[k]);
-                for (m, p) in mean_image[k].iter_mut().zip(&image.pixels) {
-                    *m += *p;
+                for (image, stats) in done {
+                    let j = written;
+                    written += 1;
+                    rays += stats.shadow_rays;
+                    surface += stats.surface_points;
+                    if j >= n_frames {
+                        continue;
+                    }
+                    let e = image_error(&image.pixels, &self.reference[j]);
+                    mse_per_frame[j] += e.mse;
+                    rel_mse += e.rel_mse;
+                    signed += e.mean_signed;
+                    flicker.push(&image.pixels, &self.reference[j]);
+                    for (m, p) in mean_image[j].iter_mut().zip(&image.pixels) {
+                        *m += *p;
+                    }
                 }
             }
             fastest = fastest.min(seconds);

@@ -13,6 +13,7 @@ use dynibl::estimator::particle_filter::{
     KernelMix, NormaliserOptions, PfOptions, ResamplingScheme,
 };
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
+use dynibl::estimator::smoother::SmootherOptions;
 use dynibl::estimator::{EstimatorConfig, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
 use dynibl::io::exr::{Compression, ExrWriteOptions, Precision};
@@ -290,6 +291,10 @@ pub struct EstimatorArgs {
     /// Reservoirs: keep occluded samples' weight for the next frame (no visibility reuse).
     #[arg(long, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
     pub restir_no_visibility_reuse: bool,
+    /// Smoother: lookahead in frames; each frame is written once the frame this many after it
+    /// has been seen (0: the forward filter alone, as `pf`; default: the whole sequence).
+    #[arg(long, value_name = "L", help_heading = "Smoother (--method smoother)")]
+    pub window: Option<u32>,
 }
 
 fn parse_kernel_mix(s: &str) -> Result<KernelMix, String> {
@@ -428,6 +433,10 @@ impl EstimatorArgs {
                 },
                 bright_rays: self.pf_bright_rays,
             },
+            smoother: SmootherOptions {
+                window: self.window,
+                ..base.smoother
+            },
             restir: RestirOptions {
                 history_cap: self.restir_history_cap,
                 visibility_reuse: !self.restir_no_visibility_reuse,
@@ -449,7 +458,7 @@ pub struct RenderOptions {
     #[arg(long, default_value = "builtin:sphere-plane")]
     pub scene: String,
     /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
-    /// restir-unbiased.
+    /// restir-unbiased, smoother (the particle filter forward and backward, see --window).
     #[arg(long, default_value = "mis")]
     pub method: Method,
     /// Light samples (shadow rays) per shading point per frame (1 to 65536).

@@ -114,4 +114,27 @@ impl FrameRenderer for Renderer {
             Renderer::Gpu(g) => g.1.render(&g.0, input),
         }
     }
+
+    fn render_frames(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
+        match self {
+            Renderer::Cpu(e) => Ok(e.submit(points, bvh, input)),
+            Renderer::Gpu(g) => Ok(vec![g.1.render(&g.0, input)?]),
+        }
+    }
+
+    fn finish_frames(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
+        match self {
+            Renderer::Cpu(e) => Ok(e.drain(points, bvh)),
+            Renderer::Gpu(_) => Ok(Vec::new()),
+        }
+    }
 }

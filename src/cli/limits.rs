@@ -66,7 +66,8 @@ impl RenderMemory {
         let per_point = size(size_of::<ShadingPoint>()) + 2 * size(size_of::<PointEstimate>());
         let state = match self.method {
             // Particles, their copy for resampling, candidates and per-point state.
-            Method::ParticleFilter => {
+            // The smoother's two filters share the particles.
+            Method::ParticleFilter | Method::Smoother => {
                 points.saturating_mul(spp.saturating_mul(3 * size(size_of::<Particle>())) + 64)
             }
             // Reservoirs of this frame and the last, and the spatial pass's copy.

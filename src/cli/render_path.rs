@@ -14,7 +14,8 @@ use super::outputs::{self, Output, OutputLocks};
 use super::progress;
 use super::signals::Interrupt;
 use dynibl::Error;
-use dynibl::estimator::{FrameInput, RenderStats, ShadingPoints};
+use dynibl::estimator::smoother::Smoother;
+use dynibl::estimator::{FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::RenderedFrame;
 use dynibl::io::pfm::PfmRowOrder;
 use dynibl::io::pfm::PfmWriter;
@@ -254,15 +255,41 @@ impl RenderPath<'_> {
         } = open()?;
         inputs.extend(scene_file(&r.scene));
         let locks = outputs::prepare(&outputs.files(), &inputs, frames.as_deref())?;
+        let env_texels = source.size().map(|(w, h)| u64::from(w) * u64::from(h));
+        // The smoother holds its window's frames (the whole sequence without a window).
+        let window = (r.method == Method::Smoother)
+            .then(|| r.estimator_config().smoother.window)
+            .map(|l| l.map_or(source.len_hint().unwrap_or(1) as u64, |l| u64::from(l) + 1));
         let memory = RenderMemory {
             size,
             pixel_samples: r.pixel_samples,
             spp: r.spp,
             method: r.method,
-            env_texels: source.size().map(|(w, h)| u64::from(w) * u64::from(h)),
-            frames_in_flight: schedule.frames_in_flight(),
+            env_texels,
+            frames_in_flight: schedule.frames_in_flight() + window.unwrap_or(0),
         };
         limits::ensure_memory(&schedule.describe(size, memory.points()), memory.bytes())?;
+        if let Some(held) = window {
+            let per_frame = Smoother::bytes_per_window_frame(memory.points(), env_texels.unwrap_or(0));
+            let lookahead = match r.estimator_config().smoother.window {
+                Some(0) => "window 0: the forward filter alone, no frame held".into(),
+                Some(l) => format!("window {l}: latency {l} frames, {} frames held", l + 1),
+                None => "no window: the whole sequence held".into(),
+            };
+            eprintln!(
+                "smoother, {lookahead}; {} bytes per shading point and {} per environment texel \
+                 per held frame, {:.1} MB per held frame{}",
+                size_of::<glam::Vec3>(),
+                per_frame.saturating_sub(memory.points() * size_of::<glam::Vec3>() as u64)
+                    / env_texels.unwrap_or(1).max(1),
+                per_frame as f64 / 1e6,
+                if r.estimator_config().smoother.window.is_some() || source.len_hint().is_some() {
+                    format!(", {:.1} MB in all", (per_frame * held) as f64 / 1e6)
+                } else {
+                    String::new()
+                }
+            );
+        }
         let points = ShadingPoints::build(&scene, r.pixel_samples);
         tracing::info!(
             "scene {}: {}x{}, {} triangles, {} surface points, ready in {:.2?}",
@@ -345,7 +372,7 @@ impl Run<'_> {
             mut job,
             mut sinks,
         } = self;
-        let mut frames = 0u32;
+        let (mut frames, mut position) = (0u32, 0u32);
         let mut stats = RenderStats::default();
         let mut render_time = Duration::ZERO;
         let mut spare = None;
@@ -355,16 +382,30 @@ impl Run<'_> {
                 let input = FrameInput {
                     env: &env,
                     distribution: &distribution,
-                    position: frames,
+                    position,
                 };
                 let start = Instant::now();
-                let (image, work) = job.estimator.render_frame(job.points, job.bvh, &input)?;
+                let done = job.estimator.render_frames(job.points, job.bvh, &input)?;
                 render_time += start.elapsed();
+                for (image, work) in done {
+                    stats += work;
+                    for sink in &mut sinks {
+                        sink.write(&image)?;
+                    }
+                    frames += 1;
+                }
+                spare = Some(distribution);
+                position += 1;
+            }
+            // A stop on a signal also writes the frames held back for their lookahead.
+            let start = Instant::now();
+            let done = job.estimator.finish_frames(job.points, job.bvh)?;
+            render_time += start.elapsed();
+            for (image, work) in done {
                 stats += work;
                 for sink in &mut sinks {
                     sink.write(&image)?;
                 }
-                spare = Some(distribution);
                 frames += 1;
             }
             Ok(())

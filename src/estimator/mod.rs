@@ -25,6 +25,7 @@ pub mod particle_filter;
 pub mod per_frame;
 pub mod restir;
 pub mod shading;
+pub mod smoother;
 
 pub use shading::{ShadingPoint, ShadingPoints, SurfacePoint};
 
@@ -53,6 +54,8 @@ pub enum Method {
         /// Whether the unbiased variant (extra visibility checks for reused samples) is used.
         unbiased: bool,
     },
+    /// The two-filter smoother: the particle filter forward and backward, merged.
+    Smoother,
 }
 
 impl Method {
@@ -68,6 +71,7 @@ impl Method {
             Method::ParticleFilter => "pf",
             Method::Restir { unbiased: false } => "restir",
             Method::Restir { unbiased: true } => "restir-unbiased",
+            Method::Smoother => "smoother",
         }
     }
 }
@@ -85,10 +89,11 @@ impl std::str::FromStr for Method {
             "pf" => Method::ParticleFilter,
             "restir" => Method::Restir { unbiased: false },
             "restir-unbiased" => Method::Restir { unbiased: true },
+            "smoother" => Method::Smoother,
             _ => {
                 return Err(format!(
-                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env, bir-brdf, pf, restir or \
-                     restir-unbiased)"
+                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env, bir-brdf, pf, restir, \
+                     restir-unbiased or smoother)"
                 ));
             }
         })
@@ -185,6 +190,8 @@ pub struct EstimatorConfig {
     pub pf: particle_filter::PfOptions,
     /// The reservoir method's options (`restir`, `restir-unbiased`).
     pub restir: restir::RestirOptions,
+    /// The smoother's options (`smoother`; its filters read `pf`).
+    pub smoother: smoother::SmootherOptions,
 }
 
 impl Default for EstimatorConfig {
@@ -195,6 +202,7 @@ impl Default for EstimatorConfig {
             seed: 0,
             pf: particle_filter::PfOptions::default(),
             restir: restir::RestirOptions::default(),
+            smoother: smoother::SmootherOptions::default(),
         }
     }
 }
@@ -212,6 +220,29 @@ pub trait Estimator: Send {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats);
+
+    /// Takes one frame and returns the frames now complete, in sequence order: for an estimator
+    /// without lookahead (the default) this frame's image; for one that looks ahead
+    /// ([`Self::latency`]), the frames whose lookahead has now been seen, maybe none.
+    fn submit(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Vec<(RenderedFrame, RenderStats)> {
+        vec![self.render(points, bvh, input)]
+    }
+
+    /// At the end of the sequence: the frames still held back, in order (none by default).
+    fn drain(&mut self, _points: &ShadingPoints, _bvh: &Bvh) -> Vec<(RenderedFrame, RenderStats)> {
+        Vec::new()
+    }
+
+    /// The most frames a frame is held back before [`Self::submit`] returns it: 0 by default,
+    /// `None` for the whole sequence.
+    fn latency(&self) -> Option<u32> {
+        Some(0)
+    }
 }
 
 /// The estimator for `method`, with the options in `config` that apply to it.
@@ -227,6 +258,7 @@ pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> 
             config,
             config.restir,
         )),
+        Method::Smoother => Box::new(smoother::Smoother::new(config)),
     }
 }
 

@@ -199,6 +199,33 @@ pub trait FrameRenderer: Send {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> Result<(RenderedFrame, RenderStats)>;
+
+    /// Takes one frame and returns the frames now complete, in order (see
+    /// [`Estimator::submit`]): by default this frame's image.
+    ///
+    /// # Errors
+    /// As [`Self::render_frame`].
+    fn render_frames(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>> {
+        Ok(vec![self.render_frame(points, bvh, input)?])
+    }
+
+    /// At the end of the stream: the frames still held back, in order (see
+    /// [`Estimator::drain`]; none by default).
+    ///
+    /// # Errors
+    /// As [`Self::render_frame`].
+    fn finish_frames(
+        &mut self,
+        _points: &ShadingPoints,
+        _bvh: &Bvh,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>> {
+        Ok(Vec::new())
+    }
 }
 
 impl<E: Estimator + ?Sized> FrameRenderer for Box<E> {
@@ -213,6 +240,23 @@ impl<E: Estimator + ?Sized> FrameRenderer for Box<E> {
         input: &FrameInput<'_>,
     ) -> Result<(RenderedFrame, RenderStats)> {
         Ok(self.render(points, bvh, input))
+    }
+
+    fn render_frames(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>> {
+        Ok(self.submit(points, bvh, input))
+    }
+
+    fn finish_frames(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+    ) -> Result<Vec<(RenderedFrame, RenderStats)>> {
+        Ok(self.drain(points, bvh))
     }
 }
 

@@ -169,6 +169,53 @@ fn transform<I, O>(
     }
 }
 
+/// [`transform`] for a stage whose work may hold items back: each received item gives zero or
+/// more items to send, and when the input ends `finish` gives the ones still held.
+fn transform_many<I, O>(
+    stats: &mut StageStats,
+    cursor: &mut Cursor,
+    rx: &Receiver<Item<I>>,
+    (tx, downstream): (&Sender<Item<O>>, &Receiver<()>),
+    mut work: impl FnMut(Item<I>, &mut StageStats) -> Result<Vec<Item<O>>>,
+    finish: impl FnOnce(&mut StageStats) -> Result<Vec<Item<O>>>,
+) -> Result<()> {
+    let send_all = |items: Vec<Item<O>>, stats: &mut StageStats| {
+        for out in items {
+            if !send_timed(tx, out, stats) {
+                return false;
+            }
+            stats.frames += 1;
+        }
+        true
+    };
+    loop {
+        let t = Instant::now();
+        let received = select! {
+            recv(rx) -> item => item.ok(),
+            recv(downstream) -> _ => return Ok(()),
+        };
+        stats.starved += t.elapsed();
+        let Some(item) = received else {
+            break;
+        };
+        *cursor = Cursor {
+            position: item.position,
+            frame: Some(item.frame),
+        };
+        let t = Instant::now();
+        let out = work(item, stats);
+        stats.busy += t.elapsed();
+        if !send_all(out?, stats) {
+            return Ok(());
+        }
+    }
+    let t = Instant::now();
+    let out = finish(stats);
+    stats.busy += t.elapsed();
+    send_all(out?, stats);
+    Ok(())
+}
+
 /// Starts the source stage on a thread of its own (not scoped: a source blocked reading its
 /// input can be left behind). Returns the frames and, once the thread ends, its outcome.
 pub(crate) fn source(
@@ -263,12 +310,33 @@ pub(crate) fn render<'s, 'a: 's>(
         .spawn_scoped(scope, move || {
             let _alive = alive;
             let (mut stats, mut cursor) = (StageStats::default(), Cursor::default());
+            // The positions and numbers of the frames handed to the estimator and not yet
+            // rendered (an estimator with lookahead returns them later, in order).
+            let pending = std::cell::RefCell::new(std::collections::VecDeque::new());
             let run = catch_unwind(AssertUnwindSafe(|| {
-                transform(
+                let label = |done: Vec<(RenderedFrame, crate::estimator::RenderStats)>,
+                             stats: &mut StageStats| {
+                    let mut pending = pending.borrow_mut();
+                    done.into_iter()
+                        .map(|(image, work)| {
+                            stats.shadow_rays += work.shadow_rays;
+                            stats.shading_samples += work.shading_samples;
+                            let (position, frame) =
+                                pending.pop_front().unwrap_or((0, image.number));
+                            Item {
+                                position,
+                                frame,
+                                value: image,
+                            }
+                        })
+                        .collect::<Vec<_>>()
+                };
+                let job = std::cell::RefCell::new(&mut job);
+                transform_many(
                     &mut stats,
                     &mut cursor,
                     &rx,
-                    Some((&tx, &downstream)),
+                    (&tx, &downstream),
                     |item, stats| {
                         let (env, distribution) = &item.value;
                         let input = FrameInput {
@@ -276,18 +344,18 @@ pub(crate) fn render<'s, 'a: 's>(
                             distribution,
                             position: u32::try_from(item.position).unwrap_or(u32::MAX),
                         };
-                        let (image, work) =
-                            job.estimator.render_frame(job.points, job.bvh, &input)?;
-                        stats.shadow_rays += work.shadow_rays;
-                        stats.shading_samples += work.shading_samples;
+                        pending.borrow_mut().push_back((item.position, item.frame));
+                        let job = &mut **job.borrow_mut();
+                        let done = job.estimator.render_frames(job.points, job.bvh, &input)?;
                         let (_, distribution) = item.value;
                         // A full or closed return channel only costs the filter an allocation.
                         let _ = recycle.try_send(distribution);
-                        Ok(Item {
-                            position: item.position,
-                            frame: item.frame,
-                            value: image,
-                        })
+                        Ok(label(done, stats))
+                    },
+                    |stats| {
+                        let job = &mut **job.borrow_mut();
+                        let done = job.estimator.finish_frames(job.points, job.bvh)?;
+                        Ok(label(done, stats))
                     },
                 )
             }));

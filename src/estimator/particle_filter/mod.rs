@@ -528,6 +528,24 @@ impl ParticleFilter {
         (self.radiance.clone(), stats)
     }
 
+    /// Advances the filter by one frame at the shading points of an image (state kept per
+    /// point, as in [`Estimator::render`]) without making the image; [`Self::estimates`] then
+    /// holds each point's estimate.
+    pub fn advance(
+        &mut self,
+        points: &[ShadingPoint],
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> RenderStats {
+        self.step(points, bvh, input)
+    }
+
+    /// The last frame's estimate per shading point (0 for background points; empty before the
+    /// first frame).
+    pub fn estimates(&self) -> &[Vec3] {
+        &self.radiance
+    }
+
     /// Advances every point by one frame, leaving the estimates in `self.radiance`.
     fn step<P: AsSurface>(
         &mut self,
