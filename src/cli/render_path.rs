@@ -259,7 +259,11 @@ impl RenderPath<'_> {
         // The smoother holds its window's frames (the whole sequence without a window).
         let window = (r.method == Method::Smoother)
             .then(|| r.estimator_config().smoother.window)
-            .map(|l| l.map_or(source.len_hint().unwrap_or(1) as u64, |l| u64::from(l) + 1));
+            .map(|l| {
+                l.map_or(source.len_hint().unwrap_or(1) as u64, |l| {
+                    u64::from(l.min(1) * (l + 1))
+                })
+            });
         let memory = RenderMemory {
             size,
             pixel_samples: r.pixel_samples,
@@ -270,7 +274,8 @@ impl RenderPath<'_> {
         };
         limits::ensure_memory(&schedule.describe(size, memory.points()), memory.bytes())?;
         if let Some(held) = window {
-            let per_frame = Smoother::bytes_per_window_frame(memory.points(), env_texels.unwrap_or(0));
+            let per_frame =
+                Smoother::bytes_per_window_frame(memory.points(), env_texels.unwrap_or(0));
             let lookahead = match r.estimator_config().smoother.window {
                 Some(0) => "window 0: the forward filter alone, no frame held".into(),
                 Some(l) => format!("window {l}: latency {l} frames, {} frames held", l + 1),
@@ -279,9 +284,8 @@ impl RenderPath<'_> {
             eprintln!(
                 "smoother, {lookahead}; {} bytes per shading point and {} per environment texel \
                  per held frame, {:.1} MB per held frame{}",
-                size_of::<glam::Vec3>(),
-                per_frame.saturating_sub(memory.points() * size_of::<glam::Vec3>() as u64)
-                    / env_texels.unwrap_or(1).max(1),
+                Smoother::BYTES_PER_POINT,
+                Smoother::BYTES_PER_TEXEL,
                 per_frame as f64 / 1e6,
                 if r.estimator_config().smoother.window.is_some() || source.len_hint().is_some() {
                     format!(", {:.1} MB in all", (per_frame * held) as f64 / 1e6)

@@ -1,6 +1,7 @@
-//! The two-filter smoother for recorded HDR video (`--method smoother`): a forward particle
-//! filter, a backward one run over the frames in reverse, and a precision-weighted merge in which
-//! each frame's observations count once (Briers, Doucet & Maskell 2010).
+//! The two-filter smoother for recorded HDR video (`--method smoother`): the particle filter's
+//! estimates as observations, a forward Kalman filter and a backward information filter over
+//! them through an unbiased estimate of the change between frames, and a precision-weighted merge
+//! in which each frame's observation counts once (Briers, Doucet & Maskell 2010).
 //!
 //! ## Model
 //! Per shading point and colour channel `c` the latent state is the frame's integral
@@ -9,87 +10,91 @@
 //! θ_{t,c} = ∫ f_c cos V L_{t,c} dω ,
 //! ```
 //!
-//! the reflected radiance that every estimator renders. The scene, the camera and so `V` are
-//! static; only the environment `L_t` changes, and it is *known*: the recorded frames are inputs
-//! (controls), not observations. What is observed, at random, is visibility — the shadow rays a
-//! filter traces in frame `t`.
+//! the reflected radiance every estimator renders. The scene, the camera and so `V` are static;
+//! only the environment `L_t` changes, and it is *known*: the recorded frames are inputs, not
+//! observations.
 //!
-//! * **Transition.** `θ_t − θ_{t+1} = ∫ f cos V (L_t − L_{t+1}) dω` exactly. The change is
-//!   estimated from the two recorded frames themselves, with its own random numbers and `R`
-//!   shadow rays ([`SmootherOptions::transition_rays`]): the map's change is split into the mass
-//!   that vanishes going back from `t + 1` to `t` and the mass that appears,
+//! * **Observations.** `y_t`, the particle filter's estimate of frame `t` ([`ParticleFilter`],
+//!   run forward over the sequence with the run's seed): unbiased for `θ_t` to its `O(1/N)`
+//!   self-normalisation term (measured within 0.5% in `tests/pf_bias.rs`). Its variance is
+//!   modelled as `R_t = σ² / a(k_t)`, where `k_t` is the number of frames the filter has run and
+//!   `a(k) = 1 − ½ · 0.8^{k−1}` (its first frame, BIR, about half as precise as its steady state;
+//!   its particles and carried residual reach their memory within about ten frames).
+//! * **Transition.** `θ_t − θ_{t+1} = ∫ f cos V (L_t − L_{t+1}) dω` exactly. The change
+//!   `D_t` is estimated from the two recorded frames themselves, with its own random numbers and
+//!   `R` shadow rays ([`SmootherOptions::transition_rays`]): the map's change is split into the
+//!   mass that vanishes from `t` to `t + 1` and the mass that appears,
 //!   `ΔL⁺ = (L_t − L_{t+1})⁺` and `ΔL⁻ = (L_{t+1} − L_t)⁺` per channel (the particle filter's
-//!   persisting/appearing split, reversed), and each part is sampled from its own luminance
-//!   distribution,
+//!   persisting/appearing split, and reversed for the backward pass), each part sampled from
+//!   its own luminance distribution:
 //!
 //!   ```text
-//!   D̂_{t+1→t} = (1/R⁺) Σ f cos V ΔL⁺ / p⁺  −  (1/R⁻) Σ f cos V ΔL⁻ / p⁻ ,
+//!   D̂_t = (1/R⁺) Σ f cos V ΔL⁺ / p⁺  −  (1/R⁻) Σ f cos V ΔL⁻ / p⁻
 //!   ```
 //!
-//!   unbiased for `θ_t − θ_{t+1}` (each density is positive wherever its part is). Where a sun
-//!   moves, `ΔL⁺` and `ΔL⁻` are its trailing and leading edges; each term is exact where those
-//!   texels are wholly visible or wholly blocked from the point, so only a penumbra is left to
-//!   chance. Where the map did not change, `D̂ = 0` without a ray.
-//! * **Forward filter.** The particle filter [`ParticleFilter`] over frames `0…t`, with its own
-//!   random numbers: its estimate `m_t` is unbiased for `θ_t` (to its `O(1/N)` self-normalisation
-//!   term, measured within 0.5% in `tests/pf_bias.rs`) and uses the rays of frames `≤ t` only.
-//! * **Backward information filter.** A second particle filter, with independent random numbers
-//!   (its own seed), run from the last frame of the window down to `t + 1`, each frame's births
-//!   and reweighting using the reversed split (`min(γ_t, γ_{t+1})` persists,
-//!   `(γ_t − γ_{t+1})⁺` appears). It starts from the artificial prior of its initialisation (BIR
-//!   at the window's last frame, which carries no information about the frames before it), and
-//!   its estimate `b_{t+1}` uses the rays of frames `≥ t + 1` only. Predicted to frame `t`
-//!   through the transition: `b_{t|t+1} = b_{t+1} + D̂_{t+1→t}`.
-//! * **Merge.** By precision: `θ̂_t = (1 − λ_t) m_t + λ_t b_{t|t+1}` with
-//!   `λ_t = P_b⁻¹ / (P_f⁻¹ + P_b⁻¹)`. Frame `t`'s rays enter through `m_t` alone, frames after
-//!   `t` through `b` alone: every observation counts once. The last frame of a window has no
-//!   backward part (`λ = 0`).
+//!   (with one ray, one part picked by its share of the changed mass and weighted by the inverse
+//!   of that share). It is unbiased for `θ_t − θ_{t+1}`: each density is positive wherever its
+//!   part is. Where a sun moves, `ΔL⁺` and `ΔL⁻` are its trailing and leading edges, and each
+//!   term is exact where those texels are wholly visible or wholly blocked from the point; where
+//!   the map did not change, `D̂ = 0` without a ray. Its variance is modelled as `σ² q_t`,
+//!   `q_t = (c_t / c₀)²`, with `c_t = Σ |ΔL| Ω / ½ Σ (L_t + L_{t+1}) Ω` the relative L1 change of
+//!   the map's luminance and `c₀` = [`CHANGE_SCALE`].
+//! * **Forward Kalman filter** (causal, carried from block to block):
+//!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + q_{t−1}`, gain
+//!   `K_t = P_{t|t−1} / (P_{t|t−1} + R_t)`, `m_t = m_{t|t−1} + K_t (y_t − m_{t|t−1})`,
+//!   `P_t = (1 − K_t) P_{t|t−1}`; it holds `y_0 … y_t`.
+//! * **Backward information filter**, from the last frame `e` of the block down, started from
+//!   an artificial prior of zero precision (so its first update is `y_e` alone):
+//!   `b_{s|s+1} = b_{s+1} + D̂_s`, `B_{s|s+1} = B_{s+1} + q_s`, then the update with `y_s` as
+//!   above. Predicted to frame `t`, `b_{t|t+1}` holds `y_{t+1} … y_e` only.
+//! * **Merge** by precision: `θ̂_t = (P_t⁻¹ m_t + B_{t|t+1}⁻¹ b_{t|t+1}) / (P_t⁻¹ + B_{t|t+1}⁻¹)`.
+//!   Frame `t`'s observation enters through `m_t` alone, every later one through `b` alone:
+//!   each counts once. The last frame of a block has no backward part.
 //!
-//! ## The gains and why the result is unbiased
+//! Why the filter's estimates as observations rather than independent per-frame estimates: per
+//! ray, the filter's estimate is far more precise than any per-frame one (on `sun-slow`,
+//! RMSE² × rays is 0.0105 for the filter against 0.64 for MIS), because its particles carry the
+//! visibility they found from frame to frame; observations of MIS quality would add almost
+//! nothing to it. The price: the filter's errors are correlated from frame to frame (its
+//! particles persist; a correlation of about 0.8 between consecutive frames at 50 particles on
+//! `sun-slow`), which the model ignores. The gains then expect more from averaging than it
+//! gives; the merge stays unbiased, but removes less error than the model says (README,
+//! "The smoother").
+//!
+//! ## Why the result is unbiased
 //! Any affine combination `Σ_s w_s (ŷ_s + D̂_{s→t})` with `Σ_s w_s = 1`, where `ŷ_s` is unbiased
 //! for `θ_s`, `D̂_{s→t}` is unbiased for `θ_t − θ_s`, and the weights are fixed independently of
 //! those estimates' random numbers, is unbiased for `θ_t`: its expectation is
-//! `Σ_s w_s (θ_s + θ_t − θ_s) = θ_t`. The merge is such a combination with two terms. Its
-//! gain `λ_t` comes from a *variance model* whose inputs are not random at all — the filters'
-//! ages and the two maps — so it cannot correlate with any estimate:
-//!
-//! * a particle filter that has run `k` frames has relative precision
-//!   `a(k) = 1 − ½ · 0.8^{k−1}` (its first frame, BIR, about half as precise as its steady state;
-//!   the particles and the normaliser's carried residual reach their memory within about ten
-//!   frames);
-//! * the transition adds relative variance `q_t = (c_t / c₀)²`, where
-//!   `c_t = Σ |ΔL| Ω / ½ Σ (L_t + L_{t+1}) Ω` is the relative L1 change of the map's luminance
-//!   between the two frames and `c₀ = 0.1`: a still map adds nothing, a light switching
-//!   (`c_t ≈ 0.3`) makes the backward part count about a tenth;
-//! * `P_f⁻¹ = a(k_f)`, `P_b = 1 / a(k_b) + q_t`.
-//!
-//! The model sets only how much variance the merge removes, never its mean. Each channel is
-//! clamped at 0 after the merge, as the filter itself does, which moves the mean only at
-//! near-black points.
+//! `Σ_s w_s (θ_s + θ_t − θ_s) = θ_t`. The forward filter, the backward filter and the merge are
+//! such combinations (by induction: `m_{t|t−1}` and `b_{t|t+1}` are unbiased for `θ_t`, and
+//! each update and the merge is a convex combination of two estimates of `θ_t`). Their gains
+//! come from the variance model, whose inputs are not random at all — the filter's age and the
+//! two maps — so no gain can correlate with an estimate; the model sets only how much variance
+//! the merge removes, never its mean. The transition's random numbers are its own, so `D̂` is
+//! unbiased whatever the observations did. Each channel is clamped at 0 after the merge (and
+//! only there), as the filter itself does, which moves the mean only at near-black points.
 //!
 //! ## Windows, latency and memory
-//! With [`SmootherOptions::window`] `L`, the frames are taken in blocks of `L + 1`: the forward
-//! filter runs over every frame as it arrives; when a block's last frame has been seen, the
-//! backward filter runs down the block and the block's frames are written, the first of them
-//! `L` frames late. A window of 0 is the forward filter alone: the same images as
-//! `--method pf` with the same options, bit for bit. Without a window the whole sequence is one
-//! block (offline). What the smoother holds per block frame: the forward estimate (12 bytes per
-//! shading point) and the frame's environment map with its sampling distribution
-//! ([`Smoother::bytes_per_window_frame`]); the two filters' particle state is that of two
-//! particle filters.
+//! With [`SmootherOptions::window`] `L`, the frames are taken in blocks of `L + 1`: the filter
+//! runs over every frame as it arrives; when a block's last frame has been seen, the block is
+//! smoothed and its frames are written, the first of them `L` frames late. A window of 0 is the
+//! filter alone: the same images as `--method pf` with the same options, bit for bit. Without
+//! a window the whole sequence is one block (offline). Per held frame the smoother keeps the
+//! filter's estimate (12 bytes per shading point) and the environment map (12 bytes per
+//! texel); smoothing a block adds, for its duration, the transitions and the forward filter's
+//! means (24 bytes per shading point per frame) and two difference maps with their sampling
+//! tables ([`Smoother::bytes_per_window_frame`]). Between blocks it carries the forward
+//! filter's last mean and map.
 //!
 //! ## Budget
-//! With a window, `--spp N` gives the forward filter `⌈N/2⌉` particles and the backward one
-//! `max(1, ⌊N/2⌋)`; the transition traces up to `R` rays per point and frame. Every ray of both
-//! filters and of the transition counts in [`RenderStats`], so `evaluate` compares the smoother
+//! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
+//! point and frame. Every ray counts in [`RenderStats`], so `evaluate` compares the smoother
 //! with the filter at equal total rays.
 //!
-//! Random numbers: the forward filter's are the particle filter's ((seed, position, point,
-//! sample)); the backward filter's are keyed by its own seed [`backward_seed`] and the frame key
-//! `2³¹ + (2³¹ − 1 − position)`, so that it meets every frame with positions increasing; the
-//! transition's by (seed, position of `t`, point, [`SAMPLE_TRANSITION`] + s), a sample range no
-//! stream of the filter uses. All are keyed by the shading point's global index, so an image
-//! does not depend on thread scheduling.
+//! Random numbers: the filter's are the particle filter's (seed, position, point, sample); the
+//! transition from frame `t` to `t + 1` draws from (seed, position of `t`, point,
+//! [`SAMPLE_TRANSITION`] + s), a sample range that no stream of the filter uses. All are keyed
+//! by the shading point's global index, so an image does not depend on thread scheduling.
 //!
 //! ## References
 //! - M. Briers, A. Doucet, S. Maskell, "Smoothing algorithms for state-space models", Annals of
@@ -116,10 +121,11 @@ use rayon::prelude::*;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SmootherOptions {
     /// The lookahead `L` in frames: frames are smoothed in blocks of `L + 1` and each is written
-    /// once the block's last frame has been seen (0: the forward filter alone; `None`: the whole
+    /// once the block's last frame has been seen (0: the filter alone; `None`: the whole
     /// sequence, offline).
     pub window: Option<u32>,
-    /// Shadow rays per point and frame for the transition estimate (default 2, at most 64).
+    /// Shadow rays per point and frame for the transition estimate (default 2, at most 64; 0 is
+    /// taken as 1).
     pub transition_rays: u32,
 }
 
@@ -140,19 +146,14 @@ impl SmootherOptions {
 /// The first `sample` key of the transition's random numbers: apart from the particle filter's
 /// streams (`0..M`, `2³⁰ + i`, `2³¹ + j`, the normaliser's `3·2³⁰ + …` and the top of the range).
 pub const SAMPLE_TRANSITION: u32 = 5 << 29;
-/// The backward filter's frame keys start here (`2³¹ + (2³¹ − 1 − position)`).
-const BACKWARD_FRAMES: u32 = u32::MAX;
-/// The scale of the map's relative change at which the transition's variance equals a filter's.
-const CHANGE_SCALE: f32 = 0.1;
-
-/// The backward filter's seed: a fixed function of the run's seed, so that its random numbers —
-/// the normaliser's common ones included — are independent of the forward filter's.
-pub fn backward_seed(seed: u32) -> u32 {
-    seed.wrapping_mul(0x9E37_79B9).rotate_left(13) ^ 0x5A0C_7E11
-}
+/// The transition's part choice with a single ray (after the samples' own keys).
+const CHOICE_SAMPLE: u32 = 2 * SmootherOptions::MAX_TRANSITION_RAYS;
+/// The relative change of the map `c₀` at which the transition's modelled variance equals the
+/// filter's (`q = (c / c₀)²`).
+pub const CHANGE_SCALE: f32 = 0.1;
 
 /// The relative precision of a particle filter that has run `frames` frames (module
-/// documentation, "The gains").
+/// documentation, "Observations").
 fn filter_precision(frames: u32) -> f32 {
     1.0 - 0.5 * 0.8f32.powi(frames.max(1) as i32 - 1)
 }
@@ -160,14 +161,21 @@ fn filter_precision(frames: u32) -> f32 {
 /// One frame held until its block is smoothed.
 struct Held {
     env: EnvFrame,
-    distribution: EnvDistribution,
     position: u32,
-    /// The forward filter's estimate per shading point.
-    forward: Vec<Vec3>,
-    /// Frames the forward filter had run, this one included.
-    forward_frames: u32,
-    /// The forward filter's work in this frame.
+    /// The filter's estimate per shading point, `y_t`.
+    observation: Vec<Vec3>,
+    /// Frames the filter had run, this one included.
+    filter_frames: u32,
+    /// The filter's work in this frame.
     stats: RenderStats,
+}
+
+/// The forward Kalman filter's state at the last frame of the previous block.
+struct Carried {
+    env: EnvFrame,
+    position: u32,
+    mean: Vec<Vec3>,
+    variance: f32,
 }
 
 /// The change between two frames, `ΔL⁺ = (L_t − L_{t+1})⁺` and `ΔL⁻ = (L_{t+1} − L_t)⁺`, with
@@ -253,7 +261,18 @@ impl Transition {
         rays: u32,
         rng: impl Fn(u32) -> SampleRng,
     ) -> (Vec3, u32) {
-        let (v, a) = (&self.vanishing, &self.appearing);
+        let (mut v, mut a) = (self.vanishing.as_ref(), self.appearing.as_ref());
+        // With one ray and both parts: one part, picked with probability by its share of the
+        // map's changed mass and weighted by its inverse (unbiased).
+        let mut scale = (1.0f32, 1.0f32);
+        if let (1, Some(dv), Some(da)) = (rays, v, a) {
+            let share = dv.integral() / (dv.integral() + da.integral());
+            if rng(CHOICE_SAMPLE).next_f32() < share {
+                (a, scale.0) = (None, 1.0 / share);
+            } else {
+                (v, scale.1) = (None, 1.0 / (1.0 - share));
+            }
+        }
         let (n_v, n_a) = match (v, a) {
             (Some(_), Some(_)) => (rays.div_ceil(2).max(1), (rays / 2).max(1)),
             (Some(_), None) => (rays.max(1), 0),
@@ -278,10 +297,10 @@ impl Transition {
         };
         let mut d = Vec3::ZERO;
         if let Some(v) = v {
-            d += part(v, n_v, 0);
+            d += scale.0 * part(v, n_v, 0);
         }
         if let Some(a) = a {
-            d -= part(a, n_a, n_v);
+            d -= scale.1 * part(a, n_a, n_v);
         }
         (d, traced)
     }
@@ -291,14 +310,19 @@ impl Transition {
 pub struct Smoother {
     config: EstimatorConfig,
     options: SmootherOptions,
-    forward: ParticleFilter,
+    filter: ParticleFilter,
     /// The frames of the current block, oldest first.
     held: Vec<Held>,
-    /// The forward filter's position of the last frame and frames run since it started.
+    /// The position of the last frame and the frames the filter has run.
     last_position: Option<u32>,
-    forward_frames: u32,
-    /// The forward filter's work in the last frame.
-    last_forward_stats: RenderStats,
+    filter_frames: u32,
+    /// The filter's work in the last frame.
+    last_filter_stats: RenderStats,
+    /// The forward Kalman filter's state at the end of the previous block.
+    carry: Option<Carried>,
+    /// A one-texel distribution for the frames' [`FrameInput`]s when their images are made
+    /// (the per-pixel loop reads only the environment).
+    no_distribution: EnvDistribution,
 }
 
 impl std::fmt::Debug for Smoother {
@@ -311,30 +335,23 @@ impl std::fmt::Debug for Smoother {
 }
 
 impl Smoother {
-    /// A smoother with `config.spp` particles in all (shared by the two filters, module
-    /// documentation "Budget"), the particle filter's options `config.pf` and the smoother's
-    /// `config.smoother`.
+    /// A smoother over a particle filter with `config.spp` particles and the options
+    /// `config.pf`, with the smoother's options `config.smoother`.
     pub fn new(config: EstimatorConfig) -> Self {
         let mut options = config.smoother;
         options.transition_rays = options
             .transition_rays
-            .min(SmootherOptions::MAX_TRANSITION_RAYS);
-        let forward_spp = if options.window == Some(0) {
-            config.spp
-        } else {
-            config.spp.div_ceil(2)
-        };
+            .clamp(1, SmootherOptions::MAX_TRANSITION_RAYS);
         Smoother {
             config,
             options,
-            forward: ParticleFilter::new(EstimatorConfig {
-                spp: forward_spp,
-                ..config
-            }),
+            filter: ParticleFilter::new(config),
             held: Vec::new(),
             last_position: None,
-            forward_frames: 0,
-            last_forward_stats: RenderStats::default(),
+            filter_frames: 0,
+            last_filter_stats: RenderStats::default(),
+            carry: None,
+            no_distribution: EnvDistribution::new(&EnvFrame::constant(1, 1, Vec3::ONE)),
         }
     }
 
@@ -343,12 +360,18 @@ impl Smoother {
         &self.options
     }
 
-    /// The bytes held per block frame: 12 per shading point (the forward estimate) and the
-    /// environment map with its sampling distribution at `env_texels` texels (about 24 bytes per
-    /// texel: the map, its copy in the distribution and the alias tables).
+    /// The most bytes held per frame of the window, for `points` shading points and an
+    /// environment of `env_texels` texels: 36 per shading point (the filter's estimate, and while
+    /// a block is smoothed its transition and forward mean) and 12 per texel (the map), and,
+    /// once per run, two difference maps with their sampling tables.
     pub fn bytes_per_window_frame(points: u64, env_texels: u64) -> u64 {
-        points * size_of::<Vec3>() as u64 + env_texels * (2 * size_of::<Vec3>() as u64 + 12)
+        points * Self::BYTES_PER_POINT + env_texels * Self::BYTES_PER_TEXEL
     }
+
+    /// The bytes per shading point and held frame (module documentation, "Windows").
+    pub const BYTES_PER_POINT: u64 = 3 * size_of::<Vec3>() as u64;
+    /// The bytes per environment texel and held frame.
+    pub const BYTES_PER_TEXEL: u64 = size_of::<Vec3>() as u64;
 
     /// The frames a block holds before it is smoothed (`None`: unbounded).
     fn block_len(&self) -> Option<usize> {
@@ -356,9 +379,9 @@ impl Smoother {
     }
 
     /// Takes frame `input` and returns the frames now complete, in order: with a window of 0
-    /// this frame (the forward filter's image), else nothing until a block is full, then the
-    /// whole block. Frames must come in sequence order; a position that does not follow the last
-    /// one smooths the held block and starts afresh.
+    /// this frame (the filter's image), else nothing until a block is full, then the whole
+    /// block. Frames must come in sequence order; a position that does not follow the last one
+    /// smooths the held block first and starts the filter afresh.
     pub fn push(
         &mut self,
         points: &ShadingPoints,
@@ -366,29 +389,23 @@ impl Smoother {
         input: &FrameInput<'_>,
     ) -> Vec<(RenderedFrame, RenderStats)> {
         if self.options.window == Some(0) {
-            return vec![self.forward.render(points, bvh, input)];
+            return vec![self.filter.render(points, bvh, input)];
         }
+        let follows = self.last_position.is_some_and(|l| input.position > l);
         let mut out = Vec::new();
-        if self
-            .last_position
-            .is_some_and(|last| input.position <= last)
-        {
+        if !follows {
             out = self.finish(points, bvh);
+            self.carry = None;
         }
-        self.forward_frames = if self.last_position.is_some_and(|l| input.position > l) {
-            self.forward_frames + 1
-        } else {
-            1
-        };
+        self.filter_frames = if follows { self.filter_frames + 1 } else { 1 };
         self.last_position = Some(input.position);
-        let stats = self.forward.advance(points.points(), bvh, input);
-        self.last_forward_stats = stats;
+        let stats = self.filter.advance(points.points(), bvh, input);
+        self.last_filter_stats = stats;
         self.held.push(Held {
             env: input.env.clone(),
-            distribution: input.distribution.clone(),
             position: input.position,
-            forward: self.forward.estimates().to_vec(),
-            forward_frames: self.forward_frames,
+            observation: self.filter.estimates().to_vec(),
+            filter_frames: self.filter_frames,
             stats,
         });
         if self.block_len().is_some_and(|n| self.held.len() >= n) {
@@ -406,7 +423,46 @@ impl Smoother {
         self.smooth_block(points, bvh)
     }
 
-    /// Runs the backward filter down the held block and merges; empties the block.
+    /// `D̂ = θ_a − θ_b` per shading point between consecutive frames `a` (with its position)
+    /// and `b`, its modelled variance `q`, and the work; `None` where the maps' sizes differ.
+    fn transition(
+        &self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        (a, position): (&EnvFrame, u32),
+        b: &EnvFrame,
+    ) -> Option<(Vec<Vec3>, f32, RenderStats)> {
+        let transition = Transition::between(a, b)?;
+        let q = (transition.change / CHANGE_SCALE).powi(2);
+        if !q.is_finite() {
+            return None;
+        }
+        let (rays, seed) = (self.options.transition_rays, self.config.seed);
+        let still = transition.is_still();
+        let results: Vec<(Vec3, u32)> = points
+            .points()
+            .par_iter()
+            .enumerate()
+            .map(|(index, p)| match p {
+                ShadingPoint::Surface(s) if !still => transition.estimate(s, bvh, rays, |sample| {
+                    SampleRng::new(seed, position, index as u32, SAMPLE_TRANSITION + sample)
+                }),
+                _ => (Vec3::ZERO, 0),
+            })
+            .collect();
+        let mut stats = RenderStats::default();
+        let d = results
+            .into_iter()
+            .map(|(v, traced)| {
+                stats.shadow_rays += u64::from(traced);
+                stats.shading_samples += u64::from(traced);
+                v
+            })
+            .collect();
+        Some((d, q, stats))
+    }
+
+    /// Smooths the held block (module documentation) and returns its frames; empties it.
     fn smooth_block(
         &mut self,
         points: &ShadingPoints,
@@ -417,112 +473,117 @@ impl Smoother {
         if k == 0 {
             return Vec::new();
         }
-        let backward_spp = (self.config.spp / 2).max(1);
-        let mut backward = ParticleFilter::new(EstimatorConfig {
-            spp: backward_spp,
-            seed: backward_seed(self.config.seed),
-            ..self.config
+        let mut stats: Vec<RenderStats> = held.iter().map(|h| h.stats).collect();
+        let mut add_work = |i: usize, work: &RenderStats| {
+            stats[i].shadow_rays += work.shadow_rays;
+            stats[i].shading_samples += work.shading_samples;
+        };
+        // D̂_i = θ_i − θ_{i+1} within the block, and from the last frame before it.
+        let mut d: Vec<Option<(Vec<Vec3>, f32)>> = Vec::with_capacity(k);
+        for i in 0..k - 1 {
+            let t = self.transition(
+                points,
+                bvh,
+                (&held[i].env, held[i].position),
+                &held[i + 1].env,
+            );
+            d.push(t.map(|(v, q, work)| {
+                add_work(i, &work);
+                (v, q)
+            }));
+        }
+        let carried = self.carry.take().and_then(|c| {
+            if c.position.checked_add(1) != Some(held[0].position) {
+                return None;
+            }
+            let (v, q, work) = self.transition(points, bvh, (&c.env, c.position), &held[0].env)?;
+            add_work(0, &work);
+            Some((c.mean, c.variance, v, q))
         });
+        let r = |h: &Held| 1.0 / filter_precision(h.filter_frames);
+        let predict = |mean: &[Vec3], change: &[Vec3], sign: f32| -> Vec<Vec3> {
+            mean.iter()
+                .zip(change)
+                .map(|(m, d)| *m + sign * *d)
+                .collect()
+        };
+        let update = |(mean, p): (Vec<Vec3>, f32), y: &[Vec3], r: f32| -> (Vec<Vec3>, f32) {
+            let gain = p / (p + r);
+            let mean = mean
+                .iter()
+                .zip(y)
+                .map(|(m, y)| *m + gain * (*y - *m))
+                .collect();
+            (mean, (1.0 - gain) * p)
+        };
+
+        // The forward Kalman filter.
+        let mut forward: Vec<(Vec<Vec3>, f32)> = Vec::with_capacity(k);
+        for i in 0..k {
+            let prediction = if i == 0 {
+                carried
+                    .as_ref()
+                    .map(|(m, p, dv, q)| (predict(m, dv, -1.0), p + q))
+            } else {
+                d[i - 1]
+                    .as_ref()
+                    .map(|(dv, q)| (predict(&forward[i - 1].0, dv, -1.0), forward[i - 1].1 + q))
+            };
+            let (y, ri) = (&held[i].observation, r(&held[i]));
+            forward.push(match prediction {
+                Some(prediction) => update(prediction, y, ri),
+                None => (y.clone(), ri),
+            });
+        }
+        let last = &held[k - 1];
+        self.carry = Some(Carried {
+            env: last.env.clone(),
+            position: last.position,
+            mean: forward[k - 1].0.clone(),
+            variance: forward[k - 1].1,
+        });
+
+        // The backward information filter, merged with the forward one frame by frame.
         let mut out: Vec<Option<(RenderedFrame, RenderStats)>> = (0..k).map(|_| None).collect();
-        // The backward filter's estimate at frame i + 1 and the frames it had run by then.
-        let mut next: Option<(Vec<Vec3>, u32)> = None;
+        let mut backward: Option<(Vec<Vec3>, f32)> = None;
+        let mut merged = vec![Vec3::ZERO; points.points().len()];
         for i in (0..k).rev() {
             let h = &held[i];
+            // b_{i|i+1}: the backward estimate of frame i + 1 predicted to frame i.
+            let prediction = match (backward.take(), d.get(i)) {
+                (Some((b, bv)), Some(Some((dv, q)))) => Some((predict(&b, dv, 1.0), bv + q)),
+                _ => None,
+            };
+            let (m, p) = &forward[i];
+            let lambda = prediction
+                .as_ref()
+                .map_or(0.0, |(_, bv)| (1.0 / bv) / (1.0 / p + 1.0 / bv));
+            for (j, out) in merged.iter_mut().enumerate() {
+                let b = prediction.as_ref().map_or(Vec3::ZERO, |(b, _)| b[j]);
+                *out = if lambda > 0.0 {
+                    (1.0 - lambda) * m[j] + lambda * b
+                } else {
+                    m[j]
+                }
+                .max(Vec3::ZERO);
+            }
+            let ri = r(h);
+            backward = Some(match prediction {
+                Some(prediction) => update(prediction, &h.observation, ri),
+                None => (h.observation.clone(), ri),
+            });
             let input = FrameInput {
                 env: &h.env,
-                distribution: &h.distribution,
+                distribution: &self.no_distribution,
                 position: h.position,
             };
-            let mut stats = h.stats;
-            let merged = match (&next, i + 1 < k) {
-                (Some((b, b_frames)), true) => {
-                    let (m, work) = self.merge(points, bvh, &input, &held[i + 1].env, h, b, *b_frames);
-                    stats += work;
-                    m
-                }
-                _ => h.forward.clone(),
-            };
-            if i > 0 {
-                let back_input = FrameInput {
-                    position: BACKWARD_FRAMES - 1 - h.position.min(i32::MAX as u32),
-                    ..input
-                };
-                let work = backward.advance(points.points(), bvh, &back_input);
-                // The same surface points: only the work counts.
-                stats.shadow_rays += work.shadow_rays;
-                stats.shading_samples += work.shading_samples;
-                let frames = next.as_ref().map_or(1, |(_, f)| f + 1);
-                next = Some((backward.estimates().to_vec(), frames));
-            }
             let (frame, _) = render_points::<()>(points, &input, |_, index, _| PointEstimate {
                 radiance: merged[index as usize],
                 ..PointEstimate::default()
             });
-            out[i] = Some((frame, stats));
+            out[i] = Some((frame, stats[i]));
         }
         out.into_iter().flatten().collect()
-    }
-
-    /// The merge at frame `h` of the forward estimate with the backward estimate `b` of the
-    /// frame after it (`later`), predicted back through the transition.
-    #[allow(clippy::too_many_arguments)]
-    fn merge(
-        &self,
-        points: &ShadingPoints,
-        bvh: &Bvh,
-        input: &FrameInput<'_>,
-        later: &EnvFrame,
-        h: &Held,
-        b: &[Vec3],
-        backward_frames: u32,
-    ) -> (Vec<Vec3>, RenderStats) {
-        let Some(transition) = Transition::between(input.env, later) else {
-            return (h.forward.clone(), RenderStats::default());
-        };
-        let q = (transition.change / CHANGE_SCALE).powi(2);
-        let precision_f = filter_precision(h.forward_frames);
-        let precision_b = if q.is_finite() {
-            1.0 / (1.0 / filter_precision(backward_frames) + q)
-        } else {
-            0.0
-        };
-        let lambda = precision_b / (precision_f + precision_b);
-        let rays = self.options.transition_rays;
-        let (seed, position) = (self.config.seed, input.position);
-        let still = transition.is_still();
-        let results: Vec<(Vec3, u32)> = points
-            .points()
-            .par_iter()
-            .enumerate()
-            .map(|(index, p)| {
-                let ShadingPoint::Surface(s) = p else {
-                    return (Vec3::ZERO, 0);
-                };
-                let m = h.forward[index];
-                if lambda <= 0.0 {
-                    return (m, 0);
-                }
-                let (d, traced) = if still || rays == 0 {
-                    (Vec3::ZERO, 0)
-                } else {
-                    transition.estimate(s, bvh, rays, |sample| {
-                        SampleRng::new(seed, position, index as u32, SAMPLE_TRANSITION + sample)
-                    })
-                };
-                let merged = (1.0 - lambda) * m + lambda * (b[index] + d);
-                (merged.max(Vec3::ZERO), traced)
-            })
-            .collect();
-        let mut stats = RenderStats::default();
-        let merged = results
-            .into_iter()
-            .map(|(v, traced)| {
-                stats.shadow_rays += traced as u64;
-                stats.shading_samples += traced as u64;
-                v
-            })
-            .collect();
-        (merged, stats)
     }
 }
 
@@ -531,8 +592,8 @@ impl Estimator for Smoother {
         Method::Smoother.name()
     }
 
-    /// The forward filter's (causal) image of this frame; the frame is also held for smoothing,
-    /// but the smoothed frames come only from [`Estimator::submit`] and [`Estimator::drain`].
+    /// The filter's (causal) image of this frame; the frame is also held for smoothing, but the
+    /// smoothed frames come only from [`Estimator::submit`] and [`Estimator::drain`].
     fn render(
         &mut self,
         points: &ShadingPoints,
@@ -540,15 +601,15 @@ impl Estimator for Smoother {
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
         if self.options.window == Some(0) {
-            return self.forward.render(points, bvh, input);
+            return self.filter.render(points, bvh, input);
         }
         let _ = self.push(points, bvh, input);
-        let forward = self.forward.estimates();
+        let estimates = self.filter.estimates();
         let (frame, _) = render_points::<()>(points, input, |_, index, _| PointEstimate {
-            radiance: forward[index as usize],
+            radiance: estimates[index as usize],
             ..PointEstimate::default()
         });
-        (frame, self.last_forward_stats)
+        (frame, self.last_filter_stats)
     }
 
     fn submit(
@@ -568,4 +629,3 @@ impl Estimator for Smoother {
         self.options.window
     }
 }
-
