@@ -16,10 +16,7 @@
 //!
 //! * **Observations.** `y_t`, the particle filter's estimate of frame `t` ([`ParticleFilter`],
 //!   run forward over the sequence with the run's seed): unbiased for `θ_t` to its `O(1/N)`
-//!   self-normalisation term (measured within 0.5% in `tests/pf_bias.rs`). Its variance is
-//!   modelled as `R_t = σ² / a(k_t)`, where `k_t` is the number of frames the filter has run and
-//!   `a(k) = 1 − ½ · 0.8^{k−1}` (its first frame, BIR, about half as precise as its steady state;
-//!   its particles and carried residual reach their memory within about ten frames).
+//!   self-normalisation term (measured within 0.5% in `tests/pf_bias.rs`).
 //! * **Transition.** `θ_t − θ_{t+1} = ∫ f cos V (L_t − L_{t+1}) dω` exactly. The change
 //!   `D_t` is estimated from the two recorded frames themselves, with its own random numbers and
 //!   `R` shadow rays ([`SmootherOptions::transition_rays`]): the map's change is split into the
@@ -36,16 +33,23 @@
 //!   of that share). It is unbiased for `θ_t − θ_{t+1}`: each density is positive wherever its
 //!   part is. Where a sun moves, `ΔL⁺` and `ΔL⁻` are its trailing and leading edges, and each
 //!   term is exact where those texels are wholly visible or wholly blocked from the point; where
-//!   the map did not change, `D̂ = 0` without a ray. Its variance is modelled as `σ² q_t`,
-//!   `q_t = (c_t / c₀)²`, with `c_t = Σ |ΔL| Ω / ½ Σ (L_t + L_{t+1}) Ω` the relative L1 change of
-//!   the map's luminance and `c₀` = [`CHANGE_SCALE`].
+//!   the map did not change, `D̂ = 0` without a ray.
+//! * **Variances, from independent pilots.** The surface points whose index is a multiple of
+//!   [`PILOT_STRIDE`] are pilot points, where two more particle filters run with seeds of their
+//!   own ([`pilot_seed`]) and two more transition estimates are drawn with random numbers of
+//!   their own. Half the mean squared luminance difference of the two replicates over the pilot
+//!   points estimates the variance of one: `R_t` for the filter in frame `t`, `Q_t` for the
+//!   transition from `t` to `t + 1` (drawn first: a transition with `Q_t` above
+//!   [`MAX_TRANSITION_VARIANCE`] `R_t` is not traced at all, and the filters are not predicted
+//!   through it). The pilots' rays count in the budget (about `2/32` of the filter's). The gains
+//!   are one set per frame for the whole image.
 //! * **Forward Kalman filter** (causal, carried from block to block):
-//!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + q_{t−1}`, gain
+//!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + Q_{t−1}`, gain
 //!   `K_t = P_{t|t−1} / (P_{t|t−1} + R_t)`, `m_t = m_{t|t−1} + K_t (y_t − m_{t|t−1})`,
 //!   `P_t = (1 − K_t) P_{t|t−1}`; it holds `y_0 … y_t`.
 //! * **Backward information filter**, from the last frame `e` of the block down, started from
 //!   an artificial prior of zero precision (so its first update is `y_e` alone):
-//!   `b_{s|s+1} = b_{s+1} + D̂_s`, `B_{s|s+1} = B_{s+1} + q_s`, then the update with `y_s` as
+//!   `b_{s|s+1} = b_{s+1} + D̂_s`, `B_{s|s+1} = B_{s+1} + Q_s`, then the update with `y_s` as
 //!   above. Predicted to frame `t`, `b_{t|t+1}` holds `y_{t+1} … y_e` only.
 //! * **Merge** by precision: `θ̂_t = (P_t⁻¹ m_t + B_{t|t+1}⁻¹ b_{t|t+1}) / (P_t⁻¹ + B_{t|t+1}⁻¹)`.
 //!   Frame `t`'s observation enters through `m_t` alone, every later one through `b` alone:
@@ -55,11 +59,13 @@
 //! ray, the filter's estimate is far more precise than any per-frame one (on `sun-slow`,
 //! RMSE² × rays is 0.0105 for the filter against 0.64 for MIS), because its particles carry the
 //! visibility they found from frame to frame; observations of MIS quality would add almost
-//! nothing to it. The price: the filter's errors are correlated from frame to frame (its
-//! particles persist; a correlation of about 0.8 between consecutive frames at 50 particles on
-//! `sun-slow`), which the model ignores. The gains then expect more from averaging than it
-//! gives; the merge stays unbiased, but removes less error than the model says (README,
-//! "The smoother").
+//! nothing to it. The price: the filter's errors are strongly correlated from frame to frame
+//! (its particles persist; the pilots' differences give a correlation of about 0.9 between
+//! consecutive frames on `sun-slow` at 30 particles), which the model ignores, so a mean over
+//! frames removes less of them than the gains expect; the merge gains mainly in flicker (README,
+//! "The smoother"). (Counting the observations with the variance of a mean of correlated terms,
+//! `R (1 + ρ)/(1 − ρ)`, was tried: it leans on the transitions so much that their noise doubled
+//! the error on `lights`.)
 //!
 //! ## Why the result is unbiased
 //! Any affine combination `Σ_s w_s (ŷ_s + D̂_{s→t})` with `Σ_s w_s = 1`, where `ŷ_s` is unbiased
@@ -68,11 +74,12 @@
 //! `Σ_s w_s (θ_s + θ_t − θ_s) = θ_t`. The forward filter, the backward filter and the merge are
 //! such combinations (by induction: `m_{t|t−1}` and `b_{t|t+1}` are unbiased for `θ_t`, and
 //! each update and the merge is a convex combination of two estimates of `θ_t`). Their gains
-//! come from the variance model, whose inputs are not random at all — the filter's age and the
-//! two maps — so no gain can correlate with an estimate; the model sets only how much variance
-//! the merge removes, never its mean. The transition's random numbers are its own, so `D̂` is
-//! unbiased whatever the observations did. Each channel is clamped at 0 after the merge (and
-//! only there), as the filter itself does, which moves the mean only at near-black points.
+//! come from the pilots' variances, whose random numbers (the pilot filters' seeds, the pilot
+//! transitions' sample range) are used nowhere in the estimates, and from the maps; so no gain
+//! can correlate with an estimate, and the variances set only how much error the merge removes,
+//! never its mean. The transition's random numbers are its own, so `D̂` is unbiased whatever the
+//! observations did. Each channel is clamped at 0 after the merge (and only there), as the
+//! filter itself does, which moves the mean only at near-black points.
 //!
 //! ## Windows, latency and memory
 //! With [`SmootherOptions::window`] `L`, the frames are taken in blocks of `L + 1`: the filter
@@ -88,13 +95,16 @@
 //!
 //! ## Budget
 //! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
-//! point and frame. Every ray counts in [`RenderStats`], so `evaluate` compares the smoother
-//! with the filter at equal total rays.
+//! point and frame, and the pilots about `2/32` of the filter's. Every ray counts in
+//! [`RenderStats`], so `evaluate` compares the smoother with the filter at equal total rays.
 //!
 //! Random numbers: the filter's are the particle filter's (seed, position, point, sample); the
 //! transition from frame `t` to `t + 1` draws from (seed, position of `t`, point,
-//! [`SAMPLE_TRANSITION`] + s), a sample range that no stream of the filter uses. All are keyed
-//! by the shading point's global index, so an image does not depend on thread scheduling.
+//! [`SAMPLE_TRANSITION`] + s), a sample range that no stream of the filter uses, and its pilot
+//! replicates from `+ 256 + s` and `+ 512 + s`, keyed by the shading point's global index; the
+//! pilot filters by their own seeds and the pilot's position in the list of pilots. Nothing
+//! depends on thread scheduling. (A tile of the image can draw its points' numbers alone, but the
+//! gains come from the pilots of the whole image.)
 //!
 //! ## References
 //! - M. Briers, A. Doucet, S. Maskell, "Smoothing algorithms for state-space models", Annals of
@@ -111,7 +121,6 @@ use super::{
 use crate::estimator::particle_filter::kernel::f_cos;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
 use crate::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
-use crate::sampling::latlong::row_solid_angle;
 use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
@@ -148,14 +157,24 @@ impl SmootherOptions {
 pub const SAMPLE_TRANSITION: u32 = 5 << 29;
 /// The transition's part choice with a single ray (after the samples' own keys).
 const CHOICE_SAMPLE: u32 = 2 * SmootherOptions::MAX_TRANSITION_RAYS;
-/// The relative change of the map `c₀` at which the transition's modelled variance equals the
-/// filter's (`q = (c / c₀)²`).
-pub const CHANGE_SCALE: f32 = 0.1;
 
-/// The relative precision of a particle filter that has run `frames` frames (module
-/// documentation, "Observations").
-fn filter_precision(frames: u32) -> f32 {
-    1.0 - 0.5 * 0.8f32.powi(frames.max(1) as i32 - 1)
+/// The shading points whose index is a multiple of this are pilot points (where they are
+/// surfaces).
+pub const PILOT_STRIDE: usize = 32;
+/// The pilot transition replicates' sample keys start at `SAMPLE_TRANSITION + PILOT_SAMPLES · (k + 1)`.
+const PILOT_SAMPLES: u32 = 256;
+/// A transition whose variance exceeds this many times the observations' (from the pilots) is
+/// not traced, and the filters are not predicted through it.
+pub const MAX_TRANSITION_VARIANCE: f64 = 0.5;
+
+/// The seed of pilot filter `k`: a fixed function of the run's seed, so that the pilots' random
+/// numbers — the normaliser's common ones included — are independent of the filter's and of each
+/// other's.
+pub fn pilot_seed(seed: u32, k: u32) -> u32 {
+    (seed ^ 0x5A0C_7E11)
+        .wrapping_mul(0x9E37_79B9)
+        .rotate_left(13 + 6 * k)
+        .wrapping_add(0x632B_E5AB_u32.wrapping_mul(k + 1))
 }
 
 /// One frame held until its block is smoothed.
@@ -164,10 +183,60 @@ struct Held {
     position: u32,
     /// The filter's estimate per shading point, `y_t`.
     observation: Vec<Vec3>,
-    /// Frames the filter had run, this one included.
-    filter_frames: u32,
-    /// The filter's work in this frame.
+    /// The two pilot filters' estimates at the pilot points.
+    pilot: [Vec<Vec3>; 2],
+    /// The filter's work in this frame (the pilots' rays included).
     stats: RenderStats,
+}
+
+/// The pilot points (the surface points whose index among the shading points is a multiple of
+/// [`PILOT_STRIDE`]) and the two independent particle filters run there, whose differences
+/// measure the filter's variance.
+struct Pilots {
+    points: Vec<SurfacePoint>,
+    /// Their indices among the shading points.
+    indices: Vec<u32>,
+    filters: [ParticleFilter; 2],
+}
+
+impl Pilots {
+    fn new(points: &ShadingPoints, config: &EstimatorConfig) -> Pilots {
+        let (indices, points): (Vec<u32>, Vec<SurfacePoint>) = points
+            .points()
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| match p {
+                ShadingPoint::Surface(s) if i % PILOT_STRIDE == 0 => Some((i as u32, *s)),
+                _ => None,
+            })
+            .unzip();
+        let filter = |k: u32| {
+            ParticleFilter::new(EstimatorConfig {
+                seed: pilot_seed(config.seed, k),
+                ..*config
+            })
+        };
+        Pilots {
+            points,
+            indices,
+            filters: [filter(0), filter(1)],
+        }
+    }
+}
+
+/// Half the mean squared luminance difference of two independent replicates over the pilot
+/// points: an unbiased estimate of one replicate's variance, averaged over the points.
+fn pilot_variance(a: &[Vec3], b: &[Vec3]) -> f64 {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return 0.0;
+    }
+    let sum: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (luminance(*x - *y) as f64).powi(2))
+        .sum();
+    0.5 * sum / n as f64
 }
 
 /// The forward Kalman filter's state at the last frame of the previous block.
@@ -175,7 +244,7 @@ struct Carried {
     env: EnvFrame,
     position: u32,
     mean: Vec<Vec3>,
-    variance: f32,
+    variance: f64,
 }
 
 /// The change between two frames, `ΔL⁺ = (L_t − L_{t+1})⁺` and `ΔL⁻ = (L_{t+1} − L_t)⁺`, with
@@ -183,8 +252,6 @@ struct Carried {
 struct Transition {
     vanishing: Option<EnvDistribution>,
     appearing: Option<EnvDistribution>,
-    /// The relative L1 change of the luminance, `c_t`.
-    change: f32,
 }
 
 impl Transition {
@@ -204,25 +271,17 @@ impl Transition {
                 if v.z.is_finite() { v.z.max(0.0) } else { 0.0 },
             )
         };
-        let (changed, total) = plus
-            .par_chunks_mut(w as usize)
+        plus.par_chunks_mut(w as usize)
             .zip(minus.par_chunks_mut(w as usize))
             .enumerate()
-            .map(|(j, (p_row, m_row))| {
-                let omega = row_solid_angle(j as u32, h) as f64;
+            .for_each(|(j, (p_row, m_row))| {
                 let (a, b) = (earlier.row(j as u32), later.row(j as u32));
-                let (mut changed, mut total) = (0.0f64, 0.0f64);
                 for i in 0..w as usize {
-                    let (x, y) = (clean(a[i]), clean(b[i]));
-                    let d = x - y;
+                    let d = clean(a[i]) - clean(b[i]);
                     p_row[i] = d.max(Vec3::ZERO);
                     m_row[i] = (-d).max(Vec3::ZERO);
-                    changed += (luminance(p_row[i]) + luminance(m_row[i])) as f64 * omega;
-                    total += 0.5 * (luminance(x) + luminance(y)) as f64 * omega;
                 }
-                (changed, total)
-            })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+            });
         let options = EnvDistributionOptions {
             sampler: SamplerKind::Alias,
             compensated: false,
@@ -237,13 +296,6 @@ impl Transition {
         Some(Transition {
             vanishing: part(plus),
             appearing: part(minus),
-            change: if total > 0.0 {
-                (changed / total) as f32
-            } else if changed > 0.0 {
-                f32::INFINITY
-            } else {
-                0.0
-            },
         })
     }
 
@@ -285,7 +337,7 @@ impl Transition {
             for s in 0..count {
                 let sample = d.sample(rng(first + s).next_vec2());
                 let fc = f_cos(p, sample.direction);
-                if !(sample.pdf > 0.0) || luminance(fc) <= 0.0 {
+                if sample.pdf.is_nan() || sample.pdf <= 0.0 || luminance(fc) <= 0.0 {
                     continue;
                 }
                 traced += 1;
@@ -313,9 +365,10 @@ pub struct Smoother {
     filter: ParticleFilter,
     /// The frames of the current block, oldest first.
     held: Vec<Held>,
-    /// The position of the last frame and the frames the filter has run.
+    /// The position of the last frame.
     last_position: Option<u32>,
-    filter_frames: u32,
+    /// The pilot points and filters (made at the first frame).
+    pilots: Option<Pilots>,
     /// The filter's work in the last frame.
     last_filter_stats: RenderStats,
     /// The forward Kalman filter's state at the end of the previous block.
@@ -348,7 +401,7 @@ impl Smoother {
             filter: ParticleFilter::new(config),
             held: Vec::new(),
             last_position: None,
-            filter_frames: 0,
+            pilots: None,
             last_filter_stats: RenderStats::default(),
             carry: None,
             no_distribution: EnvDistribution::new(&EnvFrame::constant(1, 1, Vec3::ONE)),
@@ -397,15 +450,28 @@ impl Smoother {
             out = self.finish(points, bvh);
             self.carry = None;
         }
-        self.filter_frames = if follows { self.filter_frames + 1 } else { 1 };
+        if !follows || self.pilots.is_none() {
+            self.pilots = Some(Pilots::new(points, &self.config));
+        }
         self.last_position = Some(input.position);
-        let stats = self.filter.advance(points.points(), bvh, input);
+        let mut stats = self.filter.advance(points.points(), bvh, input);
         self.last_filter_stats = stats;
+        let Pilots {
+            points: pilot_points,
+            filters,
+            ..
+        } = self.pilots.as_mut().expect("made above");
+        let pilot = filters.each_mut().map(|f| {
+            let (y, work) = f.render_surface_points(pilot_points, bvh, input);
+            stats.shadow_rays += work.shadow_rays;
+            stats.shading_samples += work.shading_samples;
+            y
+        });
         self.held.push(Held {
             env: input.env.clone(),
             position: input.position,
             observation: self.filter.estimates().to_vec(),
-            filter_frames: self.filter_frames,
+            pilot,
             stats,
         });
         if self.block_len().is_some_and(|n| self.held.len() >= n) {
@@ -424,42 +490,72 @@ impl Smoother {
     }
 
     /// `D̂ = θ_a − θ_b` per shading point between consecutive frames `a` (with its position)
-    /// and `b`, its modelled variance `q`, and the work; `None` where the maps' sizes differ.
+    /// and `b` with its variance `Q` from the pilots, and the work. `None` where the maps' sizes
+    /// differ, and — without tracing the transition's rays — where `Q` exceeds
+    /// [`MAX_TRANSITION_VARIANCE`] times `r`, the observations' variance, so that a prediction
+    /// through it would count for little.
     fn transition(
         &self,
         points: &ShadingPoints,
         bvh: &Bvh,
         (a, position): (&EnvFrame, u32),
         b: &EnvFrame,
-    ) -> Option<(Vec<Vec3>, f32, RenderStats)> {
-        let transition = Transition::between(a, b)?;
-        let q = (transition.change / CHANGE_SCALE).powi(2);
-        if !q.is_finite() {
-            return None;
+        r: f64,
+    ) -> (Option<(Vec<Vec3>, f64)>, RenderStats) {
+        let mut stats = RenderStats::default();
+        let Some(transition) = Transition::between(a, b) else {
+            return (None, stats);
+        };
+        let mut count = |traced: u32| {
+            stats.shadow_rays += u64::from(traced);
+            stats.shading_samples += u64::from(traced);
+        };
+        if transition.is_still() {
+            return (Some((vec![Vec3::ZERO; points.points().len()], 0.0)), stats);
         }
         let (rays, seed) = (self.options.transition_rays, self.config.seed);
-        let still = transition.is_still();
+        let estimate = |s: &SurfacePoint, index: u32, first: u32| {
+            transition.estimate(s, bvh, rays, |sample| {
+                SampleRng::new(seed, position, index, SAMPLE_TRANSITION + first + sample)
+            })
+        };
+        // Two replicates at the pilot points first, with random numbers of their own: their
+        // difference measures the transition's variance.
+        let mut q = 0.0;
+        if let Some(pilots) = &self.pilots {
+            let [x, y] = [1, 2].map(|k| {
+                pilots
+                    .points
+                    .par_iter()
+                    .zip(&pilots.indices)
+                    .map(|(s, &index)| estimate(s, index, PILOT_SAMPLES * k))
+                    .collect::<Vec<_>>()
+            });
+            x.iter().chain(&y).for_each(|(_, traced)| count(*traced));
+            let x: Vec<Vec3> = x.into_iter().map(|(v, _)| v).collect();
+            let y: Vec<Vec3> = y.into_iter().map(|(v, _)| v).collect();
+            q = pilot_variance(&x, &y);
+        }
+        if q > MAX_TRANSITION_VARIANCE * r {
+            return (None, stats);
+        }
         let results: Vec<(Vec3, u32)> = points
             .points()
             .par_iter()
             .enumerate()
             .map(|(index, p)| match p {
-                ShadingPoint::Surface(s) if !still => transition.estimate(s, bvh, rays, |sample| {
-                    SampleRng::new(seed, position, index as u32, SAMPLE_TRANSITION + sample)
-                }),
-                _ => (Vec3::ZERO, 0),
+                ShadingPoint::Surface(s) => estimate(s, index as u32, 0),
+                ShadingPoint::Background(_) => (Vec3::ZERO, 0),
             })
             .collect();
-        let mut stats = RenderStats::default();
         let d = results
             .into_iter()
             .map(|(v, traced)| {
-                stats.shadow_rays += u64::from(traced);
-                stats.shading_samples += u64::from(traced);
+                count(traced);
                 v
             })
             .collect();
-        Some((d, q, stats))
+        (Some((d, q)), stats)
     }
 
     /// Smooths the held block (module documentation) and returns its frames; empties it.
@@ -478,47 +574,45 @@ impl Smoother {
             stats[i].shadow_rays += work.shadow_rays;
             stats[i].shading_samples += work.shading_samples;
         };
+        // The observations' variance, from the pilots.
+        let r = |h: &Held| pilot_variance(&h.pilot[0], &h.pilot[1]).max(f64::MIN_POSITIVE);
         // D̂_i = θ_i − θ_{i+1} within the block, and from the last frame before it.
-        let mut d: Vec<Option<(Vec<Vec3>, f32)>> = Vec::with_capacity(k);
+        let mut d: Vec<Option<(Vec<Vec3>, f64)>> = Vec::with_capacity(k);
         for i in 0..k - 1 {
-            let t = self.transition(
-                points,
-                bvh,
-                (&held[i].env, held[i].position),
-                &held[i + 1].env,
-            );
-            d.push(t.map(|(v, q, work)| {
-                add_work(i, &work);
-                (v, q)
-            }));
+            let h = &held[i];
+            let (t, work) =
+                self.transition(points, bvh, (&h.env, h.position), &held[i + 1].env, r(h));
+            add_work(i, &work);
+            d.push(t);
         }
         let carried = self.carry.take().and_then(|c| {
             if c.position.checked_add(1) != Some(held[0].position) {
                 return None;
             }
-            let (v, q, work) = self.transition(points, bvh, (&c.env, c.position), &held[0].env)?;
+            let (t, work) =
+                self.transition(points, bvh, (&c.env, c.position), &held[0].env, r(&held[0]));
             add_work(0, &work);
+            let (v, q) = t?;
             Some((c.mean, c.variance, v, q))
         });
-        let r = |h: &Held| 1.0 / filter_precision(h.filter_frames);
         let predict = |mean: &[Vec3], change: &[Vec3], sign: f32| -> Vec<Vec3> {
             mean.iter()
                 .zip(change)
                 .map(|(m, d)| *m + sign * *d)
                 .collect()
         };
-        let update = |(mean, p): (Vec<Vec3>, f32), y: &[Vec3], r: f32| -> (Vec<Vec3>, f32) {
-            let gain = p / (p + r);
+        let update = |(mean, p): (Vec<Vec3>, f64), y: &[Vec3], r: f64| -> (Vec<Vec3>, f64) {
+            let gain = (p / (p + r)) as f32;
             let mean = mean
                 .iter()
                 .zip(y)
                 .map(|(m, y)| *m + gain * (*y - *m))
                 .collect();
-            (mean, (1.0 - gain) * p)
+            (mean, r * p / (p + r))
         };
 
         // The forward Kalman filter.
-        let mut forward: Vec<(Vec<Vec3>, f32)> = Vec::with_capacity(k);
+        let mut forward: Vec<(Vec<Vec3>, f64)> = Vec::with_capacity(k);
         for i in 0..k {
             let prediction = if i == 0 {
                 carried
@@ -545,7 +639,7 @@ impl Smoother {
 
         // The backward information filter, merged with the forward one frame by frame.
         let mut out: Vec<Option<(RenderedFrame, RenderStats)>> = (0..k).map(|_| None).collect();
-        let mut backward: Option<(Vec<Vec3>, f32)> = None;
+        let mut backward: Option<(Vec<Vec3>, f64)> = None;
         let mut merged = vec![Vec3::ZERO; points.points().len()];
         for i in (0..k).rev() {
             let h = &held[i];
@@ -557,7 +651,7 @@ impl Smoother {
             let (m, p) = &forward[i];
             let lambda = prediction
                 .as_ref()
-                .map_or(0.0, |(_, bv)| (1.0 / bv) / (1.0 / p + 1.0 / bv));
+                .map_or(0.0, |(_, bv)| (p / (p + bv)) as f32);
             for (j, out) in merged.iter_mut().enumerate() {
                 let b = prediction.as_ref().map_or(Vec3::ZERO, |(b, _)| b[j]);
                 *out = if lambda > 0.0 {
