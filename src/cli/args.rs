@@ -458,7 +458,8 @@ pub struct RenderOptions {
     #[arg(long, default_value = "builtin:sphere-plane")]
     pub scene: String,
     /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
-    /// restir-unbiased, smoother (the particle filter forward and backward, see --window).
+    /// restir-unbiased, smoother (the particle filter smoothed over recorded frames, see
+    /// --window).
     #[arg(long, default_value = "mis")]
     pub method: Method,
     /// Light samples (shadow rays) per shading point per frame (1 to 65536).
