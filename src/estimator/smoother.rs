@@ -34,15 +34,16 @@
 //!   part is. Where a sun moves, `ΔL⁺` and `ΔL⁻` are its trailing and leading edges, and each
 //!   term is exact where those texels are wholly visible or wholly blocked from the point; where
 //!   the map did not change, `D̂ = 0` without a ray.
-//! * **Variances, from independent pilots.** The surface points whose index is a multiple of
-//!   [`PILOT_STRIDE`] are pilot points, where two more particle filters run with seeds of their
+//! * **Variances, from independent pilots.** The image's probes
+//!   ([`ShadingPoints::probes`]: the surface points whose key is a multiple of 32, or about 8192
+//!   of them spread evenly in a larger image) are pilot points, where two more particle filters run with seeds of their
 //!   own ([`pilot_seed`]) and two more transition estimates are drawn with random numbers of
 //!   their own. Half the mean squared luminance difference of the two replicates over the pilot
 //!   points estimates the variance of one: `R_t` for the filter in frame `t`, `Q_t` for the
 //!   transition from `t` to `t + 1` (drawn first: a transition with `Q_t` above
 //!   [`MAX_TRANSITION_VARIANCE`] `R_t` is not traced at all, and the filters are not predicted
-//!   through it). The pilots' rays count in the budget (about `2/32` of the filter's). The gains
-//!   are one set per frame for the whole image.
+//!   through it). The pilots' rays count in the budget (at most about `2/32` of the filter's). The
+//!   gains are one set per frame for the whole image, the same in every tile of it.
 //! * **Forward Kalman filter** (causal, carried from block to block):
 //!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + Q_{t−1}`, gain
 //!   `K_t = P_{t|t−1} / (P_{t|t−1} + R_t)`, `m_t = m_{t|t−1} + K_t (y_t − m_{t|t−1})`,
@@ -95,7 +96,7 @@
 //!
 //! ## Budget
 //! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
-//! point and frame, and the pilots about `2/32` of the filter's. Every ray counts in
+//! point and frame, and the pilots at most about `2/32` of the filter's. Every ray counts in
 //! [`RenderStats`], so `evaluate` compares the smoother with the filter at equal total rays.
 //!
 //! Random numbers: the filter's are the particle filter's (seed, position, point, sample); the
@@ -103,8 +104,9 @@
 //! [`SAMPLE_TRANSITION`] + s), a sample range that no stream of the filter uses, and its pilot
 //! replicates from `+ 256 + s` and `+ 512 + s`, keyed by the shading point's global index; the
 //! pilot filters by their own seeds and the pilot's position in the list of pilots. Nothing
-//! depends on thread scheduling. (A tile of the image can draw its points' numbers alone, but the
-//! gains come from the pilots of the whole image.)
+//! depends on thread scheduling, nor on the region rendered: a tile (`render --tile`) runs the
+//! whole image's pilots, draws its points' numbers by their keys and makes the single-process
+//! render's pixels bit for bit.
 //!
 //! ## References
 //! - M. Briers, A. Doucet, S. Maskell, "Smoothing algorithms for state-space models", Annals of
@@ -116,7 +118,7 @@
 use super::particle_filter::ParticleFilter;
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points, visible,
+    ShadingPoints, SurfacePoint, render_points_with_state, visible,
 };
 use crate::estimator::particle_filter::kernel::f_cos;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
@@ -158,9 +160,6 @@ pub const SAMPLE_TRANSITION: u32 = 5 << 29;
 /// The transition's part choice with a single ray (after the samples' own keys).
 const CHOICE_SAMPLE: u32 = 2 * SmootherOptions::MAX_TRANSITION_RAYS;
 
-/// The shading points whose index is a multiple of this are pilot points (where they are
-/// surfaces).
-pub const PILOT_STRIDE: usize = 32;
 /// The pilot transition replicates' sample keys start at `SAMPLE_TRANSITION + PILOT_SAMPLES · (k + 1)`.
 const PILOT_SAMPLES: u32 = 256;
 /// A transition whose variance exceeds this many times the observations' (from the pilots) is
@@ -189,27 +188,19 @@ struct Held {
     stats: RenderStats,
 }
 
-/// The pilot points (the surface points whose index among the shading points is a multiple of
-/// [`PILOT_STRIDE`]) and the two independent particle filters run there, whose differences
+/// The pilot points (the image's probes, [`ShadingPoints::probes`]) and the two independent particle filters run there, whose differences
 /// measure the filter's variance.
 struct Pilots {
     points: Vec<SurfacePoint>,
-    /// Their indices among the shading points.
+    /// Their keys (indices among the whole image's points).
     indices: Vec<u32>,
     filters: [ParticleFilter; 2],
 }
 
 impl Pilots {
     fn new(points: &ShadingPoints, config: &EstimatorConfig) -> Pilots {
-        let (indices, points): (Vec<u32>, Vec<SurfacePoint>) = points
-            .points()
-            .iter()
-            .enumerate()
-            .filter_map(|(i, p)| match p {
-                ShadingPoint::Surface(s) if i % PILOT_STRIDE == 0 => Some((i as u32, *s)),
-                _ => None,
-            })
-            .unzip();
+        let (indices, points): (Vec<u32>, Vec<SurfacePoint>) =
+            points.probes().iter().copied().unzip();
         let filter = |k: u32| {
             ParticleFilter::new(EstimatorConfig {
                 seed: pilot_seed(config.seed, k),
@@ -222,6 +213,19 @@ impl Pilots {
             filters: [filter(0), filter(1)],
         }
     }
+}
+
+/// The image whose shading point `i` has radiance `radiance[i]` (`radiance` holds one entry
+/// per shading point, in [`ShadingPoints::points`]' order).
+fn image_of(
+    points: &ShadingPoints,
+    input: &FrameInput<'_>,
+    radiance: &mut [Vec3],
+) -> (RenderedFrame, RenderStats) {
+    render_points_with_state::<_, ()>(points, input, radiance, |_, _, r, _| PointEstimate {
+        radiance: r[0],
+        ..PointEstimate::default()
+    })
 }
 
 /// Half the mean squared luminance difference of two independent replicates over the pilot
@@ -454,7 +458,7 @@ impl Smoother {
             self.pilots = Some(Pilots::new(points, &self.config));
         }
         self.last_position = Some(input.position);
-        let mut stats = self.filter.advance(points.points(), bvh, input);
+        let mut stats = self.filter.advance(points, bvh, input);
         self.last_filter_stats = stats;
         let Pilots {
             points: pilot_points,
@@ -544,7 +548,7 @@ impl Smoother {
             .par_iter()
             .enumerate()
             .map(|(index, p)| match p {
-                ShadingPoint::Surface(s) => estimate(s, index as u32, 0),
+                ShadingPoint::Surface(s) => estimate(s, points.key(index), 0),
                 ShadingPoint::Background(_) => (Vec3::ZERO, 0),
             })
             .collect();
@@ -671,10 +675,7 @@ impl Smoother {
                 distribution: &self.no_distribution,
                 position: h.position,
             };
-            let (frame, _) = render_points::<()>(points, &input, |_, index, _| PointEstimate {
-                radiance: merged[index as usize],
-                ..PointEstimate::default()
-            });
+            let (frame, _) = image_of(points, &input, &mut merged);
             out[i] = Some((frame, stats[i]));
         }
         out.into_iter().flatten().collect()
@@ -698,11 +699,8 @@ impl Estimator for Smoother {
             return self.filter.render(points, bvh, input);
         }
         let _ = self.push(points, bvh, input);
-        let estimates = self.filter.estimates();
-        let (frame, _) = render_points::<()>(points, input, |_, index, _| PointEstimate {
-            radiance: estimates[index as usize],
-            ..PointEstimate::default()
-        });
+        let mut estimates = self.filter.estimates().to_vec();
+        let (frame, _) = image_of(points, input, &mut estimates);
         (frame, self.last_filter_stats)
     }
 

@@ -321,6 +321,8 @@ pub(crate) fn render<'s, 'a: 's>(
                         .map(|(image, work)| {
                             stats.shadow_rays += work.shadow_rays;
                             stats.shading_samples += work.shading_samples;
+                            stats.kernel_ns += work.kernel_ns;
+                            stats.kernel_clock = stats.kernel_clock.or(work.kernel_clock);
                             let (position, frame) =
                                 pending.pop_front().unwrap_or((0, image.number));
                             Item {

@@ -152,7 +152,7 @@ pub use resample::ResamplingScheme;
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
+    ShadingPoints, SurfacePoint, render_points_with_state, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
@@ -406,7 +406,7 @@ const MAX_MOVES: u32 = 64;
 /// The least share of the map's luminance mass in its bright texels for the particle filter to
 /// take them apart: below it, one shadow ray per point buys less than the particles it costs
 /// (`sunset.exr`, whose sun holds 2% of the mass).
-const SPLIT_MIN_SHARE: f32 = 0.1;
+pub(crate) const SPLIT_MIN_SHARE: f32 = 0.1;
 /// The `frame` key of the bright texels' selection: outside any frame position, so that a
 /// point picks the same place on a still sun in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
@@ -422,7 +422,7 @@ const SAMPLE_COMPONENTS: u32 = u32::MAX - 2;
 const SAMPLE_BRIGHT: u32 = u32::MAX - 3;
 
 /// The options with every field clamped into its documented range.
-fn sanitised(o: PfOptions) -> PfOptions {
+pub(crate) fn sanitised(o: PfOptions) -> PfOptions {
     let unit = |x: f32, lo: f32, hi: f32, default: f32| {
         if x.is_finite() {
             x.clamp(lo, hi)
@@ -524,7 +524,7 @@ impl ParticleFilter {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (Vec<Vec3>, RenderStats) {
-        let stats = self.step(points, bvh, input);
+        let stats = self.step(points, |i| i as u32, bvh, input);
         (self.radiance.clone(), stats)
     }
 
@@ -533,11 +533,11 @@ impl ParticleFilter {
     /// holds each point's estimate.
     pub fn advance(
         &mut self,
-        points: &[ShadingPoint],
+        points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> RenderStats {
-        self.step(points, bvh, input)
+        self.step(points.points(), |i| points.key(i), bvh, input)
     }
 
     /// The last frame's estimate per shading point (0 for background points; empty before the
@@ -546,10 +546,12 @@ impl ParticleFilter {
         &self.radiance
     }
 
-    /// Advances every point by one frame, leaving the estimates in `self.radiance`.
+    /// Advances every point by one frame, leaving the estimates in `self.radiance`; point `i`
+    /// draws the random numbers of key `key(i)` (its index among the whole image's points).
     fn step<P: AsSurface>(
         &mut self,
         points: &[P],
+        key: impl Fn(usize) -> u32 + Sync,
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> RenderStats {
@@ -653,7 +655,7 @@ impl ParticleFilter {
                             let Some(s) = p.surface() else {
                                 continue;
                             };
-                            let index = (c * CHUNK + k) as u32;
+                            let index = key(c * CHUNK + k);
                             out[k] = ctx.step_point(
                                 s,
                                 index,
@@ -699,13 +701,18 @@ impl Estimator for ParticleFilter {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
-        let stats = self.step(points.points(), bvh, input);
-        // `step` made every point's estimate and counted the work: the pass only averages them.
-        let radiance = &self.radiance;
-        let (frame, _) = render_points::<()>(points, input, |_, index, _| PointEstimate {
-            radiance: radiance[index as usize],
-            ..PointEstimate::default()
-        });
+        let stats = self.step(points.points(), |i| points.key(i), bvh, input);
+        // `step` made every point's estimate and counted the work: the pass only averages them
+        // (each point's estimate is its one-entry share of the state).
+        let (frame, _) = render_points_with_state::<_, ()>(
+            points,
+            input,
+            &mut self.radiance,
+            |_, _, radiance, _| PointEstimate {
+                radiance: radiance[0],
+                ..PointEstimate::default()
+            },
+        );
         (frame, stats)
     }
 }
