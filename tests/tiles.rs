@@ -48,7 +48,8 @@ fn sky() -> Vec<(EnvFrame, EnvDistribution)> {
         .collect()
 }
 
-/// Every frame of `points` rendered by a fresh estimator, in sequence.
+/// Every frame of `points` rendered by a fresh estimator, in sequence (through `submit` and
+/// `drain`, so that the smoother's frames are its smoothed ones).
 fn render(
     method: Method,
     cfg: EstimatorConfig,
@@ -57,16 +58,19 @@ fn render(
     frames: &[(EnvFrame, EnvDistribution)],
 ) -> Vec<Vec<Vec3>> {
     let mut e = estimator::estimator(method, cfg);
-    frames
-        .iter()
-        .enumerate()
-        .map(|(t, (env, distribution))| {
-            let input = FrameInput {
-                env,
-                distribution,
-                position: t as u32,
-            };
-            let (frame, _) = e.render(points, scene.bvh(), &input);
+    let mut out = Vec::new();
+    for (t, (env, distribution)) in frames.iter().enumerate() {
+        let input = FrameInput {
+            env,
+            distribution,
+            position: t as u32,
+        };
+        out.extend(e.submit(points, scene.bvh(), &input));
+    }
+    out.extend(e.drain(points, scene.bvh()));
+    assert_eq!(out.len(), frames.len(), "{method:?}: frames out");
+    out.into_iter()
+        .map(|(frame, _)| {
             assert_eq!(
                 (frame.width, frame.height),
                 (points.width(), points.height())
@@ -169,7 +173,8 @@ fn a_region_has_the_whole_images_points_and_keys() {
     assert!(ShadingPoints::build_region(&scene, 1, Region::full(41, 30)).is_err());
 }
 
-/// Every method but restir's spatial reuse: tiles (bands and a grid, two shading points per
+/// Every method but restir's spatial reuse (the smoother over the whole sequence and with a
+/// window of 2 included): tiles (bands and a grid, two shading points per
 /// pixel) put together are the whole image's render, every bit of every frame. Filled with NaN
 /// first, so a pixel no tile wrote fails too.
 #[test]
@@ -177,6 +182,11 @@ fn tiles_are_bit_identical_to_the_whole_image_for_every_method() {
     let scene = scene(40, 30);
     let frames = sky();
     let whole_points = ShadingPoints::build(&scene, 2);
+    let smoother = |window| {
+        let mut cfg = config(4, 16, 5);
+        cfg.smoother.window = window;
+        cfg
+    };
     let mut temporal_only = config(3, 12, 5);
     temporal_only.restir.spatial_neighbours = 0;
     let methods = [
@@ -189,10 +199,18 @@ fn tiles_are_bit_identical_to_the_whole_image_for_every_method() {
         ("pf", config(4, 16, 5)),
         ("restir", temporal_only),
         ("restir-unbiased", temporal_only),
+        ("smoother", smoother(None)),
+        ("smoother", smoother(Some(2))),
     ];
     for (name, cfg) in methods {
         let method: Method = name.parse().unwrap();
         let whole = render(method, cfg, &scene, &whole_points, &frames);
+        if method == Method::Smoother {
+            // The smoothed frames are not the filter's: the comparison would hold for a
+            // smoother that did nothing.
+            let filter = render(Method::Pf, cfg, &scene, &whole_points, &frames);
+            assert!(whole.iter().zip(&filter).skip(1).any(|(a, b)| a != b));
+        }
         for regions in partitions(40, 30) {
             let parts = tiled(method, cfg, &scene, 2, &regions, &frames);
             for (t, (a, b)) in parts.iter().zip(&whole).enumerate() {

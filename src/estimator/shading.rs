@@ -70,7 +70,16 @@ pub struct ShadingPoints {
     points: Vec<ShadingPoint>,
     image: (u32, u32),
     region: Region,
+    probes: Vec<(u32, SurfacePoint)>,
 }
+
+/// The stride of [`ShadingPoints::probes`]' keys in an image of at most
+/// `32 · PROBES_TARGET` points; larger images space them further apart, so that there are
+/// about `PROBES_TARGET`.
+pub const PROBE_STRIDE: u32 = 32;
+
+/// About how many probe keys a large image has (see [`ShadingPoints::probes`]).
+pub const PROBES_TARGET: u32 = 8192;
 
 impl ShadingPoints {
     /// Traces the primary rays of `scene`'s camera, `per_pixel` fixed rays per pixel (at least 1).
@@ -107,6 +116,21 @@ impl ShadingPoints {
                 })
             })
             .collect();
+        let total = camera.width() * camera.height() * per_pixel;
+        let stride = PROBE_STRIDE.max(total.div_ceil(PROBES_TARGET));
+        let probes = (0..total.div_ceil(stride))
+            .into_par_iter()
+            .filter_map(|i| {
+                let key = i * stride;
+                let (pixel, k) = (key / per_pixel, key % per_pixel);
+                let (x, y) = (pixel % camera.width(), pixel / camera.width());
+                let (origin, dir) = camera.ray(x, y, offsets[k as usize]);
+                match shade_primary(scene, origin, dir) {
+                    ShadingPoint::Surface(s) => Some((key, s)),
+                    ShadingPoint::Background(_) => None,
+                }
+            })
+            .collect();
         ShadingPoints {
             width,
             height,
@@ -114,7 +138,17 @@ impl ShadingPoints {
             points,
             image: (camera.width(), camera.height()),
             region,
+            probes,
         }
+    }
+
+    /// A fixed sample of the whole image's surface points, the same for every region: those
+    /// whose key is a multiple of [`PROBE_STRIDE`] (or, in an image of more than
+    /// `PROBE_STRIDE · PROBES_TARGET` points, of `⌈points / PROBES_TARGET⌉`), with their keys, in
+    /// key order. An estimator that tunes itself from statistics over the image (the smoother's
+    /// gains) measures them here, so that every tile of a render makes the same choice.
+    pub fn probes(&self) -> &[(u32, SurfacePoint)] {
+        &self.probes
     }
 
     /// Width in pixels of what is rendered (the region's).
