@@ -208,7 +208,7 @@ fn tiles_are_bit_identical_to_the_whole_image_for_every_method() {
         if method == Method::Smoother {
             // The smoothed frames are not the filter's: the comparison would hold for a
             // smoother that did nothing.
-            let filter = render(Method::Pf, cfg, &scene, &whole_points, &frames);
+            let filter = render(Method::ParticleFilter, cfg, &scene, &whole_points, &frames);
             assert!(whole.iter().zip(&filter).skip(1).any(|(a, b)| a != b));
         }
         for regions in partitions(40, 30) {
