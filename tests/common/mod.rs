@@ -5,6 +5,8 @@
 //! Each test file that uses them declares `mod common;`; a file uses only some of them.
 #![allow(dead_code)]
 
+pub mod bias;
+
 use dynibl::estimator::EstimatorConfig;
 use dynibl::frame::EnvFrame;
 use dynibl::sampling::latlong;
