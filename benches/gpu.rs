@@ -7,6 +7,9 @@
 //! column is the kernel alone, the least over the runs (timestamp queries where the adapter has
 //! them, else the host's clock per submit, marked `*`).
 //!
+//! A last line compares the filter on the GPU one frame at a time with one frame in flight
+//! (submitted before the previous one is read back), as `render` and `stream` run it.
+//!
 //! Run with `cargo bench --bench gpu` (`DYNIBL_BENCH_QUICK=1`: 128×128 and fewer runs). Without
 //! an adapter it prints one line saying so and measures the CPU alone.
 
@@ -171,4 +174,43 @@ fn main() {
         best
     });
     row("pf 16", cpu_time, gpu_time);
+
+    // The same sequence with one frame in flight (as `render` and `stream` run the GPU: frame
+    // t submitted, then frame t − 1 read back), against one frame at a time, each over the
+    // frames after the first, the best of `runs` passes.
+    if let Some(ctx) = &ctx {
+        let pass = |pipelined: bool| {
+            let mut gpu = GpuParticleFilter::new(ctx, config, &scene, 1).expect("GPU kernel");
+            gpu.render(ctx, &inputs[0]).expect("GPU frame");
+            let start = Instant::now();
+            for (t, input) in inputs.iter().enumerate().skip(1) {
+                if pipelined {
+                    gpu.dispatch(ctx, input).expect("GPU frame");
+                    if t > 1 {
+                        std::hint::black_box(
+                            gpu.collect_frame(ctx, inputs[t - 1].env)
+                                .expect("GPU frame"),
+                        );
+                    }
+                } else {
+                    std::hint::black_box(gpu.render(ctx, input).expect("GPU frame"));
+                }
+            }
+            if pipelined {
+                let last = inputs.last().expect("frames").env;
+                std::hint::black_box(gpu.collect_frame(ctx, last).expect("GPU frame"));
+            }
+            start.elapsed() / (inputs.len() - 1) as u32
+        };
+        let (one, pipelined) = (1..=runs).fold((Duration::MAX, Duration::MAX), |(a, b), _| {
+            (a.min(pass(false)), b.min(pass(true)))
+        });
+        println!(
+            "  pf 16 on the GPU, ms/frame: one frame at a time {:.1}, one frame in flight {:.1} \
+             (ratio {:.2})",
+            ms(one),
+            ms(pipelined),
+            ms(pipelined) / ms(one)
+        );
+    }
 }

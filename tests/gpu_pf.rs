@@ -17,9 +17,9 @@ use dynibl::estimator::{
     self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints, SurfacePoint,
 };
 use dynibl::frame::{EnvFrame, luminance};
-use dynibl::gpu::GpuContext;
 use dynibl::gpu::particle_filter::GpuParticleFilter;
 use dynibl::gpu::scene::{GpuPoints, GpuScene};
+use dynibl::gpu::{GpuContext, GpuEstimator};
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::scene::mesh::TriangleMesh;
 use dynibl::scene::{LoadOptions, Scene, SceneMaterial};
@@ -482,5 +482,73 @@ fn pf_in_tiles_is_bit_for_bit_one_tile() {
             bits(&a) == bits(&b),
             "frame {t}: tiles differ from one tile"
         );
+    }
+}
+
+#[test]
+fn frames_in_flight_are_the_frames_one_at_a_time_bit_for_bit() {
+    let Some(ctx) = context() else { return };
+    // `render` and `stream` keep one frame in flight on the GPU (frame t submitted before frame
+    // t − 1 is read back, the two in alternating sets of buffers). For the filter (whose state
+    // frame t reads after frame t − 1 wrote it) and for mis, 6 frames of a spinning HDRI that
+    // way are the frames rendered one at a time, every bit, in order; a third frame submitted
+    // while two are in flight is an error naming it.
+    let (scene, _) = scene(24);
+    let frames = sunset(30.0, 6, None);
+    let dists: Vec<EnvDistribution> = frames.iter().map(EnvDistribution::new).collect();
+    let input = |t: usize| FrameInput {
+        env: &frames[t],
+        distribution: &dists[t],
+        position: t as u32,
+    };
+    for method in [Method::ParticleFilter, Method::Mis] {
+        let make = || GpuEstimator::new(ctx, method, config(8, 9), &scene, 1).expect("estimator");
+        let mut one = make();
+        let expected: Vec<Vec<[u32; 3]>> = (0..frames.len())
+            .map(|t| {
+                let (image, _) = one.render(ctx, &input(t)).expect("GPU frame");
+                image
+                    .pixels
+                    .iter()
+                    .map(|p| p.to_array().map(f32::to_bits))
+                    .collect()
+            })
+            .collect();
+        let mut pipelined = make();
+        let mut got = Vec::new();
+        for t in 0..frames.len() {
+            pipelined.dispatch(ctx, &input(t)).expect("GPU frame");
+            if t > 0 {
+                got.push(
+                    pipelined
+                        .collect_frame(ctx, &frames[t - 1])
+                        .expect("GPU frame"),
+                );
+            }
+        }
+        got.push(
+            pipelined
+                .collect_frame(ctx, &frames[frames.len() - 1])
+                .expect("GPU frame"),
+        );
+        assert!(pipelined.collect_frame(ctx, &frames[0]).unwrap().is_none());
+        for (t, frame) in got.into_iter().enumerate() {
+            let (image, stats) = frame.expect("a frame in flight");
+            assert_eq!(image.number, frames[t].number);
+            assert!(stats.shadow_rays > 0);
+            let bits: Vec<[u32; 3]> = image
+                .pixels
+                .iter()
+                .map(|p| p.to_array().map(f32::to_bits))
+                .collect();
+            assert!(
+                bits == expected[t],
+                "{method:?} frame {t} differs in flight"
+            );
+        }
+        pipelined.dispatch(ctx, &input(0)).unwrap();
+        pipelined.dispatch(ctx, &input(1)).unwrap();
+        let err = pipelined.dispatch(ctx, &input(2)).unwrap_err().to_string();
+        assert!(err.contains("in flight") && err.contains('2'), "{err}");
     }
 }

@@ -5,7 +5,7 @@ use dynibl::Error;
 use dynibl::estimator::{
     self, Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoints,
 };
-use dynibl::frame::RenderedFrame;
+use dynibl::frame::{EnvFrame, RenderedFrame};
 use dynibl::gpu::estimator::has_kernel;
 use dynibl::gpu::{GpuContext, GpuEstimator};
 use dynibl::pipeline::FrameRenderer;
@@ -75,7 +75,25 @@ pub enum Renderer {
     /// The CPU estimator.
     Cpu(Box<dyn Estimator>),
     /// The GPU estimator and the context it runs on.
-    Gpu(Box<(GpuContext, GpuEstimator)>),
+    Gpu(Box<GpuRenderer>),
+}
+
+/// The GPU estimator, its context, and the environments of the frames it has in flight (each
+/// image shows its own frame's environment where no surface is).
+pub struct GpuRenderer {
+    ctx: GpuContext,
+    estimator: GpuEstimator,
+    in_flight: std::collections::VecDeque<EnvFrame>,
+}
+
+impl GpuRenderer {
+    /// Collects the oldest frame in flight.
+    fn collect(&mut self) -> Result<Option<(RenderedFrame, RenderStats)>, Error> {
+        let Some(env) = self.in_flight.pop_front() else {
+            return Ok(None);
+        };
+        self.estimator.collect_frame(&self.ctx, &env)
+    }
 }
 
 impl Renderer {
@@ -101,7 +119,11 @@ impl Renderer {
         };
         tracing::info!("rendering on {}", ctx.description());
         let gpu = GpuEstimator::new(&ctx, method, config, scene, pixel_samples)?;
-        Ok(Renderer::Gpu(Box::new((ctx, gpu))))
+        Ok(Renderer::Gpu(Box::new(GpuRenderer {
+            ctx,
+            estimator: gpu,
+            in_flight: std::collections::VecDeque::new(),
+        })))
     }
 
     /// Whether it renders on the GPU.
@@ -114,13 +136,13 @@ impl FrameRenderer for Renderer {
     fn name(&self) -> &'static str {
         match self {
             Renderer::Cpu(e) => e.name(),
-            Renderer::Gpu(g) => g.1.name(),
+            Renderer::Gpu(g) => g.estimator.name(),
         }
     }
 
     /// Renders one frame (the GPU ignores `points` and `bvh`: it has its own on the device);
     /// on the GPU, [`Error::Gpu`] naming the frame when the device runs out of memory or is
-    /// lost.
+    /// lost. Frames that [`Self::render_frames`] left in flight are dropped.
     fn render_frame(
         &mut self,
         points: &ShadingPoints,
@@ -130,12 +152,16 @@ impl FrameRenderer for Renderer {
         match self {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
             Renderer::Gpu(g) => {
-                let (ctx, gpu) = &mut **g;
-                gpu.render(ctx, input)
+                g.in_flight.clear();
+                g.estimator.render(&g.ctx, input)
             }
         }
     }
 
+    /// On the GPU, one frame in flight: frame `t` is submitted, then frame `t − 1` read back
+    /// and returned, so that the device renders `t` while the host reads `t − 1` back, hands it
+    /// on and writes frame `t + 1`'s tables. The images are those of [`Self::render_frame`],
+    /// bit for bit, one frame later.
     fn render_frames(
         &mut self,
         points: &ShadingPoints,
@@ -144,7 +170,15 @@ impl FrameRenderer for Renderer {
     ) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
         match self {
             Renderer::Cpu(e) => Ok(e.submit(points, bvh, input)),
-            Renderer::Gpu(g) => Ok(vec![g.1.render(&g.0, input)?]),
+            Renderer::Gpu(g) => {
+                g.estimator.dispatch(&g.ctx, input)?;
+                g.in_flight.push_back(input.env.clone());
+                let mut done = Vec::new();
+                while g.in_flight.len() > 1 {
+                    done.extend(g.collect()?);
+                }
+                Ok(done)
+            }
         }
     }
 
@@ -155,7 +189,13 @@ impl FrameRenderer for Renderer {
     ) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
         match self {
             Renderer::Cpu(e) => Ok(e.drain(points, bvh)),
-            Renderer::Gpu(_) => Ok(Vec::new()),
+            Renderer::Gpu(g) => {
+                let mut done = Vec::new();
+                while !g.in_flight.is_empty() {
+                    done.extend(g.collect()?);
+                }
+                Ok(done)
+            }
         }
     }
 }

@@ -5,8 +5,8 @@
 
 use super::GpuContext;
 use super::kernels::{
-    Kernel, PassTimer, ReadBack, ensure_buffer, output, staging, submit_and_read_all, uniform,
-    write_storage, write_uniform,
+    InFlight, Kernel, PassTimer, ReadBack, ensure_buffer, output, staging, submit_and_read_all,
+    submit_reads, uniform, write_storage, write_uniform,
 };
 use super::layout::{
     BIR_FROM_BOTH, BIR_FROM_BRDF, BIR_FROM_ENV, EnvParams, MisParams, POINT_SURFACE, PointResult,
@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::estimator::bir::CandidateSource;
 use crate::estimator::per_frame::PerFrame;
 use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
-use crate::frame::RenderedFrame;
+use crate::frame::{EnvFrame, RenderedFrame};
 use crate::scene::Scene;
 use glam::Vec3;
 use std::mem::size_of;
@@ -224,8 +224,11 @@ pub struct GpuPerFrame {
     next_set: usize,
     /// The results of the last frame, kept for their memory.
     results: Vec<PointResult>,
-    /// Times the kernel's passes.
-    timer: PassTimer,
+    /// Time the kernel's passes, one per set of buffers.
+    timers: [PassTimer; 2],
+    /// The frames submitted and not yet read back, oldest first, with their sets (at most
+    /// two, one per set).
+    in_flight: std::collections::VecDeque<(usize, InFlight)>,
     /// The last frame's kernel time in nanoseconds and its clock.
     kernel_time: (u64, KernelClock),
 }
@@ -286,7 +289,8 @@ impl GpuPerFrame {
             sets: Default::default(),
             next_set: 0,
             results: Vec::new(),
-            timer: PassTimer::default(),
+            timers: Default::default(),
+            in_flight: std::collections::VecDeque::new(),
             kernel_time: (0, KernelClock::HostSubmit),
         })
     }
@@ -345,7 +349,8 @@ impl GpuPerFrame {
 
     /// Every shading point's estimate for frame `input` (zero for background points): the
     /// environment written into the next set of buffers, one dispatch per tile of points, and
-    /// the results read back through the set's persistent staging buffers.
+    /// the results read back through the set's persistent staging buffers (any frames still in
+    /// flight are collected first, and dropped).
     ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the device runs out of memory or is lost.
@@ -354,7 +359,30 @@ impl GpuPerFrame {
         ctx: &GpuContext,
         input: &FrameInput<'_>,
     ) -> Result<&[PointResult]> {
+        while !self.in_flight.is_empty() {
+            self.collect(ctx)?;
+        }
+        self.dispatch(ctx, input)?;
+        self.collect(ctx)?;
+        Ok(&self.results)
+    }
+
+    /// Writes frame `input` into the next set of buffers and submits its kernel without waiting
+    /// for it, so that the host can prepare the next frame (or read back the previous one)
+    /// while the device renders this one. At most two frames are in flight, one per set:
+    /// [`Self::collect`] the oldest first.
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device runs out of memory, or when the set
+    /// this frame needs still holds a frame not collected.
+    pub fn dispatch(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let frame = input.env.number;
+        if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
+            return Err(Error::gpu(
+                Some(frame),
+                "two frames are already in flight: collect one first",
+            ));
+        }
         let oom = ctx
             .device()
             .push_error_scope(wgpu::ErrorFilter::OutOfMemory);
@@ -362,39 +390,69 @@ impl GpuPerFrame {
         if let Some(e) = pollster::block_on(oom.pop()) {
             return Err(Error::gpu(Some(frame), format!("out of GPU memory: {e}")));
         }
-        let set = prepared?;
+        let index = prepared?;
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some(self.name),
             });
-        let set = &self.sets[set];
-        self.timer.start(ctx, self.points.tiles.len() as u32);
+        let set = &self.sets[index];
+        let timer = &mut self.timers[index];
+        timer.start(ctx, self.points.tiles.len() as u32);
         for (k, (tile, buffers)) in self.points.tiles.iter().zip(&set.tiles).enumerate() {
             let group = buffers.group.as_ref().expect("prepared");
             self.main.dispatch_timed(
                 &mut encoder,
                 &[&self.scene_group, group],
                 tile.count,
-                self.timer.pass(k as u32),
+                timer.pass(k as u32),
             );
         }
-        self.timer.resolve(&mut encoder);
-        let reads: Vec<ReadBack<'_>> = self
-            .points
+        timer.resolve(&mut encoder);
+        let reads = self.reads(index);
+        let in_flight = submit_reads::<PointResult>(ctx, encoder, &reads, Some(frame))?;
+        self.in_flight.push_back((index, in_flight));
+        Ok(())
+    }
+
+    /// Waits for the oldest frame in flight and reads its results back into
+    /// [`Self::results`] (and its kernel time); returns its number, or `None` when no frame is
+    /// in flight.
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
+    pub fn collect(&mut self, ctx: &GpuContext) -> Result<Option<i64>> {
+        let Some((index, in_flight)) = self.in_flight.pop_front() else {
+            return Ok(None);
+        };
+        let frame = in_flight.frame();
+        let submission = in_flight.index().clone();
+        let mut results = std::mem::take(&mut self.results);
+        results.clear();
+        let finished = in_flight.finish(ctx, &self.reads(index), &mut results);
+        self.results = results;
+        finished?;
+        self.kernel_time = self.timers[index].finish_at(ctx, Some(submission));
+        Ok(frame)
+    }
+
+    /// The last collected frame's results, one per shading point.
+    pub fn results(&self) -> &[PointResult] {
+        &self.results
+    }
+
+    /// The read-backs of set `index`'s results.
+    fn reads(&self, index: usize) -> Vec<ReadBack<'_>> {
+        self.points
             .tiles
             .iter()
-            .zip(&set.tiles)
+            .zip(&self.sets[index].tiles)
             .map(|(tile, b)| ReadBack {
                 src: b.results.as_ref().expect("prepared"),
                 staging: b.staging.as_ref().expect("prepared"),
                 count: tile.count as usize,
             })
-            .collect();
-        self.results.clear();
-        submit_and_read_all(ctx, encoder, &reads, Some(frame), &mut self.results)?;
-        self.kernel_time = self.timer.finish(ctx);
-        Ok(&self.results)
+            .collect()
     }
 
     /// Writes frame `input` into the next set of buffers (re-creating only those whose sizes
@@ -533,9 +591,30 @@ impl GpuPerFrame {
         Ok(assemble_frame(
             &self.points,
             &self.results,
-            input,
+            input.env,
             self.kernel_time,
         ))
+    }
+
+    /// [`Self::collect`], and the collected frame's image over `env` (the frame that was
+    /// dispatched, whose background the image shows); `None` when no frame is in flight.
+    ///
+    /// # Errors
+    /// As [`Self::collect`].
+    pub fn collect_frame(
+        &mut self,
+        ctx: &GpuContext,
+        env: &EnvFrame,
+    ) -> Result<Option<(RenderedFrame, RenderStats)>> {
+        if self.collect(ctx)?.is_none() {
+            return Ok(None);
+        }
+        Ok(Some(assemble_frame(
+            &self.points,
+            &self.results,
+            env,
+            self.kernel_time,
+        )))
     }
 }
 
@@ -545,11 +624,11 @@ impl GpuPerFrame {
 pub(crate) fn assemble_frame(
     points: &GpuPoints,
     results: &[PointResult],
-    input: &FrameInput<'_>,
+    env: &EnvFrame,
     (kernel_ns, clock): (u64, KernelClock),
 ) -> (RenderedFrame, RenderStats) {
     let (width, height, spp) = (points.width, points.height, points.per_pixel as usize);
-    let mut frame = RenderedFrame::black(input.env.number, input.env.time, width, height);
+    let mut frame = RenderedFrame::black(env.number, env.time, width, height);
     let mut stats = RenderStats {
         kernel_ns,
         kernel_clock: Some(clock),
@@ -568,7 +647,7 @@ pub(crate) fn assemble_frame(
                 stats.surface_points += 1;
                 Vec3::from_array(r.radiance)
             } else {
-                input.env.radiance(Vec3::from_array(p.origin))
+                env.radiance(Vec3::from_array(p.origin))
             };
         }
         *out = sum / spp as f32;

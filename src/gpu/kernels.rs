@@ -270,19 +270,105 @@ pub fn submit_and_read<T: Pod>(
     Ok(out)
 }
 
-/// Submits `encoder` after copying each read-back's values to its staging buffer, waits, and
-/// appends them to `out` in order. `frame` names the frame in errors.
+/// Submits `encoder` after copying the first `count` values of each read-back's `src` to its
+/// staging buffer, waits, and appends the values to `out` in order. `frame` names the frame in
+/// errors (out of memory, device lost). [`submit_reads`] then [`InFlight::finish`].
 ///
 /// # Errors
-/// [`Error::Gpu`] when the submission runs out of memory, fails validation or the device is
-/// lost.
+/// [`Error::Gpu`] when the device runs out of memory, is lost, or the read-back fails.
 pub fn submit_and_read_all<T: Pod>(
     ctx: &GpuContext,
-    mut encoder: wgpu::CommandEncoder,
+    encoder: wgpu::CommandEncoder,
     reads: &[ReadBack<'_>],
     frame: Option<i64>,
     out: &mut Vec<T>,
 ) -> Result<()> {
+    submit_reads::<T>(ctx, encoder, reads, frame)?.finish(ctx, reads, out)
+}
+
+/// A submission whose read-backs are under way: [`Self::finish`] waits for this submission
+/// alone (not for any submitted after it) and reads the values.
+#[derive(Debug)]
+pub struct InFlight {
+    index: wgpu::SubmissionIndex,
+    mapped: std::sync::mpsc::Receiver<(usize, std::result::Result<(), wgpu::BufferAsyncError>)>,
+    frame: Option<i64>,
+}
+
+impl InFlight {
+    /// The frame this submission renders (as given to [`submit_reads`]).
+    pub fn frame(&self) -> Option<i64> {
+        self.frame
+    }
+
+    /// The submission's index, for [`PassTimer::finish_at`].
+    pub fn index(&self) -> &wgpu::SubmissionIndex {
+        &self.index
+    }
+
+    /// Waits for the submission, then appends each read-back's values to `out` in order and
+    /// unmaps its staging buffer. `reads` are the ones given to [`submit_reads`].
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
+    pub fn finish<T: Pod>(
+        self,
+        ctx: &GpuContext,
+        reads: &[ReadBack<'_>],
+        out: &mut Vec<T>,
+    ) -> Result<()> {
+        let frame = self.frame;
+        let size = |r: &ReadBack<'_>| (std::mem::size_of::<T>() * r.count) as u64;
+        let polled = ctx.device().poll(wgpu::PollType::Wait {
+            submission_index: Some(self.index),
+            timeout: None,
+        });
+        polled.map_err(|e| Error::gpu(frame, format!("the device was lost or timed out: {e}")))?;
+        // Another thread's poll may be the one that runs a callback (the device is shared), so
+        // wait for each; a callback dropped unrun (a lost device) ends the channel.
+        let mapped = reads.iter().filter(|r| size(r) > 0).count();
+        let mut results: Vec<_> = (0..mapped).map_while(|_| self.mapped.recv().ok()).collect();
+        if results.len() < mapped {
+            return Err(Error::gpu(
+                frame,
+                "the device was lost before the result was read",
+            ));
+        }
+        results.sort_by_key(|(k, _)| *k);
+        if let Some((_, Err(e))) = results.iter().find(|(_, r)| r.is_err()) {
+            return Err(Error::gpu(
+                frame,
+                format!("cannot read the result back: {e}"),
+            ));
+        }
+        for r in reads.iter().filter(|r| size(r) > 0) {
+            let view = r
+                .staging
+                .get_mapped_range(..size(r))
+                .map_err(|e| Error::gpu(frame, format!("cannot read the result back: {e}")))?;
+            match bytemuck::try_cast_slice::<u8, T>(&view) {
+                Ok(values) => out.extend_from_slice(values),
+                Err(_) => out.extend(bytemuck::pod_collect_to_vec::<u8, T>(&view)),
+            }
+            drop(view);
+            r.staging.unmap();
+        }
+        Ok(())
+    }
+}
+
+/// Submits `encoder` after copying the first `count` values of `T` of each read-back's `src`
+/// to its staging buffer, and starts mapping the staging buffers; returns at once. The staging
+/// buffers stay mapped, so unusable by other submissions, until [`InFlight::finish`].
+///
+/// # Errors
+/// [`Error::Gpu`] naming `frame` when the submission runs out of memory or is invalid.
+pub fn submit_reads<T: Pod>(
+    ctx: &GpuContext,
+    mut encoder: wgpu::CommandEncoder,
+    reads: &[ReadBack<'_>],
+    frame: Option<i64>,
+) -> Result<InFlight> {
     let device = ctx.device();
     let size = |r: &ReadBack<'_>| (std::mem::size_of::<T>() * r.count) as u64;
     let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
@@ -290,7 +376,7 @@ pub fn submit_and_read_all<T: Pod>(
     for r in reads.iter().filter(|r| size(r) > 0) {
         encoder.copy_buffer_to_buffer(r.src, 0, r.staging, 0, size(r));
     }
-    ctx.queue().submit(Some(encoder.finish()));
+    let index = ctx.queue().submit(Some(encoder.finish()));
     let (tx, rx) = std::sync::mpsc::channel();
     for (k, r) in reads.iter().enumerate().filter(|(_, r)| size(r) > 0) {
         let tx = tx.clone();
@@ -300,7 +386,6 @@ pub fn submit_and_read_all<T: Pod>(
             });
     }
     drop(tx);
-    let polled = device.poll(wgpu::PollType::wait_indefinitely());
     let validation = pollster::block_on(validation.pop());
     let oom = pollster::block_on(oom.pop());
     if let Some(e) = oom {
@@ -309,37 +394,11 @@ pub fn submit_and_read_all<T: Pod>(
     if let Some(e) = validation {
         return Err(Error::gpu(frame, format!("{e}")));
     }
-    polled.map_err(|e| Error::gpu(frame, format!("the device was lost or timed out: {e}")))?;
-    // Another thread's poll may be the one that runs a callback (the device is shared), so
-    // wait for each; a callback dropped unrun (a lost device) ends the channel.
-    let mapped = reads.iter().filter(|r| size(r) > 0).count();
-    let mut results: Vec<_> = (0..mapped).map_while(|_| rx.recv().ok()).collect();
-    if results.len() < mapped {
-        return Err(Error::gpu(
-            frame,
-            "the device was lost before the result was read",
-        ));
-    }
-    results.sort_by_key(|(k, _)| *k);
-    if let Some((_, Err(e))) = results.iter().find(|(_, r)| r.is_err()) {
-        return Err(Error::gpu(
-            frame,
-            format!("cannot read the result back: {e}"),
-        ));
-    }
-    for r in reads.iter().filter(|r| size(r) > 0) {
-        let view = r
-            .staging
-            .get_mapped_range(..size(r))
-            .map_err(|e| Error::gpu(frame, format!("cannot read the result back: {e}")))?;
-        match bytemuck::try_cast_slice::<u8, T>(&view) {
-            Ok(values) => out.extend_from_slice(values),
-            Err(_) => out.extend(bytemuck::pod_collect_to_vec::<u8, T>(&view)),
-        }
-        drop(view);
-        r.staging.unmap();
-    }
-    Ok(())
+    Ok(InFlight {
+        index,
+        mapped: rx,
+        frame,
+    })
 }
 
 /// The GPU time of a submission's compute passes: timestamp queries at each pass's start and
@@ -407,6 +466,17 @@ impl PassTimer {
     /// (after [`submit_and_read_all`]); the host's time since [`Self::start`] without
     /// timestamps, or when they cannot be read.
     pub fn finish(&mut self, ctx: &GpuContext) -> (u64, KernelClock) {
+        self.finish_at(ctx, None)
+    }
+
+    /// [`Self::finish`], waiting only for submission `index` (`None`: the latest), so that a
+    /// submission made after it keeps running. Without timestamps, the host's time since
+    /// [`Self::start`] then spans whatever the host did in between.
+    pub fn finish_at(
+        &mut self,
+        ctx: &GpuContext,
+        index: Option<wgpu::SubmissionIndex>,
+    ) -> (u64, KernelClock) {
         let host = self
             .started
             .take()
@@ -420,7 +490,10 @@ impl PassTimer {
         staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
             let _ = tx.send(r);
         });
-        let polled = ctx.device().poll(wgpu::PollType::wait_indefinitely());
+        let polled = ctx.device().poll(wgpu::PollType::Wait {
+            submission_index: index,
+            timeout: None,
+        });
         if polled.is_err() || !matches!(rx.recv(), Ok(Ok(()))) {
             return (host, KernelClock::HostSubmit);
         }

@@ -276,4 +276,37 @@ impl GpuEstimator {
             GpuEstimator::Filter(e) => e.render(ctx, input),
         }
     }
+
+    /// Submits frame `input` without waiting for it (at most two frames in flight; see
+    /// [`estimator::GpuPerFrame::dispatch`]).
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device runs out of memory, or two frames are
+    /// already in flight.
+    pub fn dispatch(
+        &mut self,
+        ctx: &GpuContext,
+        input: &crate::estimator::FrameInput<'_>,
+    ) -> Result<()> {
+        match self {
+            GpuEstimator::PerFrame(e) => e.dispatch(ctx, input),
+            GpuEstimator::Filter(e) => e.dispatch(ctx, input),
+        }
+    }
+
+    /// Waits for the oldest frame in flight and returns its image over `env` (that frame's
+    /// environment); `None` when no frame is in flight.
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
+    pub fn collect_frame(
+        &mut self,
+        ctx: &GpuContext,
+        env: &crate::frame::EnvFrame,
+    ) -> Result<Option<(crate::frame::RenderedFrame, crate::estimator::RenderStats)>> {
+        match self {
+            GpuEstimator::PerFrame(e) => e.collect_frame(ctx, env),
+            GpuEstimator::Filter(e) => e.collect_frame(ctx, env),
+        }
+    }
 }

@@ -24,7 +24,8 @@
 use super::GpuContext;
 use super::estimator::{EnvHost, assemble_frame, check_binding, flatten};
 use super::kernels::{
-    Kernel, PassTimer, ReadBack, output, staging, submit_and_read_all, write_storage, write_uniform,
+    InFlight, Kernel, PassTimer, ReadBack, output, staging, submit_reads, write_storage,
+    write_uniform,
 };
 use super::layout::{GpuParticle, GpuPointState, PfParams, PointResult};
 use super::scene::{GpuPoints, GpuScene};
@@ -61,8 +62,10 @@ struct FilterTile {
     count: u32,
     particles: wgpu::Buffer,
     states: wgpu::Buffer,
-    results: wgpu::Buffer,
-    staging: wgpu::Buffer,
+    /// The results and their read-back, one per set of per-frame buffers (a frame's may
+    /// still be in flight while the next one renders).
+    results: [wgpu::Buffer; 2],
+    staging: [wgpu::Buffer; 2],
     params: Option<wgpu::Buffer>,
 }
 
@@ -100,7 +103,10 @@ pub struct GpuParticleFilter {
     last_position: Option<u32>,
     last_stats: GpuPfStats,
     results: Vec<PointResult>,
-    timer: PassTimer,
+    /// Time the kernel's passes, one per set.
+    timers: [PassTimer; 2],
+    /// The frames submitted and not yet read back, oldest first, with their sets.
+    in_flight: std::collections::VecDeque<(usize, InFlight)>,
     kernel_time: (u64, KernelClock),
 }
 
@@ -146,12 +152,14 @@ fn filter_tiles(ctx: &GpuContext, points: &GpuPoints, n: u32) -> Vec<FilterTile>
                 count,
                 particles: output::<GpuParticle>(ctx, "particles", c * n as usize),
                 states: output::<GpuPointState>(ctx, "particle filter states", c),
-                results: output::<PointResult>(ctx, "point results", c),
-                staging: staging(
-                    ctx,
-                    "point results read-back",
-                    (size_of::<PointResult>() * c.max(1)) as u64,
-                ),
+                results: [0, 1].map(|_| output::<PointResult>(ctx, "point results", c)),
+                staging: [0, 1].map(|_| {
+                    staging(
+                        ctx,
+                        "point results read-back",
+                        (size_of::<PointResult>() * c.max(1)) as u64,
+                    )
+                }),
                 params: None,
             });
         }
@@ -206,7 +214,8 @@ impl GpuParticleFilter {
             last_position: None,
             last_stats: GpuPfStats::default(),
             results: Vec::new(),
-            timer: PassTimer::default(),
+            timers: Default::default(),
+            in_flight: std::collections::VecDeque::new(),
             kernel_time: (0, KernelClock::HostSubmit),
             _scene: scene,
             points,
@@ -268,6 +277,8 @@ impl GpuParticleFilter {
     /// points). Frames must come in sequence order; a position at or before the last one's
     /// starts the filter afresh, as on the CPU.
     ///
+    /// Frames still in flight are collected first (and dropped).
+    ///
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the distribution uses the alias sampler, a table
     /// exceeds the adapter's limits, or the device runs out of memory or is lost.
@@ -276,8 +287,32 @@ impl GpuParticleFilter {
         ctx: &GpuContext,
         input: &FrameInput<'_>,
     ) -> Result<&[PointResult]> {
+        while !self.in_flight.is_empty() {
+            self.collect(ctx)?;
+        }
+        self.dispatch(ctx, input)?;
+        self.collect(ctx)?;
+        Ok(&self.results)
+    }
+
+    /// Advances every point by one frame on the device without waiting for it: the frame's
+    /// tables are written into the next set of buffers and its kernel submitted, so that the
+    /// host can prepare the next frame (or read back the previous one) while the device
+    /// renders this one. At most two frames are in flight, one per set: [`Self::collect`] the
+    /// oldest first.
+    ///
+    /// # Errors
+    /// As [`Self::point_results`], and when the set this frame needs still holds a frame not
+    /// collected.
+    pub fn dispatch(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let env = input.env;
         let frame = env.number;
+        if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
+            return Err(Error::gpu(
+                Some(frame),
+                "two frames are already in flight: collect one first",
+            ));
+        }
         let (w, h) = (env.width(), env.height());
         let index = self.next_set;
         let mut set = std::mem::take(&mut self.sets[index]);
@@ -492,7 +527,7 @@ impl GpuParticleFilter {
                         set.words.as_ref().expect("written above"),
                         &tile.particles,
                         &tile.states,
-                        &tile.results,
+                        &tile.results[index],
                     ],
                 )
             })
@@ -503,28 +538,19 @@ impl GpuParticleFilter {
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pf") });
-        self.timer.start(ctx, self.tiles.len() as u32);
+        let timer = &mut self.timers[index];
+        timer.start(ctx, self.tiles.len() as u32);
         for (k, (tile, group)) in self.tiles.iter().zip(&groups).enumerate() {
             self.kernel.dispatch_timed(
                 &mut encoder,
                 &[&self.scene_group, group],
                 tile.count,
-                self.timer.pass(k as u32),
+                timer.pass(k as u32),
             );
         }
-        self.timer.resolve(&mut encoder);
-        let reads: Vec<ReadBack<'_>> = self
-            .tiles
-            .iter()
-            .map(|t| ReadBack {
-                src: &t.results,
-                staging: &t.staging,
-                count: t.count as usize,
-            })
-            .collect();
-        self.results.clear();
-        submit_and_read_all(ctx, encoder, &reads, Some(frame), &mut self.results)?;
-        self.kernel_time = self.timer.finish(ctx);
+        timer.resolve(&mut encoder);
+        let in_flight = submit_reads::<PointResult>(ctx, encoder, &self.reads(index), Some(frame))?;
+        self.in_flight.push_back((index, in_flight));
 
         // This frame becomes the previous one.
         match &mut self.previous_env {
@@ -539,13 +565,51 @@ impl GpuParticleFilter {
             _ => self.previous_env = Some(env.clone()),
         }
         self.last_position = Some(input.position);
+        Ok(())
+    }
+
+    /// Waits for the oldest frame in flight and reads its results back into
+    /// [`Self::results`] (with its kernel time and [`Self::last_stats`]); returns its number,
+    /// or `None` when no frame is in flight.
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
+    pub fn collect(&mut self, ctx: &GpuContext) -> Result<Option<i64>> {
+        let Some((index, in_flight)) = self.in_flight.pop_front() else {
+            return Ok(None);
+        };
+        let frame = in_flight.frame();
+        let submission = in_flight.index().clone();
+        let mut results = std::mem::take(&mut self.results);
+        results.clear();
+        let finished = in_flight.finish(ctx, &self.reads(index), &mut results);
+        self.results = results;
+        finished?;
+        self.kernel_time = self.timers[index].finish_at(ctx, Some(submission));
         let mut stats = GpuPfStats::default();
         for r in &self.results {
             stats.initialised_points += u64::from(r._pad[0] & 1);
             stats.resampled_points += u64::from((r._pad[0] >> 1) & 1);
         }
         self.last_stats = stats;
-        Ok(&self.results)
+        Ok(frame)
+    }
+
+    /// The last collected frame's results, one per shading point.
+    pub fn results(&self) -> &[PointResult] {
+        &self.results
+    }
+
+    /// The read-backs of set `index`'s results.
+    fn reads(&self, index: usize) -> Vec<ReadBack<'_>> {
+        self.tiles
+            .iter()
+            .map(|t| ReadBack {
+                src: &t.results[index],
+                staging: &t.staging[index],
+                count: t.count as usize,
+            })
+            .collect()
     }
 
     /// Renders frame `input`: each pixel the mean of its points' estimates.
@@ -561,8 +625,29 @@ impl GpuParticleFilter {
         Ok(assemble_frame(
             &self.points,
             &self.results,
-            input,
+            input.env,
             self.kernel_time,
         ))
+    }
+
+    /// [`Self::collect`], and the collected frame's image over `env` (the frame that was
+    /// dispatched, whose background the image shows); `None` when no frame is in flight.
+    ///
+    /// # Errors
+    /// As [`Self::collect`].
+    pub fn collect_frame(
+        &mut self,
+        ctx: &GpuContext,
+        env: &EnvFrame,
+    ) -> Result<Option<(RenderedFrame, RenderStats)>> {
+        if self.collect(ctx)?.is_none() {
+            return Ok(None);
+        }
+        Ok(Some(assemble_frame(
+            &self.points,
+            &self.results,
+            env,
+            self.kernel_time,
+        )))
     }
 }
