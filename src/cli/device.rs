@@ -84,6 +84,11 @@ pub struct GpuRenderer {
     ctx: GpuContext,
     estimator: GpuEstimator,
     in_flight: std::collections::VecDeque<EnvFrame>,
+    /// Environments of frames already collected, whose memory the next frames reuse.
+    spare: Vec<EnvFrame>,
+    /// A frame's failure, held back until the frames before it, still in flight when it
+    /// failed, have been handed on.
+    failed: Option<Error>,
 }
 
 impl GpuRenderer {
@@ -92,7 +97,34 @@ impl GpuRenderer {
         let Some(env) = self.in_flight.pop_front() else {
             return Ok(None);
         };
-        self.estimator.collect_frame(&self.ctx, &env)
+        let done = self.estimator.collect_frame(&self.ctx, &env);
+        self.spare.push(env);
+        done
+    }
+
+    /// Collects every frame in flight, in order.
+    fn collect_all(&mut self) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
+        let mut done = Vec::new();
+        while !self.in_flight.is_empty() {
+            done.extend(self.collect()?);
+        }
+        Ok(done)
+    }
+
+    /// A copy of `env` to keep while its frame is in flight, in a spare one's memory when
+    /// there is one of its size.
+    fn keep(&mut self, env: &EnvFrame) -> EnvFrame {
+        let same = |s: &EnvFrame| (s.width(), s.height()) == (env.width(), env.height());
+        match self.spare.iter().position(same) {
+            Some(k) => {
+                let mut kept = self.spare.swap_remove(k);
+                kept.texels_mut().copy_from_slice(env.texels());
+                kept.number = env.number;
+                kept.time = env.time;
+                kept
+            }
+            None => env.clone(),
+        }
     }
 }
 
@@ -123,6 +155,8 @@ impl Renderer {
             ctx,
             estimator: gpu,
             in_flight: std::collections::VecDeque::new(),
+            spare: Vec::new(),
+            failed: None,
         })))
     }
 
@@ -142,7 +176,7 @@ impl FrameRenderer for Renderer {
 
     /// Renders one frame (the GPU ignores `points` and `bvh`: it has its own on the device);
     /// on the GPU, [`Error::Gpu`] naming the frame when the device runs out of memory or is
-    /// lost. Frames that [`Self::render_frames`] left in flight are dropped.
+    /// lost. Frames that [`Self::render_frames`] left in flight are read back and dropped.
     fn render_frame(
         &mut self,
         points: &ShadingPoints,
@@ -152,7 +186,10 @@ impl FrameRenderer for Renderer {
         match self {
             Renderer::Cpu(e) => Ok(e.render(points, bvh, input)),
             Renderer::Gpu(g) => {
-                g.in_flight.clear();
+                if let Some(e) = g.failed.take() {
+                    return Err(e);
+                }
+                g.collect_all()?;
                 g.estimator.render(&g.ctx, input)
             }
         }
@@ -161,7 +198,8 @@ impl FrameRenderer for Renderer {
     /// On the GPU, one frame in flight: frame `t` is submitted, then frame `t − 1` read back
     /// and returned, so that the device renders `t` while the host reads `t − 1` back, hands it
     /// on and writes frame `t + 1`'s tables. The images are those of [`Self::render_frame`],
-    /// bit for bit, one frame later.
+    /// bit for bit, one frame later. When frame `t` fails, frame `t − 1` is still returned, and
+    /// `t`'s error comes from the next call.
     fn render_frames(
         &mut self,
         points: &ShadingPoints,
@@ -171,8 +209,21 @@ impl FrameRenderer for Renderer {
         match self {
             Renderer::Cpu(e) => Ok(e.submit(points, bvh, input)),
             Renderer::Gpu(g) => {
-                g.estimator.dispatch(&g.ctx, input)?;
-                g.in_flight.push_back(input.env.clone());
+                if let Some(e) = g.failed.take() {
+                    return Err(e);
+                }
+                if let Err(e) = g.estimator.dispatch(&g.ctx, input) {
+                    // The frames before this one are rendered: hand them on first, and fail on
+                    // the next call.
+                    let done = g.collect_all()?;
+                    if done.is_empty() {
+                        return Err(e);
+                    }
+                    g.failed = Some(e);
+                    return Ok(done);
+                }
+                let kept = g.keep(input.env);
+                g.in_flight.push_back(kept);
                 let mut done = Vec::new();
                 while g.in_flight.len() > 1 {
                     done.extend(g.collect()?);
@@ -189,13 +240,92 @@ impl FrameRenderer for Renderer {
     ) -> Result<Vec<(RenderedFrame, RenderStats)>, Error> {
         match self {
             Renderer::Cpu(e) => Ok(e.drain(points, bvh)),
-            Renderer::Gpu(g) => {
-                let mut done = Vec::new();
-                while !g.in_flight.is_empty() {
-                    done.extend(g.collect()?);
-                }
-                Ok(done)
-            }
+            Renderer::Gpu(g) => match g.failed.take() {
+                Some(e) => Err(e),
+                None => g.collect_all(),
+            },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
+    use dynibl::scene::LoadOptions;
+    use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
+
+    /// With one frame in flight, a frame that fails on the GPU (here: frame 2's tables use the
+    /// alias sampler, which the GPU filter refuses) still lets frame 1, in flight when it
+    /// failed, be handed on; frame 2's error, naming it, comes from the next call.
+    #[test]
+    fn a_failed_frame_hands_on_the_frame_before_it_then_fails() {
+        let scene = Scene::load(
+            "builtin:sphere-plane",
+            &LoadOptions {
+                size: Some((16, 16)),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let config = EstimatorConfig {
+            spp: 4,
+            ..EstimatorConfig::default()
+        };
+        let mut renderer =
+            match Renderer::new(Device::Gpu, Method::ParticleFilter, config, &scene, 1) {
+                Ok(r) => r,
+                Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => {
+                    panic!("CI=true but {e}: install Mesa's lavapipe (scripts/install-deps)")
+                }
+                Err(e) => return eprintln!("skipped: {e}"),
+            };
+        let points = ShadingPoints::build(&scene, 1);
+        let sky = SyntheticSource::new(SyntheticConfig {
+            width: 64,
+            height: 32,
+            frames: 4,
+            ..Default::default()
+        })
+        .unwrap();
+        let frames: Vec<EnvFrame> = (0..4).map(|t| sky.frame_at(t)).collect();
+        let dists: Vec<EnvDistribution> = frames
+            .iter()
+            .enumerate()
+            .map(|(t, f)| {
+                let sampler = if t == 2 {
+                    SamplerKind::Alias
+                } else {
+                    SamplerKind::BinarySearch
+                };
+                EnvDistribution::with_options(
+                    f,
+                    EnvDistributionOptions {
+                        sampler,
+                        compensated: false,
+                    },
+                )
+            })
+            .collect();
+        let mut step = |t: usize| {
+            let input = FrameInput {
+                env: &frames[t],
+                distribution: &dists[t],
+                position: t as u32,
+            };
+            renderer.render_frames(&points, scene.bvh(), &input)
+        };
+        let numbers = |done: Vec<(RenderedFrame, RenderStats)>| {
+            done.iter().map(|(f, _)| f.number).collect::<Vec<_>>()
+        };
+        assert_eq!(numbers(step(0).unwrap()), Vec::<i64>::new());
+        assert_eq!(numbers(step(1).unwrap()), vec![frames[0].number]);
+        assert_eq!(numbers(step(2).unwrap()), vec![frames[1].number]);
+        let err = step(3).unwrap_err().to_string();
+        assert!(err.contains("binary-search sampler"), "{err}");
+        assert!(
+            err.contains(&format!("frame {}", frames[2].number)),
+            "{err}"
+        );
     }
 }

@@ -178,8 +178,9 @@ pub struct RenderStats {
 pub enum KernelClock {
     /// Timestamp queries written by the GPU at the start and end of each compute pass.
     Timestamps,
-    /// The host's wall clock from a submission to its completion (adapters without timestamp
-    /// queries), read-back copies included.
+    /// The host's wall clock from a submission to its read-back (adapters without timestamp
+    /// queries), the read-back copies included; with a frame in flight (`render`, `stream`),
+    /// also the host's work until the frame is collected, so an upper bound.
     HostSubmit,
 }
 

@@ -35,15 +35,16 @@
 //!   term is exact where those texels are wholly visible or wholly blocked from the point; where
 //!   the map did not change, `D̂ = 0` without a ray.
 //! * **Variances, from independent pilots.** The image's probes
-//!   ([`ShadingPoints::probes`]: the surface points whose key is a multiple of 32, or about 8192
-//!   of them spread evenly in a larger image) are pilot points, where two more particle filters run with seeds of their
+//!   ([`ShadingPoints::probes`]: one surface point in each run of 32 keys, at an offset of its
+//!   own, or about 8192 of them in a larger image) are pilot points, where two more particle filters run with seeds of their
 //!   own ([`pilot_seed`]) and two more transition estimates are drawn with random numbers of
 //!   their own. Half the mean squared luminance difference of the two replicates over the pilot
 //!   points estimates the variance of one: `R_t` for the filter in frame `t`, `Q_t` for the
 //!   transition from `t` to `t + 1` (drawn first: a transition with `Q_t` above
 //!   [`MAX_TRANSITION_VARIANCE`] `R_t` is not traced at all, and the filters are not predicted
-//!   through it). The pilots' rays count in the budget (at most about `2/32` of the filter's). The
-//!   gains are one set per frame for the whole image, the same in every tile of it.
+//!   through it). The pilots' rays count in the budget (at most about `2/32` of the whole image's
+//!   filter work, which every tile of it runs too). The gains are one set per frame for the
+//!   whole image, the same in every tile of it.
 //! * **Forward Kalman filter** (causal, carried from block to block):
 //!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + Q_{t−1}`, gain
 //!   `K_t = P_{t|t−1} / (P_{t|t−1} + R_t)`, `m_t = m_{t|t−1} + K_t (y_t − m_{t|t−1})`,
@@ -96,7 +97,7 @@
 //!
 //! ## Budget
 //! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
-//! point and frame, and the pilots at most about `2/32` of the filter's. Every ray counts in
+//! point and frame, and the pilots at most about `2/32` of the whole image's filter work (in every tile). Every ray counts in
 //! [`RenderStats`], so `evaluate` compares the smoother with the filter at equal total rays.
 //!
 //! Random numbers: the filter's are the particle filter's (seed, position, point, sample); the

@@ -376,6 +376,16 @@ impl GpuPerFrame {
     /// [`Error::Gpu`] naming the frame when the device runs out of memory, or when the set
     /// this frame needs still holds a frame not collected.
     pub fn dispatch(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
+        let set = self.next_set;
+        let result = self.dispatch_frame(ctx, input);
+        if result.is_err() {
+            // Nothing of this frame is in flight: its set is free again.
+            self.next_set = set;
+        }
+        result
+    }
+
+    fn dispatch_frame(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let frame = input.env.number;
         if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
             return Err(Error::gpu(
@@ -459,11 +469,12 @@ impl GpuPerFrame {
     /// changed, and the bind groups over them) and returns the set's index.
     fn prepare_set(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<usize> {
         let index = self.next_set;
-        self.next_set = 1 - index;
         let mut set = std::mem::take(&mut self.sets[index]);
         let result = self.write_set(ctx, input, &mut set);
         self.sets[index] = set;
-        result.map(|()| index)
+        result?;
+        self.next_set = 1 - index;
+        Ok(index)
     }
 
     fn write_set(
@@ -606,8 +617,17 @@ impl GpuPerFrame {
         ctx: &GpuContext,
         env: &EnvFrame,
     ) -> Result<Option<(RenderedFrame, RenderStats)>> {
-        if self.collect(ctx)?.is_none() {
+        let Some(frame) = self.collect(ctx)? else {
             return Ok(None);
+        };
+        if frame != env.number {
+            return Err(Error::gpu(
+                Some(frame),
+                format!(
+                    "frame {frame} was read back, but frame {}'s environment was given",
+                    env.number
+                ),
+            ));
         }
         Ok(Some(assemble_frame(
             &self.points,

@@ -403,7 +403,8 @@ pub fn submit_reads<T: Pod>(
 
 /// The GPU time of a submission's compute passes: timestamp queries at each pass's start and
 /// end where the device has them ([`GpuContext::has_timestamps`]), else the host's wall clock
-/// from [`Self::start`] to [`Self::finish`] (the submission and its wait). Its buffers are kept
+/// from [`Self::start`] to [`Self::finish`] (the submission and its wait, and whatever the host
+/// did in between when the frame was in flight). Its buffers are kept
 /// from one submission to the next.
 #[derive(Debug, Default)]
 pub struct PassTimer {

@@ -236,13 +236,18 @@ impl GpuParticleFilter {
     }
 
     /// Changes the budget, seed and options (`config`) and starts afresh, as a new filter with
-    /// `config` would.
+    /// `config` would; frames still in flight are collected and dropped.
     ///
     /// # Errors
     /// As [`GpuParticleFilter::new`], for options beyond the GPU filter's limits.
     pub fn configure(&mut self, ctx: &GpuContext, config: EstimatorConfig) -> Result<()> {
         let options = sanitised(config.pf);
         check_options(&config, &options)?;
+        // Frames in flight read buffers that new tiles would replace: read them back (and
+        // drop them) first.
+        while !self.in_flight.is_empty() {
+            self.collect(ctx)?;
+        }
         if config.spp != self.config.spp {
             self.tiles = filter_tiles(ctx, &self.points, config.spp);
         }
@@ -303,8 +308,21 @@ impl GpuParticleFilter {
     ///
     /// # Errors
     /// As [`Self::point_results`], and when the set this frame needs still holds a frame not
-    /// collected.
+    /// collected. After an error the next frame starts the filter afresh.
     pub fn dispatch(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
+        let set = self.next_set;
+        let result = self.dispatch_frame(ctx, input);
+        if result.is_err() {
+            // Nothing of this frame is in flight: its set is free again, and the next frame
+            // starts the filter afresh (its state on the device may be half-written).
+            self.next_set = set;
+            self.previous_env = None;
+            self.last_position = None;
+        }
+        result
+    }
+
+    fn dispatch_frame(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let env = input.env;
         let frame = env.number;
         if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
@@ -640,8 +658,17 @@ impl GpuParticleFilter {
         ctx: &GpuContext,
         env: &EnvFrame,
     ) -> Result<Option<(RenderedFrame, RenderStats)>> {
-        if self.collect(ctx)?.is_none() {
+        let Some(frame) = self.collect(ctx)? else {
             return Ok(None);
+        };
+        if frame != env.number {
+            return Err(Error::gpu(
+                Some(frame),
+                format!(
+                    "frame {frame} was read back, but frame {}'s environment was given",
+                    env.number
+                ),
+            ));
         }
         Ok(Some(assemble_frame(
             &self.points,
