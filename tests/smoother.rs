@@ -211,7 +211,7 @@ fn stream_runs_the_smoother_with_its_lookahead_as_render_does() {
         let stderr = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.success(), "{command}: {stderr}");
         assert!(
-            stderr.contains("window 2: latency 2 frames")
+            stderr.contains("window 2: blocks of 3 frames, each frame at most 2 frames late")
                 && stderr.contains("bytes per shading point"),
             "{command} reports the held memory: {stderr}"
         );

@@ -292,8 +292,9 @@ pub struct EstimatorArgs {
     /// Reservoirs: keep occluded samples' weight for the next frame (no visibility reuse).
     #[arg(long, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
     pub restir_no_visibility_reuse: bool,
-    /// Smoother: lookahead in frames; each frame is written once the frame this many after it
-    /// has been seen (0: the forward filter alone, as `pf`; default: the whole sequence).
+    /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
+    /// most L frames late (0: the forward filter alone, as `pf`; default: the whole sequence,
+    /// which needs a source of known length).
     #[arg(long, value_name = "L", help_heading = "Smoother (--method smoother)")]
     pub window: Option<u32>,
 }

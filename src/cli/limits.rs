@@ -48,6 +48,8 @@ pub struct RenderMemory {
     pub env_texels: Option<u64>,
     /// Frames alive at once (in queues and stages).
     pub frames_in_flight: u64,
+    /// Frames the smoother holds for its window (0 for other methods).
+    pub held_frames: u64,
 }
 
 impl RenderMemory {
@@ -65,8 +67,8 @@ impl RenderMemory {
         let spp = u64::from(self.spp.max(1));
         let per_point = size(size_of::<ShadingPoint>()) + 2 * size(size_of::<PointEstimate>());
         let state = match self.method {
-            // Particles, their copy for resampling, candidates and per-point state.
-            // The smoother's two filters share the particles.
+            // Particles, their copy for resampling, candidates and per-point state (the
+            // smoother's pilot filters, at one point in 32 at most, are within the bound).
             Method::ParticleFilter | Method::Smoother => {
                 points.saturating_mul(spp.saturating_mul(3 * size(size_of::<Particle>())) + 64)
             }
@@ -80,10 +82,23 @@ impl RenderMemory {
         let image = pixels * size(size_of::<Vec3>()) * 2;
         // The frame, its filtered and rotated copies and the distribution's tables.
         let env = self.env_texels.unwrap_or(0) * (3 * size(size_of::<Vec3>()) + 32);
+        // The smoother's held frames: its per-point and per-texel state and the image each
+        // becomes, plus the map and mean it carries between blocks.
+        let held = if self.held_frames == 0 {
+            0
+        } else {
+            let per_frame = dynibl::estimator::smoother::Smoother::bytes_per_window_frame(
+                points,
+                self.env_texels.unwrap_or(0),
+            )
+            .saturating_add(image / 2);
+            (self.held_frames + 1).saturating_mul(per_frame)
+        };
         points
             .saturating_mul(per_point)
             .saturating_add(state)
             .saturating_add(frames.saturating_mul(image + env))
+            .saturating_add(held)
     }
 }
 
@@ -169,12 +184,21 @@ mod tests {
             method: Method::Mis,
             env_texels: Some(1024 * 512),
             frames_in_flight: 1,
+            held_frames: 0,
         };
         let pf = RenderMemory {
             method: Method::ParticleFilter,
             ..base
         };
         assert!(pf.bytes() > base.bytes());
+        // Each frame the smoother holds costs at least its points' and texels' state.
+        let smoother = |held| RenderMemory {
+            method: Method::Smoother,
+            held_frames: held,
+            ..base
+        };
+        let per_frame = 256 * 128 * 36 + 1024 * 512 * 12;
+        assert!(smoother(9).bytes() >= smoother(0).bytes() + 9 * per_frame);
         assert!(base.bytes() > 256 * 128 * size_of::<ShadingPoint>() as u64);
     }
 }

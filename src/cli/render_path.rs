@@ -259,21 +259,32 @@ impl RenderPath<'_> {
         inputs.extend(scene_file(&r.scene));
         let locks = outputs::prepare(&outputs.files(), &inputs, frames.as_deref())?;
         let env_texels = source.size().map(|(w, h)| u64::from(w) * u64::from(h));
-        // The smoother holds its window's frames (the whole sequence without a window).
-        let window = (r.method == Method::Smoother)
-            .then(|| r.estimator_config().smoother.window)
-            .map(|l| {
-                l.map_or(source.len_hint().unwrap_or(1) as u64, |l| {
-                    u64::from(l.min(1) * (l + 1))
-                })
-            });
+        // The smoother holds its window's frames (the whole sequence without a window, which
+        // only a source of known length bounds).
+        let window = match (r.method, r.estimator_config().smoother.window) {
+            (Method::Smoother, Some(0)) => Some(0),
+            (Method::Smoother, Some(l)) => Some(u64::from(l) + 1),
+            (Method::Smoother, None) => match source.len_hint() {
+                Some(n) => Some(n as u64),
+                None => {
+                    eprintln!(
+                        "warning: the smoother without --window holds every frame of a source \
+                         whose length is not known (its memory grows with each frame, as printed \
+                         below); --window L bounds it"
+                    );
+                    Some(1)
+                }
+            },
+            _ => None,
+        };
         let memory = RenderMemory {
             size,
             pixel_samples: r.pixel_samples,
             spp: r.spp,
             method: r.method,
             env_texels,
-            frames_in_flight: schedule.frames_in_flight() + window.unwrap_or(0),
+            frames_in_flight: schedule.frames_in_flight(),
+            held_frames: window.unwrap_or(0),
         };
         limits::ensure_memory(&schedule.describe(size, memory.points()), memory.bytes())?;
         if let Some(held) = window {
@@ -281,7 +292,10 @@ impl RenderPath<'_> {
                 Smoother::bytes_per_window_frame(memory.points(), env_texels.unwrap_or(0));
             let lookahead = match r.estimator_config().smoother.window {
                 Some(0) => "window 0: the forward filter alone, no frame held".into(),
-                Some(l) => format!("window {l}: latency {l} frames, {} frames held", l + 1),
+                Some(l) => format!(
+                    "window {l}: blocks of {} frames, each frame at most {l} frames late",
+                    u64::from(l) + 1
+                ),
                 None => "no window: the whole sequence held".into(),
             };
             eprintln!(
@@ -290,10 +304,13 @@ impl RenderPath<'_> {
                 Smoother::BYTES_PER_POINT,
                 Smoother::BYTES_PER_TEXEL,
                 per_frame as f64 / 1e6,
-                if r.estimator_config().smoother.window.is_some() || source.len_hint().is_some() {
-                    format!(", {:.1} MB in all", (per_frame * held) as f64 / 1e6)
-                } else {
+                if r.estimator_config().smoother.window.is_none() && source.len_hint().is_none() {
                     String::new()
+                } else {
+                    format!(
+                        ", {:.1} MB in all",
+                        per_frame.saturating_mul(held) as f64 / 1e6
+                    )
                 }
             );
         }

@@ -91,9 +91,9 @@
 //! a window the whole sequence is one block (offline). Per held frame the smoother keeps the
 //! filter's estimate (12 bytes per shading point) and the environment map (12 bytes per
 //! texel); smoothing a block adds, for its duration, the transitions and the forward filter's
-//! means (24 bytes per shading point per frame) and two difference maps with their sampling
-//! tables ([`Smoother::bytes_per_window_frame`]). Between blocks it carries the forward
-//! filter's last mean and map.
+//! means (24 bytes per shading point per frame; [`Smoother::bytes_per_window_frame`]) and two
+//! difference maps with their sampling tables. Between blocks it carries the forward filter's
+//! last mean and map.
 //!
 //! ## Budget
 //! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
@@ -420,8 +420,9 @@ impl Smoother {
 
     /// The most bytes held per frame of the window, for `points` shading points and an
     /// environment of `env_texels` texels: 36 per shading point (the filter's estimate, and while
-    /// a block is smoothed its transition and forward mean) and 12 per texel (the map), and,
-    /// once per run, two difference maps with their sampling tables.
+    /// a block is smoothed its transition and forward mean) and 12 per texel (the map). Not
+    /// included: the pilots' estimates (24 bytes per probe and frame), and, once per run, the
+    /// map and mean carried between blocks and the two difference maps with their tables.
     pub fn bytes_per_window_frame(points: u64, env_texels: u64) -> u64 {
         points * Self::BYTES_PER_POINT + env_texels * Self::BYTES_PER_TEXEL
     }
