@@ -5,7 +5,7 @@
 
 use super::GpuContext;
 use super::kernels::{
-    InFlight, Kernel, PassTimer, ReadBack, ensure_buffer, output, staging, submit_and_read_all,
+    FramesInFlight, Kernel, ReadBack, ensure_buffer, output, staging, submit_and_read_all,
     submit_reads, uniform, write_storage, write_uniform,
 };
 use super::layout::{
@@ -224,11 +224,8 @@ pub struct GpuPerFrame {
     next_set: usize,
     /// The results of the last frame, kept for their memory.
     results: Vec<PointResult>,
-    /// Time the kernel's passes, one per set of buffers.
-    timers: [PassTimer; 2],
-    /// The frames submitted and not yet read back, oldest first, with their sets (at most
-    /// two, one per set).
-    in_flight: std::collections::VecDeque<(usize, InFlight)>,
+    /// The frames submitted and not yet read back, and the sets' pass timers.
+    in_flight: FramesInFlight,
     /// The last frame's kernel time in nanoseconds and its clock.
     kernel_time: (u64, KernelClock),
 }
@@ -289,8 +286,7 @@ impl GpuPerFrame {
             sets: Default::default(),
             next_set: 0,
             results: Vec::new(),
-            timers: Default::default(),
-            in_flight: std::collections::VecDeque::new(),
+            in_flight: FramesInFlight::default(),
             kernel_time: (0, KernelClock::HostSubmit),
         })
     }
@@ -387,7 +383,7 @@ impl GpuPerFrame {
 
     fn dispatch_frame(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let frame = input.env.number;
-        if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
+        if self.in_flight.busy(self.next_set) {
             return Err(Error::gpu(
                 Some(frame),
                 "two frames are already in flight: collect one first",
@@ -407,7 +403,7 @@ impl GpuPerFrame {
                 label: Some(self.name),
             });
         let set = &self.sets[index];
-        let timer = &mut self.timers[index];
+        let timer = self.in_flight.timer(index);
         timer.start(ctx, self.points.tiles.len() as u32);
         for (k, (tile, buffers)) in self.points.tiles.iter().zip(&set.tiles).enumerate() {
             let group = buffers.group.as_ref().expect("prepared");
@@ -419,9 +415,9 @@ impl GpuPerFrame {
             );
         }
         timer.resolve(&mut encoder);
-        let reads = self.reads(index);
+        let reads = set_reads(&self.points, &self.sets[index]);
         let in_flight = submit_reads::<PointResult>(ctx, encoder, &reads, Some(frame))?;
-        self.in_flight.push_back((index, in_flight));
+        self.in_flight.push(index, in_flight);
         Ok(())
     }
 
@@ -432,37 +428,19 @@ impl GpuPerFrame {
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
     pub fn collect(&mut self, ctx: &GpuContext) -> Result<Option<i64>> {
-        let Some((index, in_flight)) = self.in_flight.pop_front() else {
-            return Ok(None);
-        };
-        let frame = in_flight.frame();
-        let submission = in_flight.index().clone();
-        let mut results = std::mem::take(&mut self.results);
-        results.clear();
-        let finished = in_flight.finish(ctx, &self.reads(index), &mut results);
-        self.results = results;
-        finished?;
-        self.kernel_time = self.timers[index].finish_at(ctx, Some(submission));
-        Ok(frame)
+        let (points, sets) = (&self.points, &self.sets);
+        let collected =
+            self.in_flight
+                .collect(ctx, |set| set_reads(points, &sets[set]), &mut self.results)?;
+        Ok(collected.map(|c| {
+            self.kernel_time = c.kernel_time;
+            c.frame.unwrap_or_default()
+        }))
     }
 
     /// The last collected frame's results, one per shading point.
     pub fn results(&self) -> &[PointResult] {
         &self.results
-    }
-
-    /// The read-backs of set `index`'s results.
-    fn reads(&self, index: usize) -> Vec<ReadBack<'_>> {
-        self.points
-            .tiles
-            .iter()
-            .zip(&self.sets[index].tiles)
-            .map(|(tile, b)| ReadBack {
-                src: b.results.as_ref().expect("prepared"),
-                staging: b.staging.as_ref().expect("prepared"),
-                count: tile.count as usize,
-            })
-            .collect()
     }
 
     /// Writes frame `input` into the next set of buffers (re-creating only those whose sizes
@@ -620,22 +598,46 @@ impl GpuPerFrame {
         let Some(frame) = self.collect(ctx)? else {
             return Ok(None);
         };
-        if frame != env.number {
-            return Err(Error::gpu(
-                Some(frame),
-                format!(
-                    "frame {frame} was read back, but frame {}'s environment was given",
-                    env.number
-                ),
-            ));
-        }
-        Ok(Some(assemble_frame(
-            &self.points,
-            &self.results,
-            env,
-            self.kernel_time,
-        )))
+        collected_frame(frame, env, &self.points, &self.results, self.kernel_time).map(Some)
     }
+}
+
+/// The read-backs of a set's results, one per tile of points.
+fn set_reads<'b>(points: &GpuPoints, set: &'b FrameSet) -> Vec<ReadBack<'b>> {
+    points
+        .tiles
+        .iter()
+        .zip(&set.tiles)
+        .map(|(tile, b)| ReadBack {
+            src: b.results.as_ref().expect("prepared"),
+            staging: b.staging.as_ref().expect("prepared"),
+            count: tile.count as usize,
+        })
+        .collect()
+}
+
+/// The image of collected frame `frame` over `env`, the environment it was dispatched with
+/// ([`assemble_frame`]).
+///
+/// # Errors
+/// [`Error::Gpu`] when `env` is another frame's.
+pub(crate) fn collected_frame(
+    frame: i64,
+    env: &EnvFrame,
+    points: &GpuPoints,
+    results: &[PointResult],
+    kernel_time: (u64, KernelClock),
+) -> Result<(RenderedFrame, RenderStats)> {
+    if frame != env.number {
+        return Err(Error::gpu(
+            Some(frame),
+            format!(
+                "frame {frame} was read back, but frame {}'s environment was given",
+                env.number
+            ),
+        ));
+    }
+    Ok(assemble_frame(points, results, env, kernel_time))
 }
 
 /// The frame from every point's result: each pixel the mean of its points, background points

@@ -357,6 +357,69 @@ impl InFlight {
     }
 }
 
+/// A frame read back by [`FramesInFlight::collect`].
+#[derive(Clone, Copy, Debug)]
+pub struct Collected {
+    /// The frame's number, as submitted.
+    pub frame: Option<i64>,
+    /// Its kernel time in nanoseconds, and how it was measured.
+    pub kernel_time: (u64, KernelClock),
+}
+
+/// The frames an estimator has submitted and not yet read back, oldest first, each with the
+/// set of per-frame buffers it uses (at most one per set), and a pass timer per set.
+#[derive(Debug, Default)]
+pub struct FramesInFlight {
+    timers: [PassTimer; 2],
+    queue: std::collections::VecDeque<(usize, InFlight)>,
+}
+
+impl FramesInFlight {
+    /// Whether set `set` holds a frame in flight.
+    pub fn busy(&self, set: usize) -> bool {
+        self.queue.iter().any(|(s, _)| *s == set)
+    }
+
+    /// Whether no frame is in flight.
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
+    }
+
+    /// Set `set`'s pass timer.
+    pub fn timer(&mut self, set: usize) -> &mut PassTimer {
+        &mut self.timers[set]
+    }
+
+    /// Adds a submitted frame that uses set `set`.
+    pub fn push(&mut self, set: usize, frame: InFlight) {
+        self.queue.push_back((set, frame));
+    }
+
+    /// Waits for the oldest frame, replaces `out` with its values (read through
+    /// `reads(its set)`, the read-backs it was submitted with) and returns its number and
+    /// kernel time (in nanoseconds, and how it was measured); `None` when no frame is in
+    /// flight.
+    ///
+    /// # Errors
+    /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
+    pub fn collect<'b, T: Pod>(
+        &mut self,
+        ctx: &GpuContext,
+        reads: impl FnOnce(usize) -> Vec<ReadBack<'b>>,
+        out: &mut Vec<T>,
+    ) -> Result<Option<Collected>> {
+        let Some((set, in_flight)) = self.queue.pop_front() else {
+            return Ok(None);
+        };
+        let frame = in_flight.frame();
+        let submission = in_flight.index().clone();
+        out.clear();
+        in_flight.finish(ctx, &reads(set), out)?;
+        let kernel_time = self.timers[set].finish_at(ctx, Some(submission));
+        Ok(Some(Collected { frame, kernel_time }))
+    }
+}
+
 /// Submits `encoder` after copying the first `count` values of `T` of each read-back's `src`
 /// to its staging buffer, and starts mapping the staging buffers; returns at once. The staging
 /// buffers stay mapped, so unusable by other submissions, until [`InFlight::finish`].

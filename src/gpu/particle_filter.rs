@@ -22,10 +22,9 @@
 //! binary-search environment sampler (as the other GPU kernels).
 
 use super::GpuContext;
-use super::estimator::{EnvHost, assemble_frame, check_binding, flatten};
+use super::estimator::{EnvHost, assemble_frame, check_binding, collected_frame, flatten};
 use super::kernels::{
-    InFlight, Kernel, PassTimer, ReadBack, output, staging, submit_reads, write_storage,
-    write_uniform,
+    FramesInFlight, Kernel, ReadBack, output, staging, submit_reads, write_storage, write_uniform,
 };
 use super::layout::{GpuParticle, GpuPointState, PfParams, PointResult};
 use super::scene::{GpuPoints, GpuScene};
@@ -103,11 +102,21 @@ pub struct GpuParticleFilter {
     last_position: Option<u32>,
     last_stats: GpuPfStats,
     results: Vec<PointResult>,
-    /// Time the kernel's passes, one per set.
-    timers: [PassTimer; 2],
-    /// The frames submitted and not yet read back, oldest first, with their sets.
-    in_flight: std::collections::VecDeque<(usize, InFlight)>,
+    /// The frames submitted and not yet read back, and the sets' pass timers.
+    in_flight: FramesInFlight,
     kernel_time: (u64, KernelClock),
+}
+
+/// The read-backs of set `set`'s results, one per filter tile.
+fn tile_reads(tiles: &[FilterTile], set: usize) -> Vec<ReadBack<'_>> {
+    tiles
+        .iter()
+        .map(|t| ReadBack {
+            src: &t.results[set],
+            staging: &t.staging[set],
+            count: t.count as usize,
+        })
+        .collect()
 }
 
 /// The options' limits on the GPU.
@@ -214,8 +223,7 @@ impl GpuParticleFilter {
             last_position: None,
             last_stats: GpuPfStats::default(),
             results: Vec::new(),
-            timers: Default::default(),
-            in_flight: std::collections::VecDeque::new(),
+            in_flight: FramesInFlight::default(),
             kernel_time: (0, KernelClock::HostSubmit),
             _scene: scene,
             points,
@@ -325,7 +333,7 @@ impl GpuParticleFilter {
     fn dispatch_frame(&mut self, ctx: &GpuContext, input: &FrameInput<'_>) -> Result<()> {
         let env = input.env;
         let frame = env.number;
-        if self.in_flight.iter().any(|(set, _)| *set == self.next_set) {
+        if self.in_flight.busy(self.next_set) {
             return Err(Error::gpu(
                 Some(frame),
                 "two frames are already in flight: collect one first",
@@ -556,7 +564,7 @@ impl GpuParticleFilter {
         let mut encoder = ctx
             .device()
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pf") });
-        let timer = &mut self.timers[index];
+        let timer = self.in_flight.timer(index);
         timer.start(ctx, self.tiles.len() as u32);
         for (k, (tile, group)) in self.tiles.iter().zip(&groups).enumerate() {
             self.kernel.dispatch_timed(
@@ -567,8 +575,9 @@ impl GpuParticleFilter {
             );
         }
         timer.resolve(&mut encoder);
-        let in_flight = submit_reads::<PointResult>(ctx, encoder, &self.reads(index), Some(frame))?;
-        self.in_flight.push_back((index, in_flight));
+        let reads = tile_reads(&self.tiles, index);
+        let in_flight = submit_reads::<PointResult>(ctx, encoder, &reads, Some(frame))?;
+        self.in_flight.push(index, in_flight);
 
         // This frame becomes the previous one.
         match &mut self.previous_env {
@@ -593,41 +602,26 @@ impl GpuParticleFilter {
     /// # Errors
     /// [`Error::Gpu`] naming the frame when the device is lost or the read-back fails.
     pub fn collect(&mut self, ctx: &GpuContext) -> Result<Option<i64>> {
-        let Some((index, in_flight)) = self.in_flight.pop_front() else {
+        let tiles = &self.tiles;
+        let Some(collected) =
+            self.in_flight
+                .collect(ctx, |set| tile_reads(tiles, set), &mut self.results)?
+        else {
             return Ok(None);
         };
-        let frame = in_flight.frame();
-        let submission = in_flight.index().clone();
-        let mut results = std::mem::take(&mut self.results);
-        results.clear();
-        let finished = in_flight.finish(ctx, &self.reads(index), &mut results);
-        self.results = results;
-        finished?;
-        self.kernel_time = self.timers[index].finish_at(ctx, Some(submission));
+        self.kernel_time = collected.kernel_time;
         let mut stats = GpuPfStats::default();
         for r in &self.results {
             stats.initialised_points += u64::from(r._pad[0] & 1);
             stats.resampled_points += u64::from((r._pad[0] >> 1) & 1);
         }
         self.last_stats = stats;
-        Ok(frame)
+        Ok(Some(collected.frame.unwrap_or_default()))
     }
 
     /// The last collected frame's results, one per shading point.
     pub fn results(&self) -> &[PointResult] {
         &self.results
-    }
-
-    /// The read-backs of set `index`'s results.
-    fn reads(&self, index: usize) -> Vec<ReadBack<'_>> {
-        self.tiles
-            .iter()
-            .map(|t| ReadBack {
-                src: &t.results[index],
-                staging: &t.staging[index],
-                count: t.count as usize,
-            })
-            .collect()
     }
 
     /// Renders frame `input`: each pixel the mean of its points' estimates.
@@ -661,20 +655,6 @@ impl GpuParticleFilter {
         let Some(frame) = self.collect(ctx)? else {
             return Ok(None);
         };
-        if frame != env.number {
-            return Err(Error::gpu(
-                Some(frame),
-                format!(
-                    "frame {frame} was read back, but frame {}'s environment was given",
-                    env.number
-                ),
-            ));
-        }
-        Ok(Some(assemble_frame(
-            &self.points,
-            &self.results,
-            env,
-            self.kernel_time,
-        )))
+        collected_frame(frame, env, &self.points, &self.results, self.kernel_time).map(Some)
     }
 }
