@@ -571,6 +571,18 @@ impl Evaluation<'_> {
         })
     }
 
+    /// The largest budget level `spec` runs at: the GPU filter's particle limit when it runs
+    /// on the GPU (a budget beyond it is reported at the limit, its rays per point in the
+    /// table), else unbounded.
+    fn max_level(&self, spec: &MethodSpec) -> u32 {
+        match spec.method {
+            Method::ParticleFilter if self.gpu.is_some() => {
+                crate::gpu::particle_filter::MAX_PARTICLES
+            }
+            _ => u32::MAX,
+        }
+    }
+
     /// Runs `spec` with its budget adjusted until `measure(row)` is within
     /// [`CALIBRATION_TOLERANCE`] of `target` (module documentation), starting from `start`;
     /// returns the run closest to the target. `measure` must grow with the budget (rays or
@@ -587,7 +599,8 @@ impl Evaluation<'_> {
         target: f64,
         measure: impl Fn(&Row) -> f64,
     ) -> Result<Row> {
-        let mut level = spec.level(budget, start, base_spp).max(1);
+        let max = self.max_level(spec);
+        let mut level = spec.level(budget, start, base_spp).clamp(1, max);
         let mut tried: Vec<(u32, Row)> = Vec::new();
         for _ in 0..CALIBRATION_RUNS {
             let row = self.run(spec, spec.knob(budget, level, base_spp), budget)?;
@@ -597,13 +610,14 @@ impl Evaluation<'_> {
             if !(ratio.is_finite() && ratio > 0.0) || (ratio - 1.0).abs() <= CALIBRATION_TOLERANCE {
                 break;
             }
-            // The next level by proportion, at least one step in the right direction.
-            let mut next = ((level as f64 / ratio).round() as u32).max(1);
+            // The next level by proportion, at least one step in the right direction, within
+            // what the device runs.
+            let mut next = ((level as f64 / ratio).round() as u32).clamp(1, max);
             if next == level {
                 next = if ratio > 1.0 {
                     level.saturating_sub(1).max(1)
                 } else {
-                    level + 1
+                    (level + 1).min(max)
                 };
             }
             if next == level || tried.iter().any(|(l, _)| *l == next) {

@@ -1210,3 +1210,64 @@ fn tiles_fit_the_adapters_limits_and_cover_every_point() {
     }
     assert_eq!(ctx.tiles(0, 144), vec![(0, 0)]);
 }
+
+#[test]
+fn evaluate_on_the_gpu_holds_the_filter_at_its_particle_limit() {
+    let Some(_) = context() else { return };
+    // At equal rays with MIS at 40 spp the filter would need more particles than the GPU
+    // filter's 64: `evaluate --device gpu` reports it at 64 (fewer rays per point, as the table
+    // shows) instead of failing the whole evaluation.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dynibl(
+        &[
+            "evaluate",
+            "--device",
+            "gpu",
+            "--sequence",
+            "sun-slow",
+            "--frames",
+            "0-2",
+            "--size",
+            "24x24",
+            "--env-size",
+            "256x128",
+            "--seeds",
+            "1",
+            "--spp",
+            "40",
+            "--reference-spp",
+            "64",
+            "--methods",
+            "mis,pf",
+            "--no-equal-time",
+            "-o",
+            dir.path().to_str().unwrap(),
+        ],
+        &[],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pf = stdout
+        .lines()
+        .find(|l| l.starts_with("pf "))
+        .unwrap_or_else(|| panic!("no pf row: {stdout}"));
+    let cols: Vec<&str> = pf.split_whitespace().collect();
+    assert_eq!(cols[2], "64", "{pf}");
+    let (pf_rays, mis_rays): (f64, f64) = (
+        cols[4].parse().unwrap(),
+        stdout
+            .lines()
+            .find(|l| l.starts_with("mis "))
+            .unwrap()
+            .split_whitespace()
+            .nth(4)
+            .unwrap()
+            .parse()
+            .unwrap(),
+    );
+    assert!(pf_rays < mis_rays, "{stdout}");
+}
