@@ -30,6 +30,7 @@ use glam::Vec3;
 mod common;
 
 use common::gpu_context as context;
+use common::pixel_bits;
 
 #[test]
 fn rng_matches_the_cpu_bit_for_bit() {
@@ -455,21 +456,7 @@ fn mis_white_furnace_gives_the_albedo() {
     // ∫ f cos dω: the Lambertian albedo, and for a GGX metal with F0 = 1 the single-scattering
     // albedo (0.89703 at roughness 0.5, cos θo = 0.8, from the quadrature in tests/render.rs).
     // The mean over 8192 independent points lies within 4.5 standard errors.
-    let albedo = Vec3::new(0.8, 0.5, 0.2);
-    let cases = [
-        (
-            "lambert",
-            Material::lambert(albedo),
-            Vec3::new(0.3, 0.1, 0.9).normalize(),
-            albedo,
-        ),
-        (
-            "ggx metal",
-            Material::metal(Vec3::ONE, 0.5),
-            Vec3::new(0.6, 0.0, 0.8),
-            Vec3::splat(0.89703),
-        ),
-    ];
+    let cases = common::furnace_cases();
     for (name, material, wo, expected) in cases {
         let n = 8192u32;
         let (mut gpu, env, dist) = furnace(ctx, material, wo, n, 8);
@@ -922,13 +909,6 @@ fn evaluate_on_the_gpu_matches_the_cpu_and_names_methods_without_a_kernel() {
 }
 
 /// The bits of every pixel of an image.
-fn pixel_bits(frame: &dynibl::frame::RenderedFrame) -> Vec<[u32; 3]> {
-    frame
-        .pixels
-        .iter()
-        .map(|p| p.to_array().map(f32::to_bits))
-        .collect()
-}
 
 #[test]
 fn persistent_double_buffers_render_the_images_of_fresh_buffers_bit_for_bit() {

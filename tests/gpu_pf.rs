@@ -12,7 +12,7 @@
 //!
 //! Without an adapter each test prints one skip line and passes, except under `CI=true`.
 
-use dynibl::brdf::{Material, ShadingBasis};
+use dynibl::brdf::ShadingBasis;
 use dynibl::estimator::{
     self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints, SurfacePoint,
 };
@@ -28,6 +28,7 @@ use glam::Vec3;
 mod common;
 
 use common::gpu_context as context;
+use common::pixel_bits;
 
 fn config(spp: u32, seed: u32) -> EstimatorConfig {
     EstimatorConfig {
@@ -319,21 +320,7 @@ fn pf_white_furnace_gives_the_albedo() {
         *base.camera(),
     )
     .unwrap();
-    let albedo = Vec3::new(0.8, 0.5, 0.2);
-    let cases = [
-        (
-            "lambert",
-            Material::lambert(albedo),
-            Vec3::new(0.3, 0.1, 0.9).normalize(),
-            albedo,
-        ),
-        (
-            "ggx metal",
-            Material::metal(Vec3::ONE, 0.5),
-            Vec3::new(0.6, 0.0, 0.8),
-            Vec3::splat(0.89703),
-        ),
-    ];
+    let cases = common::furnace_cases();
     let env = EnvFrame::constant(64, 32, Vec3::ONE);
     let dist = EnvDistribution::new(&env);
     for (name, material, wo, expected) in cases {
@@ -472,14 +459,8 @@ fn pf_in_tiles_is_bit_for_bit_one_tile() {
         };
         let (a, _) = one.render(ctx, &input).unwrap();
         let (b, _) = many.render(&tiled, &input).unwrap();
-        let bits = |f: &dynibl::frame::RenderedFrame| -> Vec<u32> {
-            f.pixels
-                .iter()
-                .flat_map(|p| p.to_array().map(f32::to_bits))
-                .collect()
-        };
         assert!(
-            bits(&a) == bits(&b),
+            pixel_bits(&a) == pixel_bits(&b),
             "frame {t}: tiles differ from one tile"
         );
     }
@@ -507,11 +488,7 @@ fn frames_in_flight_are_the_frames_one_at_a_time_bit_for_bit() {
         let expected: Vec<Vec<[u32; 3]>> = (0..frames.len())
             .map(|t| {
                 let (image, _) = one.render(ctx, &input(t)).expect("GPU frame");
-                image
-                    .pixels
-                    .iter()
-                    .map(|p| p.to_array().map(f32::to_bits))
-                    .collect()
+                pixel_bits(&image)
             })
             .collect();
         let mut pipelined = make();
@@ -536,13 +513,8 @@ fn frames_in_flight_are_the_frames_one_at_a_time_bit_for_bit() {
             let (image, stats) = frame.expect("a frame in flight");
             assert_eq!(image.number, frames[t].number);
             assert!(stats.shadow_rays > 0);
-            let bits: Vec<[u32; 3]> = image
-                .pixels
-                .iter()
-                .map(|p| p.to_array().map(f32::to_bits))
-                .collect();
             assert!(
-                bits == expected[t],
+                pixel_bits(&image) == expected[t],
                 "{method:?} frame {t} differs in flight"
             );
         }

@@ -401,6 +401,21 @@ pub fn render_points_with_state<T: Send, S: Scratch>(
     (frame, stats)
 }
 
+/// The image whose shading point `i` has radiance `radiance[i]`, one entry per shading point in
+/// [`ShadingPoints::points`]' order (what an estimator that made every point's estimate first
+/// averages into pixels); no work is counted.
+pub(crate) fn image_of_estimates(
+    points: &ShadingPoints,
+    input: &FrameInput<'_>,
+    radiance: &mut [Vec3],
+) -> RenderedFrame {
+    render_points_with_state::<_, ()>(points, input, radiance, |_, _, r, _| PointEstimate {
+        radiance: r[0],
+        ..PointEstimate::default()
+    })
+    .0
+}
+
 /// The random numbers of sample `sample` at shading point `point` in this frame.
 #[inline]
 pub fn sample_rng(

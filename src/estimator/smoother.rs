@@ -118,8 +118,8 @@
 
 use super::particle_filter::ParticleFilter;
 use super::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points_with_state, visible,
+    Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoint, ShadingPoints,
+    SurfacePoint, image_of_estimates, visible,
 };
 use crate::estimator::particle_filter::kernel::f_cos;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
@@ -214,19 +214,6 @@ impl Pilots {
             filters: [filter(0), filter(1)],
         }
     }
-}
-
-/// The image whose shading point `i` has radiance `radiance[i]` (`radiance` holds one entry
-/// per shading point, in [`ShadingPoints::points`]' order).
-fn image_of(
-    points: &ShadingPoints,
-    input: &FrameInput<'_>,
-    radiance: &mut [Vec3],
-) -> (RenderedFrame, RenderStats) {
-    render_points_with_state::<_, ()>(points, input, radiance, |_, _, r, _| PointEstimate {
-        radiance: r[0],
-        ..PointEstimate::default()
-    })
 }
 
 /// Half the mean squared luminance difference of two independent replicates over the pilot
@@ -677,7 +664,7 @@ impl Smoother {
                 distribution: &self.no_distribution,
                 position: h.position,
             };
-            let (frame, _) = image_of(points, &input, &mut merged);
+            let frame = image_of_estimates(points, &input, &mut merged);
             out[i] = Some((frame, stats[i]));
         }
         out.into_iter().flatten().collect()
@@ -702,7 +689,7 @@ impl Estimator for Smoother {
         }
         let _ = self.push(points, bvh, input);
         let mut estimates = self.filter.estimates().to_vec();
-        let (frame, _) = image_of(points, input, &mut estimates);
+        let frame = image_of_estimates(points, input, &mut estimates);
         (frame, self.last_filter_stats)
     }
 

@@ -176,3 +176,34 @@ pub fn mean_relative_difference(a: &EnvFrame, b: &EnvFrame) -> f64 {
     }
     total / (3 * a.texels().len()) as f64
 }
+
+/// Every pixel's bits, to compare images exactly.
+pub fn pixel_bits(frame: &dynibl::frame::RenderedFrame) -> Vec<[u32; 3]> {
+    frame
+        .pixels
+        .iter()
+        .map(|p| p.to_array().map(f32::to_bits))
+        .collect()
+}
+
+/// The white-furnace cases of the GPU tests: a name, the material, the outgoing direction in
+/// the shading frame and the directional albedo `∫ f cos dω` under `L = 1` (the Lambertian
+/// albedo; for a GGX metal with F0 = 1 at roughness 0.5 and cos θo = 0.8 the single-scattering
+/// albedo 0.89703, from the quadrature in tests/render.rs).
+pub fn furnace_cases() -> [(&'static str, dynibl::brdf::Material, Vec3, Vec3); 2] {
+    let albedo = Vec3::new(0.8, 0.5, 0.2);
+    [
+        (
+            "lambert",
+            dynibl::brdf::Material::lambert(albedo),
+            Vec3::new(0.3, 0.1, 0.9).normalize(),
+            albedo,
+        ),
+        (
+            "ggx metal",
+            dynibl::brdf::Material::metal(Vec3::ONE, 0.5),
+            Vec3::new(0.6, 0.0, 0.8),
+            Vec3::splat(0.89703),
+        ),
+    ]
+}

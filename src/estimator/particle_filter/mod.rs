@@ -151,8 +151,8 @@ pub use normaliser::NormaliserOptions;
 pub use resample::ResamplingScheme;
 
 use super::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoint,
-    ShadingPoints, SurfacePoint, render_points_with_state, sample_rng, visible,
+    Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoint, ShadingPoints,
+    SurfacePoint, image_of_estimates, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
@@ -702,17 +702,8 @@ impl Estimator for ParticleFilter {
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
         let stats = self.step(points.points(), |i| points.key(i), bvh, input);
-        // `step` made every point's estimate and counted the work: the pass only averages them
-        // (each point's estimate is its one-entry share of the state).
-        let (frame, _) = render_points_with_state::<_, ()>(
-            points,
-            input,
-            &mut self.radiance,
-            |_, _, radiance, _| PointEstimate {
-                radiance: radiance[0],
-                ..PointEstimate::default()
-            },
-        );
+        // `step` made every point's estimate and counted the work: the pass only averages them.
+        let frame = image_of_estimates(points, input, &mut self.radiance);
         (frame, stats)
     }
 }
