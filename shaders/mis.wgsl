@@ -30,6 +30,28 @@ struct MisParams {
     bir_source: u32,
     first_point: u32,
     env: EnvParams,
+    // 0: every sample its own random numbers; 1: each technique's samples at a pixel's
+    // `per_pixel` points are one Owen-scrambled Sobol' net (src/estimator/per_frame.rs).
+    sampler: u32,
+    per_pixel: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// The technique tags of the pixels' nets (`NET_ENV`, `NET_BRDF` on the CPU).
+const NET_ENV: u32 = 0x656e7600u;
+const NET_BRDF: u32 = 0x62726400u;
+
+// The uniforms of sample `j` of `n` of one technique at the tile's point `k`: `own` (the
+// sample's stream) or, with the Sobol' sampler, point `sub · n + j` of the pixel's net.
+fn light_uniforms(k: u32, technique: u32, n: u32, j: u32, own: vec2<f32>) -> vec2<f32> {
+    if params.sampler == 0u {
+        return own;
+    }
+    let key = params.first_point + k;
+    let per_pixel = max(params.per_pixel, 1u);
+    let net = scrambled_sobol(params.seed, params.position, key / per_pixel, technique);
+    return sobol_point(net, (key % per_pixel) * n + j);
 }
 
 struct PointResult {
@@ -89,7 +111,8 @@ fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
     let basis = point_basis(p);
     var rng = sample_rng(params.seed, params.position, params.first_point + k, s);
     if s < params.n_env {
-        let e = sample_env(next_vec2(&rng));
+        let own = next_vec2(&rng);
+        let e = sample_env(light_uniforms(k, NET_ENV, params.n_env, s, own));
         rec.status = 1u;
         rec.wi = e.direction;
         rec.pdf_env = e.pdf;
@@ -107,7 +130,8 @@ fn draw(k: u32, p: GpuPoint, m: MaterialParams, s: u32) -> SampleRecord {
         }
         return rec;
     }
-    let u = next_vec2(&rng);
+    let own = next_vec2(&rng);
+    let u = light_uniforms(k, NET_BRDF, params.n_brdf, s - params.n_env, own);
     let b = material_sample(m, p.wo, u, next_f32(&rng));
     if !b.valid {
         return rec;

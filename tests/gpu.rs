@@ -8,8 +8,8 @@ use dynibl::brdf::{Brdf, Material, ShadingBasis};
 use dynibl::estimator::bir::{self, CandidateSource};
 use dynibl::estimator::per_frame::{PerFrame, estimate_point};
 use dynibl::estimator::{
-    EstimatorConfig, FrameInput, KernelClock, Method, ShadingPoint, ShadingPoints, SurfacePoint,
-    visible,
+    EstimatorConfig, FrameInput, KernelClock, LightSampler, Method, ShadingPoint, ShadingPoints,
+    SurfacePoint, visible,
 };
 use dynibl::frame::EnvFrame;
 use dynibl::gpu::GpuContext;
@@ -373,7 +373,7 @@ fn mis_samples_and_estimates_match_the_cpu_for_the_same_random_numbers() {
                         vis_mismatch += 1;
                     }
                 }
-                let cpu = estimate_point(p, scene.bvh(), &input, &config, k as u32, split);
+                let cpu = estimate_point(p, scene.bvh(), &input, &config, (k as u32, 1), split);
                 let g = &results[k];
                 let e = (0..3)
                     .map(|c| {
@@ -412,6 +412,84 @@ fn mis_samples_and_estimates_match_the_cpu_for_the_same_random_numbers() {
                 est_mismatch * 100 <= surfaces,
                 "{name}: {est_mismatch} of {surfaces}"
             );
+        }
+    }
+}
+
+#[test]
+fn sobol_light_samples_match_the_cpu_point_by_point() {
+    let Some(ctx) = context() else { return };
+    // The pixels' Sobol' nets drawn on both sides from the same keys: each point's estimate
+    // agrees to 1e-3 relative, with as many shadow rays, for all but 2 % of points (a shadow
+    // ray grazing an edge can see through on one side only, and the GPU's transcendental
+    // functions move BRDF samples on the glTF scene's narrow gold lobe by 1-3e-3, as with
+    // independent samples), and the points' sum to 1e-3; and the nets change the estimates (they are not the independent
+    // samples).
+    let (env, dist) = sky(128, 64, 3);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        position: 2,
+    };
+    for method in [Method::Mis, Method::Env, Method::Brdf] {
+        for (name, scene) in parity_scenes(24) {
+            let cpu_points = ShadingPoints::build(&scene, 4);
+            let config = EstimatorConfig {
+                sampler: LightSampler::Sobol,
+                ..mis_config(6, 3)
+            };
+            let mut gpu = GpuPerFrame::with_points(
+                ctx,
+                method,
+                config,
+                GpuScene::new(ctx, &scene),
+                GpuPoints::from_cpu(ctx, &cpu_points),
+            )
+            .unwrap();
+            let split = PerFrame::new(method, config).split();
+            let results = gpu.point_results(ctx, &input).unwrap();
+            let (mut surfaces, mut mismatch, mut worst, mut changed) = (0, 0, 0.0f32, 0);
+            let (mut cpu_sum, mut gpu_sum) = (0.0f64, 0.0f64);
+            for (k, p) in cpu_points.points().iter().enumerate() {
+                let ShadingPoint::Surface(p) = p else {
+                    continue;
+                };
+                surfaces += 1;
+                let key = (k as u32, 4);
+                let cpu = estimate_point(p, scene.bvh(), &input, &config, key, split);
+                let iid = EstimatorConfig {
+                    sampler: LightSampler::Independent,
+                    ..config
+                };
+                let independent = estimate_point(p, scene.bvh(), &input, &iid, key, split);
+                changed += usize::from(cpu.radiance != independent.radiance);
+                let g = &results[k];
+                cpu_sum += f64::from(cpu.radiance.element_sum());
+                gpu_sum += g.radiance.iter().map(|&c| f64::from(c)).sum::<f64>();
+                let e = (0..3)
+                    .map(|c| {
+                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
+                    })
+                    .fold(0.0f32, f32::max);
+                worst = worst.max(e);
+                if e > 1e-3 || cpu.shadow_rays != g.shadow_rays {
+                    mismatch += 1;
+                }
+            }
+            eprintln!(
+                "{} {name} (sobol): {surfaces} points, worst {worst:.1e}, {mismatch} beyond 1e-3, \
+                 sums {cpu_sum:.6e} / {gpu_sum:.6e}, {changed} differ from independent samples",
+                method.name()
+            );
+            assert!(
+                (cpu_sum - gpu_sum).abs() <= 1e-3 * cpu_sum.abs(),
+                "{name}: {cpu_sum} vs {gpu_sum}"
+            );
+            assert!(
+                mismatch * 50 <= surfaces,
+                "{name}: {mismatch} of {surfaces}"
+            );
+            assert!(changed * 2 > surfaces, "{name}: {changed} of {surfaces}");
         }
     }
 }

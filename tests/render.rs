@@ -47,10 +47,10 @@ fn estimate(
         ..EstimatorConfig::default()
     };
     match which {
-        Which::Env => per_frame::estimate_point(p, bvh, input, &config, 0, (spp, 0)),
-        Which::Brdf => per_frame::estimate_point(p, bvh, input, &config, 0, (0, spp)),
+        Which::Env => per_frame::estimate_point(p, bvh, input, &config, (0, 1), (spp, 0)),
+        Which::Brdf => per_frame::estimate_point(p, bvh, input, &config, (0, 1), (0, spp)),
         Which::Mis => {
-            per_frame::estimate_point(p, bvh, input, &config, 0, (spp.div_ceil(2), spp / 2))
+            per_frame::estimate_point(p, bvh, input, &config, (0, 1), (spp.div_ceil(2), spp / 2))
         }
         Which::Bir(source) => {
             bir::estimate_point(source, p, bvh, input, &config, 0, &mut Vec::new())

@@ -14,7 +14,7 @@ use dynibl::estimator::particle_filter::{
 };
 use dynibl::estimator::restir::{MAX_SPATIAL_NEIGHBOURS, RestirOptions};
 use dynibl::estimator::smoother::SmootherOptions;
-use dynibl::estimator::{EstimatorConfig, Method, ShadingPoints};
+use dynibl::estimator::{EstimatorConfig, LightSampler, Method, ShadingPoints};
 use dynibl::filter::FilterConfig;
 use dynibl::io::exr::{Compression, ExrWriteOptions, Precision};
 use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
@@ -292,6 +292,11 @@ pub struct EstimatorArgs {
     /// Reservoirs: keep occluded samples' weight for the next frame (no visibility reuse).
     #[arg(long, help_heading = "Reservoirs (--method restir, restir-unbiased)")]
     pub restir_no_visibility_reuse: bool,
+    /// Light samples of env, brdf and mis: `independent` (each sample its own random numbers)
+    /// or `sobol` (each technique's samples at a pixel's shading points form one
+    /// Owen-scrambled Sobol' net: stratified, unbiased, less noise). On --device cpu.
+    #[arg(long, value_enum, default_value_t = SamplerArg::Independent, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
+    pub sampler: SamplerArg,
     /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
     /// most L frames late (0: the forward filter alone, as `pf`; default: the whole sequence,
     /// which needs a source of known length).
@@ -445,9 +450,20 @@ impl EstimatorArgs {
                 spatial_neighbours: self.restir_neighbours,
                 spatial_radius: self.restir_radius,
             },
+            sampler: match self.sampler {
+                SamplerArg::Independent => LightSampler::Independent,
+                SamplerArg::Sobol => LightSampler::Sobol,
+            },
             ..base
         }
     }
+}
+
+/// The light-sample uniforms of the per-frame methods, as the command line names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SamplerArg {
+    Independent,
+    Sobol,
 }
 
 /// What a render needs besides its outputs: scene, estimator, budget, PNG look, EXR encoding,
@@ -498,9 +514,10 @@ pub struct RenderOptions {
     #[arg(long)]
     pub half: bool,
     /// Environment sampler: `alias` (O(1) per sample) or `binary` (binary search over CDFs).
-    /// Both draw from the same distribution.
-    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
-    pub env_sampler: EnvSampler,
+    /// Both draw from the same distribution; only the binary search maps stratified uniforms
+    /// to stratified directions. Default: `binary` with --sampler sobol, else `alias`.
+    #[arg(long, value_enum)]
+    pub env_sampler: Option<EnvSampler>,
     /// Where the estimator runs: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
     /// adapter) or `auto` (the GPU when there is one, else the CPU). The GPU samples the
     /// environment with the binary-search tables whatever --env-sampler says.
@@ -527,10 +544,23 @@ pub const IMAGE_SIZE_ATTRIBUTE: &str = "dynibl.imageSize";
 pub const REGION_ATTRIBUTE: &str = "dynibl.region";
 
 /// The environment sampler, as the command line names it.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum EnvSampler {
     Alias,
     Binary,
+}
+
+impl EnvSampler {
+    /// The default for light samples drawn by `sampler`: the alias tables for independent
+    /// uniforms (O(1) per sample); the binary search for a Sobol' net, since only a monotone
+    /// map keeps the net's stratification (the alias method sends neighbouring uniforms to a
+    /// bucket's own texel or to its alias, far apart).
+    pub fn suiting(sampler: SamplerArg) -> Self {
+        match sampler {
+            SamplerArg::Independent => EnvSampler::Alias,
+            SamplerArg::Sobol => EnvSampler::Binary,
+        }
+    }
 }
 
 impl RenderOptions {
@@ -569,6 +599,11 @@ impl RenderOptions {
         match self.method {
             Method::ParticleFilter => format!("{:?}", config.pf),
             Method::Restir { .. } => format!("{:?}", config.restir),
+            Method::Env | Method::Brdf | Method::Mis
+                if config.sampler != LightSampler::default() =>
+            {
+                format!("sampler {:?}", config.sampler)
+            }
             _ => String::new(),
         }
     }
@@ -622,8 +657,17 @@ impl RenderOptions {
     fn filter_text(&self) -> String {
         format!(
             "ema {:?}, sampling size {:?}, rotation {}, sampler {:?}",
-            self.env.ema, self.env.sampling_size, self.env.env_rotation, self.env_sampler
+            self.env.ema,
+            self.env.sampling_size,
+            self.env.env_rotation,
+            self.env_sampler()
         )
+    }
+
+    /// The environment sampler: --env-sampler, else the one that suits --sampler.
+    pub fn env_sampler(&self) -> EnvSampler {
+        self.env_sampler
+            .unwrap_or_else(|| EnvSampler::suiting(self.estimator.sampler))
     }
 
     /// The exposure and tone curve of the PNGs (and of an SDR video).
@@ -637,7 +681,7 @@ impl RenderOptions {
     /// The distribution options of the chosen sampler.
     pub fn distribution_options(&self) -> EnvDistributionOptions {
         EnvDistributionOptions {
-            sampler: match self.env_sampler {
+            sampler: match self.env_sampler() {
                 EnvSampler::Alias => SamplerKind::Alias,
                 EnvSampler::Binary => SamplerKind::BinarySearch,
             },

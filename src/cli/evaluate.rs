@@ -93,9 +93,9 @@ pub struct EvaluateArgs {
     device: Device,
     /// The CPU methods' environment sampler: `alias` or `binary` (binary search over CDFs, as
     /// the GPU samples; the same random numbers then give the GPU's samples). Both draw from
-    /// the same distribution.
-    #[arg(long, value_enum, default_value_t = EnvSampler::Alias)]
-    env_sampler: EnvSampler,
+    /// the same distribution. Default: `binary` with --sampler sobol, else `alias`.
+    #[arg(long, value_enum)]
+    env_sampler: Option<EnvSampler>,
     #[command(flatten)]
     estimator: EstimatorArgs,
 }
@@ -358,7 +358,10 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         points: &points,
         bvh: scene.bvh(),
         frames: &frames,
-        distributions: match a.env_sampler {
+        distributions: match a
+            .env_sampler
+            .unwrap_or_else(|| EnvSampler::suiting(a.estimator.sampler))
+        {
             EnvSampler::Alias => distributions,
             EnvSampler::Binary => evaluation::distributions(&frames, SamplerKind::BinarySearch),
         },

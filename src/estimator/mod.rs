@@ -222,6 +222,23 @@ pub struct EstimatorConfig {
     pub restir: restir::RestirOptions,
     /// The smoother's options (`smoother`; its filters read `pf`).
     pub smoother: smoother::SmootherOptions,
+    /// How the per-frame methods (`env`, `brdf`, `mis`) draw the uniforms of their light
+    /// samples.
+    pub sampler: LightSampler,
+}
+
+/// Where the uniforms of the per-frame methods' light samples come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum LightSampler {
+    /// Every sample of every shading point its own independent stream ([`sample_rng`]).
+    #[default]
+    Independent,
+    /// The samples of each technique at a pixel's shading points together form one
+    /// Owen-scrambled Sobol' net ([`crate::sampling::sobol`]): sample `k` of the pixel's point
+    /// `q` is point `q · n + k` of the pixel's net for that technique (`n` samples per point),
+    /// so the pixel's samples are stratified over the unit square. Each sample is still
+    /// uniform on its own, so the estimators stay unbiased.
+    Sobol,
 }
 
 impl Default for EstimatorConfig {
@@ -233,6 +250,7 @@ impl Default for EstimatorConfig {
             pf: particle_filter::PfOptions::default(),
             restir: restir::RestirOptions::default(),
             smoother: smoother::SmootherOptions::default(),
+            sampler: LightSampler::Independent,
         }
     }
 }

@@ -11,16 +11,22 @@
 //! which reduces to plain environment sampling for `n_b = 0` and plain BRDF sampling for
 //! `n_e = 0`. MIS splits a budget of `N` shadow rays as `n_e = ⌈N/2⌉`, `n_b = ⌊N/2⌋`.
 //!
+//! With [`LightSampler::Sobol`] the 2-D uniforms that place each technique's samples come from
+//! one Owen-scrambled Sobol' net per pixel and technique, shared out among the pixel's shading
+//! points (the BRDF's lobe choice stays independent); with [`LightSampler::Independent`] every
+//! sample has its own stream.
+//!
 //! ## References
 //! E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
 //! SIGGRAPH 1995.
 
 use super::{
-    Estimator, EstimatorConfig, FrameInput, Method, PointEstimate, RenderStats, ShadingPoints,
-    SurfacePoint, render_points, sample_rng, visible,
+    Estimator, EstimatorConfig, FrameInput, LightSampler, Method, PointEstimate, RenderStats,
+    ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
+use crate::sampling::sobol::ScrambledSobol;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 
@@ -56,16 +62,62 @@ impl PerFrame {
     }
 }
 
+/// The technique tags of the per-pixel nets ([`LightSampler::Sobol`]).
+const NET_ENV: u32 = 0x656e_7600;
+const NET_BRDF: u32 = 0x6272_6400;
+
+/// The 2-D uniforms of one technique's `n` samples at the shading point with key `point`, one
+/// of `per_pixel` points of its pixel: either each sample's own stream, or that point's share of
+/// the pixel's net.
+#[derive(Clone, Copy, Debug)]
+struct Uniforms {
+    net: Option<(ScrambledSobol, u32)>,
+}
+
+impl Uniforms {
+    #[inline]
+    fn new(
+        config: &EstimatorConfig,
+        input: &FrameInput<'_>,
+        (point, per_pixel): (u32, u32),
+        technique: u32,
+        n: u32,
+    ) -> Self {
+        let net = (config.sampler == LightSampler::Sobol && n > 0).then(|| {
+            let per_pixel = per_pixel.max(1);
+            let (pixel, sub) = (point / per_pixel, point % per_pixel);
+            let net = ScrambledSobol::new(config.seed, input.position, pixel, technique);
+            (net, sub.wrapping_mul(n))
+        });
+        Uniforms { net }
+    }
+
+    /// Sample `k`'s uniforms: the net's point, else the two drawn from `rng`. `rng` advances
+    /// by two dimensions either way, so what it draws next is the same.
+    #[inline]
+    fn get(&self, k: u32, rng: &mut crate::sampling::rng::SampleRng) -> glam::Vec2 {
+        let own = rng.next_vec2();
+        match self.net {
+            Some((net, first)) => net.point(first.wrapping_add(k)),
+            None => own,
+        }
+    }
+}
+
 /// Estimates one point with `n_env` environment and `n_brdf` BRDF samples, balance heuristic.
+/// `(point, per_pixel)` are the point's key and the number of shading points per pixel (which
+/// [`LightSampler::Sobol`] shares a pixel's nets among).
 pub fn estimate_point(
     p: &SurfacePoint,
     bvh: &Bvh,
     input: &FrameInput<'_>,
     config: &EstimatorConfig,
-    point: u32,
+    (point, per_pixel): (u32, u32),
     (n_env, n_brdf): (u32, u32),
 ) -> PointEstimate {
     let (ne, nb) = (n_env as f32, n_brdf as f32);
+    let env_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_ENV, n_env);
+    let brdf_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_BRDF, n_brdf);
     let mut out = PointEstimate::default();
     // One term f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum.
     let add = |wi_world: Vec3, cos: f32, f: Vec3, l: Vec3, denom: f32, out: &mut PointEstimate| {
@@ -79,7 +131,7 @@ pub fn estimate_point(
     };
     for k in 0..n_env {
         let mut rng = sample_rng(config, input, point, k);
-        let (wi_world, pdf_env, l) = input.sample_env(rng.next_vec2());
+        let (wi_world, pdf_env, l) = input.sample_env(env_uniforms.get(k, &mut rng));
         out.shading_samples += 1;
         let wi = p.basis.to_local(wi_world);
         if wi.z <= 0.0 {
@@ -95,7 +147,7 @@ pub fn estimate_point(
     }
     for k in 0..n_brdf {
         let mut rng = sample_rng(config, input, point, n_env + k);
-        let u = rng.next_vec2();
+        let u = brdf_uniforms.get(k, &mut rng);
         let Some(s) = p.material.sample(p.wo, u, rng.next_f32()) else {
             continue;
         };
@@ -130,8 +182,9 @@ impl Estimator for PerFrame {
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
         let split = self.split();
+        let per_pixel = points.per_pixel();
         render_points::<()>(points, input, |p, index, _| {
-            estimate_point(p, bvh, input, &self.config, index, split)
+            estimate_point(p, bvh, input, &self.config, (index, per_pixel), split)
         })
     }
 }

@@ -10,14 +10,16 @@ use super::kernels::{
 };
 use super::layout::{
     BIR_FROM_BOTH, BIR_FROM_BRDF, BIR_FROM_ENV, EnvParams, MisParams, POINT_SURFACE, PointResult,
-    SampleRecord,
+    SAMPLER_INDEPENDENT, SAMPLER_SOBOL, SampleRecord,
 };
 use super::scene::{GpuPoints, GpuScene};
 use super::shaders::MIS;
 use crate::error::{Error, Result};
 use crate::estimator::bir::CandidateSource;
 use crate::estimator::per_frame::PerFrame;
-use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
+use crate::estimator::{
+    EstimatorConfig, FrameInput, KernelClock, LightSampler, Method, RenderStats,
+};
 use crate::frame::{EnvFrame, RenderedFrame};
 use crate::scene::Scene;
 use glam::Vec3;
@@ -340,6 +342,13 @@ impl GpuPerFrame {
                 _ => BIR_FROM_ENV,
             },
             env: *env,
+            sampler: match self.config.sampler {
+                LightSampler::Independent => SAMPLER_INDEPENDENT,
+                LightSampler::Sobol => SAMPLER_SOBOL,
+            },
+            per_pixel: self.points.per_pixel,
+            _pad0: 0,
+            _pad1: 0,
         }
     }
 

@@ -305,6 +305,11 @@ pub const BIR_FROM_BRDF: u32 = 1;
 /// [`MisParams::bir_source`]: candidates from the mixture ½ p_env + ½ p_brdf.
 pub const BIR_FROM_BOTH: u32 = 2;
 
+/// [`MisParams::sampler`]: every sample its own random numbers.
+pub const SAMPLER_INDEPENDENT: u32 = 0;
+/// [`MisParams::sampler`]: the pixel's Owen-scrambled Sobol' nets.
+pub const SAMPLER_SOBOL: u32 = 1;
+
 /// The parameters of the per-frame estimator kernel (`MisParams` in `shaders/mis.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
@@ -328,8 +333,18 @@ pub struct MisParams {
     pub first_point: u32,
     /// The environment distribution.
     pub env: EnvParams,
+    /// Where the per-frame methods' uniforms come from: [`SAMPLER_INDEPENDENT`] or
+    /// [`SAMPLER_SOBOL`] (each technique's samples at a pixel's points one scrambled net).
+    pub sampler: u32,
+    /// Shading points per pixel (the nets are the pixels').
+    pub per_pixel: u32,
+    /// Padding to the struct's 16-byte alignment.
+    pub _pad0: u32,
+    /// Padding to the struct's 16-byte alignment.
+    pub _pad1: u32,
 }
-const _: () = assert!(size_of::<MisParams>() == 80);
+const _: () = assert!(size_of::<MisParams>() == 96);
+const _: () = assert!(offset_of!(MisParams, sampler) == 80);
 const _: () = assert!(offset_of!(MisParams, n_env) == 12);
 const _: () = assert!(offset_of!(MisParams, n_brdf) == 16);
 const _: () = assert!(offset_of!(MisParams, candidates) == 20);

@@ -20,6 +20,9 @@ macro_rules! shader_file {
 /// The counter-based random numbers (`src/sampling/rng.rs` ported bit for bit).
 pub const RNG: ShaderFile = shader_file!("rng.wgsl");
 
+/// Owen-scrambled Sobol' nets (`src/sampling/sobol.rs` ported bit for bit; needs [`RNG`]).
+pub const SOBOL: ShaderFile = shader_file!("sobol.wgsl");
+
 /// A WGSL module made of several files.
 #[derive(Clone, Copy, Debug)]
 pub struct Program {
@@ -76,6 +79,7 @@ pub const MIS: Program = Program {
     name: "mis",
     files: &[
         RNG,
+        SOBOL,
         BVH,
         BASIS,
         POINTS,

@@ -5,6 +5,7 @@
 //! * [`distribution`]: piecewise-constant 1-D and 2-D distributions in pbrt's triad form
 //!   (sample, pdf, invert) with binary-search sampling.
 //! * [`alias`]: O(1) alias-table samplers over the same piecewise-constant functions.
+//! * [`sobol`]: Owen-scrambled Sobol' nets, the stratified light samples of a pixel.
 //! * [`env`](mod@env): the luminance-weighted environment distribution with its pdf in solid angle,
 //!   and the MIS-compensated variant.
 //!
@@ -15,3 +16,4 @@ pub mod distribution;
 pub mod env;
 pub mod latlong;
 pub mod rng;
+pub mod sobol;
