@@ -3,7 +3,9 @@
 
 use dynibl::brdf::{Brdf, Material, ShadingBasis};
 use dynibl::estimator::bir::{self, CandidateSource};
-use dynibl::estimator::{EstimatorConfig, FrameInput, PointEstimate, SurfacePoint, per_frame};
+use dynibl::estimator::{
+    EstimatorConfig, FrameInput, LightSampler, PointEstimate, SurfacePoint, per_frame,
+};
 use dynibl::frame::EnvFrame;
 use dynibl::sampling::env::EnvDistribution;
 use dynibl::scene::bvh::Bvh;
@@ -254,5 +256,85 @@ fn estimators_agree_and_are_unbiased_under_a_small_bright_sun() {
             let combined = (err * err + ref_err * ref_err).powf(0.5);
             assert_within(&format!("{which:?}"), mean, combined, reference, 5.0);
         }
+    }
+}
+
+#[test]
+fn sobol_nets_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
+    // One 16-point "pixel" (the same surface point 16 times, keys 0..16 of a 16-per-pixel
+    // image) under `sunset.exr`, MIS at 4 samples per point: over 6000 seeds the pixel mean with
+    // the pixel's Sobol' nets must match a 256-spp independent reference (2000 seeds) within
+    // 5 combined standard errors — a test that sees a bias of 5σ relative to the mean, which is
+    // asserted below 1% — and its variance must be at most half the independent samples'.
+    let env = common::spinning_hdri("sunset.exr", 0.0, 1).remove(0);
+    // Binary search: the monotone map that keeps a net stratified.
+    let dist = EnvDistribution::new(&env);
+    let input = FrameInput {
+        env: &env,
+        distribution: &dist,
+        position: 0,
+    };
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(0.6, 1.0, 0.4), 0.7));
+    let points = [
+        SurfacePoint::new(
+            Vec3::ZERO,
+            Vec3::Y,
+            Vec3::new(0.2, 1.0, -0.4),
+            Material::lambert(Vec3::splat(0.8)),
+        ),
+        SurfacePoint::new(
+            Vec3::new(-0.5, 0.0, 0.2),
+            Vec3::Y,
+            Vec3::new(-0.5, 1.0, 0.3),
+            Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
+        ),
+    ];
+    const PER_PIXEL: u32 = 16;
+    const SEEDS: u32 = 6000;
+    let luminance = |v: Vec3| v.dot(Vec3::new(0.2126, 0.7152, 0.0722));
+    for (n, p) in points.iter().enumerate() {
+        let (reference, ref_err) = mean_and_error(Which::Mis, p, &bvh, &input, 256, 2000);
+        let mut stats = Vec::new();
+        for sampler in [LightSampler::Independent, LightSampler::Sobol] {
+            let (mut sum, mut sum2) = (Vec3::ZERO, Vec3::ZERO);
+            for seed in 0..SEEDS {
+                let config = EstimatorConfig {
+                    spp: 4,
+                    seed: 1000 + seed,
+                    sampler,
+                    ..EstimatorConfig::default()
+                };
+                let pixel = (0..PER_PIXEL)
+                    .map(|k| {
+                        per_frame::estimate_point(p, &bvh, &input, &config, (k, PER_PIXEL), (2, 2))
+                            .radiance
+                    })
+                    .sum::<Vec3>()
+                    / PER_PIXEL as f32;
+                sum += pixel;
+                sum2 += pixel * pixel;
+            }
+            let s = SEEDS as f32;
+            let mean = sum / s;
+            let var = (sum2 / s - mean * mean).max(Vec3::ZERO) * (s / (s - 1.0));
+            let err = (var / s).powf(0.5);
+            let combined = (err * err + ref_err * ref_err).powf(0.5);
+            let resolution = 5.0 * luminance(combined) / luminance(reference);
+            eprintln!(
+                "point {n} {sampler:?}: mean {mean:?} vs reference {reference:?}, variance {:.3e}, \
+                 detectable bias {:.2}%",
+                luminance(var),
+                100.0 * resolution
+            );
+            assert!(resolution < 0.01, "point {n}: the test cannot see 1%");
+            assert_within(&format!("{sampler:?}"), mean, combined, reference, 5.0);
+            stats.push(luminance(var));
+        }
+        assert!(
+            stats[1] <= 0.5 * stats[0],
+            "point {n}: Sobol' variance {} against independent {}",
+            stats[1],
+            stats[0]
+        );
     }
 }
