@@ -75,8 +75,15 @@ fn mean_and_error(values: impl Iterator<Item = Vec3>) -> (Vec3, Vec3) {
 /// The balance-heuristic MIS value at a high budget over many seeds: (mean, standard error).
 fn mis_reference(p: &SurfacePoint, bvh: &Bvh, input: &FrameInput<'_>) -> (Vec3, Vec3) {
     mean_and_error((0..400).map(|seed| {
-        per_frame::estimate_point(p, bvh, input, &config(256, 0, 1000 + seed), 0, (128, 128))
-            .radiance
+        per_frame::estimate_point(
+            p,
+            bvh,
+            input,
+            &config(256, 0, 1000 + seed),
+            (0, 1),
+            (128, 128),
+        )
+        .radiance
     }))
 }
 
@@ -600,12 +607,12 @@ fn grid_reference(
         .map(|(i, p)| {
             let (mean, err) = mean_and_error((0..seeds).map(|seed| {
                 let cfg = config(spp, 0, 5000 + seed);
-                per_frame::estimate_point(p, bvh, input, &cfg, *i as u32, (spp / 2, spp / 2))
+                per_frame::estimate_point(p, bvh, input, &cfg, (*i as u32, 1), (spp / 2, spp / 2))
                     .radiance
             }));
             let cfg = config(512, 0, 77);
-            let lit = per_frame::estimate_point(p, bvh, input, &cfg, *i as u32, (512, 0));
-            let all = per_frame::estimate_point(p, &empty, input, &cfg, *i as u32, (512, 0));
+            let lit = per_frame::estimate_point(p, bvh, input, &cfg, (*i as u32, 1), (512, 0));
+            let all = per_frame::estimate_point(p, &empty, input, &cfg, (*i as u32, 1), (512, 0));
             let fraction =
                 luminance(lit.radiance) as f64 / (luminance(all.radiance) as f64).max(1e-12);
             (luminance(mean) as f64, luminance(err) as f64, fraction)
