@@ -147,6 +147,47 @@ pub(crate) fn sample_cdf(cdf: &[f32], u: f32) -> (usize, f32) {
     (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
 }
 
+/// Buckets of `u` per guide table ([`build_guide`]): a power of two, so `u · GUIDE_BUCKETS` and
+/// `k / GUIDE_BUCKETS` are exact in `f32`.
+pub(crate) const GUIDE_BUCKETS: usize = 32;
+
+/// The guide table of a CDF (Chen & Asau's index table): `guide[k]` is the bin
+/// [`sample_cdf`] returns for `u = k / G` (`G` = [`GUIDE_BUCKETS`], `k = 0..=G`, clamped to the
+/// last bin), so the bin of any `u ∈ [k/G, (k+1)/G)` lies in `guide[k] ..= guide[k + 1]`.
+pub(crate) fn build_guide(cdf: &[f32], guide: &mut [u32]) {
+    debug_assert_eq!(guide.len(), GUIDE_BUCKETS + 1);
+    let last = cdf.len() - 2;
+    let mut o = 0usize;
+    for (k, g) in guide.iter_mut().enumerate() {
+        let u = k as f32 / GUIDE_BUCKETS as f32;
+        // The largest bin ≤ `last` whose lower edge is ≤ u (cdf is non-decreasing).
+        while o < last && cdf[o + 1] <= u {
+            o += 1;
+        }
+        *g = o as u32;
+    }
+}
+
+/// [`sample_cdf`] with the search narrowed by the CDF's guide table ([`build_guide`]): the
+/// same bin and position bit for bit, in about three cache lines instead of one per halving.
+#[inline]
+pub(crate) fn sample_cdf_guided(cdf: &[f32], guide: &[u32], u: f32) -> (usize, f32) {
+    let k = ((u * GUIDE_BUCKETS as f32) as usize).min(GUIDE_BUCKETS - 1);
+    // Invariant: cdf[lo] <= u, as cdf[guide[k]] <= k / G <= u; the answer lies in lo..lo + len.
+    let mut lo = guide[k] as usize;
+    let mut len = guide[k + 1] as usize + 1 - lo;
+    while len > 1 {
+        let half = len / 2;
+        let mid = lo + half;
+        lo = if cdf[mid] <= u { mid } else { lo };
+        len -= half;
+    }
+    let c0 = cdf[lo];
+    let width = cdf[lo + 1] - c0;
+    let du = if width > 0.0 { (u - c0) / width } else { 0.0 };
+    (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
+}
+
 /// The `u` that [`sample_cdf`] maps to bin `o`, position `frac`: `cdf[o] + frac·(cdf[o+1] − cdf[o])`.
 #[inline]
 fn invert_cdf(cdf: &[f32], o: usize, frac: f32) -> f32 {
@@ -335,8 +376,13 @@ pub(crate) struct CdfTable2D {
     height: u32,
     /// One CDF of `width + 1` entries per row, rows concatenated.
     conditional_cdf: Vec<f32>,
+    /// The guide table of each row's CDF ([`build_guide`]), `GUIDE_BUCKETS + 1` entries per
+    /// row, rows concatenated.
+    conditional_guide: Vec<u32>,
     /// The distribution over rows, whose function is the mean of each row.
     marginal: Distribution1D,
+    /// The guide table of the marginal CDF.
+    marginal_guide: Vec<u32>,
 }
 
 impl CdfTable2D {
@@ -346,12 +392,14 @@ impl CdfTable2D {
             width: 0,
             height: 0,
             conditional_cdf: Vec::new(),
+            conditional_guide: Vec::new(),
             marginal: Distribution1D {
                 func: Vec::new(),
                 cdf: Vec::new(),
                 integral: 0.0,
                 inv_integral: None,
             },
+            marginal_guide: Vec::new(),
         }
     }
 
@@ -403,6 +451,15 @@ impl CdfTable2D {
                 .par_chunks_mut(w + 1)
                 .for_each(fill_uniform_cdf);
         }
+        let g = GUIDE_BUCKETS + 1;
+        self.conditional_guide.resize(h * g, 0);
+        self.conditional_guide
+            .par_chunks_mut(g)
+            .zip(self.conditional_cdf.par_chunks(w + 1))
+            .with_min_len(16)
+            .for_each(|(guide, cdf)| build_guide(cdf, guide));
+        self.marginal_guide.resize(g, 0);
+        build_guide(&self.marginal.cdf, &mut self.marginal_guide);
     }
 
     /// Whether the function was zero everywhere (the tables are then uniform).
@@ -443,8 +500,10 @@ impl CdfTable2D {
     /// position inside it, uniform in `[0, 1)²`.
     #[inline]
     pub(crate) fn sample_texel(&self, u: Vec2) -> (usize, usize, Vec2) {
-        let (j, fy) = sample_cdf(&self.marginal.cdf, u.y);
-        let (i, fx) = sample_cdf(self.row_cdf(j), u.x);
+        let g = GUIDE_BUCKETS + 1;
+        let (j, fy) = sample_cdf_guided(&self.marginal.cdf, &self.marginal_guide, u.y);
+        let guide = &self.conditional_guide[j * g..(j + 1) * g];
+        let (i, fx) = sample_cdf_guided(self.row_cdf(j), guide, u.x);
         (i, j, Vec2::new(fx, fy))
     }
 
@@ -614,6 +673,47 @@ impl Distribution2D {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_guided_search_finds_the_binary_searchs_bin_bit_for_bit() {
+        use crate::sampling::rng::SampleRng;
+        // Functions with a spike, zero runs (zero-width bins), one bin, and a constant: every
+        // u drawn, every bucket edge and the values next to them give the same bin and
+        // position.
+        let mut spike = vec![1e-3f32; 1000];
+        spike[417] = 5e4;
+        spike[10..300].fill(0.0);
+        let functions = [
+            spike,
+            vec![2.0; 7],
+            vec![3.0],
+            (0..64).map(|i| ((i % 5) as f32).powi(3)).collect(),
+        ];
+        for func in &functions {
+            let d = Distribution1D::new(func);
+            let mut guide = vec![0u32; GUIDE_BUCKETS + 1];
+            build_guide(d.cdf(), &mut guide);
+            let mut rng = SampleRng::new(4, 0, func.len() as u32, 0);
+            let edges = (0..=GUIDE_BUCKETS).flat_map(|k| {
+                let e = k as f32 / GUIDE_BUCKETS as f32;
+                [e.next_down(), e, e.next_up()]
+            });
+            let cdf_values = d.cdf().to_vec();
+            for u in (0..20_000)
+                .map(|_| rng.next_f32())
+                .chain(edges)
+                .chain(cdf_values)
+                .filter(|u| (0.0..1.0).contains(u))
+            {
+                assert_eq!(
+                    sample_cdf_guided(d.cdf(), &guide, u),
+                    sample_cdf(d.cdf(), u),
+                    "u = {u}, {} bins",
+                    func.len()
+                );
+            }
+        }
+    }
 
     #[test]
     fn one_d_exact_case() {
