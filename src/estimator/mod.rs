@@ -138,6 +138,23 @@ impl FrameInput<'_> {
         (s.direction, s.pdf, radiance)
     }
 
+    /// [`Self::sample_env`] for each of `us` (at most [`crate::sampling::env::BATCH`]), written
+    /// to `out`: the same samples, their lookups overlapped
+    /// ([`EnvDistribution::sample_batch`]).
+    #[inline]
+    pub fn sample_env_batch(&self, us: &[glam::Vec2], out: &mut [(Vec3, f32, Vec3)]) {
+        let mut samples = [crate::sampling::env::EnvSample::default(); crate::sampling::env::BATCH];
+        self.distribution.sample_batch(us, &mut samples);
+        for (o, s) in out.iter_mut().zip(&samples[..us.len()]) {
+            let radiance = if self.same_resolution() {
+                s.radiance
+            } else {
+                self.env.radiance(s.direction)
+            };
+            *o = (s.direction, s.pdf, radiance);
+        }
+    }
+
     /// The environment's radiance from world direction `dir` and the environment
     /// distribution's solid-angle pdf of it, mapping the direction to a texel once where the
     /// two share their texels.

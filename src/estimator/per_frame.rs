@@ -26,9 +26,10 @@ use super::{
 };
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
+use crate::sampling::env::BATCH;
 use crate::sampling::sobol::ScrambledSobol;
 use crate::scene::bvh::Bvh;
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 
 /// The per-frame estimators `env`, `brdf` and `mis`.
 #[derive(Clone, Debug)]
@@ -129,21 +130,30 @@ pub fn estimate_point(
             out.radiance += f * l * (cos / denom);
         }
     };
-    for k in 0..n_env {
-        let mut rng = sample_rng(config, input, point, k);
-        let (wi_world, pdf_env, l) = input.sample_env(env_uniforms.get(k, &mut rng));
-        out.shading_samples += 1;
-        let wi = p.basis.to_local(wi_world);
-        if wi.z <= 0.0 {
-            continue;
+    // The environment's samples in batches, whose table lookups overlap.
+    let mut us = [Vec2::ZERO; BATCH];
+    let mut drawn = [(Vec3::ZERO, 0.0, Vec3::ZERO); BATCH];
+    for first in (0..n_env).step_by(BATCH) {
+        let batch = (n_env - first).min(BATCH as u32) as usize;
+        for (b, u) in us[..batch].iter_mut().enumerate() {
+            let k = first + b as u32;
+            *u = env_uniforms.get(k, &mut sample_rng(config, input, point, k));
         }
-        let f = p.material.eval(p.wo, wi);
-        let pdf_brdf = if nb > 0.0 {
-            p.material.pdf(p.wo, wi)
-        } else {
-            0.0
-        };
-        add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
+        input.sample_env_batch(&us[..batch], &mut drawn);
+        for &(wi_world, pdf_env, l) in &drawn[..batch] {
+            out.shading_samples += 1;
+            let wi = p.basis.to_local(wi_world);
+            if wi.z <= 0.0 {
+                continue;
+            }
+            let f = p.material.eval(p.wo, wi);
+            let pdf_brdf = if nb > 0.0 {
+                p.material.pdf(p.wo, wi)
+            } else {
+                0.0
+            };
+            add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
+        }
     }
     for k in 0..n_brdf {
         let mut rng = sample_rng(config, input, point, n_env + k);

@@ -147,6 +147,9 @@ pub(crate) fn sample_cdf(cdf: &[f32], u: f32) -> (usize, f32) {
     (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
 }
 
+/// The most samples [`CdfTable2D::sample_texels`] draws at once.
+pub const BATCH: usize = 8;
+
 /// Buckets of `u` per guide table ([`build_guide`]): a power of two, so `u · GUIDE_BUCKETS` and
 /// `k / GUIDE_BUCKETS` are exact in `f32`.
 pub(crate) const GUIDE_BUCKETS: usize = 32;
@@ -505,6 +508,53 @@ impl CdfTable2D {
         let guide = &self.conditional_guide[j * g..(j + 1) * g];
         let (i, fx) = sample_cdf_guided(self.row_cdf(j), guide, u.x);
         (i, j, Vec2::new(fx, fy))
+    }
+
+    /// [`Self::sample_texel`] for each of `us` (at most [`BATCH`]), written to `out`: the same
+    /// cells and positions bit for bit, with the rows' searches interleaved step by step so
+    /// that their cache misses overlap instead of queueing one after the other.
+    #[inline]
+    pub(crate) fn sample_texels(&self, us: &[Vec2], out: &mut [(usize, usize, Vec2)]) {
+        debug_assert!(us.len() <= BATCH && out.len() >= us.len());
+        let g = GUIDE_BUCKETS + 1;
+        let w = self.width as usize + 1;
+        let mut lo = [0usize; BATCH];
+        let mut len = [0usize; BATCH];
+        let mut row = [0usize; BATCH];
+        let mut fy = [0f32; BATCH];
+        for (s, u) in us.iter().enumerate() {
+            let (j, f) = sample_cdf_guided(&self.marginal.cdf, &self.marginal_guide, u.y);
+            let guide = &self.conditional_guide[j * g..(j + 1) * g];
+            let k = ((u.x * GUIDE_BUCKETS as f32) as usize).min(GUIDE_BUCKETS - 1);
+            row[s] = j;
+            fy[s] = f;
+            lo[s] = guide[k] as usize;
+            len[s] = guide[k + 1] as usize + 1 - lo[s];
+        }
+        let n = us.len();
+        loop {
+            let mut more = false;
+            for s in 0..n {
+                if len[s] > 1 {
+                    let cdf = &self.conditional_cdf[row[s] * w..(row[s] + 1) * w];
+                    let half = len[s] / 2;
+                    let mid = lo[s] + half;
+                    lo[s] = if cdf[mid] <= us[s].x { mid } else { lo[s] };
+                    len[s] -= half;
+                    more |= len[s] > 1;
+                }
+            }
+            if !more {
+                break;
+            }
+        }
+        for s in 0..n {
+            let cdf = &self.conditional_cdf[row[s] * w..(row[s] + 1) * w];
+            let (i, c0) = (lo[s], cdf[lo[s]]);
+            let width = cdf[i + 1] - c0;
+            let du = if width > 0.0 { (us[s].x - c0) / width } else { 0.0 };
+            out[s] = (i, row[s], Vec2::new(du.clamp(0.0, ONE_MINUS_EPSILON), fy[s]));
+        }
     }
 
     /// The `u` that samples cell `(i, j)` at position `frac` inside it.

@@ -35,6 +35,7 @@
 //!   in multiple importance sampling", ACM TOG 38(6), 2019 (SIGGRAPH Asia).
 
 use super::alias::AliasCore2D;
+pub use super::distribution::BATCH;
 use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitise};
 use super::latlong::{direction_at, direction_to_texel, direction_to_uv, uv_to_texel};
 use crate::frame::{EnvFrame, luminance};
@@ -63,7 +64,7 @@ pub struct EnvDistributionOptions {
 }
 
 /// One direction sampled from an [`EnvDistribution`].
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EnvSample {
     /// The unit direction `wi` towards the environment.
     pub direction: Vec3,
@@ -422,6 +423,36 @@ impl EnvDistribution {
             pdf: self.pdf_of_radiance(radiance),
             radiance,
             texel: (i as u32, j as u32),
+        }
+    }
+
+    /// [`Self::sample`] for each of `us` (at most [`BATCH`]), written to `out`: the same samples
+    /// bit for bit, with the table lookups and radiance loads of the batch issued together so
+    /// that their cache misses overlap.
+    pub fn sample_batch(&self, us: &[Vec2], out: &mut [EnvSample]) {
+        assert!(us.len() <= BATCH && out.len() >= us.len(), "a batch of at most {BATCH}");
+        let mut texels = [(0usize, 0usize, Vec2::ZERO); BATCH];
+        match &self.sampler {
+            Sampler::BinarySearch(t) => t.sample_texels(us, &mut texels),
+            Sampler::Alias(a) => {
+                for (t, &u) in texels.iter_mut().zip(us) {
+                    *t = a.sample_texel(u);
+                }
+            }
+        }
+        for (o, &(i, j, frac)) in out.iter_mut().zip(&texels[..us.len()]) {
+            let (direction, safe) = self.direction_in_texel(i, j, frac);
+            *o = if safe {
+                let radiance = self.frame.texel(i as u32, j as u32);
+                EnvSample {
+                    direction,
+                    pdf: self.pdf_of_radiance(radiance),
+                    radiance,
+                    texel: (i as u32, j as u32),
+                }
+            } else {
+                self.sample_near_edge(i, j, frac)
+            };
         }
     }
 
