@@ -552,8 +552,16 @@ impl CdfTable2D {
             let cdf = &self.conditional_cdf[row[s] * w..(row[s] + 1) * w];
             let (i, c0) = (lo[s], cdf[lo[s]]);
             let width = cdf[i + 1] - c0;
-            let du = if width > 0.0 { (us[s].x - c0) / width } else { 0.0 };
-            out[s] = (i, row[s], Vec2::new(du.clamp(0.0, ONE_MINUS_EPSILON), fy[s]));
+            let du = if width > 0.0 {
+                (us[s].x - c0) / width
+            } else {
+                0.0
+            };
+            out[s] = (
+                i,
+                row[s],
+                Vec2::new(du.clamp(0.0, ONE_MINUS_EPSILON), fy[s]),
+            );
         }
     }
 

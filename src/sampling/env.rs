@@ -430,7 +430,10 @@ impl EnvDistribution {
     /// bit for bit, with the table lookups and radiance loads of the batch issued together so
     /// that their cache misses overlap.
     pub fn sample_batch(&self, us: &[Vec2], out: &mut [EnvSample]) {
-        assert!(us.len() <= BATCH && out.len() >= us.len(), "a batch of at most {BATCH}");
+        assert!(
+            us.len() <= BATCH && out.len() >= us.len(),
+            "a batch of at most {BATCH}"
+        );
         let mut texels = [(0usize, 0usize, Vec2::ZERO); BATCH];
         match &self.sampler {
             Sampler::BinarySearch(t) => t.sample_texels(us, &mut texels),
@@ -440,10 +443,16 @@ impl EnvDistribution {
                 }
             }
         }
-        for (o, &(i, j, frac)) in out.iter_mut().zip(&texels[..us.len()]) {
+        // The radiance loads first, together (a sample on a texel's edge, rare, loads its own).
+        let mut radiance = [Vec3::ZERO; BATCH];
+        for (r, &(i, j, _)) in radiance.iter_mut().zip(&texels[..us.len()]) {
+            *r = self.frame.texel(i as u32, j as u32);
+        }
+        for ((o, &(i, j, frac)), &radiance) in
+            out.iter_mut().zip(&texels[..us.len()]).zip(&radiance)
+        {
             let (direction, safe) = self.direction_in_texel(i, j, frac);
             *o = if safe {
-                let radiance = self.frame.texel(i as u32, j as u32);
                 EnvSample {
                     direction,
                     pdf: self.pdf_of_radiance(radiance),

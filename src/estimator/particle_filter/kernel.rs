@@ -44,7 +44,7 @@ use super::normaliser::SharedDirections;
 use crate::brdf::{Brdf, BrdfSample, ShadingBasis};
 use crate::estimator::{FrameInput, SurfacePoint, visible};
 use crate::frame::{EnvFrame, luminance};
-use crate::sampling::env::EnvDistribution;
+use crate::sampling::env::{BATCH, EnvDistribution, EnvSample};
 use crate::sampling::latlong::direction_to_texel;
 use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
@@ -330,6 +330,40 @@ impl<'a> Texels<'a> {
             // The map's own radiance, as every particle's (the sample's when the sizes agree).
             radiance: self.radiance(texel),
         })
+    }
+
+    /// [`Self::sample`] for each of `us` (at most [`BATCH`]), into `out`: the same samples bit
+    /// for bit, the whole map's table lookups and radiance loads overlapped
+    /// ([`crate::sampling::env::EnvDistribution::sample_batch`]).
+    #[inline]
+    pub fn sample_batch(&self, us: &[Vec2], out: &mut [Option<TexelSample>]) {
+        match self.source {
+            Source::Full {
+                distribution,
+                same_size,
+            } => {
+                let mut drawn = [EnvSample::default(); BATCH];
+                distribution.sample_batch(us, &mut drawn);
+                for (o, s) in out.iter_mut().zip(&drawn[..us.len()]) {
+                    let texel = if same_size {
+                        s.texel.1 * self.width + s.texel.0
+                    } else {
+                        self.index(s.direction)
+                    };
+                    *o = Some(TexelSample {
+                        direction: s.direction,
+                        texel,
+                        pdf: s.pdf,
+                        radiance: self.radiance(texel),
+                    });
+                }
+            }
+            Source::Rest(_) => {
+                for (o, &u) in out.iter_mut().zip(us) {
+                    *o = self.sample(u);
+                }
+            }
+        }
     }
 
     /// Whether the density is MIS-compensated (valid only together with a BRDF technique).

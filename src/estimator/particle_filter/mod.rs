@@ -156,9 +156,10 @@ use super::{
 };
 use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
+use crate::sampling::env::BATCH;
 use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 use kernel::{MoveContext, Texels, brdf_sample_f_cos, f_cos, mh_move};
 use normaliser::{Carry, CosineCache, FrameNormaliser, SharedDirections};
 use rayon::prelude::*;
@@ -838,41 +839,72 @@ impl FrameContext<'_> {
         scratch.candidates.clear();
         scratch.weights.clear();
         let mut total = 0.0f64;
-        for j in 0..m {
-            let mut rng = sample_rng(config, input, index, j);
-            let from_env = rng.next_f32() < 0.5;
-            let drawn = self.draw(p, from_env, true, &mut rng);
-            acc.render.shading_samples += 1;
-            let Some(Drawn {
-                wi,
-                texel,
-                f_cos: f,
-                radiance: l,
-                pdf_env,
-                pdf_brdf,
-            }) = drawn
-            else {
-                continue;
-            };
-            let q = 0.5 * (pdf_env + pdf_brdf);
-            let unshadowed = f * l;
-            let target = luminance(unshadowed);
-            if !(target > 0.0 && q > 0.0) {
-                continue;
+        // The candidates in batches: each draws its random numbers as `draw` does, and the
+        // batch's environment samples are looked up together, their cache misses overlapped.
+        let mut drawn_batch = [None; BATCH];
+        for first in (0..m).step_by(BATCH) {
+            let batch = (m - first).min(BATCH as u32) as usize;
+            let mut from_env = [false; BATCH];
+            let mut us = [Vec2::ZERO; BATCH];
+            let mut lobe = [0.0f32; BATCH];
+            let mut env_us = [Vec2::ZERO; BATCH];
+            let mut n_env = 0;
+            for b in 0..batch {
+                let mut rng = sample_rng(config, input, index, first + b as u32);
+                from_env[b] = rng.next_f32() < 0.5;
+                us[b] = rng.next_vec2();
+                if from_env[b] {
+                    env_us[n_env] = us[b];
+                    n_env += 1;
+                } else {
+                    lobe[b] = rng.next_f32();
+                }
             }
-            let w = target / q;
-            if !w.is_finite() {
-                continue;
+            let mut env_samples = [None; BATCH];
+            self.texels.sample_batch(&env_us[..n_env], &mut env_samples);
+            let mut next_env = 0;
+            for b in 0..batch {
+                drawn_batch[b] = if from_env[b] {
+                    next_env += 1;
+                    env_samples[next_env - 1]
+                        .map(|s| self.drawn_at(p, s.direction, s.texel, s.pdf, true))
+                } else {
+                    self.draw_brdf(p, us[b], lobe[b])
+                };
             }
-            total += w as f64;
-            scratch.candidates.push(Candidate {
-                wi,
-                texel,
-                f_cos: f,
-                unshadowed,
-                target,
-            });
-            scratch.weights.push(w);
+            for &drawn in &drawn_batch[..batch] {
+                acc.render.shading_samples += 1;
+                let Some(Drawn {
+                    wi,
+                    texel,
+                    f_cos: f,
+                    radiance: l,
+                    pdf_env,
+                    pdf_brdf,
+                }) = drawn
+                else {
+                    continue;
+                };
+                let q = 0.5 * (pdf_env + pdf_brdf);
+                let unshadowed = f * l;
+                let target = luminance(unshadowed);
+                if !(target > 0.0 && q > 0.0) {
+                    continue;
+                }
+                let w = target / q;
+                if !w.is_finite() {
+                    continue;
+                }
+                total += w as f64;
+                scratch.candidates.push(Candidate {
+                    wi,
+                    texel,
+                    f_cos: f,
+                    unshadowed,
+                    target,
+                });
+                scratch.weights.push(w);
+            }
         }
         scratch.ancestors.clear();
         scratch.ancestors.resize(n, 0);
@@ -937,24 +969,31 @@ impl FrameContext<'_> {
         brdf_pdf: bool,
         rng: &mut SampleRng,
     ) -> Option<Drawn> {
-        let texels = &self.texels;
         let u = rng.next_vec2();
         if from_env {
-            let s = texels.sample(u)?;
+            let s = self.texels.sample(u)?;
             Some(self.drawn_at(p, s.direction, s.texel, s.pdf, brdf_pdf))
         } else {
-            let s = p.material.sample(p.wo, u, rng.next_f32())?;
-            let (wi, f) = brdf_sample_f_cos(p, &s);
-            let texel = texels.index(wi);
-            Some(Drawn {
-                wi,
-                texel,
-                f_cos: f,
-                radiance: texels.radiance(texel),
-                pdf_env: texels.pdf(texel, wi),
-                pdf_brdf: s.pdf,
-            })
+            self.draw_brdf(p, u, rng.next_f32())
         }
+    }
+
+    /// A direction drawn from the BRDF with uniforms `u` and lobe choice `lobe`; `None` when the
+    /// draw fails.
+    #[inline]
+    fn draw_brdf(&self, p: &SurfacePoint, u: Vec2, lobe: f32) -> Option<Drawn> {
+        let texels = &self.texels;
+        let s = p.material.sample(p.wo, u, lobe)?;
+        let (wi, f) = brdf_sample_f_cos(p, &s);
+        let texel = texels.index(wi);
+        Some(Drawn {
+            wi,
+            texel,
+            f_cos: f,
+            radiance: texels.radiance(texel),
+            pdf_env: texels.pdf(texel, wi),
+            pdf_brdf: s.pdf,
+        })
     }
 
     /// Draws one direction from the bright texels alone ([`SharedDirections::sample_bright`]);
