@@ -27,6 +27,7 @@ use super::{
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
 use crate::sampling::env::BATCH;
+use crate::sampling::rng::SampleRng;
 use crate::sampling::sobol::ScrambledSobol;
 use crate::scene::bvh::Bvh;
 use glam::{Vec2, Vec3};
@@ -94,13 +95,26 @@ impl Uniforms {
     }
 
     /// Sample `k`'s uniforms: the net's point, else the two drawn from `rng`. `rng` advances
-    /// by two dimensions either way, so what it draws next is the same.
+    /// by two dimensions either way (without hashing for the net), so what it draws next is
+    /// the same.
     #[inline]
-    fn get(&self, k: u32, rng: &mut crate::sampling::rng::SampleRng) -> glam::Vec2 {
-        let own = rng.next_vec2();
+    fn get(&self, k: u32, rng: &mut SampleRng) -> Vec2 {
+        match self.net {
+            Some((net, first)) => {
+                *rng = rng.clone().at_dimension(rng.dimension() + 2);
+                net.point(first.wrapping_add(k))
+            }
+            None => rng.next_vec2(),
+        }
+    }
+
+    /// Sample `k`'s uniforms when nothing else is drawn from its stream (`key` = `(config,
+    /// input, point)`): the net's point, else the first two numbers of sample `k`'s stream.
+    #[inline]
+    fn get_alone(&self, k: u32, key: (&EstimatorConfig, &FrameInput<'_>, u32)) -> Vec2 {
         match self.net {
             Some((net, first)) => net.point(first.wrapping_add(k)),
-            None => own,
+            None => sample_rng(key.0, key.1, key.2, k).next_vec2(),
         }
     }
 }
@@ -137,7 +151,7 @@ pub fn estimate_point(
         let batch = (n_env - first).min(BATCH as u32) as usize;
         for (b, u) in us[..batch].iter_mut().enumerate() {
             let k = first + b as u32;
-            *u = env_uniforms.get(k, &mut sample_rng(config, input, point, k));
+            *u = env_uniforms.get_alone(k, (config, input, point));
         }
         input.sample_env_batch(&us[..batch], &mut drawn);
         for &(wi_world, pdf_env, l) in &drawn[..batch] {
