@@ -150,19 +150,24 @@ pub(crate) fn sample_cdf(cdf: &[f32], u: f32) -> (usize, f32) {
 /// The most samples [`CdfTable2D::sample_texels`] draws at once.
 pub const BATCH: usize = 8;
 
-/// Buckets of `u` per guide table ([`build_guide`]): a power of two, so `u · GUIDE_BUCKETS` and
-/// `k / GUIDE_BUCKETS` are exact in `f32`.
+/// Buckets of `u` per row's guide table ([`build_guide`]): a power of two, so `u · G` and
+/// `k / G` are exact in `f32`.
 pub(crate) const GUIDE_BUCKETS: usize = 32;
 
-/// The guide table of a CDF (Chen & Asau's index table): `guide[k]` is the bin
-/// [`sample_cdf`] returns for `u = k / G` (`G` = [`GUIDE_BUCKETS`], `k = 0..=G`, clamped to the
-/// last bin), so the bin of any `u ∈ [k/G, (k+1)/G)` lies in `guide[k] ..= guide[k + 1]`.
+/// Buckets of the marginal's guide table: one per row up to this many (a power of two).
+const MARGINAL_GUIDE_MAX: usize = 1024;
+
+/// The guide table of a CDF (Chen & Asau's index table) with `G = guide.len() − 1` buckets (a
+/// power of two): `guide[k]` is the bin [`sample_cdf`] returns for `u = k / G` (`k = 0..=G`,
+/// clamped to the last bin), so the bin of any `u ∈ [k/G, (k+1)/G)` lies in
+/// `guide[k] ..= guide[k + 1]`.
 pub(crate) fn build_guide(cdf: &[f32], guide: &mut [u32]) {
-    debug_assert_eq!(guide.len(), GUIDE_BUCKETS + 1);
+    let buckets = guide.len() - 1;
+    debug_assert!(buckets.is_power_of_two());
     let last = cdf.len() - 2;
     let mut o = 0usize;
     for (k, g) in guide.iter_mut().enumerate() {
-        let u = k as f32 / GUIDE_BUCKETS as f32;
+        let u = k as f32 / buckets as f32;
         // The largest bin ≤ `last` whose lower edge is ≤ u (cdf is non-decreasing).
         while o < last && cdf[o + 1] <= u {
             o += 1;
@@ -175,7 +180,8 @@ pub(crate) fn build_guide(cdf: &[f32], guide: &mut [u32]) {
 /// same bin and position bit for bit, in about three cache lines instead of one per halving.
 #[inline]
 pub(crate) fn sample_cdf_guided(cdf: &[f32], guide: &[u32], u: f32) -> (usize, f32) {
-    let k = ((u * GUIDE_BUCKETS as f32) as usize).min(GUIDE_BUCKETS - 1);
+    let buckets = guide.len() - 1;
+    let k = ((u * buckets as f32) as usize).min(buckets - 1);
     // Invariant: cdf[lo] <= u, as cdf[guide[k]] <= k / G <= u; the answer lies in lo..lo + len.
     let mut lo = guide[k] as usize;
     let mut len = guide[k + 1] as usize + 1 - lo;
@@ -461,7 +467,8 @@ impl CdfTable2D {
             .zip(self.conditional_cdf.par_chunks(w + 1))
             .with_min_len(16)
             .for_each(|(guide, cdf)| build_guide(cdf, guide));
-        self.marginal_guide.resize(g, 0);
+        let marginal_buckets = h.next_power_of_two().clamp(GUIDE_BUCKETS, MARGINAL_GUIDE_MAX);
+        self.marginal_guide.resize(marginal_buckets + 1, 0);
         build_guide(&self.marginal.cdf, &mut self.marginal_guide);
     }
 
@@ -751,9 +758,11 @@ mod tests {
             let d = Distribution1D::new(func);
             let mut guide = vec![0u32; GUIDE_BUCKETS + 1];
             build_guide(d.cdf(), &mut guide);
+            let mut fine = vec![0u32; 1025];
+            build_guide(d.cdf(), &mut fine);
             let mut rng = SampleRng::new(4, 0, func.len() as u32, 0);
-            let edges = (0..=GUIDE_BUCKETS).flat_map(|k| {
-                let e = k as f32 / GUIDE_BUCKETS as f32;
+            let edges = (0..=1024).flat_map(|k| {
+                let e = k as f32 / 1024.0;
                 [e.next_down(), e, e.next_up()]
             });
             let cdf_values = d.cdf().to_vec();
@@ -767,6 +776,12 @@ mod tests {
                     sample_cdf_guided(d.cdf(), &guide, u),
                     sample_cdf(d.cdf(), u),
                     "u = {u}, {} bins",
+                    func.len()
+                );
+                assert_eq!(
+                    sample_cdf_guided(d.cdf(), &fine, u),
+                    sample_cdf(d.cdf(), u),
+                    "u = {u}, {} bins, 1024 buckets",
                     func.len()
                 );
             }
