@@ -283,6 +283,14 @@ fn mis_config(spp: u32, seed: u32) -> EstimatorConfig {
     }
 }
 
+/// The largest relative difference over the channels between a CPU estimate and the GPU's (a
+/// channel below 1e-3 counts against 1e-3).
+fn estimate_error(cpu: Vec3, gpu: [f32; 3]) -> f32 {
+    (0..3)
+        .map(|c| (cpu[c] - gpu[c]).abs() / cpu[c].abs().max(1e-3))
+        .fold(0.0f32, f32::max)
+}
+
 fn rel(a: f32, b: f32) -> f32 {
     (a - b).abs() / a.abs().max(b.abs()).max(1e-30)
 }
@@ -375,11 +383,7 @@ fn mis_samples_and_estimates_match_the_cpu_for_the_same_random_numbers() {
                 }
                 let cpu = estimate_point(p, scene.bvh(), &input, &config, (k as u32, 1), split);
                 let g = &results[k];
-                let e = (0..3)
-                    .map(|c| {
-                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
-                    })
-                    .fold(0.0f32, f32::max);
+                let e = estimate_error(cpu.radiance, g.radiance);
                 worst_est = worst_est.max(e);
                 if e > 1e-3
                     || cpu.shadow_rays != g.shadow_rays
@@ -423,8 +427,8 @@ fn sobol_light_samples_match_the_cpu_point_by_point() {
     // agrees to 1e-3 relative, with as many shadow rays, for all but 2 % of points (a shadow
     // ray grazing an edge can see through on one side only, and the GPU's transcendental
     // functions move BRDF samples on the glTF scene's narrow gold lobe by 1-3e-3, as with
-    // independent samples), and the points' sum to 1e-3; and the nets change the estimates (they are not the independent
-    // samples).
+    // independent samples), and the points' sum to 1e-3; and the nets change the estimates
+    // (they are not the independent samples).
     let (env, dist) = sky(128, 64, 3);
     let input = FrameInput {
         env: &env,
@@ -466,11 +470,7 @@ fn sobol_light_samples_match_the_cpu_point_by_point() {
                 let g = &results[k];
                 cpu_sum += f64::from(cpu.radiance.element_sum());
                 gpu_sum += g.radiance.iter().map(|&c| f64::from(c)).sum::<f64>();
-                let e = (0..3)
-                    .map(|c| {
-                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
-                    })
-                    .fold(0.0f32, f32::max);
+                let e = estimate_error(cpu.radiance, g.radiance);
                 worst = worst.max(e);
                 if e > 1e-3 || cpu.shadow_rays != g.shadow_rays {
                     mismatch += 1;
@@ -810,11 +810,7 @@ fn bir_estimates_match_the_cpu_for_the_same_random_numbers() {
                     &mut scratch,
                 );
                 let g = &results[k];
-                let e = (0..3)
-                    .map(|c| {
-                        (cpu.radiance[c] - g.radiance[c]).abs() / cpu.radiance[c].abs().max(1e-3)
-                    })
-                    .fold(0.0f32, f32::max);
+                let e = estimate_error(cpu.radiance, g.radiance);
                 worst = worst.max(e);
                 total_rel += e as f64;
                 sum_cpu += cpu.radiance.element_sum() as f64;

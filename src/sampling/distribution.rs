@@ -131,20 +131,30 @@ fn fill_uniform_cdf(cdf: &mut [f32]) {
 /// inside it, in `[0, 1)`. Branch-free binary search over `cdf[0..n]`.
 #[inline]
 pub(crate) fn sample_cdf(cdf: &[f32], u: f32) -> (usize, f32) {
-    let n = cdf.len() - 1;
-    // Invariant: cdf[lo] <= u (cdf[0] = 0); the answer lies in lo..lo + len.
-    let mut lo = 0usize;
-    let mut len = n;
+    // cdf[0] = 0 <= u; the answer lies in 0..n.
+    search_cdf(cdf, u, 0, cdf.len() - 1)
+}
+
+/// The bin of `u` among `lo..lo + len`, given `cdf[lo] <= u`, and the position of `u` in it.
+#[inline]
+fn search_cdf(cdf: &[f32], u: f32, mut lo: usize, mut len: usize) -> (usize, f32) {
     while len > 1 {
         let half = len / 2;
         let mid = lo + half;
         lo = if cdf[mid] <= u { mid } else { lo };
         len -= half;
     }
-    let c0 = cdf[lo];
-    let width = cdf[lo + 1] - c0;
+    (lo, position_in_bin(cdf, lo, u))
+}
+
+/// The position `(u − cdf[o]) / (cdf[o+1] − cdf[o])` of `u` inside bin `o`, in `[0, 1)` (0 for a
+/// zero-width bin).
+#[inline]
+fn position_in_bin(cdf: &[f32], o: usize, u: f32) -> f32 {
+    let c0 = cdf[o];
+    let width = cdf[o + 1] - c0;
     let du = if width > 0.0 { (u - c0) / width } else { 0.0 };
-    (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
+    du.clamp(0.0, ONE_MINUS_EPSILON)
 }
 
 /// The most samples [`CdfTable2D::sample_texels`] draws at once.
@@ -182,19 +192,9 @@ pub(crate) fn build_guide(cdf: &[f32], guide: &mut [u32]) {
 pub(crate) fn sample_cdf_guided(cdf: &[f32], guide: &[u32], u: f32) -> (usize, f32) {
     let buckets = guide.len() - 1;
     let k = ((u * buckets as f32) as usize).min(buckets - 1);
-    // Invariant: cdf[lo] <= u, as cdf[guide[k]] <= k / G <= u; the answer lies in lo..lo + len.
-    let mut lo = guide[k] as usize;
-    let mut len = guide[k + 1] as usize + 1 - lo;
-    while len > 1 {
-        let half = len / 2;
-        let mid = lo + half;
-        lo = if cdf[mid] <= u { mid } else { lo };
-        len -= half;
-    }
-    let c0 = cdf[lo];
-    let width = cdf[lo + 1] - c0;
-    let du = if width > 0.0 { (u - c0) / width } else { 0.0 };
-    (lo, du.clamp(0.0, ONE_MINUS_EPSILON))
+    // cdf[guide[k]] <= k / G <= u; the answer lies in guide[k] ..= guide[k + 1].
+    let lo = guide[k] as usize;
+    search_cdf(cdf, u, lo, guide[k + 1] as usize + 1 - lo)
 }
 
 /// The `u` that [`sample_cdf`] maps to bin `o`, position `frac`: `cdf[o] + frac·(cdf[o+1] − cdf[o])`.
@@ -467,7 +467,9 @@ impl CdfTable2D {
             .zip(self.conditional_cdf.par_chunks(w + 1))
             .with_min_len(16)
             .for_each(|(guide, cdf)| build_guide(cdf, guide));
-        let marginal_buckets = h.next_power_of_two().clamp(GUIDE_BUCKETS, MARGINAL_GUIDE_MAX);
+        let marginal_buckets = h
+            .next_power_of_two()
+            .clamp(GUIDE_BUCKETS, MARGINAL_GUIDE_MAX);
         self.marginal_guide.resize(marginal_buckets + 1, 0);
         build_guide(&self.marginal.cdf, &mut self.marginal_guide);
     }
@@ -557,18 +559,8 @@ impl CdfTable2D {
         }
         for s in 0..n {
             let cdf = &self.conditional_cdf[row[s] * w..(row[s] + 1) * w];
-            let (i, c0) = (lo[s], cdf[lo[s]]);
-            let width = cdf[i + 1] - c0;
-            let du = if width > 0.0 {
-                (us[s].x - c0) / width
-            } else {
-                0.0
-            };
-            out[s] = (
-                i,
-                row[s],
-                Vec2::new(du.clamp(0.0, ONE_MINUS_EPSILON), fy[s]),
-            );
+            let fx = position_in_bin(cdf, lo[s], us[s].x);
+            out[s] = (lo[s], row[s], Vec2::new(fx, fy[s]));
         }
     }
 
@@ -738,6 +730,33 @@ impl Distribution2D {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_batch_of_texels_is_the_texels_one_by_one() {
+        use crate::sampling::rng::SampleRng;
+        let (w, h) = (200u32, 60u32);
+        let func: Vec<f32> = (0..w * h)
+            .map(|t| {
+                if t == 3 * w + 17 {
+                    1e5
+                } else {
+                    ((t % 7) as f32).powi(2)
+                }
+            })
+            .collect();
+        let d = Distribution2D::new(&func, w, h);
+        let mut rng = SampleRng::new(2, 0, 0, 0);
+        for n in 1..=BATCH {
+            for _ in 0..200 {
+                let us: Vec<Vec2> = (0..n).map(|_| rng.next_vec2()).collect();
+                let mut out = [(0, 0, Vec2::ZERO); BATCH];
+                d.table.sample_texels(&us, &mut out);
+                for (o, &u) in out.iter().zip(&us) {
+                    assert_eq!(*o, d.table.sample_texel(u), "u = {u}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn the_guided_search_finds_the_binary_searchs_bin_bit_for_bit() {
