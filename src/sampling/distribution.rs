@@ -157,7 +157,7 @@ fn position_in_bin(cdf: &[f32], o: usize, u: f32) -> f32 {
     du.clamp(0.0, ONE_MINUS_EPSILON)
 }
 
-/// The most samples [`CdfTable2D::sample_texels`] draws at once.
+/// The most samples one batch draws ([`crate::sampling::env::EnvDistribution::sample_batch`]).
 pub const BATCH: usize = 8;
 
 /// Buckets of `u` per row's guide table ([`build_guide`]): a power of two, so `u · G` and
