@@ -294,7 +294,7 @@ pub struct EstimatorArgs {
     pub restir_no_visibility_reuse: bool,
     /// Light samples of env, brdf and mis: `independent` (each sample its own random numbers)
     /// or `sobol` (each technique's samples at a pixel's shading points form one
-    /// Owen-scrambled Sobol' net: stratified, unbiased, less noise). On --device cpu.
+    /// Owen-scrambled Sobol' net: stratified, unbiased, less noise), on the CPU and the GPU.
     #[arg(long, value_enum, default_value_t = SamplerArg::Independent, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
     pub sampler: SamplerArg,
     /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
