@@ -129,7 +129,12 @@ impl FrameInput<'_> {
     /// the environment share their texels).
     #[inline]
     pub fn sample_env(&self, u: glam::Vec2) -> (Vec3, f32, Vec3) {
-        let s = self.distribution.sample(u);
+        self.env_sample_parts(&self.distribution.sample(u))
+    }
+
+    /// A distribution sample's direction, pdf and the environment's radiance from it.
+    #[inline]
+    fn env_sample_parts(&self, s: &crate::sampling::env::EnvSample) -> (Vec3, f32, Vec3) {
         let radiance = if self.same_resolution() {
             s.radiance
         } else {
@@ -143,15 +148,15 @@ impl FrameInput<'_> {
     /// ([`EnvDistribution::sample_batch`]).
     #[inline]
     pub fn sample_env_batch(&self, us: &[glam::Vec2], out: &mut [(Vec3, f32, Vec3)]) {
+        if let [u] = us {
+            // Nothing to overlap: the plain lookup, without the batch's bookkeeping.
+            out[0] = self.sample_env(*u);
+            return;
+        }
         let mut samples = [crate::sampling::env::EnvSample::default(); crate::sampling::env::BATCH];
         self.distribution.sample_batch(us, &mut samples);
         for (o, s) in out.iter_mut().zip(&samples[..us.len()]) {
-            let radiance = if self.same_resolution() {
-                s.radiance
-            } else {
-                self.env.radiance(s.direction)
-            };
-            *o = (s.direction, s.pdf, radiance);
+            *o = self.env_sample_parts(s);
         }
     }
 

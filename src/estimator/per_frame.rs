@@ -153,12 +153,7 @@ pub fn estimate_point(
             let k = first + b as u32;
             *u = env_uniforms.get_alone(k, (config, input, point));
         }
-        if batch == 1 {
-            // Nothing to overlap: the plain lookup, without the batch's bookkeeping.
-            drawn[0] = input.sample_env(us[0]);
-        } else {
-            input.sample_env_batch(&us[..batch], &mut drawn);
-        }
+        input.sample_env_batch(&us[..batch], &mut drawn);
         for &(wi_world, pdf_env, l) in &drawn[..batch] {
             out.shading_samples += 1;
             let wi = p.basis.to_local(wi_world);

@@ -190,11 +190,18 @@ pub(crate) fn build_guide(cdf: &[f32], guide: &mut [u32]) {
 /// same bin and position bit for bit, in about three cache lines instead of one per halving.
 #[inline]
 pub(crate) fn sample_cdf_guided(cdf: &[f32], guide: &[u32], u: f32) -> (usize, f32) {
+    let (lo, len) = guide_range(guide, u);
+    search_cdf(cdf, u, lo, len)
+}
+
+/// The bins `lo..lo + len` the guide table narrows the search for `u` to: with `u` in bucket
+/// `k`, `cdf[guide[k]] <= k / G <= u`, and the answer lies in `guide[k] ..= guide[k + 1]`.
+#[inline]
+fn guide_range(guide: &[u32], u: f32) -> (usize, usize) {
     let buckets = guide.len() - 1;
     let k = ((u * buckets as f32) as usize).min(buckets - 1);
-    // cdf[guide[k]] <= k / G <= u; the answer lies in guide[k] ..= guide[k + 1].
     let lo = guide[k] as usize;
-    search_cdf(cdf, u, lo, guide[k + 1] as usize + 1 - lo)
+    (lo, guide[k + 1] as usize + 1 - lo)
 }
 
 /// The `u` that [`sample_cdf`] maps to bin `o`, position `frac`: `cdf[o] + frac·(cdf[o+1] − cdf[o])`.
@@ -533,12 +540,9 @@ impl CdfTable2D {
         let mut fy = [0f32; BATCH];
         for (s, u) in us.iter().enumerate() {
             let (j, f) = sample_cdf_guided(&self.marginal.cdf, &self.marginal_guide, u.y);
-            let guide = &self.conditional_guide[j * g..(j + 1) * g];
-            let k = ((u.x * GUIDE_BUCKETS as f32) as usize).min(GUIDE_BUCKETS - 1);
             row[s] = j;
             fy[s] = f;
-            lo[s] = guide[k] as usize;
-            len[s] = guide[k + 1] as usize + 1 - lo[s];
+            (lo[s], len[s]) = guide_range(&self.conditional_guide[j * g..(j + 1) * g], u.x);
         }
         let n = us.len();
         loop {

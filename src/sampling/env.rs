@@ -413,11 +413,17 @@ impl EnvDistribution {
     #[inline]
     pub fn sample(&self, u: Vec2) -> EnvSample {
         let (i, j, frac) = self.sampler.sample_texel(u);
+        self.sample_in_texel((i, j, frac), self.frame.texel(i as u32, j as u32))
+    }
+
+    /// The sample at position `frac` inside the drawn texel `(i, j)`, whose radiance is
+    /// `radiance` (a position on the texel's edge is placed by [`Self::sample_near_edge`]).
+    #[inline]
+    fn sample_in_texel(&self, (i, j, frac): (usize, usize, Vec2), radiance: Vec3) -> EnvSample {
         let (direction, safe) = self.direction_in_texel(i, j, frac);
         if !safe {
             return self.sample_near_edge(i, j, frac);
         }
-        let radiance = self.frame.texel(i as u32, j as u32);
         EnvSample {
             direction,
             pdf: self.pdf_of_radiance(radiance),
@@ -448,20 +454,8 @@ impl EnvDistribution {
         for (r, &(i, j, _)) in radiance.iter_mut().zip(&texels[..us.len()]) {
             *r = self.frame.texel(i as u32, j as u32);
         }
-        for ((o, &(i, j, frac)), &radiance) in
-            out.iter_mut().zip(&texels[..us.len()]).zip(&radiance)
-        {
-            let (direction, safe) = self.direction_in_texel(i, j, frac);
-            *o = if safe {
-                EnvSample {
-                    direction,
-                    pdf: self.pdf_of_radiance(radiance),
-                    radiance,
-                    texel: (i as u32, j as u32),
-                }
-            } else {
-                self.sample_near_edge(i, j, frac)
-            };
+        for ((o, &texel), &radiance) in out.iter_mut().zip(&texels[..us.len()]).zip(&radiance) {
+            *o = self.sample_in_texel(texel, radiance);
         }
     }
 

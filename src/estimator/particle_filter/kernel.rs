@@ -308,28 +308,40 @@ impl<'a> Texels<'a> {
     /// of a map that is all bright texels or black).
     #[inline]
     pub fn sample(&self, u: Vec2) -> Option<TexelSample> {
-        let (direction, texel, pdf) = match self.source {
+        match self.source {
             Source::Full {
                 distribution,
                 same_size,
-            } => {
-                let s = distribution.sample(u);
-                let texel = if same_size {
-                    s.texel.1 * self.width + s.texel.0
-                } else {
-                    self.index(s.direction)
-                };
-                (s.direction, texel, s.pdf)
+            } => Some(self.full_sample(&distribution.sample(u), same_size)),
+            Source::Rest(shared) => {
+                let (direction, texel, pdf) = shared.sample_rest(u)?;
+                Some(TexelSample {
+                    direction,
+                    texel,
+                    pdf,
+                    // The map's own radiance, as every particle's.
+                    radiance: self.radiance(texel),
+                })
             }
-            Source::Rest(shared) => shared.sample_rest(u)?,
+        }
+    }
+
+    /// A sample of the whole map's distribution as the lookups see it: its linear texel
+    /// (`same_size`: the distribution's own), and the map's radiance there (the sample's when
+    /// the sizes agree).
+    #[inline]
+    fn full_sample(&self, s: &EnvSample, same_size: bool) -> TexelSample {
+        let texel = if same_size {
+            s.texel.1 * self.width + s.texel.0
+        } else {
+            self.index(s.direction)
         };
-        Some(TexelSample {
-            direction,
+        TexelSample {
+            direction: s.direction,
             texel,
-            pdf,
-            // The map's own radiance, as every particle's (the sample's when the sizes agree).
+            pdf: s.pdf,
             radiance: self.radiance(texel),
-        })
+        }
     }
 
     /// [`Self::sample`] for each of `us` (at most [`BATCH`]), into `out`: the same samples bit
@@ -345,17 +357,7 @@ impl<'a> Texels<'a> {
                 let mut drawn = [EnvSample::default(); BATCH];
                 distribution.sample_batch(us, &mut drawn);
                 for (o, s) in out.iter_mut().zip(&drawn[..us.len()]) {
-                    let texel = if same_size {
-                        s.texel.1 * self.width + s.texel.0
-                    } else {
-                        self.index(s.direction)
-                    };
-                    *o = Some(TexelSample {
-                        direction: s.direction,
-                        texel,
-                        pdf: s.pdf,
-                        radiance: self.radiance(texel),
-                    });
+                    *o = Some(self.full_sample(s, same_size));
                 }
             }
             Source::Rest(_) => {

@@ -839,39 +839,10 @@ impl FrameContext<'_> {
         scratch.candidates.clear();
         scratch.weights.clear();
         let mut total = 0.0f64;
-        // The candidates in batches: each draws its random numbers as `draw` does, and the
-        // batch's environment samples are looked up together, their cache misses overlapped.
         let mut drawn_batch = [None; BATCH];
         for first in (0..m).step_by(BATCH) {
             let batch = (m - first).min(BATCH as u32) as usize;
-            let mut from_env = [false; BATCH];
-            let mut us = [Vec2::ZERO; BATCH];
-            let mut lobe = [0.0f32; BATCH];
-            let mut env_us = [Vec2::ZERO; BATCH];
-            let mut n_env = 0;
-            for b in 0..batch {
-                let mut rng = sample_rng(config, input, index, first + b as u32);
-                from_env[b] = rng.next_f32() < 0.5;
-                us[b] = rng.next_vec2();
-                if from_env[b] {
-                    env_us[n_env] = us[b];
-                    n_env += 1;
-                } else {
-                    lobe[b] = rng.next_f32();
-                }
-            }
-            let mut env_samples = [None; BATCH];
-            self.texels.sample_batch(&env_us[..n_env], &mut env_samples);
-            let mut next_env = 0;
-            for b in 0..batch {
-                drawn_batch[b] = if from_env[b] {
-                    next_env += 1;
-                    env_samples[next_env - 1]
-                        .map(|s| self.drawn_at(p, s.direction, s.texel, s.pdf, true))
-                } else {
-                    self.draw_brdf(p, us[b], lobe[b])
-                };
-            }
+            self.draw_candidates(p, index, first, &mut drawn_batch[..batch]);
             for &drawn in &drawn_batch[..batch] {
                 acc.render.shading_samples += 1;
                 let Some(Drawn {
@@ -957,6 +928,42 @@ impl FrameContext<'_> {
             appearing_share: 0.0,
             residual: Vec3::ZERO,
         };
+    }
+
+    /// BIR's candidates `first..first + out.len()` (at most [`BATCH`]) into `out`, each from
+    /// the even mixture with its random numbers drawn as [`Self::draw`] draws them; the batch's
+    /// environment samples are looked up together, their cache misses overlapped.
+    fn draw_candidates(&self, p: &SurfacePoint, index: u32, first: u32, out: &mut [Option<Drawn>]) {
+        let (config, input) = (self.config, self.input);
+        let mut from_env = [false; BATCH];
+        let mut us = [Vec2::ZERO; BATCH];
+        let mut lobe = [0.0f32; BATCH];
+        let mut env_us = [Vec2::ZERO; BATCH];
+        let mut n_env = 0;
+        for b in 0..out.len() {
+            let mut rng = sample_rng(config, input, index, first + b as u32);
+            from_env[b] = rng.next_f32() < 0.5;
+            us[b] = rng.next_vec2();
+            if from_env[b] {
+                env_us[n_env] = us[b];
+                n_env += 1;
+            } else {
+                lobe[b] = rng.next_f32();
+            }
+        }
+        let mut env_samples = [None; BATCH];
+        self.texels.sample_batch(&env_us[..n_env], &mut env_samples);
+        let mut env_samples = env_samples.into_iter();
+        for (b, o) in out.iter_mut().enumerate() {
+            *o = if from_env[b] {
+                env_samples
+                    .next()
+                    .flatten()
+                    .map(|s| self.drawn_at(p, s.direction, s.texel, s.pdf, true))
+            } else {
+                self.draw_brdf(p, us[b], lobe[b])
+            };
+        }
     }
 
     /// Draws one independent direction from the environment distribution (`from_env`) or from
