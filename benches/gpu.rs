@@ -28,6 +28,7 @@ use std::time::{Duration, Instant};
 const BINARY: EnvDistributionOptions = EnvDistributionOptions {
     sampler: SamplerKind::BinarySearch,
     compensated: false,
+    cosine: false,
 };
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> Duration {

@@ -35,6 +35,7 @@ const METHODS: [Method; 6] = [
 const ALIAS: EnvDistributionOptions = EnvDistributionOptions {
     sampler: SamplerKind::Alias,
     compensated: false,
+    cosine: false,
 };
 
 fn best_of<T>(runs: usize, mut f: impl FnMut() -> T) -> (Duration, T) {

@@ -64,6 +64,7 @@ fn options(sampler: SamplerKind, compensated: bool) -> EnvDistributionOptions {
     EnvDistributionOptions {
         sampler,
         compensated,
+        cosine: false,
     }
 }
 

@@ -368,7 +368,7 @@ impl<'a> GpuRuns<'a> {
             ctx,
             scene,
             points,
-            distributions: distributions(frames, SamplerKind::BinarySearch),
+            distributions: distributions(frames, SamplerKind::BinarySearch, false),
             kernels: HashMap::new(),
         }
     }
@@ -415,11 +415,17 @@ pub const CALIBRATION_TOLERANCE: f64 = 0.05;
 const CALIBRATION_RUNS: usize = 6;
 
 /// The distributions of `frames` sampled by `sampler` (the renderer's default is
-/// [`SamplerKind::Alias`]; the GPU samples [`SamplerKind::BinarySearch`]).
-pub fn distributions(frames: &[EnvFrame], sampler: SamplerKind) -> Vec<EnvDistribution> {
+/// [`SamplerKind::Alias`]; the GPU samples [`SamplerKind::BinarySearch`]), with the
+/// cosine-bounded tables if `cosine`.
+pub fn distributions(
+    frames: &[EnvFrame],
+    sampler: SamplerKind,
+    cosine: bool,
+) -> Vec<EnvDistribution> {
     let options = EnvDistributionOptions {
         sampler,
         compensated: false,
+        cosine,
     };
     frames
         .iter()

@@ -87,6 +87,49 @@ fn synth_writes_a_sequence_that_info_and_openexr_read() {
 }
 
 #[test]
+fn env_cosine_renders_on_the_cpu_and_is_refused_on_the_gpu() {
+    let dir = tempfile::tempdir().unwrap();
+    let exr = dir.path().join("c.%04d.exr");
+    let base = [
+        "render",
+        "--scene",
+        "builtin:sphere-plane",
+        "--method",
+        "mis",
+        "--spp",
+        "4",
+        "--size",
+        "32x24",
+        "--frame-count",
+        "1",
+        "--env-size",
+        "128x64",
+        "--env-cosine",
+        "-o",
+        exr.to_str().unwrap(),
+    ];
+    let o = dynibl(&base);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let info = exr_info(dir.path().join("c.0000.exr")).unwrap();
+    let options = info
+        .attributes
+        .iter()
+        .find(|(n, _)| n == "dynibl.methodOptions")
+        .map(|(_, v)| v.clone());
+    assert_eq!(options.as_deref(), Some("env cosine"));
+    // The GPU has no kernel for the tables: an error naming the flag, before any work.
+    let gpu_dir = tempfile::tempdir().unwrap();
+    let gpu_exr = gpu_dir.path().join("g.%04d.exr");
+    let mut args = base.to_vec();
+    *args.last_mut().unwrap() = gpu_exr.to_str().unwrap();
+    args.extend(["--device", "gpu"]);
+    let gpu = dynibl(&args);
+    assert_eq!(gpu.status.code(), Some(1), "{}", stderr(&gpu));
+    assert!(stderr(&gpu).contains("--env-cosine"), "{}", stderr(&gpu));
+    assert!(!gpu_dir.path().join("g.0000.exr").exists());
+}
+
+#[test]
 fn render_writes_exr_with_attributes_and_png() {
     let dir = tempfile::tempdir().unwrap();
     let exr = dir.path().join("r.%04d.exr");

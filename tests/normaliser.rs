@@ -113,6 +113,7 @@ fn carried_residual_is_unbiased_and_quieter_than_a_fresh_one() {
                 EnvDistributionOptions {
                     sampler: SamplerKind::Alias,
                     compensated: false,
+                    cosine: false,
                 },
             )
         })
@@ -230,6 +231,7 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             EnvDistributionOptions {
                 sampler: SamplerKind::Alias,
                 compensated: false,
+                cosine: false,
             },
         );
         let input = FrameInput {

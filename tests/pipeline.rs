@@ -31,6 +31,7 @@ mod common;
 const ALIAS: EnvDistributionOptions = EnvDistributionOptions {
     sampler: SamplerKind::Alias,
     compensated: false,
+    cosine: false,
 };
 
 fn scene(w: u32, h: u32) -> Scene {

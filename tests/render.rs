@@ -7,7 +7,7 @@ use dynibl::estimator::{
     EstimatorConfig, FrameInput, LightSampler, PointEstimate, SurfacePoint, per_frame,
 };
 use dynibl::frame::EnvFrame;
-use dynibl::sampling::env::EnvDistribution;
+use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions};
 use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
 use glam::{Vec2, Vec3};
@@ -336,5 +336,114 @@ fn sobol_nets_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
             stats[1],
             stats[0]
         );
+    }
+}
+
+#[test]
+fn cosine_tables_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
+    // `--env-cosine` under `sunset.exr`, with a sphere shadowing part of the sky: env (64
+    // samples) and MIS (32 + 32) from the cosine-bounded tables, over 8000 seeds each, must
+    // match a 256-spp MIS reference from the plain distribution (4000 seeds) within 5
+    // combined standard errors — the bias that resolution sees is printed and asserted under
+    // 1% of the mean — and at a diffuse point env sampling's variance must be at most a third
+    // of the plain distribution's.
+    let env = common::spinning_hdri("sunset.exr", 0.0, 1).remove(0);
+    let plain = EnvDistribution::new(&env);
+    let cosine = EnvDistribution::with_options(
+        &env,
+        EnvDistributionOptions {
+            cosine: true,
+            ..Default::default()
+        },
+    );
+    let input = |distribution| FrameInput {
+        env: &env,
+        distribution,
+        position: 0,
+    };
+    let bvh = Bvh::new(sphere_mesh(Vec3::new(0.6, 1.0, 0.4), 0.7));
+    let points = [
+        // Level and diffuse, in the sphere's penumbra for part of the sky.
+        (
+            SurfacePoint::new(
+                Vec3::ZERO,
+                Vec3::Y,
+                Vec3::new(0.2, 1.0, -0.4),
+                Material::lambert(Vec3::splat(0.8)),
+            ),
+            true,
+        ),
+        // Tilted and diffuse: a normal away from the cells' centres.
+        (
+            SurfacePoint::new(
+                Vec3::new(-0.4, 0.3, 0.1),
+                Vec3::new(-0.7, 0.5, 0.3),
+                Vec3::new(-0.5, 1.0, 0.6),
+                Material::lambert(Vec3::new(0.7, 0.5, 0.3)),
+            ),
+            true,
+        ),
+        // Glossy: the bound helps less, but the estimate must stay unbiased.
+        (
+            SurfacePoint::new(
+                Vec3::new(-0.5, 0.0, 0.2),
+                Vec3::Y,
+                Vec3::new(-0.5, 1.0, 0.3),
+                Material::dielectric(Vec3::new(0.8, 0.4, 0.2), 0.4),
+            ),
+            false,
+        ),
+    ];
+    const SEEDS: u32 = 8000;
+    let luminance = |v: Vec3| v.dot(Vec3::new(0.2126, 0.7152, 0.0722));
+    let run = |p: &SurfacePoint, input: &FrameInput<'_>, split: (u32, u32)| {
+        let (mut sum, mut sum2) = (Vec3::ZERO, Vec3::ZERO);
+        for seed in 0..SEEDS {
+            let config = EstimatorConfig {
+                spp: split.0 + split.1,
+                seed: 5000 + seed,
+                ..EstimatorConfig::default()
+            };
+            let v = per_frame::estimate_point(p, &bvh, input, &config, (0, 1), split).radiance;
+            sum += v;
+            sum2 += v * v;
+        }
+        let s = SEEDS as f32;
+        let mean = sum / s;
+        let var = (sum2 / s - mean * mean).max(Vec3::ZERO) * (s / (s - 1.0));
+        (mean, var)
+    };
+    for (n, (p, diffuse)) in points.iter().enumerate() {
+        let (reference, ref_err) = mean_and_error(Which::Mis, p, &bvh, &input(&plain), 256, 4000);
+        let (_, plain_var) = run(p, &input(&plain), (64, 0));
+        for (label, split) in [("env", (64, 0)), ("mis", (32, 32))] {
+            let (mean, var) = run(p, &input(&cosine), split);
+            let err = (var / SEEDS as f32).powf(0.5);
+            let combined = (err * err + ref_err * ref_err).powf(0.5);
+            let resolution = 5.0 * luminance(combined) / luminance(reference);
+            eprintln!(
+                "point {n} cosine {label}: mean {mean:?} vs reference {reference:?}, variance \
+                 {:.3e} (plain env {:.3e}), detectable bias {:.2}%",
+                luminance(var),
+                luminance(plain_var),
+                100.0 * resolution
+            );
+            assert!(resolution < 0.01, "point {n}: the test cannot see 1%");
+            assert_within(
+                &format!("point {n} cosine {label}"),
+                mean,
+                combined,
+                reference,
+                5.0,
+            );
+            if *diffuse && label == "env" {
+                assert!(
+                    luminance(var) <= luminance(plain_var) / 3.0,
+                    "point {n}: cosine variance {} against plain {}",
+                    luminance(var),
+                    luminance(plain_var)
+                );
+            }
+        }
     }
 }

@@ -4,6 +4,7 @@
 
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::sampling::alias::{AliasTable, AliasTable2D};
+use dynibl::sampling::cosine::NormalCell;
 use dynibl::sampling::distribution::{Distribution1D, Distribution2D, Sample2D};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::latlong::{direction_to_texel, direction_to_uv, uv_to_direction};
@@ -15,8 +16,9 @@ use std::f64::consts::PI;
 mod common;
 
 /// Every chi-square test in this file: 8 environment fits (2 maps × 2 samplers × plain and
-/// compensated), Distribution2D, AliasTable2D, AliasTable and Distribution1D.
-const CHI2_TESTS: u32 = 12;
+/// compensated), 6 of the cosine-bounded tables (2 maps × 3 normals), Distribution2D,
+/// AliasTable2D, AliasTable and Distribution1D.
+const CHI2_TESTS: u32 = 18;
 /// The false-alarm probability of the whole file.
 const ALPHA_TOTAL: f64 = 0.01;
 
@@ -186,6 +188,7 @@ fn all_options() -> Vec<EnvDistributionOptions> {
             v.push(EnvDistributionOptions {
                 sampler,
                 compensated,
+                cosine: false,
             });
         }
     }
@@ -211,6 +214,64 @@ fn env_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
         }
         chi_square(&name, &observed, &expected);
     }
+}
+
+/// The cosine-bounded tables (`--env-cosine`) for three shading normals: their samples follow
+/// their own pdf, which integrates to one, and few land below the normal's horizon.
+fn cosine_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
+    const N: u32 = 1 << 20;
+    let dist = EnvDistribution::with_options(
+        frame,
+        EnvDistributionOptions {
+            cosine: true,
+            ..Default::default()
+        },
+    );
+    for normal in [
+        Vec3::Y,
+        Vec3::new(0.6, 0.5, -0.62).normalize(),
+        Vec3::new(-0.3, -0.8, 0.5).normalize(),
+    ] {
+        let cell = NormalCell::of(normal);
+        let name = format!("{map_name} cosine, normal {normal}");
+        let expected =
+            sphere_bin_probabilities(&|d| dist.cosine_pdf(cell, d), frame.width(), frame.height());
+        let total: f64 = expected.iter().sum();
+        assert!(
+            (total - 1.0).abs() < 1e-4,
+            "{name}: pdf integrates to {total}"
+        );
+        let mut observed = vec![0u64; expected.len()];
+        let mut below = 0;
+        for k in 0..N {
+            let u = SampleRng::new(seed, 0, k, 0).next_vec2();
+            let s = dist.sample_cosine(cell, u).expect("the map has radiance");
+            assert_eq!(s.pdf, dist.cosine_pdf(cell, s.direction), "{name}");
+            below += u32::from(s.direction.dot(normal) < 0.0);
+            observed[sphere_bin(s.direction)] += 1;
+        }
+        // The bounds leave only the sliver within a cell's and a block's width (up to about
+        // 20°) of the horizon, where the plain distribution spends a share of its samples in
+        // proportion to the light below.
+        let plain_below = (0..N)
+            .filter(|&k| {
+                let u = SampleRng::new(seed, 0, k, 0).next_vec2();
+                dist.sample(u).direction.dot(normal) < 0.0
+            })
+            .count() as u32;
+        eprintln!("{name}: {below} of {N} below the horizon, {plain_below} without the bounds");
+        assert!(
+            below < plain_below / 5,
+            "{name}: {below} of {N} below the horizon, {plain_below} without the bounds"
+        );
+        chi_square(&name, &observed, &expected);
+    }
+}
+
+#[test]
+fn cosine_tables_chi_square() {
+    cosine_chi_square("smooth 200x100", &smooth_map(200, 100), 5);
+    cosine_chi_square("sun", &sun_map(MAP_W, MAP_H, SUN), 6);
 }
 
 #[test]
@@ -290,6 +351,7 @@ fn env_pdf_is_proportional_to_the_looked_up_radiance() {
                 EnvDistributionOptions {
                     sampler,
                     compensated: false,
+                    cosine: false,
                 },
             );
             let comp = EnvDistribution::with_options(
@@ -297,6 +359,7 @@ fn env_pdf_is_proportional_to_the_looked_up_radiance() {
                 EnvDistributionOptions {
                     sampler,
                     compensated: true,
+                    cosine: false,
                 },
             );
             // The frame's luminance integral, summed independently over texels.
@@ -362,6 +425,7 @@ fn env_invert_round_trips() {
             let opts = EnvDistributionOptions {
                 sampler: SamplerKind::BinarySearch,
                 compensated,
+                cosine: false,
             };
             let dist = EnvDistribution::with_options(&frame, opts);
             let mut worst = 0.0f32;
@@ -390,6 +454,7 @@ fn env_invert_round_trips() {
                 EnvDistributionOptions {
                     sampler: SamplerKind::Alias,
                     compensated,
+                    cosine: false,
                 },
             );
             assert_eq!(alias.invert(Vec3::Y), None);
@@ -438,6 +503,7 @@ fn constant_map_falls_back_from_compensation() {
         EnvDistributionOptions {
             sampler: SamplerKind::Alias,
             compensated: true,
+            cosine: false,
         },
     );
     assert!(!dist.is_compensated());

@@ -297,6 +297,11 @@ pub struct EstimatorArgs {
     /// Owen-scrambled Sobol' net: stratified, unbiased, less noise), on the CPU and the GPU.
     #[arg(long, value_enum, default_value_t = SamplerArg::Independent, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
     pub sampler: SamplerArg,
+    /// Environment samples of env and mis drawn in proportion to the luminance times a bound on
+    /// the cosine at the shading normal (product sampling by cells of normals: none below a
+    /// diffuse point's horizon, much less noise; unbiased). On the CPU.
+    #[arg(long, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
+    pub env_cosine: bool,
     /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
     /// most L frames late (0: the forward filter alone, as `pf`; default: the whole sequence,
     /// which needs a source of known length).
@@ -599,10 +604,15 @@ impl RenderOptions {
         match self.method {
             Method::ParticleFilter => format!("{:?}", config.pf),
             Method::Restir { .. } => format!("{:?}", config.restir),
-            Method::Env | Method::Brdf | Method::Mis
-                if config.sampler != LightSampler::default() =>
-            {
-                format!("sampler {:?}", config.sampler)
+            Method::Env | Method::Brdf | Method::Mis => {
+                let mut options = Vec::new();
+                if config.sampler != LightSampler::default() {
+                    options.push(format!("sampler {:?}", config.sampler));
+                }
+                if self.estimator.env_cosine && self.method != Method::Brdf {
+                    options.push("env cosine".to_string());
+                }
+                options.join(", ")
             }
             _ => String::new(),
         }
@@ -685,6 +695,7 @@ impl RenderOptions {
                 EnvSampler::Alias => SamplerKind::Alias,
                 EnvSampler::Binary => SamplerKind::BinarySearch,
             },
+            cosine: self.estimator.env_cosine,
             ..Default::default()
         }
     }

@@ -50,6 +50,26 @@ pub fn method_on_gpu(device: Device, method: Method, doing: &str) -> Result<bool
     }
 }
 
+/// The device that `--env-cosine` (`env_cosine`) leaves: its tables are sampled on the CPU
+/// only, so `auto` says so and renders there, and `gpu` is an error naming the flag.
+///
+/// # Errors
+/// [`Error::Config`] for `--device gpu` with `--env-cosine`.
+pub fn cosine_device(device: Device, env_cosine: bool) -> Result<Device, Error> {
+    match device {
+        _ if !env_cosine => Ok(device),
+        Device::Cpu => Ok(Device::Cpu),
+        Device::Auto => {
+            eprintln!("--device auto: --env-cosine samples on the CPU; rendering there");
+            Ok(Device::Cpu)
+        }
+        Device::Gpu => Err(Error::config(
+            "--env-cosine",
+            "its tables are sampled on the CPU only; use --device cpu (or auto)",
+        )),
+    }
+}
+
 /// The GPU context `device` asks for: none for `cpu`; for `gpu`, the first adapter's or an
 /// error; for `auto`, the first adapter's, or none, saying in one line that `doing` runs on the
 /// CPU.
@@ -303,6 +323,7 @@ mod tests {
                     EnvDistributionOptions {
                         sampler,
                         compensated: false,
+                        cosine: false,
                     },
                 )
             })

@@ -328,8 +328,9 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     // Every method's device is known before any work: `gpu` and a method without a kernel
     // fail here, `auto` says once per such method that it runs on the CPU.
     let mut any_on_gpu = false;
+    let device = device::cosine_device(a.device, a.estimator.env_cosine)?;
     for spec in &specs {
-        any_on_gpu |= device::method_on_gpu(a.device, spec.method, "evaluating it")?;
+        any_on_gpu |= device::method_on_gpu(device, spec.method, "evaluating it")?;
     }
     let scene = Scene::load(
         &a.scene,
@@ -342,10 +343,10 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     let frames = sequence_frames(&a)?;
     // The reference samples with the alias tables whatever --env-sampler says, so that one
     // cached reference serves both.
-    let distributions = evaluation::distributions(&frames, SamplerKind::Alias);
+    let distributions = evaluation::distributions(&frames, SamplerKind::Alias, false);
     // The adapter before the reference, so that a missing one fails at once.
     let ctx = if any_on_gpu {
-        device::gpu_context(a.device, "evaluating")?
+        device::gpu_context(device, "evaluating")?
     } else {
         None
     };
@@ -358,12 +359,18 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         points: &points,
         bvh: scene.bvh(),
         frames: &frames,
-        distributions: match a
-            .env_sampler
-            .unwrap_or_else(|| EnvSampler::suiting(a.estimator.sampler))
-        {
-            EnvSampler::Alias => distributions,
-            EnvSampler::Binary => evaluation::distributions(&frames, SamplerKind::BinarySearch),
+        distributions: match (
+            a.env_sampler
+                .unwrap_or_else(|| EnvSampler::suiting(a.estimator.sampler)),
+            a.estimator.env_cosine,
+        ) {
+            (EnvSampler::Alias, false) => distributions,
+            (EnvSampler::Alias, true) => {
+                evaluation::distributions(&frames, SamplerKind::Alias, true)
+            }
+            (EnvSampler::Binary, cosine) => {
+                evaluation::distributions(&frames, SamplerKind::BinarySearch, cosine)
+            }
         },
         reference: &reference,
         seeds: a.seeds,

@@ -251,6 +251,7 @@ impl RenderPath<'_> {
         let region = r.region(image)?;
         let size = (region.width(), region.height());
         let device = tile_device(r.device, region.is_full(image.0, image.1))?;
+        let device = super::device::cosine_device(device, r.estimator.env_cosine)?;
         let Environment {
             source,
             mut inputs,

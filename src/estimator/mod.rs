@@ -160,6 +160,66 @@ impl FrameInput<'_> {
         }
     }
 
+    /// A direction drawn from the distribution's cosine-bounded tables for a shading normal of
+    /// `cell`, with their pdf and the environment's radiance from it; `None` when the cell sees
+    /// no radiance. The distribution must have the tables
+    /// ([`EnvDistribution::has_cosine`]).
+    #[inline]
+    pub fn sample_env_cosine(
+        &self,
+        cell: crate::sampling::cosine::NormalCell,
+        u: glam::Vec2,
+    ) -> Option<(Vec3, f32, Vec3)> {
+        let s = self.distribution.sample_cosine(cell, u)?;
+        Some(self.env_sample_parts(&s))
+    }
+
+    /// [`Self::sample_env_cosine`] for each of `us` (at most [`crate::sampling::env::BATCH`])
+    /// with the cell of the same index in `cells`, written to `out`, their lookups overlapped;
+    /// a draw whose cell has no radiance is written as a zero pdf and radiance.
+    #[inline]
+    pub fn sample_env_cosine_batch(
+        &self,
+        cells: &[crate::sampling::cosine::NormalCell],
+        us: &[glam::Vec2],
+        out: &mut [(Vec3, f32, Vec3)],
+    ) {
+        let mut samples = [None; crate::sampling::env::BATCH];
+        self.distribution
+            .sample_cosine_batch(cells, us, &mut samples);
+        for (o, s) in out.iter_mut().zip(&samples[..us.len()]) {
+            *o = match s {
+                Some(s) => self.env_sample_parts(s),
+                None => (Vec3::Y, 0.0, Vec3::ZERO),
+            };
+        }
+    }
+
+    /// [`Self::radiance_and_pdf`] with the cosine-bounded tables' pdf for a normal of `cell`.
+    #[inline]
+    pub fn radiance_and_cosine_pdf(
+        &self,
+        cell: crate::sampling::cosine::NormalCell,
+        dir: Vec3,
+    ) -> (Vec3, f32) {
+        if self.same_resolution() {
+            let (i, j) = crate::sampling::latlong::direction_to_texel(
+                dir,
+                self.env.width(),
+                self.env.height(),
+            );
+            (
+                self.env.texel(i, j),
+                self.distribution.cosine_texel_pdf(cell, i, j),
+            )
+        } else {
+            (
+                self.env.radiance(dir),
+                self.distribution.cosine_pdf(cell, dir),
+            )
+        }
+    }
+
     /// The environment's radiance from world direction `dir` and the environment
     /// distribution's solid-angle pdf of it, mapping the direction to a texel once where the
     /// two share their texels.

@@ -22,10 +22,11 @@
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, LightSampler, Method, PointEstimate, RenderStats,
-    ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
+    ShadingPoint, ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
+use crate::sampling::cosine::NormalCell;
 use crate::sampling::env::BATCH;
 use crate::sampling::rng::SampleRng;
 use crate::sampling::sobol::ScrambledSobol;
@@ -130,6 +131,32 @@ pub fn estimate_point(
     (point, per_pixel): (u32, u32),
     (n_env, n_brdf): (u32, u32),
 ) -> PointEstimate {
+    estimate_drawn(
+        p,
+        bvh,
+        input,
+        config,
+        (point, per_pixel),
+        (n_env, n_brdf),
+        None,
+    )
+}
+
+/// The environment sample `(direction, pdf, radiance)` that stands for a draw with no
+/// radiance (a zero pdf, which the estimator skips).
+const NO_SAMPLE: (Vec3, f32, Vec3) = (Vec3::Y, 0.0, Vec3::ZERO);
+
+/// [`estimate_point`], with the point's `n_env` environment samples already drawn (`drawn`,
+/// as [`PixelDraws`] draws them) or, for `None`, drawn here.
+fn estimate_drawn(
+    p: &SurfacePoint,
+    bvh: &Bvh,
+    input: &FrameInput<'_>,
+    config: &EstimatorConfig,
+    (point, per_pixel): (u32, u32),
+    (n_env, n_brdf): (u32, u32),
+    drawn: Option<&[(Vec3, f32, Vec3)]>,
+) -> PointEstimate {
     let (ne, nb) = (n_env as f32, n_brdf as f32);
     let env_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_ENV, n_env);
     let brdf_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_BRDF, n_brdf);
@@ -144,17 +171,36 @@ pub fn estimate_point(
             out.radiance += f * l * (cos / denom);
         }
     };
+    // With the cosine-bounded tables, the environment's samples and the BRDF samples'
+    // environment pdf are those of the shading normal's cell.
+    let cell = input
+        .distribution
+        .has_cosine()
+        .then(|| NormalCell::of(p.basis.normal));
     // The environment's samples in batches, whose table lookups overlap.
     let mut us = [Vec2::ZERO; BATCH];
-    let mut drawn = [(Vec3::ZERO, 0.0, Vec3::ZERO); BATCH];
+    let mut own = [NO_SAMPLE; BATCH];
     for first in (0..n_env).step_by(BATCH) {
         let batch = (n_env - first).min(BATCH as u32) as usize;
-        for (b, u) in us[..batch].iter_mut().enumerate() {
-            let k = first + b as u32;
-            *u = env_uniforms.get_alone(k, (config, input, point));
-        }
-        input.sample_env_batch(&us[..batch], &mut drawn);
-        for &(wi_world, pdf_env, l) in &drawn[..batch] {
+        let samples = match drawn {
+            Some(drawn) => &drawn[first as usize..first as usize + batch],
+            None => {
+                for (b, u) in us[..batch].iter_mut().enumerate() {
+                    let k = first + b as u32;
+                    *u = env_uniforms.get_alone(k, (config, input, point));
+                }
+                match cell {
+                    Some(cell) => input.sample_env_cosine_batch(
+                        &[cell; BATCH][..batch],
+                        &us[..batch],
+                        &mut own,
+                    ),
+                    None => input.sample_env_batch(&us[..batch], &mut own),
+                }
+                &own[..batch]
+            }
+        };
+        for &(wi_world, pdf_env, l) in samples {
             out.shading_samples += 1;
             let wi = p.basis.to_local(wi_world);
             if wi.z <= 0.0 {
@@ -178,7 +224,10 @@ pub fn estimate_point(
         out.shading_samples += 1;
         let wi_world = p.basis.to_world(s.wi);
         let (l, pdf_env) = if ne > 0.0 {
-            input.radiance_and_pdf(wi_world)
+            match cell {
+                Some(cell) => input.radiance_and_cosine_pdf(cell, wi_world),
+                None => input.radiance_and_pdf(wi_world),
+            }
         } else {
             (input.env.radiance(wi_world), 0.0)
         };
@@ -194,6 +243,94 @@ pub fn estimate_point(
     out
 }
 
+/// The environment samples of one pixel's surface points, drawn together: batches of
+/// [`BATCH`] across the points, where each point alone would draw only its own few samples,
+/// so that more of their table lookups overlap. The samples are those each point would draw
+/// itself, so the estimates are the same bit for bit.
+#[derive(Debug, Default)]
+pub struct PixelDraws {
+    /// The pixel drawn for (its first point's key divided by the points per pixel).
+    pixel: Option<u32>,
+    /// `n_env` samples per point of the pixel, in order (a background point's unused).
+    samples: Vec<(Vec3, f32, Vec3)>,
+}
+
+impl PixelDraws {
+    /// The `n_env` environment samples of the point with key `point`, drawing its pixel's
+    /// first if they are not the pixel last drawn for.
+    fn of_point(
+        &mut self,
+        points: &ShadingPoints,
+        input: &FrameInput<'_>,
+        config: &EstimatorConfig,
+        point: u32,
+        n_env: u32,
+    ) -> &[(Vec3, f32, Vec3)] {
+        let per_pixel = points.per_pixel().max(1);
+        let (pixel, k) = (point / per_pixel, point % per_pixel);
+        if self.pixel != Some(pixel) {
+            self.draw(points, input, config, pixel, n_env);
+        }
+        let first = (k * n_env) as usize;
+        &self.samples[first..first + n_env as usize]
+    }
+
+    fn draw(
+        &mut self,
+        points: &ShadingPoints,
+        input: &FrameInput<'_>,
+        config: &EstimatorConfig,
+        pixel: u32,
+        n_env: u32,
+    ) {
+        let per_pixel = points.per_pixel().max(1);
+        let n = n_env as usize;
+        self.pixel = Some(pixel);
+        self.samples.clear();
+        self.samples.resize(per_pixel as usize * n, NO_SAMPLE);
+        let cosine = input.distribution.has_cosine();
+        let mut us = [Vec2::ZERO; BATCH];
+        let mut cells = [NormalCell::of(Vec3::Y); BATCH];
+        let mut slots = [0usize; BATCH];
+        let mut drawn = [NO_SAMPLE; BATCH];
+        let mut fill = 0;
+        let mut flush = |fill: usize, us: &[Vec2], cells: &[NormalCell], slots: &[usize]| {
+            if cosine {
+                input.sample_env_cosine_batch(&cells[..fill], &us[..fill], &mut drawn);
+            } else {
+                input.sample_env_batch(&us[..fill], &mut drawn);
+            }
+            for (&slot, &d) in slots[..fill].iter().zip(&drawn) {
+                self.samples[slot] = d;
+            }
+        };
+        for k in 0..per_pixel {
+            let key = pixel * per_pixel + k;
+            let Some(ShadingPoint::Surface(p)) = points
+                .index_of_key(key)
+                .map(|index| &points.points()[index])
+            else {
+                continue;
+            };
+            let uniforms = Uniforms::new(config, input, (key, per_pixel), NET_ENV, n_env);
+            let cell = NormalCell::of(p.basis.normal);
+            for j in 0..n_env {
+                us[fill] = uniforms.get_alone(j, (config, input, key));
+                cells[fill] = cell;
+                slots[fill] = k as usize * n + j as usize;
+                fill += 1;
+                if fill == BATCH {
+                    flush(fill, &us, &cells, &slots);
+                    fill = 0;
+                }
+            }
+        }
+        if fill > 0 {
+            flush(fill, &us, &cells, &slots);
+        }
+    }
+}
+
 impl Estimator for PerFrame {
     fn name(&self) -> &'static str {
         self.method.name()
@@ -207,8 +344,11 @@ impl Estimator for PerFrame {
     ) -> (RenderedFrame, RenderStats) {
         let split = self.split();
         let per_pixel = points.per_pixel();
-        render_points::<()>(points, input, |p, index, _| {
-            estimate_point(p, bvh, input, &self.config, (index, per_pixel), split)
+        let config = &self.config;
+        render_points::<PixelDraws>(points, input, |p, index, draws| {
+            let drawn =
+                (split.0 > 0).then(|| draws.of_point(points, input, config, index, split.0));
+            estimate_drawn(p, bvh, input, config, (index, per_pixel), split, drawn)
         })
     }
 }

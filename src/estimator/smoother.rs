@@ -277,6 +277,7 @@ impl Transition {
         let options = EnvDistributionOptions {
             sampler: SamplerKind::Alias,
             compensated: false,
+            cosine: false,
         };
         let part = |texels: Vec<Vec3>| {
             let d = EnvDistribution::from_frame(

@@ -35,6 +35,7 @@
 //!   in multiple importance sampling", ACM TOG 38(6), 2019 (SIGGRAPH Asia).
 
 use super::alias::AliasCore2D;
+use super::cosine::{CosineTables, NormalCell};
 pub use super::distribution::BATCH;
 use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitise};
 use super::latlong::{direction_at, direction_to_texel, direction_to_uv, uv_to_texel};
@@ -61,6 +62,10 @@ pub struct EnvDistributionOptions {
     /// Build the MIS-compensated distribution (Karlík et al. 2019): weights
     /// `max(0, L̄ − mean L̄)`. Its pdf is only valid inside MIS with a BRDF technique.
     pub compensated: bool,
+    /// Also build the tables that weight the luminance by a bound on the cosine at each cell
+    /// of shading normals ([`super::cosine`]; `--env-cosine`). They always use the plain
+    /// luminance, whatever `compensated` says.
+    pub cosine: bool,
 }
 
 /// One direction sampled from an [`EnvDistribution`].
@@ -240,6 +245,8 @@ pub struct EnvDistribution {
     luminance_integral: f32,
     /// [`EDGE_MARGIN_U`] as a fraction of a texel's width.
     margin_frac_u: f32,
+    /// The cosine-bounded tables, when the options ask for them.
+    cosine: Option<Box<CosineTables>>,
 }
 
 impl EnvDistribution {
@@ -268,6 +275,7 @@ impl EnvDistribution {
             inv_weight_sum: 0.0,
             luminance_integral: 0.0,
             margin_frac_u: 0.0,
+            cosine: None,
         };
         dist.replace_frame(frame);
         dist
@@ -295,6 +303,7 @@ impl EnvDistribution {
             |src, dst| dst.copy_from_slice(src),
         );
         self.finish(built);
+        self.rebuild_cosine();
     }
 
     /// Rebuilds the distribution for `frame`, taken without a copy, and returns the frame it
@@ -312,7 +321,18 @@ impl EnvDistribution {
             |_, _| {},
         );
         self.finish(built);
+        self.rebuild_cosine();
         old
+    }
+
+    /// Rebuilds the cosine-bounded tables for the current frame, if the options ask for them.
+    fn rebuild_cosine(&mut self) {
+        if !self.options.cosine {
+            self.cosine = None;
+            return;
+        }
+        let tables = self.cosine.get_or_insert_with(Default::default);
+        tables.rebuild(&self.frame, &self.rows.texel_solid_angle);
     }
 
     /// The frame the distribution was built from: its radiance is what samples carry.
@@ -457,6 +477,83 @@ impl EnvDistribution {
         for ((o, &texel), &radiance) in out.iter_mut().zip(&texels[..us.len()]).zip(&radiance) {
             *o = self.sample_in_texel(texel, radiance);
         }
+    }
+
+    /// Whether the cosine-bounded tables are built ([`EnvDistributionOptions::cosine`]).
+    pub fn has_cosine(&self) -> bool {
+        self.cosine.is_some()
+    }
+
+    /// A direction drawn for a shading normal of `cell` from the cosine-bounded tables, with
+    /// their pdf ([`Self::cosine_texel_pdf`]) in place of the plain one; `None` when the cell
+    /// sees no radiance.
+    ///
+    /// # Panics
+    /// If the tables were not built ([`Self::has_cosine`]).
+    #[inline]
+    pub fn sample_cosine(&self, cell: NormalCell, u: Vec2) -> Option<EnvSample> {
+        let tables = self.cosine.as_deref().expect("cosine tables built");
+        let (i, j, frac) = tables.sample_texel(cell, u)?;
+        let mut s = self.sample_in_texel((i, j, frac), self.frame.texel(i as u32, j as u32));
+        s.pdf = tables.texel_pdf(cell, s.texel, s.radiance);
+        Some(s)
+    }
+
+    /// [`Self::sample_cosine`] for each of `us` (at most [`BATCH`]) with the cell of the same
+    /// index in `cells`, written to `out`: the same samples, with the table lookups and
+    /// radiance loads of the batch issued together.
+    ///
+    /// # Panics
+    /// If the tables were not built, or the batch is too long.
+    pub fn sample_cosine_batch(
+        &self,
+        cells: &[NormalCell],
+        us: &[Vec2],
+        out: &mut [Option<EnvSample>],
+    ) {
+        assert!(
+            us.len() <= BATCH && cells.len() >= us.len() && out.len() >= us.len(),
+            "a batch of at most {BATCH}"
+        );
+        let tables = self.cosine.as_deref().expect("cosine tables built");
+        let mut texels = [None; BATCH];
+        tables.sample_texels(cells, us, &mut texels);
+        let mut radiance = [Vec3::ZERO; BATCH];
+        for (r, t) in radiance.iter_mut().zip(&texels[..us.len()]) {
+            if let Some((i, j, _)) = *t {
+                *r = self.frame.texel(i as u32, j as u32);
+            }
+        }
+        for (((o, &texel), &radiance), &cell) in out
+            .iter_mut()
+            .zip(&texels[..us.len()])
+            .zip(&radiance)
+            .zip(cells)
+        {
+            *o = texel.map(|texel| {
+                let mut s = self.sample_in_texel(texel, radiance);
+                s.pdf = tables.texel_pdf(cell, s.texel, s.radiance);
+                s
+            });
+        }
+    }
+
+    /// The cosine-bounded tables' density in solid angle for a normal of `cell` inside texel
+    /// `(i, j)`.
+    ///
+    /// # Panics
+    /// If the tables were not built, or the texel is outside the map.
+    #[inline]
+    pub fn cosine_texel_pdf(&self, cell: NormalCell, i: u32, j: u32) -> f32 {
+        let tables = self.cosine.as_deref().expect("cosine tables built");
+        tables.texel_pdf(cell, (i, j), self.frame.texel(i, j))
+    }
+
+    /// [`Self::cosine_texel_pdf`] of the texel that unit direction `wi` falls in.
+    #[inline]
+    pub fn cosine_pdf(&self, cell: NormalCell, wi: Vec3) -> f32 {
+        let (i, j) = direction_to_texel(wi, self.width, self.height);
+        self.cosine_texel_pdf(cell, i, j)
     }
 
     /// The direction at position `frac` inside texel `(i, j)`, uniform in solid angle:
@@ -692,6 +789,7 @@ mod tests {
                 EnvDistributionOptions {
                     sampler: kind,
                     compensated: false,
+                    cosine: false,
                 },
             );
             for a in 0..=64 {

@@ -8,10 +8,13 @@
 //! * [`sobol`]: Owen-scrambled Sobol' nets, the stratified light samples of a pixel.
 //! * [`env`](mod@env): the luminance-weighted environment distribution with its pdf in solid angle,
 //!   and the MIS-compensated variant.
+//! * [`cosine`]: the environment's luminance times a bound on the cosine at each cell of
+//!   shading normals (`--env-cosine`).
 //!
 //! This module does no I/O.
 
 pub mod alias;
+pub mod cosine;
 pub mod distribution;
 pub mod env;
 pub mod latlong;

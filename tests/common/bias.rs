@@ -74,6 +74,7 @@ pub fn distribution(env: &EnvFrame) -> EnvDistribution {
         EnvDistributionOptions {
             sampler: SamplerKind::Alias,
             compensated: false,
+            cosine: false,
         },
     )
 }

@@ -1,0 +1,585 @@
+//! Environment sampling weighted by a bound on the cosine at the shading normal: the
+//! `--env-cosine` tables of an [`super::env::EnvDistribution`].
+//!
+//! The luminance distribution `p(ω) ∝ L̄(ω)` ignores the cosine `max(0, n·ω)` of the point
+//! it lights: a diffuse point spends the samples that land below its horizon for nothing, and
+//! the cosine's variation over the rest stays in the estimate. Exact product sampling
+//! `p ∝ L̄(ω) max(0, n·ω)` needs a distribution per normal. These tables build one per *cell*
+//! of normals instead, with the cosine replaced by a bound that holds over the whole cell.
+//!
+//! ## The density
+//! The map's texels are grouped into `B` blocks (a grid of up to 64 × 32 rectangles in lat-long
+//! coordinates), and the sphere of normals into the `K × K` cells of an octahedral grid around
+//! +Y ([`NORMAL_GRID`]; odd, so that the normal +Y of a level floor lies at a cell's centre).
+//! Each block `b` and each cell `k` has a bounding cone, an axis and a half-angle (`β_b`, `α_k`)
+//! taken from points along its boundary with a margin for the gaps between them. For every
+//! normal `n` of cell `k` and every direction `ω` of block `b`, the angle between them is at
+//! least `γ_kb = ∠(axis_k, axis_b) − α_k − β_b`, so
+//!
+//! ```text
+//! max(0, n·ω) ≤ c_kb = 1 if γ_kb ≤ 0, cos γ_kb if 0 < γ_kb < π/2, 0 otherwise.
+//! ```
+//!
+//! A point whose shading normal lies in cell `k` draws a block with probability
+//! `c_kb S_b / Σ_b' c_kb' S_b'` (`S_b = Σ_{texels t of b} L̄_t ΔΩ_t`), then a texel of the block
+//! with probability `L̄_t ΔΩ_t / S_b` and a direction uniform in solid angle inside the texel, as
+//! the plain distribution does. The density in solid angle is therefore
+//!
+//! ```text
+//! pdf_k(ω) = c_kb L̄(texel(ω)) / Σ_b' c_kb' S_b'       (b the block of ω's texel),
+//! ```
+//!
+//! the plain distribution's density times the block's bound, renormalised. It is positive
+//! wherever the integrand `f L cos V` can be (`c_kb > 0` wherever a normal of the cell sees
+//! the block above its horizon, and `L̄ > 0` wherever the radiance is not zero), so the
+//! estimators that use it stay unbiased; and the ratio `cos / c_kb ≤ 1` keeps the weights of a
+//! diffuse point bounded by the normaliser. A block that no normal of the cell can see is never
+//! drawn. An all-zero map gives weights `ΔΩ_t` (uniform in solid angle within the bound).
+//!
+//! The four nested choices (block row, block column, row, column) invert the two uniforms
+//! monotonically, level by level, each rescaling what is left of its uniform for the next, so
+//! a stratified set of uniforms ([`super::sobol`]) stays stratified over the blocks and within
+//! them. The bounds are geometry (the map's size alone) and are computed once; a frame costs
+//! one pass over its texels and `K² B` products.
+//!
+//! ## References
+//! - P. Clarberg, W. Jarosz, T. Akenine-Möller, H. W. Jensen, "Wavelet Importance Sampling:
+//!   Efficiently Evaluating Products of Complex Functions", ACM TOG 24(3), 2005 (product
+//!   sampling of environment × BRDF × cosine).
+//! - Z. H. Cigolle, S. Donow, D. Evangelakos, M. Mara, M. McGuire, Q. Meyer, "A Survey of
+//!   Efficient Representations for Independent Unit Vectors", JCGT 3(2), 2014 (the octahedral
+//!   map of the normals).
+
+use super::distribution::{BATCH, ONE_MINUS_EPSILON, sanitise};
+use super::latlong::direction_at;
+use crate::frame::{EnvFrame, luminance};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+use std::f32::consts::{FRAC_PI_2, PI, TAU};
+
+/// Cells per side of the octahedral grid of normals: `NORMAL_GRID²` cells, each about 10° across.
+pub const NORMAL_GRID: u32 = 17;
+/// The most block columns and block rows of a map.
+const BLOCK_COLUMNS: u32 = 64;
+const BLOCK_ROWS: u32 = 32;
+/// Points per edge of a cell's or a block's boundary when its bounding cone is measured.
+const BOUNDARY_POINTS: u32 = 24;
+
+/// The cell of the octahedral grid that a shading normal falls in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct NormalCell(u32);
+
+impl NormalCell {
+    /// The cell of unit normal `n` (a non-finite normal gets cell 0, whose bound is as safe as
+    /// any other's for the directions it is used with).
+    #[inline]
+    pub fn of(n: Vec3) -> Self {
+        let p = oct_encode(n);
+        let k = NORMAL_GRID as f32;
+        let cell = |x: f32| (((x + 1.0) * 0.5 * k) as u32).min(NORMAL_GRID - 1);
+        NormalCell(cell(p.y) * NORMAL_GRID + cell(p.x))
+    }
+
+    /// The cell's index, `0..NORMAL_GRID²`.
+    pub fn index(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// `±1` with the sign of `x` (`+1` for `±0`).
+#[inline]
+fn sign(x: f32) -> f32 {
+    if x < 0.0 { -1.0 } else { 1.0 }
+}
+
+/// The octahedral coordinates in `[-1, 1]²` of unit vector `n`, around +Y: the upper
+/// hemisphere fills the diamond `|x| + |z| ≤ 1`, the lower one is folded into the corners.
+#[inline]
+fn oct_encode(n: Vec3) -> Vec2 {
+    let s = n.x.abs() + n.y.abs() + n.z.abs();
+    let (x, z) = (n.x / s, n.z / s);
+    if n.y >= 0.0 {
+        Vec2::new(x, z)
+    } else {
+        Vec2::new((1.0 - z.abs()) * sign(x), (1.0 - x.abs()) * sign(z))
+    }
+}
+
+/// The unit vector at octahedral coordinates `p` (the inverse of [`oct_encode`]).
+fn oct_decode(p: Vec2) -> Vec3 {
+    let y = 1.0 - p.x.abs() - p.y.abs();
+    let (x, z) = if y >= 0.0 {
+        (p.x, p.y)
+    } else {
+        ((1.0 - p.y.abs()) * sign(p.x), (1.0 - p.x.abs()) * sign(p.y))
+    };
+    Vec3::new(x, y, z).normalize()
+}
+
+/// The angle between unit vectors, robust near 0 and π.
+fn angle(a: Vec3, b: Vec3) -> f32 {
+    2.0 * ((a - b).length() * 0.5).clamp(0.0, 1.0).asin()
+}
+
+/// The half-angle of a cone around `axis` that holds the region bounded by the closed curve
+/// `boundary`, sampled densely: the farthest sample plus the largest gap between neighbours
+/// (a point of the curve between two samples is closer than that to one of them) and a
+/// rounding margin. The farthest point of a region smaller than a hemisphere around `axis`
+/// lies on its boundary.
+fn cone_half_angle(axis: Vec3, boundary: &[Vec3]) -> f32 {
+    let far = boundary.iter().map(|&d| angle(axis, d)).fold(0.0, f32::max);
+    let gap = boundary
+        .iter()
+        .zip(boundary.iter().cycle().skip(1))
+        .map(|(&a, &b)| angle(a, b))
+        .fold(0.0, f32::max);
+    far + gap + 1.0e-3
+}
+
+/// Points along the boundary of the rectangle `[x0, x1] × [y0, y1]`, counter-clockwise, mapped
+/// by `f`.
+fn rectangle_boundary(x: (f32, f32), y: (f32, f32), f: impl Fn(f32, f32) -> Vec3) -> Vec<Vec3> {
+    let n = BOUNDARY_POINTS;
+    let lerp = |a: f32, b: f32, t: u32| a + (b - a) * (t as f32 / n as f32);
+    let mut out = Vec::with_capacity(4 * n as usize);
+    for t in 0..n {
+        out.push(f(lerp(x.0, x.1, t), y.0));
+    }
+    for t in 0..n {
+        out.push(f(x.1, lerp(y.0, y.1, t)));
+    }
+    for t in 0..n {
+        out.push(f(lerp(x.1, x.0, t), y.1));
+    }
+    for t in 0..n {
+        out.push(f(x.0, lerp(y.1, y.0, t)));
+    }
+    out
+}
+
+/// The bound `c` of the cosine between a normal of one cone and a direction of another.
+fn cosine_bound(a: (Vec3, f32), b: (Vec3, f32)) -> f32 {
+    let gap = angle(a.0, b.0) - a.1 - b.1;
+    if gap <= 0.0 {
+        1.0
+    } else if gap >= FRAC_PI_2 {
+        0.0
+    } else {
+        gap.cos()
+    }
+}
+
+/// Where the blocks of a `width × height` map lie, and the bounds `c_kb`: everything that
+/// depends on the map's size alone.
+#[derive(Clone, Debug, Default)]
+struct Geometry {
+    width: u32,
+    height: u32,
+    /// Block columns and rows.
+    bx: u32,
+    by: u32,
+    /// The first texel column of each block column, then `width`.
+    col_edges: Vec<u32>,
+    /// The first texel row of each block row, then `height`.
+    row_edges: Vec<u32>,
+    /// The block column of each texel column and the block row of each texel row.
+    col_block: Vec<u16>,
+    row_block: Vec<u16>,
+    /// `c_kb`, cell-major: `bounds[k · bx · by + br · bx + bc]`.
+    bounds: Vec<f32>,
+}
+
+impl Geometry {
+    fn new(width: u32, height: u32) -> Self {
+        let (bx, by) = (width.min(BLOCK_COLUMNS), height.min(BLOCK_ROWS));
+        let edges = |n: u32, b: u32| -> Vec<u32> {
+            (0..=b)
+                .map(|k| (u64::from(k) * u64::from(n) / u64::from(b)) as u32)
+                .collect()
+        };
+        let (col_edges, row_edges) = (edges(width, bx), edges(height, by));
+        let owner = |edges: &[u32]| -> Vec<u16> {
+            edges
+                .windows(2)
+                .enumerate()
+                .flat_map(|(b, e)| std::iter::repeat_n(b as u16, (e[1] - e[0]) as usize))
+                .collect()
+        };
+        let (col_block, row_block) = (owner(&col_edges), owner(&row_edges));
+        // Bounding cones of the blocks, in (φ, θ).
+        let blocks: Vec<(Vec3, f32)> = (0..by)
+            .flat_map(|br| (0..bx).map(move |bc| (bc, br)))
+            .map(|(bc, br)| {
+                let phi = (
+                    TAU * col_edges[bc as usize] as f32 / width as f32,
+                    TAU * col_edges[bc as usize + 1] as f32 / width as f32,
+                );
+                let theta = (
+                    PI * row_edges[br as usize] as f32 / height as f32,
+                    PI * row_edges[br as usize + 1] as f32 / height as f32,
+                );
+                let at = |p: f32, t: f32| direction_at(t.cos(), p);
+                let axis = at(0.5 * (phi.0 + phi.1), 0.5 * (theta.0 + theta.1));
+                (
+                    axis,
+                    cone_half_angle(axis, &rectangle_boundary(phi, theta, at)),
+                )
+            })
+            .collect();
+        // Bounding cones of the cells of normals, in octahedral coordinates.
+        let side = 2.0 / NORMAL_GRID as f32;
+        let cells: Vec<(Vec3, f32)> = (0..NORMAL_GRID * NORMAL_GRID)
+            .map(|k| {
+                let (ci, cj) = (k % NORMAL_GRID, k / NORMAL_GRID);
+                let x = (-1.0 + side * ci as f32, -1.0 + side * (ci + 1) as f32);
+                let y = (-1.0 + side * cj as f32, -1.0 + side * (cj + 1) as f32);
+                let axis = oct_decode(Vec2::new(0.5 * (x.0 + x.1), 0.5 * (y.0 + y.1)));
+                let boundary = rectangle_boundary(x, y, |a, b| oct_decode(Vec2::new(a, b)));
+                (axis, cone_half_angle(axis, &boundary))
+            })
+            .collect();
+        let bounds = cells
+            .par_iter()
+            .flat_map_iter(|&cell| blocks.iter().map(move |&block| cosine_bound(cell, block)))
+            .collect();
+        Geometry {
+            width,
+            height,
+            bx,
+            by,
+            col_edges,
+            row_edges,
+            col_block,
+            row_block,
+            bounds,
+        }
+    }
+
+    #[inline]
+    fn blocks(&self) -> usize {
+        (self.bx * self.by) as usize
+    }
+
+    /// The block that texel `(i, j)` belongs to.
+    #[inline]
+    fn block_of(&self, i: u32, j: u32) -> usize {
+        self.row_block[j as usize] as usize * self.bx as usize + self.col_block[i as usize] as usize
+    }
+}
+
+/// The index `i` with `cdf[i-1] ≤ x < cdf[i]` (`cdf` inclusive, increasing, ending at 1) and
+/// where `x` lies between those two values, in `[0, 1)`.
+#[inline]
+fn search(cdf: &[f32], x: f32) -> (usize, f32) {
+    let i = cdf.partition_point(|&c| c <= x).min(cdf.len() - 1);
+    let lo = if i == 0 { 0.0 } else { cdf[i - 1] };
+    let span = cdf[i] - lo;
+    let frac = if span > 0.0 { (x - lo) / span } else { 0.5 };
+    (i, frac.clamp(0.0, ONE_MINUS_EPSILON))
+}
+
+/// Writes the inclusive running sum of `weights` divided by its total into `cdf` and returns
+/// the total (`f64`); an all-zero run gets an even CDF (never drawn: its mass is zero).
+fn normalised_cdf(weights: impl Iterator<Item = f64> + Clone, cdf: &mut [f32]) -> f64 {
+    let total: f64 = weights.clone().sum();
+    let n = cdf.len();
+    if total > 0.0 {
+        let mut acc = 0.0;
+        for (c, w) in cdf.iter_mut().zip(weights) {
+            acc += w;
+            *c = (acc / total) as f32;
+        }
+    } else {
+        for (k, c) in cdf.iter_mut().enumerate() {
+            *c = (k + 1) as f32 / n as f32;
+        }
+    }
+    if let Some(last) = cdf.last_mut() {
+        *last = 1.0;
+    }
+    total
+}
+
+/// The cosine-bounded tables of one environment frame (see the module documentation).
+#[derive(Clone, Debug, Default)]
+pub struct CosineTables {
+    geometry: Geometry,
+    /// All-zero map: every texel weighs its solid angle alone.
+    uniform: bool,
+    /// Per texel row, the inclusive CDF over each block's columns (restarting at every block).
+    texel_cdf: Vec<f32>,
+    /// Per block column `bc`, at `bc · height + j`: the inclusive CDF over the rows of each
+    /// block (restarting at every block row).
+    row_cdf: Vec<f32>,
+    /// `S_b`, block-major.
+    block_mass: Vec<f64>,
+    /// Per cell, the inclusive CDF over block rows (`by` entries).
+    cell_rows: Vec<f32>,
+    /// Per cell and block row, the inclusive CDF over block columns (`bx` entries).
+    cell_columns: Vec<f32>,
+    /// Per cell, `1 / Σ_b c_kb S_b` (0 when the cell sees nothing).
+    inv_sum: Vec<f32>,
+}
+
+impl CosineTables {
+    /// Rebuilds the tables for `frame`, whose rows have texel solid angles
+    /// `texel_solid_angle` (`ΔΩ_j`, one per row), reusing their memory.
+    pub(crate) fn rebuild(&mut self, frame: &EnvFrame, texel_solid_angle: &[f64]) {
+        let (w, h) = (frame.width(), frame.height());
+        if (self.geometry.width, self.geometry.height) != (w, h) || self.geometry.bounds.is_empty()
+        {
+            self.geometry = Geometry::new(w, h);
+        }
+        let g = &self.geometry;
+        let (bx, by) = (g.bx as usize, g.by as usize);
+        self.texel_cdf.resize((w * h) as usize, 0.0);
+        // Per row, each block's luminance sum, from one pass over the texels.
+        let mut segments = vec![0.0f64; h as usize * bx];
+        let build_rows = |texel_cdf: &mut [f32], segments: &mut [f64], uniform: bool| {
+            texel_cdf
+                .par_chunks_mut(w as usize)
+                .zip(segments.par_chunks_mut(bx))
+                .enumerate()
+                .for_each(|(j, (cdf, seg))| {
+                    let row = frame.row(j as u32);
+                    for (bc, s) in seg.iter_mut().enumerate() {
+                        let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
+                        let weights = row[c0..c1].iter().map(|&t| {
+                            if uniform {
+                                1.0
+                            } else {
+                                f64::from(sanitise(luminance(t)))
+                            }
+                        });
+                        *s = normalised_cdf(weights, &mut cdf[c0..c1]) * texel_solid_angle[j];
+                    }
+                });
+        };
+        build_rows(&mut self.texel_cdf, &mut segments, false);
+        self.uniform = segments.iter().all(|&s| s <= 0.0);
+        if self.uniform {
+            build_rows(&mut self.texel_cdf, &mut segments, true);
+        }
+        // Per block column, the rows of each block.
+        self.row_cdf.resize(h as usize * bx, 0.0);
+        self.block_mass.resize(bx * by, 0.0);
+        let mut masses = vec![0.0f64; bx * by];
+        self.row_cdf
+            .par_chunks_mut(h as usize)
+            .zip(masses.par_chunks_mut(by))
+            .enumerate()
+            .for_each(|(bc, (cdf, mass))| {
+                for (br, m) in mass.iter_mut().enumerate() {
+                    let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
+                    let weights = (r0..r1).map(|j| segments[j * bx + bc]);
+                    *m = normalised_cdf(weights, &mut cdf[r0..r1]);
+                }
+            });
+        for bc in 0..bx {
+            for br in 0..by {
+                self.block_mass[br * bx + bc] = masses[bc * by + br];
+            }
+        }
+        // Per cell, the blocks weighted by their bounds.
+        let cells = (NORMAL_GRID * NORMAL_GRID) as usize;
+        self.cell_rows.resize(cells * by, 0.0);
+        self.cell_columns.resize(cells * by * bx, 0.0);
+        self.inv_sum.resize(cells, 0.0);
+        let block_mass = &self.block_mass;
+        self.cell_rows
+            .par_chunks_mut(by)
+            .zip(self.cell_columns.par_chunks_mut(by * bx))
+            .zip(self.inv_sum.par_iter_mut())
+            .enumerate()
+            .for_each(|(k, ((rows, columns), inv))| {
+                let bounds = &g.bounds[k * bx * by..(k + 1) * bx * by];
+                let mut row_mass = [0.0f64; BLOCK_ROWS as usize];
+                for br in 0..by {
+                    let weights = (0..bx)
+                        .map(|bc| f64::from(bounds[br * bx + bc]) * block_mass[br * bx + bc]);
+                    row_mass[br] = normalised_cdf(weights, &mut columns[br * bx..(br + 1) * bx]);
+                }
+                let total = normalised_cdf(row_mass[..by].iter().copied(), rows);
+                *inv = if total > 0.0 {
+                    (1.0 / total) as f32
+                } else {
+                    0.0
+                };
+            });
+    }
+
+    /// Draws a texel for a normal of `cell` from `u ∈ [0, 1)²`: its column, its row and the
+    /// position inside it; `None` when no direction the cell can see has radiance.
+    #[inline]
+    pub fn sample_texel(&self, cell: NormalCell, u: Vec2) -> Option<(usize, usize, Vec2)> {
+        let g = &self.geometry;
+        let (bx, by, k) = (g.bx as usize, g.by as usize, cell.index());
+        if self.inv_sum[k] <= 0.0 {
+            return None;
+        }
+        let (br, uy) = search(&self.cell_rows[k * by..(k + 1) * by], u.y);
+        let columns = (k * by + br) * bx;
+        let (bc, ux) = search(&self.cell_columns[columns..columns + bx], u.x);
+        let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
+        let rows = bc * g.height as usize;
+        let (dj, fy) = search(&self.row_cdf[rows + r0..rows + r1], uy);
+        let j = r0 + dj;
+        let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
+        let texels = j * g.width as usize;
+        let (di, fx) = search(&self.texel_cdf[texels + c0..texels + c1], ux);
+        Some((c0 + di, j, Vec2::new(fx, fy)))
+    }
+
+    /// [`Self::sample_texel`] for each of `us` (at most [`BATCH`]) with the cell of the same
+    /// index in `cells`, written to `out`: the same texels, drawn level by level across the
+    /// batch so that the loads of its texel CDFs overlap.
+    pub fn sample_texels(
+        &self,
+        cells: &[NormalCell],
+        us: &[Vec2],
+        out: &mut [Option<(usize, usize, Vec2)>],
+    ) {
+        let g = &self.geometry;
+        let (bx, by) = (g.bx as usize, g.by as usize);
+        // The block and the row, from tables small enough to stay in cache.
+        let mut drawn = [None; BATCH];
+        for ((d, &u), &cell) in drawn.iter_mut().zip(us).zip(cells) {
+            let k = cell.index();
+            if self.inv_sum[k] <= 0.0 {
+                continue;
+            }
+            let (br, uy) = search(&self.cell_rows[k * by..(k + 1) * by], u.y);
+            let columns = (k * by + br) * bx;
+            let (bc, ux) = search(&self.cell_columns[columns..columns + bx], u.x);
+            let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
+            let rows = bc * g.height as usize;
+            let (dj, fy) = search(&self.row_cdf[rows + r0..rows + r1], uy);
+            *d = Some((bc, r0 + dj, ux, fy));
+        }
+        // The column, from the map-sized table: one cache line per block row, loaded together.
+        for (o, d) in out.iter_mut().zip(&drawn[..us.len()]) {
+            *o = d.map(|(bc, j, ux, fy)| {
+                let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
+                let texels = j * g.width as usize;
+                let (di, fx) = search(&self.texel_cdf[texels + c0..texels + c1], ux);
+                (c0 + di, j, Vec2::new(fx, fy))
+            });
+        }
+    }
+
+    /// The density in solid angle, for a normal of `cell`, inside texel `(i, j)` of radiance
+    /// `radiance`: `c_kb L̄ / Σ_b' c_kb' S_b'`.
+    #[inline]
+    pub fn texel_pdf(&self, cell: NormalCell, (i, j): (u32, u32), radiance: Vec3) -> f32 {
+        let k = cell.index();
+        let g = &self.geometry;
+        let bound = g.bounds[k * g.blocks() + g.block_of(i, j)];
+        let weight = if self.uniform {
+            1.0
+        } else {
+            sanitise(luminance(radiance))
+        };
+        weight * bound * self.inv_sum[k]
+    }
+
+    /// The bound `c_kb` of cell `cell` for the block holding texel `(i, j)`.
+    pub fn bound(&self, cell: NormalCell, (i, j): (u32, u32)) -> f32 {
+        let g = &self.geometry;
+        g.bounds[cell.index() * g.blocks() + g.block_of(i, j)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::latlong::direction_to_texel;
+    use crate::sampling::rng::SampleRng;
+
+    #[test]
+    fn octahedral_map_round_trips_and_puts_up_at_a_cell_centre() {
+        let mut rng = SampleRng::new(1, 0, 0, 0);
+        for _ in 0..10_000 {
+            let u = rng.next_vec2();
+            let d = direction_at(1.0 - 2.0 * u.y, TAU * u.x);
+            let back = oct_decode(oct_encode(d));
+            assert!(angle(d, back) < 1e-5, "{d} {back}");
+        }
+        let up = NormalCell::of(Vec3::Y);
+        let centre = NORMAL_GRID / 2;
+        assert_eq!(up.index() as u32, centre * NORMAL_GRID + centre);
+    }
+
+    /// The claim the unbiasedness rests on: every normal of a cell and every direction of a
+    /// block have a cosine no larger than the block's bound for that cell.
+    #[test]
+    fn bounds_hold_for_every_normal_of_a_cell_and_direction_of_a_block() {
+        for (w, h) in [(1024u32, 512u32), (100, 37), (16, 8)] {
+            let g = Geometry::new(w, h);
+            let mut rng = SampleRng::new(2, 0, w, h);
+            let mut tight = 0;
+            for _ in 0..400_000 {
+                let (a, b) = (rng.next_vec2(), rng.next_vec2());
+                let n = direction_at(1.0 - 2.0 * a.y, TAU * a.x);
+                let d = direction_at(1.0 - 2.0 * b.y, TAU * b.x);
+                let (i, j) = direction_to_texel(d, w, h);
+                let c = g.bounds[NormalCell::of(n).index() * g.blocks() + g.block_of(i, j)];
+                let cos = n.dot(d).max(0.0);
+                assert!(
+                    cos <= c + 1e-6,
+                    "{w}x{h}: n {n} d {d}: cos {cos} > bound {c}"
+                );
+                tight += usize::from(c - cos < 0.3);
+            }
+            // And, with a full grid of blocks, tight enough to matter.
+            assert!(
+                g.bx < BLOCK_COLUMNS || tight > 300_000,
+                "{w}x{h}: only {tight} of 400000 within 0.3"
+            );
+        }
+    }
+
+    #[test]
+    fn a_batch_draws_the_texels_drawn_one_by_one() {
+        let (w, h) = (96u32, 40u32);
+        let texels = (0..w * h)
+            .map(|k| Vec3::new(1.0 + (k % 13) as f32, (k % 5) as f32, 0.5))
+            .collect();
+        let frame = EnvFrame::new(0, 0.0, w, h, texels);
+        let solid: Vec<f64> = (0..h)
+            .map(|j| crate::sampling::latlong::row_solid_angle(j, h) as f64)
+            .collect();
+        let mut tables = CosineTables::default();
+        tables.rebuild(&frame, &solid);
+        let mut rng = SampleRng::new(3, 0, 0, 0);
+        for _ in 0..500 {
+            let a = rng.next_vec2();
+            let us: Vec<Vec2> = (0..BATCH).map(|_| rng.next_vec2()).collect();
+            // Half the batches share one cell, as a point's samples do; the rest mix them.
+            let cell_at = |d: Vec2| NormalCell::of(direction_at(1.0 - 2.0 * d.y, TAU * d.x));
+            let cells: Vec<NormalCell> = (0..BATCH)
+                .map(|_| {
+                    if a.x < 0.5 {
+                        cell_at(a)
+                    } else {
+                        cell_at(rng.next_vec2())
+                    }
+                })
+                .collect();
+            let mut out = [None; BATCH];
+            tables.sample_texels(&cells, &us, &mut out);
+            for ((u, o), cell) in us.iter().zip(out).zip(&cells) {
+                assert_eq!(o, tables.sample_texel(*cell, *u));
+            }
+        }
+    }
+
+    #[test]
+    fn search_finds_the_bin_and_the_position_in_it() {
+        let cdf = [0.25f32, 0.25, 0.75, 1.0];
+        assert_eq!(search(&cdf, 0.0), (0, 0.0));
+        assert_eq!(search(&cdf, 0.125), (0, 0.5));
+        assert_eq!(search(&cdf, 0.25), (2, 0.0));
+        assert_eq!(search(&cdf, 0.5), (2, 0.5));
+        assert_eq!(search(&cdf, 0.875), (3, 0.5));
+    }
+}
