@@ -16,6 +16,12 @@
 //! points (the BRDF's lobe choice stays independent); with [`LightSampler::Independent`] every
 //! sample has its own stream.
 //!
+//! When the frame's distribution has the cosine-bounded tables (`--env-cosine`,
+//! [`crate::sampling::cosine`]), `p_e` is theirs for the shading normal's cell, for the
+//! environment's samples and for the BRDF samples' weights alike. A pixel's environment samples
+//! are drawn together across its points ([`PixelDraws`]), the same samples each point would draw
+//! alone.
+//!
 //! ## References
 //! E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
 //! SIGGRAPH 1995.
