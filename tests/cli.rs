@@ -117,6 +117,21 @@ fn env_cosine_renders_on_the_cpu_and_is_refused_on_the_gpu() {
         .find(|(n, _)| n == "dynibl.methodOptions")
         .map(|(_, v)| v.clone());
     assert_eq!(options.as_deref(), Some("env cosine"));
+    // The flag reaches the sampler: the same render without it draws other samples.
+    let plain_exr = dir.path().join("p.%04d.exr");
+    let mut plain: Vec<&str> = base
+        .iter()
+        .copied()
+        .filter(|a| *a != "--env-cosine")
+        .collect();
+    *plain.last_mut().unwrap() = plain_exr.to_str().unwrap();
+    let o = dynibl(&plain);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (a, b) = (
+        read_exr(dir.path().join("c.0000.exr")).unwrap(),
+        read_exr(dir.path().join("p.0000.exr")).unwrap(),
+    );
+    assert_ne!(a.texels(), b.texels());
     // The GPU has no kernel for the tables: an error naming the flag, before any work.
     let gpu_dir = tempfile::tempdir().unwrap();
     let gpu_exr = gpu_dir.path().join("g.%04d.exr");

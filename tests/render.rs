@@ -3,13 +3,17 @@
 
 use dynibl::brdf::{Brdf, Material, ShadingBasis};
 use dynibl::estimator::bir::{self, CandidateSource};
+use dynibl::estimator::per_frame::PerFrame;
 use dynibl::estimator::{
-    EstimatorConfig, FrameInput, LightSampler, PointEstimate, SurfacePoint, per_frame,
+    Estimator, EstimatorConfig, FrameInput, LightSampler, Method, PointEstimate, ShadingPoint,
+    ShadingPoints, SurfacePoint, per_frame,
 };
 use dynibl::frame::EnvFrame;
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions};
 use dynibl::scene::bvh::Bvh;
 use dynibl::scene::mesh::TriangleMesh;
+use dynibl::scene::{LoadOptions, Scene};
+use dynibl::tile::Region;
 use glam::{Vec2, Vec3};
 
 mod common;
@@ -443,6 +447,91 @@ fn cosine_tables_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
                     luminance(var),
                     luminance(plain_var)
                 );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_frame_is_its_points_estimated_one_by_one() {
+    // `PerFrame::render` draws a pixel's environment samples together across its points; the
+    // frame must be, bit for bit, every point estimated alone and averaged per pixel: with and
+    // without the cosine-bounded tables, with independent samples and nets, env and MIS, over
+    // the whole image and over a region (whose keys are not its indices).
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((24, 16)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let env = common::spinning_hdri("sunset.exr", 0.0, 1).remove(0);
+    const PER_PIXEL: u32 = 3;
+    for cosine in [false, true] {
+        let dist = EnvDistribution::with_options(
+            &env,
+            EnvDistributionOptions {
+                cosine,
+                ..Default::default()
+            },
+        );
+        let input = FrameInput {
+            env: &env,
+            distribution: &dist,
+            position: 3,
+        };
+        for (method, split) in [(Method::Env, (3, 0)), (Method::Mis, (2, 1))] {
+            for sampler in [LightSampler::Independent, LightSampler::Sobol] {
+                let config = EstimatorConfig {
+                    spp: 3,
+                    seed: 7,
+                    sampler,
+                    ..EstimatorConfig::default()
+                };
+                for region in [
+                    Region::full(24, 16),
+                    Region {
+                        x0: 5,
+                        y0: 3,
+                        x1: 17,
+                        y1: 11,
+                    },
+                ] {
+                    let points = ShadingPoints::build_region(&scene, PER_PIXEL, region).unwrap();
+                    let (frame, _) =
+                        PerFrame::new(method, config).render(&points, scene.bvh(), &input);
+                    let w = points.width() as usize;
+                    let mut surfaces = 0;
+                    for (pixel, value) in frame.pixels.iter().enumerate() {
+                        let (x, y) = (pixel % w, pixel / w);
+                        let mut sum = Vec3::ZERO;
+                        for k in 0..PER_PIXEL as usize {
+                            sum += match &points.points()[pixel * PER_PIXEL as usize + k] {
+                                ShadingPoint::Background(dir) => env.radiance(*dir),
+                                ShadingPoint::Surface(p) => {
+                                    surfaces += 1;
+                                    let key = (points.pixel_key(x, y, k), PER_PIXEL);
+                                    per_frame::estimate_point(
+                                        p,
+                                        scene.bvh(),
+                                        &input,
+                                        &config,
+                                        key,
+                                        split,
+                                    )
+                                    .radiance
+                                }
+                            };
+                        }
+                        assert_eq!(
+                            *value,
+                            sum / PER_PIXEL as f32,
+                            "cosine {cosine}, {method:?}, {sampler:?}, region {region}, pixel ({x}, {y})"
+                        );
+                    }
+                    assert!(surfaces > 0);
+                }
             }
         }
     }

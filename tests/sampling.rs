@@ -16,9 +16,9 @@ use std::f64::consts::PI;
 mod common;
 
 /// Every chi-square test in this file: 8 environment fits (2 maps × 2 samplers × plain and
-/// compensated), 6 of the cosine-bounded tables (2 maps × 3 normals), Distribution2D,
+/// compensated), 9 of the cosine-bounded tables (3 maps × 3 normals), Distribution2D,
 /// AliasTable2D, AliasTable and Distribution1D.
-const CHI2_TESTS: u32 = 18;
+const CHI2_TESTS: u32 = 21;
 /// The false-alarm probability of the whole file.
 const ALPHA_TOTAL: f64 = 0.01;
 
@@ -272,6 +272,8 @@ fn cosine_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
 fn cosine_tables_chi_square() {
     cosine_chi_square("smooth 200x100", &smooth_map(200, 100), 5);
     cosine_chi_square("sun", &sun_map(MAP_W, MAP_H, SUN), 6);
+    // All zero, on fewer texels than blocks: weights by solid angle within the bounds.
+    cosine_chi_square("zero 40x20", &EnvFrame::constant(40, 20, Vec3::ZERO), 7);
 }
 
 #[test]

@@ -298,8 +298,8 @@ pub struct EstimatorArgs {
     #[arg(long, value_enum, default_value_t = SamplerArg::Independent, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
     pub sampler: SamplerArg,
     /// Environment samples of env and mis drawn in proportion to the luminance times a bound on
-    /// the cosine at the shading normal (product sampling by cells of normals: none below a
-    /// diffuse point's horizon, much less noise; unbiased). On the CPU.
+    /// the cosine at the shading normal (product sampling by cells of normals: few samples below
+    /// a diffuse point's horizon, much less noise; unbiased). On the CPU.
     #[arg(long, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
     pub env_cosine: bool,
     /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
@@ -597,8 +597,8 @@ impl RenderOptions {
     }
 
     /// The options of the chosen method that shape its images beyond the budget and seed, as
-    /// text (empty for the per-frame methods), so that `dynibl assemble` can check that tiles
-    /// were rendered alike.
+    /// text (for the per-frame methods, a sampler other than the default and `--env-cosine`),
+    /// so that `dynibl assemble` can check that tiles were rendered alike.
     fn method_options(&self) -> String {
         let config = self.estimator_config();
         match self.method {
@@ -609,7 +609,7 @@ impl RenderOptions {
                 if config.sampler != LightSampler::default() {
                     options.push(format!("sampler {:?}", config.sampler));
                 }
-                if self.estimator.env_cosine && self.method != Method::Brdf {
+                if self.env_cosine() {
                     options.push("env cosine".to_string());
                 }
                 options.join(", ")
@@ -688,6 +688,13 @@ impl RenderOptions {
         }
     }
 
+    /// Whether the environment samples come from the cosine-bounded tables: `--env-cosine`
+    /// with a method that samples the environment per frame (`env`, `mis`); the other methods
+    /// never read them, so they are not built.
+    pub fn env_cosine(&self) -> bool {
+        self.estimator.env_cosine && matches!(self.method, Method::Env | Method::Mis)
+    }
+
     /// The distribution options of the chosen sampler.
     pub fn distribution_options(&self) -> EnvDistributionOptions {
         EnvDistributionOptions {
@@ -695,7 +702,7 @@ impl RenderOptions {
                 EnvSampler::Alias => SamplerKind::Alias,
                 EnvSampler::Binary => SamplerKind::BinarySearch,
             },
-            cosine: self.estimator.env_cosine,
+            cosine: self.env_cosine(),
             ..Default::default()
         }
     }

@@ -328,7 +328,13 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     // Every method's device is known before any work: `gpu` and a method without a kernel
     // fail here, `auto` says once per such method that it runs on the CPU.
     let mut any_on_gpu = false;
-    let device = device::cosine_device(a.device, a.estimator.env_cosine)?;
+    let samples_tables = specs.iter().any(|s| {
+        matches!(
+            s.method,
+            dynibl::estimator::Method::Env | dynibl::estimator::Method::Mis
+        )
+    });
+    let device = device::cosine_device(a.device, a.estimator.env_cosine && samples_tables)?;
     for spec in &specs {
         any_on_gpu |= device::method_on_gpu(device, spec.method, "evaluating it")?;
     }

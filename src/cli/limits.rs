@@ -46,6 +46,8 @@ pub struct RenderMemory {
     pub method: Method,
     /// Texels of an environment frame, if known before the first frame.
     pub env_texels: Option<u64>,
+    /// Whether the distribution also builds the cosine-bounded tables (`--env-cosine`).
+    pub env_cosine: bool,
     /// Frames alive at once (in queues and stages).
     pub frames_in_flight: u64,
     /// Frames the smoother holds for its window (0 for other methods).
@@ -81,7 +83,12 @@ impl RenderMemory {
         let frames = self.frames_in_flight.max(1) + 2;
         let image = pixels * size(size_of::<Vec3>()) * 2;
         // The frame, its filtered and rotated copies and the distribution's tables.
-        let env = self.env_texels.unwrap_or(0) * (3 * size(size_of::<Vec3>()) + 32);
+        let cosine = if self.env_cosine {
+            dynibl::sampling::cosine::CosineTables::bytes(self.env_texels.unwrap_or(0))
+        } else {
+            0
+        };
+        let env = self.env_texels.unwrap_or(0) * (3 * size(size_of::<Vec3>()) + 32) + cosine;
         // The smoother's held frames: its per-point and per-texel state and the image each
         // becomes, plus the map and mean it carries between blocks.
         let held = if self.held_frames == 0 {
@@ -183,6 +190,7 @@ mod tests {
             spp: 4,
             method: Method::Mis,
             env_texels: Some(1024 * 512),
+            env_cosine: false,
             frames_in_flight: 1,
             held_frames: 0,
         };
@@ -191,6 +199,11 @@ mod tests {
             ..base
         };
         assert!(pf.bytes() > base.bytes());
+        let cosine = RenderMemory {
+            env_cosine: true,
+            ..base
+        };
+        assert!(cosine.bytes() > base.bytes() + 4 * 1024 * 512);
         // Each frame the smoother holds costs at least its points' and texels' state.
         let smoother = |held| RenderMemory {
             method: Method::Smoother,

@@ -251,7 +251,7 @@ impl RenderPath<'_> {
         let region = r.region(image)?;
         let size = (region.width(), region.height());
         let device = tile_device(r.device, region.is_full(image.0, image.1))?;
-        let device = super::device::cosine_device(device, r.estimator.env_cosine)?;
+        let device = super::device::cosine_device(device, r.env_cosine())?;
         let Environment {
             source,
             mut inputs,
@@ -284,6 +284,7 @@ impl RenderPath<'_> {
             spp: r.spp,
             method: r.method,
             env_texels,
+            env_cosine: r.env_cosine(),
             frames_in_flight: schedule.frames_in_flight(),
             held_frames: window.unwrap_or(0),
         };

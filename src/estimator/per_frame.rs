@@ -207,6 +207,10 @@ fn estimate_drawn(
             }
         };
         for &(wi_world, pdf_env, l) in samples {
+            if pdf_env <= 0.0 && l == Vec3::ZERO {
+                // A cell that sees no radiance drew nothing (NO_SAMPLE).
+                continue;
+            }
             out.shading_samples += 1;
             let wi = p.basis.to_local(wi_world);
             if wi.z <= 0.0 {
@@ -248,6 +252,10 @@ fn estimate_drawn(
     }
     out
 }
+
+/// The most environment samples of one pixel that [`PixelDraws`] holds; beyond, each point
+/// draws its own.
+const PIXEL_DRAWS_MAX: u64 = 4096;
 
 /// The environment samples of one pixel's surface points, drawn together: batches of
 /// [`BATCH`] across the points, where each point alone would draw only its own few samples,
@@ -351,9 +359,11 @@ impl Estimator for PerFrame {
         let split = self.split();
         let per_pixel = points.per_pixel();
         let config = &self.config;
+        // Drawing a pixel's samples together pays for few samples per point; a pixel's worth of
+        // many thousands would only hold memory.
+        let together = split.0 > 0 && u64::from(per_pixel) * u64::from(split.0) <= PIXEL_DRAWS_MAX;
         render_points::<PixelDraws>(points, input, |p, index, draws| {
-            let drawn =
-                (split.0 > 0).then(|| draws.of_point(points, input, config, index, split.0));
+            let drawn = together.then(|| draws.of_point(points, input, config, index, split.0));
             estimate_drawn(p, bvh, input, config, (index, per_pixel), split, drawn)
         })
     }

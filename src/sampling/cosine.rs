@@ -31,7 +31,8 @@
 //!
 //! the plain distribution's density times the block's bound, renormalised. It is positive
 //! wherever the integrand `f L cos V` can be (`c_kb > 0` wherever a normal of the cell sees
-//! the block above its horizon, and `L̄ > 0` wherever the radiance is not zero), so the
+//! the block above its horizon, and `L̄ > 0` wherever the radiance is not zero, up to the
+//! subnormal luminance the plain distribution also counts as zero), so the
 //! estimators that use it stay unbiased; and the ratio `cos / c_kb ≤ 1` keeps the weights of a
 //! diffuse point bounded by the normaliser. A block that no normal of the cell can see is never
 //! drawn. An all-zero map gives weights `ΔΩ_t` (uniform in solid angle within the bound).
@@ -70,8 +71,8 @@ const BOUNDARY_POINTS: u32 = 24;
 pub struct NormalCell(u32);
 
 impl NormalCell {
-    /// The cell of unit normal `n` (a non-finite normal gets cell 0, whose bound is as safe as
-    /// any other's for the directions it is used with).
+    /// The cell of unit normal `n` (shading normals are finite unit vectors; a non-finite one
+    /// still gets a cell, not a panic).
     #[inline]
     pub fn of(n: Vec3) -> Self {
         let p = oct_encode(n);
@@ -124,8 +125,9 @@ fn angle(a: Vec3, b: Vec3) -> f32 {
 /// The half-angle of a cone around `axis` that holds the region bounded by the closed curve
 /// `boundary`, sampled densely: the farthest sample plus the largest gap between neighbours
 /// (a point of the curve between two samples is closer than that to one of them) and a
-/// rounding margin. The farthest point of a region smaller than a hemisphere around `axis`
-/// lies on its boundary.
+/// rounding margin. The farthest point of a region that does not hold `−axis` lies on its
+/// boundary; a region that does (a block a full band wide) has `−axis` on its sampled seam, so
+/// the half-angle reaches π and the bound is 1.
 fn cone_half_angle(axis: Vec3, boundary: &[Vec3]) -> f32 {
     let far = boundary.iter().map(|&d| angle(axis, d)).fold(0.0, f32::max);
     let gap = boundary
@@ -300,8 +302,9 @@ fn normalised_cdf(weights: impl Iterator<Item = f64> + Clone, cdf: &mut [f32]) -
     total
 }
 
-/// The cosine-bounded tables of one environment frame (see the module documentation).
-#[derive(Clone, Debug, Default)]
+/// The cosine-bounded tables of one environment frame (see the module documentation), built
+/// by an [`super::env::EnvDistribution`] whose options ask for them.
+#[derive(Clone, Debug)]
 pub struct CosineTables {
     geometry: Geometry,
     /// All-zero map: every texel weighs its solid angle alone.
@@ -322,6 +325,29 @@ pub struct CosineTables {
 }
 
 impl CosineTables {
+    /// Tables not built yet, for [`Self::rebuild`].
+    pub(crate) fn empty() -> Self {
+        CosineTables {
+            geometry: Geometry::default(),
+            uniform: false,
+            texel_cdf: Vec::new(),
+            row_cdf: Vec::new(),
+            block_mass: Vec::new(),
+            cell_rows: Vec::new(),
+            cell_columns: Vec::new(),
+            inv_sum: Vec::new(),
+        }
+    }
+
+    /// An upper bound of the bytes the tables of a map of `texels` texels hold: a CDF entry
+    /// per texel, and the cells' bounds and CDFs over at most 64 × 32 blocks.
+    pub fn bytes(texels: u64) -> u64 {
+        let cells = u64::from(NORMAL_GRID * NORMAL_GRID);
+        let blocks = u64::from(BLOCK_COLUMNS * BLOCK_ROWS);
+        let f32_size = size_of::<f32>() as u64;
+        texels * f32_size + 2 * cells * blocks * f32_size + blocks * (f32_size + 16)
+    }
+
     /// Rebuilds the tables for `frame`, whose rows have texel solid angles
     /// `texel_solid_angle` (`ΔΩ_j`, one per row), reusing their memory.
     pub(crate) fn rebuild(&mut self, frame: &EnvFrame, texel_solid_angle: &[f64]) {
@@ -332,7 +358,7 @@ impl CosineTables {
         }
         let g = &self.geometry;
         let (bx, by) = (g.bx as usize, g.by as usize);
-        self.texel_cdf.resize((w * h) as usize, 0.0);
+        self.texel_cdf.resize(w as usize * h as usize, 0.0);
         // Per row, each block's luminance sum, from one pass over the texels.
         let mut segments = vec![0.0f64; h as usize * bx];
         let build_rows = |texel_cdf: &mut [f32], segments: &mut [f64], uniform: bool| {
@@ -548,7 +574,7 @@ mod tests {
         let solid: Vec<f64> = (0..h)
             .map(|j| crate::sampling::latlong::row_solid_angle(j, h) as f64)
             .collect();
-        let mut tables = CosineTables::default();
+        let mut tables = CosineTables::empty();
         tables.rebuild(&frame, &solid);
         let mut rng = SampleRng::new(3, 0, 0, 0);
         for _ in 0..500 {
@@ -569,6 +595,88 @@ mod tests {
             tables.sample_texels(&cells, &us, &mut out);
             for ((u, o), cell) in us.iter().zip(out).zip(&cells) {
                 assert_eq!(o, tables.sample_texel(*cell, *u));
+            }
+        }
+    }
+
+    /// The bounds at the extremes the random test rarely reaches: normals along every cell's
+    /// boundary and corners against directions at every block's corners and edge midpoints.
+    #[test]
+    fn bounds_hold_at_the_edges_of_cells_and_blocks() {
+        let (w, h) = (256u32, 128u32);
+        let g = Geometry::new(w, h);
+        let side = 2.0 / NORMAL_GRID as f32;
+        let mut normals = Vec::new();
+        for k in 0..NORMAL_GRID * NORMAL_GRID {
+            let (ci, cj) = (k % NORMAL_GRID, k / NORMAL_GRID);
+            let x = (-1.0 + side * ci as f32, -1.0 + side * (ci + 1) as f32);
+            let y = (-1.0 + side * cj as f32, -1.0 + side * (cj + 1) as f32);
+            // Just inside the cell, so that the normal falls in it.
+            let e = 1e-4;
+            for p in rectangle_boundary((x.0 + e, x.1 - e), (y.0 + e, y.1 - e), |a, b| {
+                oct_decode(Vec2::new(a, b))
+            }) {
+                assert_eq!(NormalCell::of(p).index() as u32, k, "{p}");
+                normals.push(p);
+            }
+        }
+        let mut checked = 0u64;
+        for br in 0..g.by as usize {
+            for bc in 0..g.bx as usize {
+                let (c0, c1) = (g.col_edges[bc] as f32, g.col_edges[bc + 1] as f32);
+                let (r0, r1) = (g.row_edges[br] as f32, g.row_edges[br + 1] as f32);
+                let e = 1e-3;
+                for (u, v) in [
+                    (c0 + e, r0 + e),
+                    (c1 - e, r0 + e),
+                    (c0 + e, r1 - e),
+                    (c1 - e, r1 - e),
+                    (0.5 * (c0 + c1), r0 + e),
+                    (0.5 * (c0 + c1), r1 - e),
+                ] {
+                    let d = direction_at((PI * v / h as f32).cos(), TAU * u / w as f32);
+                    let (i, j) = direction_to_texel(d, w, h);
+                    let block = g.block_of(i, j);
+                    for &n in &normals {
+                        let c = g.bounds[NormalCell::of(n).index() * g.blocks() + block];
+                        assert!(n.dot(d) <= c + 1e-5, "n {n} d {d}: cos {} > {c}", n.dot(d));
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 1_000_000);
+    }
+
+    #[test]
+    fn rebuilt_tables_equal_fresh_ones() {
+        let (w, h) = (96u32, 40u32);
+        let frame = |s: u32| {
+            let texels = (0..w * h)
+                .map(|k| Vec3::new(1.0 + ((k + s) % 13) as f32, ((k * s) % 5) as f32, 0.5))
+                .collect();
+            EnvFrame::new(0, 0.0, w, h, texels)
+        };
+        let solid: Vec<f64> = (0..h)
+            .map(|j| crate::sampling::latlong::row_solid_angle(j, h) as f64)
+            .collect();
+        let (mut reused, mut fresh) = (CosineTables::empty(), CosineTables::empty());
+        reused.rebuild(&frame(1), &solid);
+        reused.rebuild(&frame(2), &solid);
+        fresh.rebuild(&frame(2), &solid);
+        let mut rng = SampleRng::new(4, 0, 0, 0);
+        for _ in 0..2000 {
+            let (a, u) = (rng.next_vec2(), rng.next_vec2());
+            let cell = NormalCell::of(direction_at(1.0 - 2.0 * a.y, TAU * a.x));
+            let t = fresh.sample_texel(cell, u);
+            assert_eq!(reused.sample_texel(cell, u), t);
+            if let Some((i, j, _)) = t {
+                let r = frame(2).texel(i as u32, j as u32);
+                let texel = (i as u32, j as u32);
+                assert_eq!(
+                    reused.texel_pdf(cell, texel, r),
+                    fresh.texel_pdf(cell, texel, r)
+                );
             }
         }
     }

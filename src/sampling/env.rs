@@ -73,7 +73,8 @@ pub struct EnvDistributionOptions {
 pub struct EnvSample {
     /// The unit direction `wi` towards the environment.
     pub direction: Vec3,
-    /// The density of `direction` in solid angle (equal to [`EnvDistribution::pdf`] of it).
+    /// The density of `direction` in solid angle: [`EnvDistribution::pdf`] of it, or, for a
+    /// sample of the cosine-bounded tables, [`EnvDistribution::cosine_pdf`].
     pub pdf: f32,
     /// The radiance of the texel `direction` falls in (equal to [`EnvFrame::radiance`] of it).
     pub radiance: Vec3,
@@ -331,7 +332,9 @@ impl EnvDistribution {
             self.cosine = None;
             return;
         }
-        let tables = self.cosine.get_or_insert_with(Default::default);
+        let tables = self
+            .cosine
+            .get_or_insert_with(|| Box::new(CosineTables::empty()));
         tables.rebuild(&self.frame, &self.rows.texel_solid_angle);
     }
 
