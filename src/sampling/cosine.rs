@@ -438,22 +438,7 @@ impl CosineTables {
     /// position inside it; `None` when no direction the cell can see has radiance.
     #[inline]
     pub fn sample_texel(&self, cell: NormalCell, u: Vec2) -> Option<(usize, usize, Vec2)> {
-        let g = &self.geometry;
-        let (bx, by, k) = (g.bx as usize, g.by as usize, cell.index());
-        if self.inv_sum[k] <= 0.0 {
-            return None;
-        }
-        let (br, uy) = search(&self.cell_rows[k * by..(k + 1) * by], u.y);
-        let columns = (k * by + br) * bx;
-        let (bc, ux) = search(&self.cell_columns[columns..columns + bx], u.x);
-        let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
-        let rows = bc * g.height as usize;
-        let (dj, fy) = search(&self.row_cdf[rows + r0..rows + r1], uy);
-        let j = r0 + dj;
-        let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
-        let texels = j * g.width as usize;
-        let (di, fx) = search(&self.texel_cdf[texels + c0..texels + c1], ux);
-        Some((c0 + di, j, Vec2::new(fx, fy)))
+        self.block_and_row(cell, u).map(|drawn| self.column(drawn))
     }
 
     /// [`Self::sample_texel`] for each of `us` (at most [`BATCH`]) with the cell of the same
@@ -465,32 +450,43 @@ impl CosineTables {
         us: &[Vec2],
         out: &mut [Option<(usize, usize, Vec2)>],
     ) {
-        let g = &self.geometry;
-        let (bx, by) = (g.bx as usize, g.by as usize);
         // The block and the row, from tables small enough to stay in cache.
         let mut drawn = [None; BATCH];
         for ((d, &u), &cell) in drawn.iter_mut().zip(us).zip(cells) {
-            let k = cell.index();
-            if self.inv_sum[k] <= 0.0 {
-                continue;
-            }
-            let (br, uy) = search(&self.cell_rows[k * by..(k + 1) * by], u.y);
-            let columns = (k * by + br) * bx;
-            let (bc, ux) = search(&self.cell_columns[columns..columns + bx], u.x);
-            let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
-            let rows = bc * g.height as usize;
-            let (dj, fy) = search(&self.row_cdf[rows + r0..rows + r1], uy);
-            *d = Some((bc, r0 + dj, ux, fy));
+            *d = self.block_and_row(cell, u);
         }
         // The column, from the map-sized table: one cache line per block row, loaded together.
         for (o, d) in out.iter_mut().zip(&drawn[..us.len()]) {
-            *o = d.map(|(bc, j, ux, fy)| {
-                let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
-                let texels = j * g.width as usize;
-                let (di, fx) = search(&self.texel_cdf[texels + c0..texels + c1], ux);
-                (c0 + di, j, Vec2::new(fx, fy))
-            });
+            *o = d.map(|d| self.column(d));
         }
+    }
+
+    /// The first three levels of a draw: the block (its row, then its column) and the texel
+    /// row inside it, as `(block column, texel row, what is left of u.x, position in the row)`.
+    #[inline]
+    fn block_and_row(&self, cell: NormalCell, u: Vec2) -> Option<(usize, usize, f32, f32)> {
+        let g = &self.geometry;
+        let (bx, by, k) = (g.bx as usize, g.by as usize, cell.index());
+        if self.inv_sum[k] <= 0.0 {
+            return None;
+        }
+        let (br, uy) = search(&self.cell_rows[k * by..(k + 1) * by], u.y);
+        let columns = (k * by + br) * bx;
+        let (bc, ux) = search(&self.cell_columns[columns..columns + bx], u.x);
+        let (r0, r1) = (g.row_edges[br] as usize, g.row_edges[br + 1] as usize);
+        let rows = bc * g.height as usize;
+        let (dj, fy) = search(&self.row_cdf[rows + r0..rows + r1], uy);
+        Some((bc, r0 + dj, ux, fy))
+    }
+
+    /// The last level: the texel column inside the block's row, and the texel.
+    #[inline]
+    fn column(&self, (bc, j, ux, fy): (usize, usize, f32, f32)) -> (usize, usize, Vec2) {
+        let g = &self.geometry;
+        let (c0, c1) = (g.col_edges[bc] as usize, g.col_edges[bc + 1] as usize);
+        let texels = j * g.width as usize;
+        let (di, fx) = search(&self.texel_cdf[texels + c0..texels + c1], ux);
+        (c0 + di, j, Vec2::new(fx, fy))
     }
 
     /// The density in solid angle, for a normal of `cell`, inside texel `(i, j)` of radiance
