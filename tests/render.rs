@@ -73,17 +73,24 @@ fn mean_and_error(
     spp: u32,
     runs: u32,
 ) -> (Vec3, Vec3) {
-    let mut sum = Vec3::ZERO;
-    let mut sum2 = Vec3::ZERO;
-    for seed in 0..runs {
-        let v = estimate(which, p, bvh, input, spp, seed).radiance;
+    let (mean, var) = mean_and_variance(runs, |seed| {
+        estimate(which, p, bvh, input, spp, seed).radiance
+    });
+    (mean, (var / runs as f32).powf(0.5))
+}
+
+/// The mean of `sample(k)` over `k = 0..n` and its unbiased sample variance, per channel.
+fn mean_and_variance(n: u32, mut sample: impl FnMut(u32) -> Vec3) -> (Vec3, Vec3) {
+    let (mut sum, mut sum2) = (Vec3::ZERO, Vec3::ZERO);
+    for k in 0..n {
+        let v = sample(k);
         sum += v;
         sum2 += v * v;
     }
-    let n = runs as f32;
+    let n = n as f32;
     let mean = sum / n;
     let var = (sum2 / n - mean * mean).max(Vec3::ZERO) * (n / (n - 1.0));
-    (mean, (var / n).powf(0.5))
+    (mean, var)
 }
 
 fn empty_bvh() -> Bvh {
@@ -300,28 +307,22 @@ fn sobol_nets_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
         let (reference, ref_err) = mean_and_error(Which::Mis, p, &bvh, &input, 256, 2000);
         let mut stats = Vec::new();
         for sampler in [LightSampler::Independent, LightSampler::Sobol] {
-            let (mut sum, mut sum2) = (Vec3::ZERO, Vec3::ZERO);
-            for seed in 0..SEEDS {
+            let (mean, var) = mean_and_variance(SEEDS, |seed| {
                 let config = EstimatorConfig {
                     spp: 4,
                     seed: 1000 + seed,
                     sampler,
                     ..EstimatorConfig::default()
                 };
-                let pixel = (0..PER_PIXEL)
+                (0..PER_PIXEL)
                     .map(|k| {
                         per_frame::estimate_point(p, &bvh, &input, &config, (k, PER_PIXEL), (2, 2))
                             .radiance
                     })
                     .sum::<Vec3>()
-                    / PER_PIXEL as f32;
-                sum += pixel;
-                sum2 += pixel * pixel;
-            }
-            let s = SEEDS as f32;
-            let mean = sum / s;
-            let var = (sum2 / s - mean * mean).max(Vec3::ZERO) * (s / (s - 1.0));
-            let err = (var / s).powf(0.5);
+                    / PER_PIXEL as f32
+            });
+            let err = (var / SEEDS as f32).powf(0.5);
             let combined = (err * err + ref_err * ref_err).powf(0.5);
             let resolution = 5.0 * luminance(combined) / luminance(reference);
             eprintln!(
@@ -401,21 +402,14 @@ fn cosine_tables_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
     const SEEDS: u32 = 8000;
     let luminance = |v: Vec3| v.dot(Vec3::new(0.2126, 0.7152, 0.0722));
     let run = |p: &SurfacePoint, input: &FrameInput<'_>, split: (u32, u32)| {
-        let (mut sum, mut sum2) = (Vec3::ZERO, Vec3::ZERO);
-        for seed in 0..SEEDS {
+        mean_and_variance(SEEDS, |seed| {
             let config = EstimatorConfig {
                 spp: split.0 + split.1,
                 seed: 5000 + seed,
                 ..EstimatorConfig::default()
             };
-            let v = per_frame::estimate_point(p, &bvh, input, &config, (0, 1), split).radiance;
-            sum += v;
-            sum2 += v * v;
-        }
-        let s = SEEDS as f32;
-        let mean = sum / s;
-        let var = (sum2 / s - mean * mean).max(Vec3::ZERO) * (s / (s - 1.0));
-        (mean, var)
+            per_frame::estimate_point(p, &bvh, input, &config, (0, 1), split).radiance
+        })
     };
     for (n, (p, diffuse)) in points.iter().enumerate() {
         let (reference, ref_err) = mean_and_error(Which::Mis, p, &bvh, &input(&plain), 256, 4000);

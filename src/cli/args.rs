@@ -556,6 +556,14 @@ pub enum EnvSampler {
 }
 
 impl EnvSampler {
+    /// The distribution's sampler this names.
+    pub fn kind(self) -> SamplerKind {
+        match self {
+            EnvSampler::Alias => SamplerKind::Alias,
+            EnvSampler::Binary => SamplerKind::BinarySearch,
+        }
+    }
+
     /// The default for light samples drawn by `sampler`: the alias tables for independent
     /// uniforms (O(1) per sample); the binary search for a Sobol' net, since only a monotone
     /// map keeps the net's stratification (the alias method sends neighbouring uniforms to a
@@ -698,10 +706,7 @@ impl RenderOptions {
     /// The distribution options of the chosen sampler.
     pub fn distribution_options(&self) -> EnvDistributionOptions {
         EnvDistributionOptions {
-            sampler: match self.env_sampler() {
-                EnvSampler::Alias => SamplerKind::Alias,
-                EnvSampler::Binary => SamplerKind::BinarySearch,
-            },
+            sampler: self.env_sampler().kind(),
             cosine: self.env_cosine(),
             ..Default::default()
         }

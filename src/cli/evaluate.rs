@@ -371,12 +371,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
             a.estimator.env_cosine,
         ) {
             (EnvSampler::Alias, false) => distributions,
-            (EnvSampler::Alias, true) => {
-                evaluation::distributions(&frames, SamplerKind::Alias, true)
-            }
-            (EnvSampler::Binary, cosine) => {
-                evaluation::distributions(&frames, SamplerKind::BinarySearch, cosine)
-            }
+            (sampler, cosine) => evaluation::distributions(&frames, sampler.kind(), cosine),
         },
         reference: &reference,
         seeds: a.seeds,

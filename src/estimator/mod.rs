@@ -160,23 +160,11 @@ impl FrameInput<'_> {
         }
     }
 
-    /// A direction drawn from the distribution's cosine-bounded tables for a shading normal of
-    /// `cell`, with their pdf and the environment's radiance from it; `None` when the cell sees
-    /// no radiance. The distribution must have the tables
-    /// ([`EnvDistribution::has_cosine`]).
-    #[inline]
-    pub fn sample_env_cosine(
-        &self,
-        cell: crate::sampling::cosine::NormalCell,
-        u: glam::Vec2,
-    ) -> Option<(Vec3, f32, Vec3)> {
-        let s = self.distribution.sample_cosine(cell, u)?;
-        Some(self.env_sample_parts(&s))
-    }
-
-    /// [`Self::sample_env_cosine`] for each of `us` (at most [`crate::sampling::env::BATCH`])
-    /// with the cell of the same index in `cells`, written to `out`, their lookups overlapped;
-    /// a draw whose cell has no radiance is written as a zero pdf and radiance.
+    /// Directions drawn from the distribution's cosine-bounded tables, for each of `us` (at
+    /// most [`crate::sampling::env::BATCH`]) with the shading normal's cell of the same index
+    /// in `cells`, written to `out` with their pdf and the environment's radiance, their lookups
+    /// overlapped; a draw whose cell sees no radiance is written as [`NO_ENV_SAMPLE`]. The
+    /// distribution must have the tables ([`EnvDistribution::has_cosine`]).
     #[inline]
     pub fn sample_env_cosine_batch(
         &self,
@@ -190,7 +178,7 @@ impl FrameInput<'_> {
         for (o, s) in out.iter_mut().zip(&samples[..us.len()]) {
             *o = match s {
                 Some(s) => self.env_sample_parts(s),
-                None => (Vec3::Y, 0.0, Vec3::ZERO),
+                None => NO_ENV_SAMPLE,
             };
         }
     }
@@ -202,22 +190,12 @@ impl FrameInput<'_> {
         cell: crate::sampling::cosine::NormalCell,
         dir: Vec3,
     ) -> (Vec3, f32) {
-        if self.same_resolution() {
-            let (i, j) = crate::sampling::latlong::direction_to_texel(
-                dir,
-                self.env.width(),
-                self.env.height(),
-            );
-            (
-                self.env.texel(i, j),
-                self.distribution.cosine_texel_pdf(cell, i, j),
-            )
-        } else {
-            (
-                self.env.radiance(dir),
-                self.distribution.cosine_pdf(cell, dir),
-            )
-        }
+        let dist = self.distribution;
+        self.radiance_and(
+            dir,
+            |i, j| dist.cosine_texel_pdf(cell, i, j),
+            |d| dist.cosine_pdf(cell, d),
+        )
     }
 
     /// The environment's radiance from world direction `dir` and the environment
@@ -225,18 +203,36 @@ impl FrameInput<'_> {
     /// two share their texels.
     #[inline]
     pub fn radiance_and_pdf(&self, dir: Vec3) -> (Vec3, f32) {
+        let dist = self.distribution;
+        self.radiance_and(dir, |i, j| dist.texel_pdf(i, j), |d| dist.pdf(d))
+    }
+
+    /// The environment's radiance from `dir` and a pdf of it: `texel_pdf` of its texel where
+    /// the distribution and the environment share their texels (one mapping to a texel for
+    /// both), else `pdf` of the direction.
+    #[inline]
+    fn radiance_and(
+        &self,
+        dir: Vec3,
+        texel_pdf: impl Fn(u32, u32) -> f32,
+        pdf: impl Fn(Vec3) -> f32,
+    ) -> (Vec3, f32) {
         if self.same_resolution() {
             let (i, j) = crate::sampling::latlong::direction_to_texel(
                 dir,
                 self.env.width(),
                 self.env.height(),
             );
-            (self.env.texel(i, j), self.distribution.texel_pdf(i, j))
+            (self.env.texel(i, j), texel_pdf(i, j))
         } else {
-            (self.env.radiance(dir), self.distribution.pdf(dir))
+            (self.env.radiance(dir), pdf(dir))
         }
     }
 }
+
+/// The environment sample `(direction, pdf, radiance)` that stands for a draw with nothing to
+/// draw from (a zero pdf and radiance, which the estimators skip).
+pub(crate) const NO_ENV_SAMPLE: (Vec3, f32, Vec3) = (Vec3::Y, 0.0, Vec3::ZERO);
 
 /// Work counters of one rendered frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -19,7 +19,7 @@
 //! When the frame's distribution has the cosine-bounded tables (`--env-cosine`,
 //! [`crate::sampling::cosine`]), `p_e` is theirs for the shading normal's cell, for the
 //! environment's samples and for the BRDF samples' weights alike. A pixel's environment samples
-//! are drawn together across its points ([`PixelDraws`]), the same samples each point would draw
+//! are drawn together across its points ([`EnvDraws`]), the same samples each point would draw
 //! alone.
 //!
 //! ## References
@@ -27,8 +27,8 @@
 //! SIGGRAPH 1995.
 
 use super::{
-    Estimator, EstimatorConfig, FrameInput, LightSampler, Method, PointEstimate, RenderStats,
-    ShadingPoint, ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
+    Estimator, EstimatorConfig, FrameInput, LightSampler, Method, NO_ENV_SAMPLE, PointEstimate,
+    RenderStats, ShadingPoint, ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
 };
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
@@ -137,34 +137,24 @@ pub fn estimate_point(
     (point, per_pixel): (u32, u32),
     (n_env, n_brdf): (u32, u32),
 ) -> PointEstimate {
-    estimate_drawn(
-        p,
-        bvh,
-        input,
-        config,
-        (point, per_pixel),
-        (n_env, n_brdf),
-        None,
-    )
+    let mut draws = EnvDraws::default();
+    let drawn = draws.of_point_alone(p, input, config, (point, per_pixel), n_env);
+    estimate_drawn(p, bvh, input, config, (point, per_pixel), n_brdf, drawn)
 }
 
-/// The environment sample `(direction, pdf, radiance)` that stands for a draw with no
-/// radiance (a zero pdf, which the estimator skips).
-const NO_SAMPLE: (Vec3, f32, Vec3) = (Vec3::Y, 0.0, Vec3::ZERO);
-
-/// [`estimate_point`], with the point's `n_env` environment samples already drawn (`drawn`,
-/// as [`PixelDraws`] draws them) or, for `None`, drawn here.
+/// [`estimate_point`] with the point's environment samples already drawn (`drawn`, one per
+/// environment sample, as [`EnvDraws`] draws them) and `n_brdf` BRDF samples.
 fn estimate_drawn(
     p: &SurfacePoint,
     bvh: &Bvh,
     input: &FrameInput<'_>,
     config: &EstimatorConfig,
     (point, per_pixel): (u32, u32),
-    (n_env, n_brdf): (u32, u32),
-    drawn: Option<&[(Vec3, f32, Vec3)]>,
+    n_brdf: u32,
+    drawn: &[(Vec3, f32, Vec3)],
 ) -> PointEstimate {
+    let n_env = drawn.len() as u32;
     let (ne, nb) = (n_env as f32, n_brdf as f32);
-    let env_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_ENV, n_env);
     let brdf_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_BRDF, n_brdf);
     let mut out = PointEstimate::default();
     // One term f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum.
@@ -177,53 +167,29 @@ fn estimate_drawn(
             out.radiance += f * l * (cos / denom);
         }
     };
-    // With the cosine-bounded tables, the environment's samples and the BRDF samples'
-    // environment pdf are those of the shading normal's cell.
+    // With the cosine-bounded tables, the BRDF samples' environment pdf is theirs for the
+    // shading normal's cell, as the environment's samples were drawn.
     let cell = input
         .distribution
         .has_cosine()
         .then(|| NormalCell::of(p.basis.normal));
-    // The environment's samples in batches, whose table lookups overlap.
-    let mut us = [Vec2::ZERO; BATCH];
-    let mut own = [NO_SAMPLE; BATCH];
-    for first in (0..n_env).step_by(BATCH) {
-        let batch = (n_env - first).min(BATCH as u32) as usize;
-        let samples = match drawn {
-            Some(drawn) => &drawn[first as usize..first as usize + batch],
-            None => {
-                for (b, u) in us[..batch].iter_mut().enumerate() {
-                    let k = first + b as u32;
-                    *u = env_uniforms.get_alone(k, (config, input, point));
-                }
-                match cell {
-                    Some(cell) => input.sample_env_cosine_batch(
-                        &[cell; BATCH][..batch],
-                        &us[..batch],
-                        &mut own,
-                    ),
-                    None => input.sample_env_batch(&us[..batch], &mut own),
-                }
-                &own[..batch]
-            }
-        };
-        for &(wi_world, pdf_env, l) in samples {
-            if pdf_env <= 0.0 && l == Vec3::ZERO {
-                // A cell that sees no radiance drew nothing (NO_SAMPLE).
-                continue;
-            }
-            out.shading_samples += 1;
-            let wi = p.basis.to_local(wi_world);
-            if wi.z <= 0.0 {
-                continue;
-            }
-            let f = p.material.eval(p.wo, wi);
-            let pdf_brdf = if nb > 0.0 {
-                p.material.pdf(p.wo, wi)
-            } else {
-                0.0
-            };
-            add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
+    for &(wi_world, pdf_env, l) in drawn {
+        if (pdf_env, l) == (NO_ENV_SAMPLE.1, NO_ENV_SAMPLE.2) {
+            // A cell that sees no radiance drew nothing.
+            continue;
         }
+        out.shading_samples += 1;
+        let wi = p.basis.to_local(wi_world);
+        if wi.z <= 0.0 {
+            continue;
+        }
+        let f = p.material.eval(p.wo, wi);
+        let pdf_brdf = if nb > 0.0 {
+            p.material.pdf(p.wo, wi)
+        } else {
+            0.0
+        };
+        add(wi_world, wi.z, f, l, ne * pdf_env + nb * pdf_brdf, &mut out);
     }
     for k in 0..n_brdf {
         let mut rng = sample_rng(config, input, point, n_env + k);
@@ -253,24 +219,25 @@ fn estimate_drawn(
     out
 }
 
-/// The most environment samples of one pixel that [`PixelDraws`] holds; beyond, each point
-/// draws its own.
+/// The most environment samples of one pixel that [`EnvDraws`] draws together; beyond, each
+/// point draws its own.
 const PIXEL_DRAWS_MAX: u64 = 4096;
 
-/// The environment samples of one pixel's surface points, drawn together: batches of
-/// [`BATCH`] across the points, where each point alone would draw only its own few samples,
-/// so that more of their table lookups overlap. The samples are those each point would draw
-/// itself, so the estimates are the same bit for bit.
+/// The environment samples of one point, or of all of one pixel's surface points together:
+/// batches of [`BATCH`] across the points, where each point alone would draw only its own few
+/// samples, so that more of their table lookups overlap. A sample depends only on its point
+/// and index, not on what it was drawn with, so the estimates are the same bit for bit.
 #[derive(Debug, Default)]
-pub struct PixelDraws {
-    /// The pixel drawn for (its first point's key divided by the points per pixel).
+pub struct EnvDraws {
+    /// The pixel drawn for (its first point's key divided by the points per pixel); `None`
+    /// after a point drawn alone.
     pixel: Option<u32>,
-    /// `n_env` samples per point of the pixel, in order (a background point's unused).
+    /// `n_env` samples per point drawn, in order (a background point's unused).
     samples: Vec<(Vec3, f32, Vec3)>,
 }
 
-impl PixelDraws {
-    /// The `n_env` environment samples of the point with key `point`, drawing its pixel's
+impl EnvDraws {
+    /// The `n_env` environment samples of the point with key `point`, drawing its whole pixel's
     /// first if they are not the pixel last drawn for.
     fn of_point(
         &mut self,
@@ -283,64 +250,83 @@ impl PixelDraws {
         let per_pixel = points.per_pixel().max(1);
         let (pixel, k) = (point / per_pixel, point % per_pixel);
         if self.pixel != Some(pixel) {
-            self.draw(points, input, config, pixel, n_env);
+            let surfaces = (0..per_pixel).filter_map(|k| {
+                let key = pixel * per_pixel + k;
+                match points.index_of_key(key).map(|i| &points.points()[i]) {
+                    Some(ShadingPoint::Surface(p)) => Some((k, key, p)),
+                    _ => None,
+                }
+            });
+            self.draw(input, config, (per_pixel, per_pixel), n_env, surfaces);
+            self.pixel = Some(pixel);
         }
         let first = (k * n_env) as usize;
         &self.samples[first..first + n_env as usize]
     }
 
-    fn draw(
+    /// The `n_env` environment samples of surface point `p` with key `point`, one of
+    /// `per_pixel` points of its pixel, drawn alone.
+    fn of_point_alone(
         &mut self,
-        points: &ShadingPoints,
+        p: &SurfacePoint,
         input: &FrameInput<'_>,
         config: &EstimatorConfig,
-        pixel: u32,
+        (point, per_pixel): (u32, u32),
         n_env: u32,
+    ) -> &[(Vec3, f32, Vec3)] {
+        self.draw(input, config, (1, per_pixel), n_env, [(0, point, p)]);
+        self.pixel = None;
+        &self.samples
+    }
+
+    /// Draws the samples of `surfaces`, `(slot, key, point)` each, into slots
+    /// `slot · n_env ..` of `slots · n_env` (`per_pixel`: the points per pixel the keys count).
+    fn draw<'p>(
+        &mut self,
+        input: &FrameInput<'_>,
+        config: &EstimatorConfig,
+        (slots, per_pixel): (u32, u32),
+        n_env: u32,
+        surfaces: impl IntoIterator<Item = (u32, u32, &'p SurfacePoint)>,
     ) {
-        let per_pixel = points.per_pixel().max(1);
         let n = n_env as usize;
-        self.pixel = Some(pixel);
         self.samples.clear();
-        self.samples.resize(per_pixel as usize * n, NO_SAMPLE);
+        self.samples.resize(slots as usize * n, NO_ENV_SAMPLE);
+        if n == 0 {
+            return;
+        }
         let cosine = input.distribution.has_cosine();
         let mut us = [Vec2::ZERO; BATCH];
         let mut cells = [NormalCell::of(Vec3::Y); BATCH];
-        let mut slots = [0usize; BATCH];
-        let mut drawn = [NO_SAMPLE; BATCH];
+        let mut slot_of = [0usize; BATCH];
+        let mut drawn = [NO_ENV_SAMPLE; BATCH];
         let mut fill = 0;
-        let mut flush = |fill: usize, us: &[Vec2], cells: &[NormalCell], slots: &[usize]| {
+        let mut flush = |fill: usize, us: &[Vec2], cells: &[NormalCell], slot_of: &[usize]| {
             if cosine {
                 input.sample_env_cosine_batch(&cells[..fill], &us[..fill], &mut drawn);
             } else {
                 input.sample_env_batch(&us[..fill], &mut drawn);
             }
-            for (&slot, &d) in slots[..fill].iter().zip(&drawn) {
+            for (&slot, &d) in slot_of[..fill].iter().zip(&drawn) {
                 self.samples[slot] = d;
             }
         };
-        for k in 0..per_pixel {
-            let key = pixel * per_pixel + k;
-            let Some(ShadingPoint::Surface(p)) = points
-                .index_of_key(key)
-                .map(|index| &points.points()[index])
-            else {
-                continue;
-            };
+        for (k, key, p) in surfaces {
             let uniforms = Uniforms::new(config, input, (key, per_pixel), NET_ENV, n_env);
             let cell = NormalCell::of(p.basis.normal);
             for j in 0..n_env {
                 us[fill] = uniforms.get_alone(j, (config, input, key));
                 cells[fill] = cell;
-                slots[fill] = k as usize * n + j as usize;
+                slot_of[fill] = k as usize * n + j as usize;
                 fill += 1;
                 if fill == BATCH {
-                    flush(fill, &us, &cells, &slots);
+                    flush(fill, &us, &cells, &slot_of);
                     fill = 0;
                 }
             }
         }
         if fill > 0 {
-            flush(fill, &us, &cells, &slots);
+            flush(fill, &us, &cells, &slot_of);
         }
     }
 }
@@ -361,10 +347,14 @@ impl Estimator for PerFrame {
         let config = &self.config;
         // Drawing a pixel's samples together pays for few samples per point; a pixel's worth of
         // many thousands would only hold memory.
-        let together = split.0 > 0 && u64::from(per_pixel) * u64::from(split.0) <= PIXEL_DRAWS_MAX;
-        render_points::<PixelDraws>(points, input, |p, index, draws| {
-            let drawn = together.then(|| draws.of_point(points, input, config, index, split.0));
-            estimate_drawn(p, bvh, input, config, (index, per_pixel), split, drawn)
+        let together = u64::from(per_pixel) * u64::from(split.0) <= PIXEL_DRAWS_MAX;
+        render_points::<EnvDraws>(points, input, |p, index, draws| {
+            let drawn = if together {
+                draws.of_point(points, input, config, index, split.0)
+            } else {
+                draws.of_point_alone(p, input, config, (index, per_pixel), split.0)
+            };
+            estimate_drawn(p, bvh, input, config, (index, per_pixel), split.1, drawn)
         })
     }
 }
