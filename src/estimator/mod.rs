@@ -163,8 +163,8 @@ impl FrameInput<'_> {
     /// Directions drawn from the distribution's cosine-bounded tables, for each of `us` (at
     /// most [`crate::sampling::env::BATCH`]) with the shading normal's cell of the same index
     /// in `cells`, written to `out` with their pdf and the environment's radiance, their lookups
-    /// overlapped; a draw whose cell sees no radiance is written as [`NO_ENV_SAMPLE`]. The
-    /// distribution must have the tables ([`EnvDistribution::has_cosine`]).
+    /// overlapped; a draw whose cell sees no radiance is written with a zero pdf and radiance.
+    /// The distribution must have the tables ([`EnvDistribution::has_cosine`]).
     #[inline]
     pub fn sample_env_cosine_batch(
         &self,
