@@ -16,7 +16,7 @@ use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint,
 use dynibl::metrics::{FlickerAccumulator, image_error};
 use dynibl::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
 use dynibl::sampling::rng::SampleRng;
-use dynibl::scene::{LoadOptions, Scene};
+use dynibl::scene::{LoadOptions, Scene, ShadowRay};
 use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 use glam::Vec3;
 use rayon::prelude::*;
@@ -107,6 +107,21 @@ fn throughput(quick: bool) {
             .sum::<usize>()
     });
     let raw_rate = rays.len() as f64 / raw_time.as_secs_f64();
+    let shadow_rays: Vec<ShadowRay> = rays
+        .iter()
+        .map(|&(origin, dir)| ShadowRay {
+            origin,
+            dir,
+            t_max: f32::INFINITY,
+        })
+        .collect();
+    let (many_time, blocked_many) = best_of(runs, || {
+        shadow_rays
+            .par_chunks(256)
+            .map(|c| bvh.occluded_batch(c))
+            .sum::<usize>()
+    });
+    assert_eq!(blocked_many, blocked, "batched and single rays disagree");
     println!(
         "throughput: builtin:sphere-plane {size}x{size}, {} surface points, {spp} spp, {} threads",
         points.surface_count(),
@@ -118,6 +133,12 @@ fn throughput(quick: bool) {
         100.0 * blocked as f64 / rays.len().max(1) as f64,
         raw_time.as_secs_f64() * 1e3,
         raw_rate / 1e6
+    );
+    println!(
+        "  the same, {} at a time (Bvh::occluded_batch): {:.1} ms = {:.2} M rays/s",
+        8,
+        many_time.as_secs_f64() * 1e3,
+        rays.len() as f64 / many_time.as_secs_f64() / 1e6
     );
     println!(
         "  {:<9} {:>10} {:>14} {:>16} {:>14}",

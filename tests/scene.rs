@@ -150,6 +150,17 @@ fn bvh_agrees_with_brute_force() {
     // Both outcomes are well represented, so agreement means something.
     assert!(hits > 2000 && hits < 3900, "{hits} hits of 4000");
     assert_eq!(bvh.occluded_batch(&shadow_rays), occluded);
+    // Traced several at a time (batches of every length, and a slice not a multiple of the
+    // batch), each ray gets its own answer.
+    for len in [1, 3, 8, 13, shadow_rays.len()] {
+        for chunk in shadow_rays.chunks(len) {
+            let mut many = vec![false; chunk.len()];
+            bvh.occluded_many(chunk, &mut many);
+            for (r, &m) in chunk.iter().zip(&many) {
+                assert_eq!(m, bvh.occluded_reference(r.origin, r.dir, r.t_max));
+            }
+        }
+    }
 }
 
 #[test]

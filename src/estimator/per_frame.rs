@@ -28,7 +28,7 @@
 
 use super::{
     Estimator, EstimatorConfig, FrameInput, LightSampler, Method, NO_ENV_SAMPLE, PointEstimate,
-    RenderStats, ShadingPoint, ShadingPoints, SurfacePoint, render_points, sample_rng, visible,
+    RenderStats, ShadingPoint, ShadingPoints, SurfacePoint, render_points, sample_rng,
 };
 use crate::brdf::Brdf;
 use crate::frame::RenderedFrame;
@@ -36,7 +36,7 @@ use crate::sampling::cosine::NormalCell;
 use crate::sampling::env::BATCH;
 use crate::sampling::rng::SampleRng;
 use crate::sampling::sobol::ScrambledSobol;
-use crate::scene::bvh::Bvh;
+use crate::scene::bvh::{Bvh, ShadowRay};
 use glam::{Vec2, Vec3};
 
 /// The per-frame estimators `env`, `brdf` and `mis`.
@@ -157,16 +157,17 @@ fn estimate_drawn(
     let (ne, nb) = (n_env as f32, n_brdf as f32);
     let brdf_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_BRDF, n_brdf);
     let mut out = PointEstimate::default();
-    // One term f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum.
-    let add = |wi_world: Vec3, cos: f32, f: Vec3, l: Vec3, denom: f32, out: &mut PointEstimate| {
-        if cos <= 0.0 || denom <= 0.0 || f == Vec3::ZERO || l == Vec3::ZERO {
-            return;
-        }
-        out.shadow_rays += 1;
-        if visible(p, bvh, wi_world) {
-            out.radiance += f * l * (cos / denom);
-        }
-    };
+    // The terms f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum wait here for
+    // their shadow rays, which are traced together; they are added in the order they came.
+    let mut shadowed = Shadowed::new(p, bvh);
+    let mut add =
+        |wi_world: Vec3, cos: f32, f: Vec3, l: Vec3, denom: f32, out: &mut PointEstimate| {
+            if cos <= 0.0 || denom <= 0.0 || f == Vec3::ZERO || l == Vec3::ZERO {
+                return;
+            }
+            out.shadow_rays += 1;
+            shadowed.push(wi_world, f * l * (cos / denom), out);
+        };
     // With the cosine-bounded tables, the BRDF samples' environment pdf is theirs for the
     // shading normal's cell, as the environment's samples were drawn.
     let cell = input
@@ -216,7 +217,64 @@ fn estimate_drawn(
             &mut out,
         );
     }
+    shadowed.flush(&mut out);
     out
+}
+
+/// The shadow rays of one point traced together.
+const LANES: usize = 8;
+
+/// Terms of one point's estimate waiting for their shadow rays: up to [`LANES`] of them are
+/// traced together ([`Bvh::occluded_many`]), and the visible ones added to the estimate in the
+/// order they were pushed, so the sum is the one of tracing each at once.
+struct Shadowed<'a> {
+    p: &'a SurfacePoint,
+    bvh: &'a Bvh,
+    rays: [ShadowRay; LANES],
+    terms: [Vec3; LANES],
+    len: usize,
+}
+
+impl<'a> Shadowed<'a> {
+    fn new(p: &'a SurfacePoint, bvh: &'a Bvh) -> Self {
+        let ray = ShadowRay {
+            origin: p.origin,
+            dir: Vec3::Y,
+            t_max: f32::INFINITY,
+        };
+        Shadowed {
+            p,
+            bvh,
+            rays: [ray; LANES],
+            terms: [Vec3::ZERO; LANES],
+            len: 0,
+        }
+    }
+
+    /// The term `term` of direction `wi_world`, counted if the environment is visible there
+    /// (below the geometric horizon it is not, and no ray is traced).
+    #[inline]
+    fn push(&mut self, wi_world: Vec3, term: Vec3, out: &mut PointEstimate) {
+        if wi_world.dot(self.p.geometric_normal) <= 0.0 {
+            return;
+        }
+        self.rays[self.len].dir = wi_world;
+        self.terms[self.len] = term;
+        self.len += 1;
+        if self.len == LANES {
+            self.flush(out);
+        }
+    }
+
+    fn flush(&mut self, out: &mut PointEstimate) {
+        let mut occluded = [false; LANES];
+        let n = self.len;
+        self.bvh.occluded_many(&self.rays[..n], &mut occluded[..n]);
+        for (term, _) in self.terms[..n].iter().zip(occluded).filter(|(_, o)| !o) {
+            out.radiance += *term;
+        }
+        self.len = 0;
+    }
 }
 
 /// The most environment samples of one pixel that [`EnvDraws`] draws together; beyond, each

@@ -21,6 +21,7 @@ use obvhs::{
 };
 
 use super::mesh::TriangleMesh;
+use super::wide::{LANES, WideBvh};
 
 /// What a closest-hit query found.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -185,6 +186,9 @@ pub struct Bvh {
     cwbvh: Option<CwBvh>,
     /// `leaf_triangles[k]` holds the vertices of mesh triangle `cwbvh.primitive_indices[k]`.
     leaf_triangles: Vec<[Vec3A; 3]>,
+    /// The CWBVH's tree with exact uncompressed boxes, for shadow rays (`None` for an empty
+    /// mesh or a tree too deep for its stack, which keep obvhs's traversal).
+    wide: Option<WideBvh>,
 }
 
 impl Bvh {
@@ -196,6 +200,7 @@ impl Bvh {
                 mesh,
                 cwbvh: None,
                 leaf_triangles: Vec::new(),
+                wide: None,
             };
         }
         let obvhs_triangles: Vec<Triangle> = mesh
@@ -217,11 +222,13 @@ impl Bvh {
             .primitive_indices
             .iter()
             .map(|&i| vertices(&positions[i as usize]))
-            .collect();
+            .collect::<Vec<_>>();
+        let wide = WideBvh::new(&cwbvh, &leaf_triangles);
         Bvh {
             mesh,
             cwbvh: Some(cwbvh),
             leaf_triangles,
+            wide,
         }
     }
 
@@ -269,23 +276,71 @@ impl Bvh {
         let Some(cwbvh) = self.cwbvh.as_ref() else {
             return false;
         };
-        let ray = Ray::new(origin.into(), traversal_direction(dir), 0.0, t_max);
-        let sheared = ShearedRay::new(ray.origin, ray.direction);
+        let (origin, dir) = (Vec3A::from(origin), traversal_direction(dir));
         let tris = &self.leaf_triangles;
+        if let Some(wide) = &self.wide {
+            // The shear is set up only for rays that reach a leaf.
+            let mut sheared = None;
+            return wide.any_hit(origin, dir, t_max, |k| {
+                sheared
+                    .get_or_insert_with(|| ShearedRay::new(origin, dir))
+                    .intersect(&tris[k], t_max)
+                    .is_some()
+            });
+        }
+        let ray = Ray::new(origin, dir, 0.0, t_max);
+        let sheared = ShearedRay::new(origin, dir);
         !cwbvh.ray_traverse_miss(ray, |ray, k| match sheared.intersect(&tris[k], ray.tmax) {
             Some((t, _, _)) => t,
             None => f32::INFINITY,
         })
     }
 
-    /// The number of occluded rays in `rays`, traced one after the other on the calling thread
-    /// with the same any-hit traversal as [`Self::occluded`]: the raw obvhs traversal throughput
-    /// with no per-ray overhead beyond building its `Ray`. Split the slice across threads (e.g.
-    /// `rayon`'s `par_chunks`) to measure parallel throughput.
+    /// [`Self::occluded`] for each of `rays`, written to `out` (of the same length): the same
+    /// answers, with the rays traversed several at a time so that their memory loads overlap.
+    pub fn occluded_many(&self, rays: &[ShadowRay], out: &mut [bool]) {
+        let Some(wide) = &self.wide else {
+            for (o, r) in out.iter_mut().zip(rays) {
+                *o = self.occluded(r.origin, r.dir, r.t_max);
+            }
+            return;
+        };
+        let tris = &self.leaf_triangles;
+        for (c, chunk) in rays.chunks(LANES).enumerate() {
+            let mut prepared = [(Vec3A::ZERO, Vec3A::ONE, 0.0); LANES];
+            for (p, r) in prepared.iter_mut().zip(chunk) {
+                *p = (Vec3A::from(r.origin), traversal_direction(r.dir), r.t_max);
+            }
+            let prepared = &prepared[..chunk.len()];
+            // Each ray's shear is set up when it first reaches a leaf.
+            let mut sheared: [Option<ShearedRay>; LANES] = [None; LANES];
+            let out = &mut out[c * LANES..c * LANES + chunk.len()];
+            wide.any_hit_many(
+                prepared,
+                |r, k| {
+                    let (origin, dir, t_max) = prepared[r];
+                    sheared[r]
+                        .get_or_insert_with(|| ShearedRay::new(origin, dir))
+                        .intersect(&tris[k], t_max)
+                        .is_some()
+                },
+                out,
+            );
+        }
+    }
+
+    /// The number of occluded rays in `rays`, traced on the calling thread with
+    /// [`Self::occluded_many`]: the raw traversal throughput with no per-ray overhead beyond
+    /// setting the ray up. Split the slice across threads (e.g. `rayon`'s `par_chunks`) to
+    /// measure parallel throughput.
     pub fn occluded_batch(&self, rays: &[ShadowRay]) -> usize {
-        rays.iter()
-            .filter(|r| self.occluded(r.origin, r.dir, r.t_max))
-            .count()
+        let mut out = [false; LANES];
+        rays.chunks(LANES)
+            .map(|chunk| {
+                self.occluded_many(chunk, &mut out[..chunk.len()]);
+                out[..chunk.len()].iter().filter(|&&o| o).count()
+            })
+            .sum()
     }
 
     /// The closest hit found by testing every triangle, without the BVH: the O(n) oracle
@@ -367,4 +422,111 @@ pub fn offset_ray_origin(p: Vec3, n: Vec3) -> Vec3 {
         f32::from_bits((x.to_bits() as i32).wrapping_add(steps) as u32)
     };
     Vec3::new(offset(p.x, n.x), offset(p.y, n.y), offset(p.z, n.z))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::wide::{Step, Traversal};
+
+    /// Slivers at `x = 0, 1, …`: each one's box holds the x axis, but the sliver passes beside
+    /// it (`z − y` is 0.01 to 0.02 on the sliver, 0 on the axis); `crossing` adds one at `x =
+    /// count` that the axis goes through.
+    fn slivers(count: usize, crossing: bool) -> Bvh {
+        let mut mesh = TriangleMesh::new();
+        for k in 0..count {
+            let x = k as f32;
+            let tri = [
+                Vec3::new(x, -0.1, -0.09),
+                Vec3::new(x + 0.5, 0.1, 0.11),
+                Vec3::new(x, 0.1, 0.12),
+            ];
+            assert!(mesh.push(tri, None, [Vec2::ZERO; 3], 0));
+        }
+        if crossing {
+            let x = count as f32;
+            let tri = [
+                Vec3::new(x, -0.1, -0.1),
+                Vec3::new(x, 0.1, -0.1),
+                Vec3::new(x, 0.0, 0.1),
+            ];
+            assert!(mesh.push(tri, None, [Vec2::ZERO; 3], 0));
+        }
+        Bvh::new(mesh)
+    }
+
+    #[test]
+    fn a_lane_whose_stack_overflows_is_answered_alone() {
+        const SHORT: usize = 4;
+        for crossing in [false, true] {
+            let bvh = slivers(2000, crossing);
+            let wide = bvh.wide.as_ref().expect("a shallow tree");
+            let (origin, dir) = (Vec3A::new(-1.0, 0.0, 0.0), traversal_direction(Vec3::X));
+            // A stack of four does overflow on this ray, which enters every box …
+            let mut lane = Traversal::<SHORT>::new(origin, dir, f32::INFINITY);
+            let overflowed = loop {
+                match lane.step(&wide.nodes, &mut |_| false) {
+                    Step::Continue => {}
+                    Step::Overflow => break true,
+                    Step::Hit | Step::Miss => break false,
+                }
+            };
+            assert!(overflowed, "the test ray must fill a short stack");
+            // … and the lanes still give the answer of one ray and of every triangle.
+            let expected =
+                bvh.occluded_reference(Vec3::new(-1.0, 0.0, 0.0), Vec3::X, f32::INFINITY);
+            assert_eq!(expected, crossing);
+            assert_eq!(
+                bvh.occluded(Vec3::new(-1.0, 0.0, 0.0), Vec3::X, f32::INFINITY),
+                expected
+            );
+            let rays = [(origin, dir, f32::INFINITY); 3];
+            let tris = &bvh.leaf_triangles;
+            let mut out = [!expected; 3];
+            wide.any_hit_many_with::<SHORT>(
+                &rays,
+                |_, k| {
+                    ShearedRay::new(origin, dir)
+                        .intersect(&tris[k], f32::INFINITY)
+                        .is_some()
+                },
+                &mut out,
+            );
+            assert_eq!(out, [expected; 3]);
+        }
+    }
+
+    #[test]
+    fn boxes_are_exact_bounds_of_their_triangles() {
+        let bvh = slivers(1000, true);
+        let wide = bvh.wide.as_ref().expect("a shallow tree");
+        let mut leaves = 0;
+        for node in &wide.nodes {
+            for slot in 0..8 {
+                let (lo, hi) = wide_slot(node, slot);
+                let Some((first, count)) = leaf_of(node, slot) else {
+                    continue;
+                };
+                if lo.x > hi.x {
+                    continue; // an empty slot
+                }
+                let (mut tlo, mut thi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+                for v in bvh.leaf_triangles[first..first + count].iter().flatten() {
+                    tlo = tlo.min(*v);
+                    thi = thi.max(*v);
+                }
+                assert_eq!((lo, hi), (tlo, thi));
+                leaves += count;
+            }
+        }
+        assert_eq!(leaves, 1001, "every triangle in exactly one leaf");
+    }
+
+    fn wide_slot(node: &crate::scene::wide::Node, slot: usize) -> (Vec3A, Vec3A) {
+        node.slot_bounds(slot)
+    }
+
+    fn leaf_of(node: &crate::scene::wide::Node, slot: usize) -> Option<(usize, usize)> {
+        node.leaf(slot)
+    }
 }

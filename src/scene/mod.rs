@@ -33,6 +33,7 @@ pub mod camera;
 mod gltf_import;
 pub mod material;
 pub mod mesh;
+mod wide;
 
 use std::path::Path;
 
