@@ -447,6 +447,99 @@ fn cosine_tables_are_unbiased_and_cut_the_noise_on_a_real_hdri() {
 }
 
 #[test]
+fn a_level_lambertian_point_estimates_only_the_blocked_light() {
+    // With `--env-cosine`, env sampling at a Lambertian point whose normal is ±Y starts from
+    // the exact unshadowed integral and subtracts the samples that are blocked. Nothing
+    // blocked: every seed gives the same value, the furnace's albedo under a constant sky and
+    // the plain distribution's 256-spp MIS reference under sunset.exr; a sphere overhead: it
+    // agrees with that reference within 5 standard errors, the bias it can see printed and
+    // asserted under 1%.
+    let options = EnvDistributionOptions {
+        cosine: true,
+        ..Default::default()
+    };
+    const SEEDS: u32 = 8000;
+    // The mean and variance over the seeds (64 samples each), and the spread (largest less smallest) of the
+    // values, which is exactly zero where every seed gives the same value.
+    let run = |p: &SurfacePoint, bvh: &Bvh, input: &FrameInput<'_>| {
+        let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        let (mean, var) = mean_and_variance(SEEDS, |seed| {
+            let config = EstimatorConfig {
+                spp: 64,
+                seed: 77 + seed,
+                ..EstimatorConfig::default()
+            };
+            let v = per_frame::estimate_point(p, bvh, input, &config, (0, 1), (64, 0)).radiance;
+            (lo, hi) = (lo.min(v), hi.max(v));
+            v
+        });
+        (mean, var, hi - lo)
+    };
+    let floor = |n: Vec3| {
+        SurfacePoint::new(
+            Vec3::ZERO,
+            n,
+            Vec3::new(0.3, n.y, 0.2),
+            Material::lambert(Vec3::new(0.5, 0.6, 0.7)),
+        )
+    };
+    let sky = EnvFrame::constant(64, 32, Vec3::ONE);
+    let sky_dist = EnvDistribution::with_options(&sky, options);
+    let sky_input = FrameInput {
+        env: &sky,
+        distribution: &sky_dist,
+        position: 0,
+    };
+    for n in [Vec3::Y, Vec3::NEG_Y] {
+        let (mean, _, spread) = run(&floor(n), &empty_bvh(), &sky_input);
+        assert_eq!(spread, Vec3::ZERO, "{n}");
+        // (The mean of 8000 equal f32 values rounds by about 1e-5.)
+        assert!(
+            (mean - Vec3::new(0.5, 0.6, 0.7)).abs().max_element() < 1e-4,
+            "{n}: {mean}"
+        );
+    }
+    let env = common::spinning_hdri("sunset.exr", 0.0, 1).remove(0);
+    let plain = EnvDistribution::new(&env);
+    let cosine = EnvDistribution::with_options(&env, options);
+    let input = |distribution| FrameInput {
+        env: &env,
+        distribution,
+        position: 0,
+    };
+    let luminance = |v: Vec3| v.dot(Vec3::new(0.2126, 0.7152, 0.0722));
+    let open = empty_bvh();
+    let covered = Bvh::new(sphere_mesh(Vec3::new(0.2, 1.2, -0.3), 0.8));
+    let p = floor(Vec3::Y);
+    for (label, bvh) in [("open", &open), ("under a sphere", &covered)] {
+        let (reference, ref_err) = mean_and_error(Which::Mis, &p, bvh, &input(&plain), 256, 4000);
+        let (mean, var, spread) = run(&p, bvh, &input(&cosine));
+        let err = (var / SEEDS as f32).powf(0.5);
+        let combined = (err * err + ref_err * ref_err).powf(0.5);
+        let resolution = 5.0 * luminance(combined) / luminance(reference);
+        eprintln!(
+            "level point {label}: {mean:?} vs reference {reference:?}, variance {:.3e}, \
+             detectable bias {:.2}%",
+            luminance(var),
+            100.0 * resolution
+        );
+        assert!(resolution < 0.01, "{label}: the test cannot see 1%");
+        assert_within(
+            &format!("level point {label}"),
+            mean,
+            combined,
+            reference,
+            5.0,
+        );
+        if bvh.mesh().is_empty() {
+            assert_eq!(spread, Vec3::ZERO, "nothing blocked, nothing to estimate");
+        } else {
+            assert!(luminance(spread) > 0.0);
+        }
+    }
+}
+
+#[test]
 fn a_frame_is_its_points_estimated_one_by_one() {
     // `PerFrame::render` draws a pixel's environment samples together across its points; the
     // frame must be, bit for bit, every point estimated alone and averaged per pixel: with and

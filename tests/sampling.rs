@@ -18,7 +18,7 @@ mod common;
 /// Every chi-square test in this file: 8 environment fits (2 maps × 2 samplers × plain and
 /// compensated), 9 of the cosine-bounded tables (3 maps × 3 normals), Distribution2D,
 /// AliasTable2D, AliasTable and Distribution1D.
-const CHI2_TESTS: u32 = 21;
+const CHI2_TESTS: u32 = 24;
 /// The false-alarm probability of the whole file.
 const ALPHA_TOTAL: f64 = 0.01;
 
@@ -227,8 +227,10 @@ fn cosine_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
             ..Default::default()
         },
     );
+    // ±Y are the level cells (the exact cosine by rows), the others grid cells.
     for normal in [
         Vec3::Y,
+        Vec3::NEG_Y,
         Vec3::new(0.6, 0.5, -0.62).normalize(),
         Vec3::new(-0.3, -0.8, 0.5).normalize(),
     ] {
@@ -265,6 +267,59 @@ fn cosine_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
             "{name}: {below} of {N} below the horizon, {plain_below} without the bounds"
         );
         chi_square(&name, &observed, &expected);
+    }
+}
+
+/// A level cell's unshadowed integral `∫ L max(0, ±ω_y) dω`, against a midpoint rule on a
+/// grid 8 × 8 times finer than the map's texels (exact for this map, which is constant over a
+/// texel, up to the cosine's curvature across a sub-cell), and `π L` under a constant sky.
+#[test]
+fn level_integral_matches_quadrature() {
+    let options = EnvDistributionOptions {
+        cosine: true,
+        ..Default::default()
+    };
+    let sky = EnvFrame::constant(64, 32, Vec3::new(1.0, 2.0, 0.5));
+    let dist = EnvDistribution::with_options(&sky, options);
+    for n in [Vec3::Y, Vec3::NEG_Y] {
+        let got = dist.cosine_level_integral(NormalCell::of(n)).unwrap();
+        let want = Vec3::new(1.0, 2.0, 0.5) * std::f32::consts::PI;
+        assert!(
+            (got - want).abs().max_element() < 1e-5 * want.max_element(),
+            "{n}: {got} vs {want}"
+        );
+    }
+    assert_eq!(dist.cosine_level_integral(NormalCell::of(Vec3::X)), None);
+    for frame in [smooth_map(MAP_W, MAP_H), sun_map(MAP_W, MAP_H, SUN)] {
+        let dist = EnvDistribution::with_options(&frame, options);
+        let (w, h) = (frame.width(), frame.height());
+        let sub = 8;
+        for (n, sign) in [(Vec3::Y, 1.0f64), (Vec3::NEG_Y, -1.0)] {
+            let mut sum = [0.0f64; 3];
+            for j in 0..h {
+                // The row's edges in cos θ, as the sampler has them.
+                let edge = |j: u32| f64::from((PI * f64::from(j) / f64::from(h)).cos() as f32);
+                let (top, bottom) = (edge(j), edge(j + 1));
+                for i in 0..w {
+                    let l = frame.texel(i, j);
+                    for a in 0..sub {
+                        let z = bottom + (top - bottom) * (a as f64 + 0.5) / sub as f64;
+                        let d_omega = 2.0 * PI / f64::from(w) * (top - bottom) / sub as f64;
+                        let c = (sign * z).max(0.0) * d_omega;
+                        for (s, lc) in sum.iter_mut().zip([l.x, l.y, l.z]) {
+                            *s += f64::from(lc) * c;
+                        }
+                    }
+                }
+            }
+            let got = dist.cosine_level_integral(NormalCell::of(n)).unwrap();
+            for (c, (&g, &e)) in [got.x, got.y, got.z].iter().zip(&sum).enumerate() {
+                assert!(
+                    (f64::from(g) - e).abs() <= 1e-5 * e.abs().max(1e-12),
+                    "{n} channel {c}: {g} vs quadrature {e}"
+                );
+            }
+        }
     }
 }
 

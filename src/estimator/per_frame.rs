@@ -20,7 +20,21 @@
 //! [`crate::sampling::cosine`]), `p_e` is theirs for the shading normal's cell, for the
 //! environment's samples and for the BRDF samples' weights alike. A pixel's environment samples
 //! are drawn together across its points ([`EnvDraws`]), the same samples each point would draw
-//! alone.
+//! alone, and a point's shadow rays are traced together ([`Bvh::occluded_many`]).
+//!
+//! ## Level Lambertian points
+//! With those tables, environment sampling alone (`n_b = 0`) at a Lambertian point whose
+//! normal is along `±Y` knows its unshadowed integral `U = ∫ L max(0, n·ω) dω` exactly
+//! ([`crate::sampling::env::EnvDistribution::cosine_level_integral`], times `|n_y|`), and
+//! estimates only the light that is blocked:
+//!
+//! ```text
+//! F = k_d U − Σ_k k_d L(ω_k) cos θ_k (1 − V(ω_k)) / (n_e p_e(ω_k)),
+//! ```
+//!
+//! unbiased because `E[F] = k_d U − ∫ k_d L cos (1 − V) = ∫ k_d L cos V` (`p_e` is positive
+//! wherever `cos θ > 0`). A point that nothing blocks has no variance at all; one in shadow
+//! pays for the blocked light only.
 //!
 //! ## References
 //! E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
@@ -157,9 +171,21 @@ fn estimate_drawn(
     let (ne, nb) = (n_env as f32, n_brdf as f32);
     let brdf_uniforms = Uniforms::new(config, input, (point, per_pixel), NET_BRDF, n_brdf);
     let mut out = PointEstimate::default();
+    // With the cosine-bounded tables, the BRDF samples' environment pdf is theirs for the
+    // shading normal's cell, as the environment's samples were drawn.
+    let cell = input
+        .distribution
+        .has_cosine()
+        .then(|| NormalCell::of(p.basis.normal));
+    // A Lambertian point on a level surface, lit by environment samples alone: its unshadowed
+    // integral is known exactly, so the samples estimate only the light that is blocked.
+    let level = cell
+        .filter(|_| n_brdf == 0 && p.material.is_lambertian())
+        .and_then(|cell| input.distribution.cosine_level_integral(cell));
     // The terms f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum wait here for
-    // their shadow rays, which are traced together; they are added in the order they came.
-    let mut shadowed = Shadowed::new(p, bvh);
+    // their shadow rays, which are traced together; they are added in the order they came
+    // (or, at a level point, the blocked ones subtracted).
+    let mut shadowed = Shadowed::new(p, bvh, level.is_some());
     let mut add =
         |wi_world: Vec3, cos: f32, f: Vec3, l: Vec3, denom: f32, out: &mut PointEstimate| {
             if cos <= 0.0 || denom <= 0.0 || f == Vec3::ZERO || l == Vec3::ZERO {
@@ -168,12 +194,20 @@ fn estimate_drawn(
             out.shadow_rays += 1;
             shadowed.push(wi_world, f * l * (cos / denom), out);
         };
-    // With the cosine-bounded tables, the BRDF samples' environment pdf is theirs for the
-    // shading normal's cell, as the environment's samples were drawn.
-    let cell = input
-        .distribution
-        .has_cosine()
-        .then(|| NormalCell::of(p.basis.normal));
+    if let Some(unshadowed) = level {
+        let k_d = p.material.lambertian_part();
+        out.radiance = k_d * unshadowed * p.basis.normal.y.abs();
+        for &(wi_world, pdf_env, l) in drawn {
+            if (pdf_env, l) == (NO_ENV_SAMPLE.1, NO_ENV_SAMPLE.2) {
+                continue;
+            }
+            out.shading_samples += 1;
+            let cos = p.basis.to_local(wi_world).z;
+            add(wi_world, cos, k_d, l, ne * pdf_env, &mut out);
+        }
+        shadowed.flush(&mut out);
+        return out;
+    }
     for &(wi_world, pdf_env, l) in drawn {
         if (pdf_env, l) == (NO_ENV_SAMPLE.1, NO_ENV_SAMPLE.2) {
             // A cell that sees no radiance drew nothing.
@@ -233,10 +267,15 @@ struct Shadowed<'a> {
     rays: [ShadowRay; LANES],
     terms: [Vec3; LANES],
     len: usize,
+    /// Subtract the terms whose direction is blocked, rather than add the visible ones.
+    blocked: bool,
 }
 
 impl<'a> Shadowed<'a> {
-    fn new(p: &'a SurfacePoint, bvh: &'a Bvh) -> Self {
+    /// With `blocked`, the terms of blocked directions (below the geometric horizon, or
+    /// occluded) are subtracted instead of the visible ones added: the estimate of
+    /// `∫ f L cos (V − 1)` that a known unshadowed integral needs.
+    fn new(p: &'a SurfacePoint, bvh: &'a Bvh, blocked: bool) -> Self {
         let ray = ShadowRay {
             origin: p.origin,
             dir: Vec3::Y,
@@ -248,6 +287,7 @@ impl<'a> Shadowed<'a> {
             rays: [ray; LANES],
             terms: [Vec3::ZERO; LANES],
             len: 0,
+            blocked,
         }
     }
 
@@ -256,6 +296,9 @@ impl<'a> Shadowed<'a> {
     #[inline]
     fn push(&mut self, wi_world: Vec3, term: Vec3, out: &mut PointEstimate) {
         if wi_world.dot(self.p.geometric_normal) <= 0.0 {
+            if self.blocked {
+                out.radiance -= term;
+            }
             return;
         }
         self.rays[self.len].dir = wi_world;
@@ -270,8 +313,12 @@ impl<'a> Shadowed<'a> {
         let mut occluded = [false; LANES];
         let n = self.len;
         self.bvh.occluded_many(&self.rays[..n], &mut occluded[..n]);
-        for (term, _) in self.terms[..n].iter().zip(occluded).filter(|(_, o)| !o) {
-            out.radiance += *term;
+        for (term, o) in self.terms[..n].iter().zip(occluded) {
+            match (self.blocked, o) {
+                (false, false) => out.radiance += *term,
+                (true, true) => out.radiance -= *term,
+                _ => {}
+            }
         }
         self.len = 0;
     }

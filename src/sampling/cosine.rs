@@ -37,6 +37,18 @@
 //! diffuse point bounded by the normaliser. A block that no normal of the cell can see is never
 //! drawn. An all-zero map gives weights `ΔΩ_t` (uniform in solid angle within the bound).
 //!
+//! ## Level cells
+//! A normal along `±Y` (a level floor or ceiling: no x or z component) needs no bound. The
+//! cosine `max(0, ±cos θ)` is then a function of the map's row alone, so the exact product
+//! factors by rows: such a point draws a texel row with probability `S_j C̄_j / Σ_j' S_j' C̄_j'`
+//! (`S_j` the row's sum of `L̄ ΔΩ`, `C̄_j` the mean of `max(0, ±cos θ)` over the row), a block of
+//! the row and a texel of the block by luminance, and a direction uniform in the texel:
+//! `pdf = C̄_j L̄ / Σ_j' S_j' C̄_j'`. Nothing lands below the horizon, and the weight
+//! `cos θ / C̄_j` is within a row's width of 1. The same sums give the level surface's
+//! unshadowed integral `∫ L max(0, ±ω_y) dω = Σ_j (Σ_i L_ij) ΔΩ_j C̄_j` exactly (the map is
+//! constant over a texel), which the per-frame estimators use as a control variate at a
+//! Lambertian point (see [`crate::estimator::per_frame`]).
+//!
 //! The four nested choices (block row, block column, row, column) invert the two uniforms
 //! monotonically, level by level, each rescaling what is left of its uniform for the next, so
 //! a stratified set of uniforms ([`super::sobol`]) stays stratified over the blocks and within
@@ -66,24 +78,52 @@ const BLOCK_ROWS: u32 = 32;
 /// Points per edge of a cell's or a block's boundary when its bounding cone is measured.
 const BOUNDARY_POINTS: u32 = 24;
 
-/// The cell of the octahedral grid that a shading normal falls in.
+/// The cells of the octahedral grid.
+const GRID_CELLS: u32 = NORMAL_GRID * NORMAL_GRID;
+
+/// The cell that a shading normal falls in: one of the octahedral grid's, or one of the two
+/// *level* cells that hold the normals along `+Y` and `−Y` exactly (a level floor or ceiling),
+/// which draw from the cosine-weighted distribution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct NormalCell(u32);
 
 impl NormalCell {
-    /// The cell of unit normal `n` (shading normals are finite unit vectors; a non-finite one
-    /// still gets a cell, not a panic).
+    /// The cell of unit normal `n`: a level cell for a normal along `±Y` (zero x and z), else
+    /// its octahedral grid cell (shading normals are finite unit vectors; a non-finite one still gets a cell, not
+    /// a panic).
     #[inline]
     pub fn of(n: Vec3) -> Self {
+        // Along ±Y exactly: no x or z component (an interpolated normal's length may round
+        // away from 1, which does not move its horizon).
+        if n.x == 0.0 && n.z == 0.0 && n.y != 0.0 {
+            NormalCell(if n.y > 0.0 {
+                GRID_CELLS
+            } else {
+                GRID_CELLS + 1
+            })
+        } else {
+            Self::octahedral(n)
+        }
+    }
+
+    /// The octahedral grid cell of `n`, whatever `n` is.
+    #[inline]
+    fn octahedral(n: Vec3) -> Self {
         let p = oct_encode(n);
         let k = NORMAL_GRID as f32;
         let cell = |x: f32| (((x + 1.0) * 0.5 * k) as u32).min(NORMAL_GRID - 1);
         NormalCell(cell(p.y) * NORMAL_GRID + cell(p.x))
     }
 
-    /// The cell's index, `0..NORMAL_GRID²`.
+    /// The cell's index: `0..NORMAL_GRID²` for the grid, then `+Y` and `−Y`.
     pub fn index(self) -> usize {
         self.0 as usize
+    }
+
+    /// `Some(0)` for the `+Y` level cell, `Some(1)` for `−Y`, `None` for a grid cell.
+    #[inline]
+    fn level(self) -> Option<usize> {
+        self.0.checked_sub(GRID_CELLS).map(|s| s as usize)
     }
 }
 
@@ -189,6 +229,21 @@ struct Geometry {
     row_block: Vec<u16>,
     /// `c_kb`, cell-major: `bounds[k · bx · by + br · bx + bc]`.
     bounds: Vec<f32>,
+    /// Per texel row `j`, the mean of `max(0, ±cos θ)` over its solid angle (`[0]`: `+Y`,
+    /// `[1]`: `−Y`): the level cells' exact cosine weight of the row.
+    row_cosine: [Vec<f32>; 2],
+}
+
+/// The mean of `max(0, z)` over `z ∈ [a, b]` (uniform in `z = cos θ`, which is uniform in
+/// solid angle over a ring of the map).
+fn mean_positive(a: f64, b: f64) -> f64 {
+    if a >= 0.0 {
+        0.5 * (a + b)
+    } else if b <= 0.0 {
+        0.0
+    } else {
+        0.5 * b * b / (b - a)
+    }
 }
 
 impl Geometry {
@@ -244,6 +299,18 @@ impl Geometry {
             .par_iter()
             .flat_map_iter(|&cell| blocks.iter().map(move |&block| cosine_bound(cell, block)))
             .collect();
+        // The row edges as the sampler has them: f32 cosines of π j / H.
+        let edge = |j: u32| {
+            f64::from((std::f64::consts::PI * f64::from(j) / f64::from(height)).cos() as f32)
+        };
+        let row_cosine = [1.0, -1.0].map(|sign: f64| {
+            (0..height)
+                .map(|j| {
+                    let (top, bottom) = (sign * edge(j), sign * edge(j + 1));
+                    mean_positive(top.min(bottom), top.max(bottom)) as f32
+                })
+                .collect()
+        });
         Geometry {
             width,
             height,
@@ -254,6 +321,7 @@ impl Geometry {
             col_block,
             row_block,
             bounds,
+            row_cosine,
         }
     }
 
@@ -322,6 +390,15 @@ pub struct CosineTables {
     cell_columns: Vec<f32>,
     /// Per cell, `1 / Σ_b c_kb S_b` (0 when the cell sees nothing).
     inv_sum: Vec<f32>,
+    /// Per texel row, the inclusive CDF over its blocks' sums `S_jb = Σ_i L̄_ij ΔΩ_j`.
+    row_blocks: Vec<f32>,
+    /// The level cells (`+Y`, `−Y`): the inclusive CDF over texel rows of `S_j C̄_j` (`S_j`
+    /// the row's sum, `C̄_j` its mean cosine), and `1 / Σ_j S_j C̄_j`.
+    level_rows: [Vec<f32>; 2],
+    level_inv_sum: [f32; 2],
+    /// The level cells' unshadowed integrals `∫ L(ω) max(0, ±ω_y) dω`, exactly:
+    /// [`Self::level_integral`].
+    level_integral: [Vec3; 2],
 }
 
 impl CosineTables {
@@ -336,16 +413,22 @@ impl CosineTables {
             cell_rows: Vec::new(),
             cell_columns: Vec::new(),
             inv_sum: Vec::new(),
+            row_blocks: Vec::new(),
+            level_rows: [Vec::new(), Vec::new()],
+            level_inv_sum: [0.0; 2],
+            level_integral: [Vec3::ZERO; 2],
         }
     }
 
     /// An upper bound of the bytes the tables of a map of `texels` texels hold: a CDF entry
-    /// per texel, and the cells' bounds and CDFs over at most 64 × 32 blocks.
+    /// per texel; per row, two CDFs over its blocks (the blocks' rows and the level cells'
+    /// columns) and the level cells' row CDFs, each at most an entry per texel; and the cells'
+    /// bounds and CDFs over at most 64 × 32 blocks.
     pub fn bytes(texels: u64) -> u64 {
         let cells = u64::from(NORMAL_GRID * NORMAL_GRID);
         let blocks = u64::from(BLOCK_COLUMNS * BLOCK_ROWS);
         let f32_size = size_of::<f32>() as u64;
-        texels * f32_size + 2 * cells * blocks * f32_size + blocks * (f32_size + 16)
+        3 * texels * f32_size + 2 * cells * blocks * f32_size + blocks * (f32_size + 16)
     }
 
     /// Rebuilds the tables for `frame`, whose rows have texel solid angles
@@ -386,6 +469,54 @@ impl CosineTables {
         if self.uniform {
             build_rows(&mut self.texel_cdf, &mut segments, true);
         }
+        // The level cells: per row, its blocks; over the rows, their sums times the cosine.
+        self.row_blocks.resize(h as usize * bx, 0.0);
+        let row_mass: Vec<f64> = self
+            .row_blocks
+            .par_chunks_mut(bx)
+            .zip(segments.par_chunks(bx))
+            .map(|(cdf, seg)| normalised_cdf(seg.iter().copied(), cdf))
+            .collect();
+        for (side, (rows, inv)) in self
+            .level_rows
+            .iter_mut()
+            .zip(&mut self.level_inv_sum)
+            .enumerate()
+        {
+            rows.resize(h as usize, 0.0);
+            let cosine = &g.row_cosine[side];
+            let weights = row_mass.iter().zip(cosine).map(|(&m, &c)| m * f64::from(c));
+            let total = normalised_cdf(weights, rows);
+            *inv = if total > 0.0 {
+                (1.0 / total) as f32
+            } else {
+                0.0
+            };
+        }
+        // The level cells' integrals: the map is constant over a texel, so a row contributes
+        // its radiance sum times `ΔΩ_j C̄_j`, the exact integral of `max(0, ±cos θ)` over a
+        // texel of the row.
+        let row_sums: Vec<[f64; 3]> = (0..h)
+            .into_par_iter()
+            .map(|j| {
+                frame.row(j).iter().fold([0.0f64; 3], |[r, g, b], t| {
+                    [r + f64::from(t.x), g + f64::from(t.y), b + f64::from(t.z)]
+                })
+            })
+            .collect();
+        self.level_integral = [0, 1].map(|side| {
+            let mut sum = [0.0f64; 3];
+            for ((row, &omega), &c) in row_sums
+                .iter()
+                .zip(texel_solid_angle)
+                .zip(&g.row_cosine[side])
+            {
+                for (s, r) in sum.iter_mut().zip(row) {
+                    *s += r * omega * f64::from(c);
+                }
+            }
+            Vec3::new(sum[0] as f32, sum[1] as f32, sum[2] as f32)
+        });
         // Per block column, the rows of each block.
         self.row_cdf.resize(h as usize * bx, 0.0);
         self.block_mass.resize(bx * by, 0.0);
@@ -466,6 +597,16 @@ impl CosineTables {
     #[inline]
     fn block_and_row(&self, cell: NormalCell, u: Vec2) -> Option<(usize, usize, f32, f32)> {
         let g = &self.geometry;
+        if let Some(side) = cell.level() {
+            // The texel row, then the block in it.
+            if self.level_inv_sum[side] <= 0.0 {
+                return None;
+            }
+            let bx = g.bx as usize;
+            let (j, fy) = search(&self.level_rows[side], u.y);
+            let (bc, ux) = search(&self.row_blocks[j * bx..(j + 1) * bx], u.x);
+            return Some((bc, j, ux, fy));
+        }
         let (bx, by, k) = (g.bx as usize, g.by as usize, cell.index());
         if self.inv_sum[k] <= 0.0 {
             return None;
@@ -491,23 +632,40 @@ impl CosineTables {
 
     /// The density in solid angle, for a normal of `cell`, inside texel `(i, j)` of radiance
     /// `radiance`: `c_kb L̄ / Σ_b' c_kb' S_b'`.
+    /// For a level cell, `C̄_j L̄ / Σ_j' S_j' C̄_j'`.
     #[inline]
     pub fn texel_pdf(&self, cell: NormalCell, (i, j): (u32, u32), radiance: Vec3) -> f32 {
-        let k = cell.index();
-        let g = &self.geometry;
-        let bound = g.bounds[k * g.blocks() + g.block_of(i, j)];
         let weight = if self.uniform {
             1.0
         } else {
             sanitise(luminance(radiance))
         };
+        let g = &self.geometry;
+        if let Some(side) = cell.level() {
+            return weight * g.row_cosine[side][j as usize] * self.level_inv_sum[side];
+        }
+        let k = cell.index();
+        let bound = g.bounds[k * g.blocks() + g.block_of(i, j)];
         weight * bound * self.inv_sum[k]
     }
 
-    /// The bound `c_kb` of cell `cell` for the block holding texel `(i, j)`.
+    /// For a level cell (a normal along `±Y`), the integral `∫ L(ω) max(0, ±ω_y) dω` per
+    /// channel over the whole map, exactly (to the `f32` rounding of an `f64` sum): the
+    /// unshadowed irradiance of a level surface, up to the factor `|n_y|` of a normal whose
+    /// length rounds away from 1. `None` for a grid cell.
+    #[inline]
+    pub fn level_integral(&self, cell: NormalCell) -> Option<Vec3> {
+        cell.level().map(|side| self.level_integral[side])
+    }
+
+    /// The bound `c_kb` of cell `cell` for the block holding texel `(i, j)`; for a level cell,
+    /// the row's mean cosine `C̄_j`, which takes the bound's place.
     pub fn bound(&self, cell: NormalCell, (i, j): (u32, u32)) -> f32 {
         let g = &self.geometry;
-        g.bounds[cell.index() * g.blocks() + g.block_of(i, j)]
+        match cell.level() {
+            Some(side) => g.row_cosine[side][j as usize],
+            None => g.bounds[cell.index() * g.blocks() + g.block_of(i, j)],
+        }
     }
 }
 
@@ -526,9 +684,17 @@ mod tests {
             let back = oct_decode(oct_encode(d));
             assert!(angle(d, back) < 1e-5, "{d} {back}");
         }
-        let up = NormalCell::of(Vec3::Y);
+        let up = NormalCell::octahedral(Vec3::Y);
         let centre = NORMAL_GRID / 2;
         assert_eq!(up.index() as u32, centre * NORMAL_GRID + centre);
+        assert_eq!(NormalCell::of(Vec3::Y).level(), Some(0));
+        assert_eq!(NormalCell::of(Vec3::NEG_Y).level(), Some(1));
+        assert_eq!(
+            NormalCell::of(Vec3::new(0.0, 0.99999994, 0.0)).level(),
+            Some(0)
+        );
+        assert_eq!(NormalCell::of(Vec3::new(1e-7, 1.0, 0.0)).level(), None);
+        assert_eq!(NormalCell::of(Vec3::new(0.0, 1.0, -1e-9)).level(), None);
     }
 
     /// The claim the unbiasedness rests on: every normal of a cell and every direction of a
@@ -544,7 +710,7 @@ mod tests {
                 let n = direction_at(1.0 - 2.0 * a.y, TAU * a.x);
                 let d = direction_at(1.0 - 2.0 * b.y, TAU * b.x);
                 let (i, j) = direction_to_texel(d, w, h);
-                let c = g.bounds[NormalCell::of(n).index() * g.blocks() + g.block_of(i, j)];
+                let c = g.bounds[NormalCell::octahedral(n).index() * g.blocks() + g.block_of(i, j)];
                 let cos = n.dot(d).max(0.0);
                 assert!(
                     cos <= c + 1e-6,
@@ -612,7 +778,7 @@ mod tests {
             for p in rectangle_boundary((x.0 + e, x.1 - e), (y.0 + e, y.1 - e), |a, b| {
                 oct_decode(Vec2::new(a, b))
             }) {
-                assert_eq!(NormalCell::of(p).index() as u32, k, "{p}");
+                assert_eq!(NormalCell::octahedral(p).index() as u32, k, "{p}");
                 normals.push(p);
             }
         }
@@ -634,7 +800,7 @@ mod tests {
                     let (i, j) = direction_to_texel(d, w, h);
                     let block = g.block_of(i, j);
                     for &n in &normals {
-                        let c = g.bounds[NormalCell::of(n).index() * g.blocks() + block];
+                        let c = g.bounds[NormalCell::octahedral(n).index() * g.blocks() + block];
                         assert!(n.dot(d) <= c + 1e-5, "n {n} d {d}: cos {} > {c}", n.dot(d));
                         checked += 1;
                     }

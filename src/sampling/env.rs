@@ -552,6 +552,13 @@ impl EnvDistribution {
         tables.texel_pdf(cell, (i, j), self.frame.texel(i, j))
     }
 
+    /// For a level cell (a normal along `±Y`), `∫ L(ω) max(0, ±ω_y) dω` per channel, exactly
+    /// ([`CosineTables::level_integral`]); `None` for other cells or without the tables.
+    #[inline]
+    pub fn cosine_level_integral(&self, cell: NormalCell) -> Option<Vec3> {
+        self.cosine.as_deref()?.level_integral(cell)
+    }
+
     /// [`Self::cosine_texel_pdf`] of the texel that unit direction `wi` falls in.
     #[inline]
     pub fn cosine_pdf(&self, cell: NormalCell, wi: Vec3) -> f32 {
