@@ -18,7 +18,7 @@ mod common;
 /// Every chi-square test in this file: 8 environment fits (2 maps × 2 samplers × plain and
 /// compensated), 9 of the cosine-bounded tables (3 maps × 3 normals), Distribution2D,
 /// AliasTable2D, AliasTable and Distribution1D.
-const CHI2_TESTS: u32 = 24;
+const CHI2_TESTS: u32 = 27;
 /// The false-alarm probability of the whole file.
 const ALPHA_TOTAL: f64 = 0.01;
 
@@ -227,15 +227,21 @@ fn cosine_chi_square(map_name: &str, frame: &EnvFrame, seed: u32) {
             ..Default::default()
         },
     );
-    // ±Y are the level cells (the exact cosine by rows), the others grid cells.
-    for normal in [
-        Vec3::Y,
-        Vec3::NEG_Y,
-        Vec3::new(0.6, 0.5, -0.62).normalize(),
-        Vec3::new(-0.3, -0.8, 0.5).normalize(),
+    // ±Y in the level cells (the exact cosine by rows) and +Y in its grid cell too.
+    for (normal, cell) in [
+        (Vec3::Y, NormalCell::of(Vec3::Y)),
+        (Vec3::Y, NormalCell::level_or_grid(Vec3::Y)),
+        (Vec3::NEG_Y, NormalCell::level_or_grid(Vec3::NEG_Y)),
+        (
+            Vec3::new(0.6, 0.5, -0.62).normalize(),
+            NormalCell::of(Vec3::new(0.6, 0.5, -0.62).normalize()),
+        ),
+        (
+            Vec3::new(-0.3, -0.8, 0.5).normalize(),
+            NormalCell::of(Vec3::new(-0.3, -0.8, 0.5).normalize()),
+        ),
     ] {
-        let cell = NormalCell::of(normal);
-        let name = format!("{map_name} cosine, normal {normal}");
+        let name = format!("{map_name} cosine, normal {normal}, cell {}", cell.index());
         let expected =
             sphere_bin_probabilities(&|d| dist.cosine_pdf(cell, d), frame.width(), frame.height());
         let total: f64 = expected.iter().sum();
@@ -282,14 +288,20 @@ fn level_integral_matches_quadrature() {
     let sky = EnvFrame::constant(64, 32, Vec3::new(1.0, 2.0, 0.5));
     let dist = EnvDistribution::with_options(&sky, options);
     for n in [Vec3::Y, Vec3::NEG_Y] {
-        let got = dist.cosine_level_integral(NormalCell::of(n)).unwrap();
+        let got = dist
+            .cosine_level_integral(NormalCell::level_or_grid(n))
+            .unwrap();
         let want = Vec3::new(1.0, 2.0, 0.5) * std::f32::consts::PI;
         assert!(
             (got - want).abs().max_element() < 1e-5 * want.max_element(),
             "{n}: {got} vs {want}"
         );
     }
-    assert_eq!(dist.cosine_level_integral(NormalCell::of(Vec3::X)), None);
+    assert_eq!(
+        dist.cosine_level_integral(NormalCell::level_or_grid(Vec3::X)),
+        None
+    );
+    assert_eq!(dist.cosine_level_integral(NormalCell::of(Vec3::Y)), None);
     for frame in [smooth_map(MAP_W, MAP_H), sun_map(MAP_W, MAP_H, SUN)] {
         let dist = EnvDistribution::with_options(&frame, options);
         let (w, h) = (frame.width(), frame.height());
@@ -312,7 +324,9 @@ fn level_integral_matches_quadrature() {
                     }
                 }
             }
-            let got = dist.cosine_level_integral(NormalCell::of(n)).unwrap();
+            let got = dist
+                .cosine_level_integral(NormalCell::level_or_grid(n))
+                .unwrap();
             for (c, (&g, &e)) in [got.x, got.y, got.z].iter().zip(&sum).enumerate() {
                 assert!(
                     (f64::from(g) - e).abs() <= 1e-5 * e.abs().max(1e-12),

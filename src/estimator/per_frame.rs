@@ -152,7 +152,7 @@ pub fn estimate_point(
     (n_env, n_brdf): (u32, u32),
 ) -> PointEstimate {
     let mut draws = EnvDraws::default();
-    let drawn = draws.of_point_alone(p, input, config, (point, per_pixel), n_env);
+    let drawn = draws.of_point_alone(p, input, config, (point, per_pixel), (n_env, n_brdf));
     estimate_drawn(p, bvh, input, config, (point, per_pixel), n_brdf, drawn)
 }
 
@@ -176,7 +176,7 @@ fn estimate_drawn(
     let cell = input
         .distribution
         .has_cosine()
-        .then(|| NormalCell::of(p.basis.normal));
+        .then(|| env_cell(p.basis.normal, n_brdf));
     // A Lambertian point on a level surface, lit by environment samples alone: its unshadowed
     // integral is known exactly, so the samples estimate only the light that is blocked.
     let level = cell
@@ -324,6 +324,19 @@ impl<'a> Shadowed<'a> {
     }
 }
 
+/// The cosine-bounded tables' cell for a point of shading normal `n` with `n_brdf` BRDF
+/// samples: a level cell for a normal along ±Y under environment sampling alone (where it
+/// comes with the exact unshadowed integral), else the grid cell. Under MIS the grid cell's
+/// broader bound measured better on a level floor (`evaluate` on `city.exr`).
+#[inline]
+fn env_cell(n: Vec3, n_brdf: u32) -> NormalCell {
+    if n_brdf == 0 {
+        NormalCell::level_or_grid(n)
+    } else {
+        NormalCell::of(n)
+    }
+}
+
 /// The most environment samples of one pixel that [`EnvDraws`] draws together; beyond, each
 /// point draws its own.
 const PIXEL_DRAWS_MAX: u64 = 4096;
@@ -342,15 +355,15 @@ pub struct EnvDraws {
 }
 
 impl EnvDraws {
-    /// The `n_env` environment samples of the point with key `point`, drawing its whole pixel's
-    /// first if they are not the pixel last drawn for.
+    /// The `n_env` environment samples of the point with key `point` (of a split `(n_env,
+    /// n_brdf)`), drawing its whole pixel's first if they are not the pixel last drawn for.
     fn of_point(
         &mut self,
         points: &ShadingPoints,
         input: &FrameInput<'_>,
         config: &EstimatorConfig,
         point: u32,
-        n_env: u32,
+        (n_env, n_brdf): (u32, u32),
     ) -> &[(Vec3, f32, Vec3)] {
         let per_pixel = points.per_pixel().max(1);
         let (pixel, k) = (point / per_pixel, point % per_pixel);
@@ -362,7 +375,13 @@ impl EnvDraws {
                     _ => None,
                 }
             });
-            self.draw(input, config, (per_pixel, per_pixel), n_env, surfaces);
+            self.draw(
+                input,
+                config,
+                (per_pixel, per_pixel),
+                (n_env, n_brdf),
+                surfaces,
+            );
             self.pixel = Some(pixel);
         }
         let first = (k * n_env) as usize;
@@ -377,21 +396,22 @@ impl EnvDraws {
         input: &FrameInput<'_>,
         config: &EstimatorConfig,
         (point, per_pixel): (u32, u32),
-        n_env: u32,
+        split: (u32, u32),
     ) -> &[(Vec3, f32, Vec3)] {
-        self.draw(input, config, (1, per_pixel), n_env, [(0, point, p)]);
+        self.draw(input, config, (1, per_pixel), split, [(0, point, p)]);
         self.pixel = None;
         &self.samples
     }
 
     /// Draws the samples of `surfaces`, `(slot, key, point)` each, into slots
-    /// `slot · n_env ..` of `slots · n_env` (`per_pixel`: the points per pixel the keys count).
+    /// `slot · n_env ..` of `slots · n_env` (`per_pixel`: the points per pixel the keys count),
+    /// from each point's [`env_cell`].
     fn draw<'p>(
         &mut self,
         input: &FrameInput<'_>,
         config: &EstimatorConfig,
         (slots, per_pixel): (u32, u32),
-        n_env: u32,
+        (n_env, n_brdf): (u32, u32),
         surfaces: impl IntoIterator<Item = (u32, u32, &'p SurfacePoint)>,
     ) {
         let n = n_env as usize;
@@ -418,7 +438,7 @@ impl EnvDraws {
         };
         for (k, key, p) in surfaces {
             let uniforms = Uniforms::new(config, input, (key, per_pixel), NET_ENV, n_env);
-            let cell = NormalCell::of(p.basis.normal);
+            let cell = env_cell(p.basis.normal, n_brdf);
             for j in 0..n_env {
                 us[fill] = uniforms.get_alone(j, (config, input, key));
                 cells[fill] = cell;
@@ -455,9 +475,9 @@ impl Estimator for PerFrame {
         let together = u64::from(per_pixel) * u64::from(split.0) <= PIXEL_DRAWS_MAX;
         render_points::<EnvDraws>(points, input, |p, index, draws| {
             let drawn = if together {
-                draws.of_point(points, input, config, index, split.0)
+                draws.of_point(points, input, config, index, split)
             } else {
-                draws.of_point_alone(p, input, config, (index, per_pixel), split.0)
+                draws.of_point_alone(p, input, config, (index, per_pixel), split)
             };
             estimate_drawn(p, bvh, input, config, (index, per_pixel), split.1, drawn)
         })

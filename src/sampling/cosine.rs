@@ -40,7 +40,8 @@
 //! ## Level cells
 //! A normal along `±Y` (a level floor or ceiling: no x or z component) needs no bound. The
 //! cosine `max(0, ±cos θ)` is then a function of the map's row alone, so the exact product
-//! factors by rows: such a point draws a texel row with probability `S_j C̄_j / Σ_j' S_j' C̄_j'`
+//! factors by rows: such a point, in the level cell [`NormalCell::level_or_grid`] gives it
+//! (the per-frame estimators use it under environment sampling alone), draws a texel row with probability `S_j C̄_j / Σ_j' S_j' C̄_j'`
 //! (`S_j` the row's sum of `L̄ ΔΩ`, `C̄_j` the mean of `max(0, ±cos θ)` over the row), a block of
 //! the row and a texel of the block by luminance, and a direction uniform in the texel:
 //! `pdf = C̄_j L̄ / Σ_j' S_j' C̄_j'`. Nothing lands below the horizon, and the weight
@@ -88,13 +89,22 @@ const GRID_CELLS: u32 = NORMAL_GRID * NORMAL_GRID;
 pub struct NormalCell(u32);
 
 impl NormalCell {
-    /// The cell of unit normal `n`: a level cell for a normal along `±Y` (zero x and z), else
-    /// its octahedral grid cell (shading normals are finite unit vectors; a non-finite one still gets a cell, not
-    /// a panic).
+    /// The octahedral grid cell of unit normal `n` (shading normals are finite unit vectors; a
+    /// non-finite one still gets a cell, not a panic).
     #[inline]
     pub fn of(n: Vec3) -> Self {
-        // Along ±Y exactly: no x or z component (an interpolated normal's length may round
-        // away from 1, which does not move its horizon).
+        let p = oct_encode(n);
+        let k = NORMAL_GRID as f32;
+        let cell = |x: f32| (((x + 1.0) * 0.5 * k) as u32).min(NORMAL_GRID - 1);
+        NormalCell(cell(p.y) * NORMAL_GRID + cell(p.x))
+    }
+
+    /// A level cell for a normal along `±Y` (no x or z component: an interpolated normal's
+    /// length may round away from 1, which does not move its horizon), else [`Self::of`].
+    /// The per-frame estimators use it for environment sampling alone, where the level cell's
+    /// exact cosine comes with the exact unshadowed integral.
+    #[inline]
+    pub fn level_or_grid(n: Vec3) -> Self {
         if n.x == 0.0 && n.z == 0.0 && n.y != 0.0 {
             NormalCell(if n.y > 0.0 {
                 GRID_CELLS
@@ -102,17 +112,8 @@ impl NormalCell {
                 GRID_CELLS + 1
             })
         } else {
-            Self::octahedral(n)
+            Self::of(n)
         }
-    }
-
-    /// The octahedral grid cell of `n`, whatever `n` is.
-    #[inline]
-    fn octahedral(n: Vec3) -> Self {
-        let p = oct_encode(n);
-        let k = NORMAL_GRID as f32;
-        let cell = |x: f32| (((x + 1.0) * 0.5 * k) as u32).min(NORMAL_GRID - 1);
-        NormalCell(cell(p.y) * NORMAL_GRID + cell(p.x))
     }
 
     /// The cell's index: `0..NORMAL_GRID²` for the grid, then `+Y` and `−Y`.
@@ -684,17 +685,24 @@ mod tests {
             let back = oct_decode(oct_encode(d));
             assert!(angle(d, back) < 1e-5, "{d} {back}");
         }
-        let up = NormalCell::octahedral(Vec3::Y);
+        let up = NormalCell::of(Vec3::Y);
         let centre = NORMAL_GRID / 2;
         assert_eq!(up.index() as u32, centre * NORMAL_GRID + centre);
-        assert_eq!(NormalCell::of(Vec3::Y).level(), Some(0));
-        assert_eq!(NormalCell::of(Vec3::NEG_Y).level(), Some(1));
+        assert_eq!(NormalCell::of(Vec3::Y).level(), None);
+        assert_eq!(NormalCell::level_or_grid(Vec3::Y).level(), Some(0));
+        assert_eq!(NormalCell::level_or_grid(Vec3::NEG_Y).level(), Some(1));
         assert_eq!(
-            NormalCell::of(Vec3::new(0.0, 0.99999994, 0.0)).level(),
+            NormalCell::level_or_grid(Vec3::new(0.0, 0.99999994, 0.0)).level(),
             Some(0)
         );
-        assert_eq!(NormalCell::of(Vec3::new(1e-7, 1.0, 0.0)).level(), None);
-        assert_eq!(NormalCell::of(Vec3::new(0.0, 1.0, -1e-9)).level(), None);
+        assert_eq!(
+            NormalCell::level_or_grid(Vec3::new(1e-7, 1.0, 0.0)).level(),
+            None
+        );
+        assert_eq!(
+            NormalCell::level_or_grid(Vec3::new(0.0, 1.0, -1e-9)).level(),
+            None
+        );
     }
 
     /// The claim the unbiasedness rests on: every normal of a cell and every direction of a
@@ -710,7 +718,7 @@ mod tests {
                 let n = direction_at(1.0 - 2.0 * a.y, TAU * a.x);
                 let d = direction_at(1.0 - 2.0 * b.y, TAU * b.x);
                 let (i, j) = direction_to_texel(d, w, h);
-                let c = g.bounds[NormalCell::octahedral(n).index() * g.blocks() + g.block_of(i, j)];
+                let c = g.bounds[NormalCell::of(n).index() * g.blocks() + g.block_of(i, j)];
                 let cos = n.dot(d).max(0.0);
                 assert!(
                     cos <= c + 1e-6,
@@ -778,7 +786,7 @@ mod tests {
             for p in rectangle_boundary((x.0 + e, x.1 - e), (y.0 + e, y.1 - e), |a, b| {
                 oct_decode(Vec2::new(a, b))
             }) {
-                assert_eq!(NormalCell::octahedral(p).index() as u32, k, "{p}");
+                assert_eq!(NormalCell::of(p).index() as u32, k, "{p}");
                 normals.push(p);
             }
         }
@@ -800,7 +808,7 @@ mod tests {
                     let (i, j) = direction_to_texel(d, w, h);
                     let block = g.block_of(i, j);
                     for &n in &normals {
-                        let c = g.bounds[NormalCell::octahedral(n).index() * g.blocks() + block];
+                        let c = g.bounds[NormalCell::of(n).index() * g.blocks() + block];
                         assert!(n.dot(d) <= c + 1e-5, "n {n} d {d}: cos {} > {c}", n.dot(d));
                         checked += 1;
                     }
