@@ -71,8 +71,8 @@ use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
-/// Cells per side of the octahedral grid of normals: `NORMAL_GRID²` cells, each about 10° across.
-pub const NORMAL_GRID: u32 = 17;
+/// Cells per side of the octahedral grid of normals: `NORMAL_GRID²` cells, each about 5.5° across.
+pub const NORMAL_GRID: u32 = 33;
 /// The most block columns and block rows of a map.
 const BLOCK_COLUMNS: u32 = 64;
 const BLOCK_ROWS: u32 = 32;
