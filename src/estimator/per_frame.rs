@@ -178,9 +178,11 @@ fn estimate_drawn(
         .has_cosine()
         .then(|| env_cell(p.basis.normal, n_brdf));
     // A Lambertian point on a level surface, lit by environment samples alone: its unshadowed
-    // integral is known exactly, so the samples estimate only the light that is blocked.
+    // integral is known exactly, so the samples estimate only the light that is blocked. (A
+    // point seen from below its horizon reflects nothing, as `eval` says, and takes the plain
+    // sum.)
     let level = cell
-        .filter(|_| n_brdf == 0 && p.material.is_lambertian())
+        .filter(|_| n_brdf == 0 && p.wo.z > 0.0 && p.material.is_lambertian())
         .and_then(|cell| input.distribution.cosine_level_integral(cell));
     // The terms f L cos V / (n_e p_e + n_b p_b) of the balance-heuristic sum wait here for
     // their shadow rays, which are traced together; they are added in the order they came
@@ -195,18 +197,8 @@ fn estimate_drawn(
             shadowed.push(wi_world, f * l * (cos / denom), out);
         };
     if let Some(unshadowed) = level {
-        let k_d = p.material.lambertian_part();
-        out.radiance = k_d * unshadowed * p.basis.normal.y.abs();
-        for &(wi_world, pdf_env, l) in drawn {
-            if (pdf_env, l) == (NO_ENV_SAMPLE.1, NO_ENV_SAMPLE.2) {
-                continue;
-            }
-            out.shading_samples += 1;
-            let cos = p.basis.to_local(wi_world).z;
-            add(wi_world, cos, k_d, l, ne * pdf_env, &mut out);
-        }
-        shadowed.flush(&mut out);
-        return out;
+        // The samples below then subtract their blocked terms (`eval` is `k_d` here).
+        out.radiance = p.material.lambertian_part() * unshadowed * p.basis.normal.y.abs();
     }
     for &(wi_world, pdf_env, l) in drawn {
         if (pdf_env, l) == (NO_ENV_SAMPLE.1, NO_ENV_SAMPLE.2) {

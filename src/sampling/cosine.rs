@@ -65,7 +65,7 @@
 //!   map of the normals).
 
 use super::distribution::{BATCH, ONE_MINUS_EPSILON, sanitise};
-use super::latlong::direction_at;
+use super::latlong::{direction_at, row_edge_cosines};
 use crate::frame::{EnvFrame, luminance};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
@@ -300,14 +300,12 @@ impl Geometry {
             .par_iter()
             .flat_map_iter(|&cell| blocks.iter().map(move |&block| cosine_bound(cell, block)))
             .collect();
-        // The row edges as the sampler has them: f32 cosines of π j / H.
-        let edge = |j: u32| {
-            f64::from((std::f64::consts::PI * f64::from(j) / f64::from(height)).cos() as f32)
-        };
+        let edges = row_edge_cosines(height);
         let row_cosine = [1.0, -1.0].map(|sign: f64| {
-            (0..height)
-                .map(|j| {
-                    let (top, bottom) = (sign * edge(j), sign * edge(j + 1));
+            edges
+                .windows(2)
+                .map(|e| {
+                    let (top, bottom) = (sign * f64::from(e[0]), sign * f64::from(e[1]));
                     mean_positive(top.min(bottom), top.max(bottom)) as f32
                 })
                 .collect()
@@ -657,16 +655,6 @@ impl CosineTables {
     #[inline]
     pub fn level_integral(&self, cell: NormalCell) -> Option<Vec3> {
         cell.level().map(|side| self.level_integral[side])
-    }
-
-    /// The bound `c_kb` of cell `cell` for the block holding texel `(i, j)`; for a level cell,
-    /// the row's mean cosine `C̄_j`, which takes the bound's place.
-    pub fn bound(&self, cell: NormalCell, (i, j): (u32, u32)) -> f32 {
-        let g = &self.geometry;
-        match cell.level() {
-            Some(side) => g.row_cosine[side][j as usize],
-            None => g.bounds[cell.index() * g.blocks() + g.block_of(i, j)],
-        }
     }
 }
 

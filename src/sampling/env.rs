@@ -38,7 +38,9 @@ use super::alias::AliasCore2D;
 use super::cosine::{CosineTables, NormalCell};
 pub use super::distribution::BATCH;
 use super::distribution::{CdfTable2D, ONE_MINUS_EPSILON, sanitise};
-use super::latlong::{direction_at, direction_to_texel, direction_to_uv, uv_to_texel};
+use super::latlong::{
+    direction_at, direction_to_texel, direction_to_uv, row_edge_cosines, uv_to_texel,
+};
 use crate::frame::{EnvFrame, luminance};
 use glam::{Vec2, Vec3};
 use std::f64::consts::PI as PI_F64;
@@ -155,9 +157,7 @@ struct RowGeometry {
 impl RowGeometry {
     fn new(w: u32, h: u32) -> Self {
         // Σ_j W ΔΩ_j = 2π (c_0 − c_H) = 4π exactly.
-        let cos_theta: Vec<f32> = (0..=h)
-            .map(|j| (PI_F64 * j as f64 / h as f64).cos() as f32)
-            .collect();
+        let cos_theta = row_edge_cosines(h);
         let texel_solid_angle: Vec<f64> = cos_theta
             .windows(2)
             .map(|c| 2.0 * PI_F64 * (c[0] as f64 - c[1] as f64) / w as f64)

@@ -72,6 +72,16 @@ pub fn pdf_uv_to_solid_angle(pdf_uv: f32, sin_theta: f32) -> f32 {
     }
 }
 
+/// `cos θ` at the `height + 1` row edges of a lat-long map, `cos(π j / H)` for `j = 0..=H`,
+/// rounded to `f32`: the edges the environment samplers place directions between, so every
+/// table built over the rows uses the same ones.
+pub fn row_edge_cosines(height: u32) -> Vec<f32> {
+    let h = f64::from(height);
+    (0..=height)
+        .map(|j| (std::f64::consts::PI * f64::from(j) / h).cos() as f32)
+        .collect()
+}
+
 /// Solid angle covered by row `j` of a map with `height` rows (every texel of the row covers
 /// this divided by the width): `2π (cos θ₀ − cos θ₁) = 4π sin(π (2j+1) / 2H) sin(π / 2H)`, the
 /// product form, which does not cancel near the poles.

@@ -277,17 +277,13 @@ impl Bvh {
             return false;
         };
         let (origin, dir) = (Vec3A::from(origin), traversal_direction(dir));
-        let tris = &self.leaf_triangles;
         if let Some(wide) = &self.wide {
-            // The shear is set up only for rays that reach a leaf.
             let mut sheared = None;
             return wide.any_hit(origin, dir, t_max, |k| {
-                sheared
-                    .get_or_insert_with(|| ShearedRay::new(origin, dir))
-                    .intersect(&tris[k], t_max)
-                    .is_some()
+                self.hits_leaf_triangle(&mut sheared, (origin, dir, t_max), k)
             });
         }
+        let tris = &self.leaf_triangles;
         let ray = Ray::new(origin, dir, 0.0, t_max);
         let sheared = ShearedRay::new(origin, dir);
         !cwbvh.ray_traverse_miss(ray, |ray, k| match sheared.intersect(&tris[k], ray.tmax) {
@@ -305,28 +301,35 @@ impl Bvh {
             }
             return;
         };
-        let tris = &self.leaf_triangles;
-        for (c, chunk) in rays.chunks(LANES).enumerate() {
+        for (chunk, out) in rays.chunks(LANES).zip(out.chunks_mut(LANES)) {
             let mut prepared = [(Vec3A::ZERO, Vec3A::ONE, 0.0); LANES];
             for (p, r) in prepared.iter_mut().zip(chunk) {
                 *p = (Vec3A::from(r.origin), traversal_direction(r.dir), r.t_max);
             }
             let prepared = &prepared[..chunk.len()];
-            // Each ray's shear is set up when it first reaches a leaf.
             let mut sheared: [Option<ShearedRay>; LANES] = [None; LANES];
-            let out = &mut out[c * LANES..c * LANES + chunk.len()];
             wide.any_hit_many(
                 prepared,
-                |r, k| {
-                    let (origin, dir, t_max) = prepared[r];
-                    sheared[r]
-                        .get_or_insert_with(|| ShearedRay::new(origin, dir))
-                        .intersect(&tris[k], t_max)
-                        .is_some()
-                },
+                |r, k| self.hits_leaf_triangle(&mut sheared[r], prepared[r], k),
                 out,
             );
         }
+    }
+
+    /// Whether the ray `(origin, dir, t_max)` (`dir` as [`traversal_direction`] makes it) hits
+    /// leaf triangle `k`, with the watertight test; the ray's shear is set up in `sheared` the
+    /// first time it reaches a leaf, so rays that reach none never pay for it.
+    #[inline(always)]
+    fn hits_leaf_triangle(
+        &self,
+        sheared: &mut Option<ShearedRay>,
+        (origin, dir, t_max): (Vec3A, Vec3A, f32),
+        k: usize,
+    ) -> bool {
+        sheared
+            .get_or_insert_with(|| ShearedRay::new(origin, dir))
+            .intersect(&self.leaf_triangles[k], t_max)
+            .is_some()
     }
 
     /// The number of occluded rays in `rays`, traced on the calling thread with

@@ -75,78 +75,11 @@ impl WideBvh {
                     [[Vec4::splat(f32::INFINITY); 2]; 3],
                     [[Vec4::splat(f32::NEG_INFINITY); 2]; 3],
                 ],
-                child: [0; 8],
+                child: [LEAF; 8],
             };
             cwbvh.nodes.len()
         ];
-        // Depth-first from the root: a node's box is known once all its children's are, so each
-        // node is finished (its box handed to its parent's slot) on the way back up.
-        struct Frame {
-            node: usize,
-            slot: usize,
-            lo: Vec3A,
-            hi: Vec3A,
-        }
-        let mut path = vec![Frame {
-            node: 0,
-            slot: 0,
-            lo: Vec3A::INFINITY,
-            hi: Vec3A::NEG_INFINITY,
-        }];
-        let mut finished_box: Option<(Vec3A, Vec3A)> = None;
-        let mut visited = vec![false; cwbvh.nodes.len()];
-        visited[0] = true;
-        while let Some(depth) = path.len().checked_sub(1) {
-            let top = &mut path[depth];
-            let src = &cwbvh.nodes[top.node];
-            // A child subtree just finished: its box goes into the slot before `top.slot`.
-            if let Some((lo, hi)) = finished_box.take() {
-                set_slot(&mut nodes[top.node], top.slot - 1, lo, hi);
-                top.lo = top.lo.min(lo);
-                top.hi = top.hi.max(hi);
-            }
-            if top.slot == 8 {
-                finished_box = Some((top.lo, top.hi));
-                path.pop();
-                continue;
-            }
-            let slot = top.slot;
-            top.slot += 1;
-            if src.is_child_empty(slot) {
-                nodes[top.node].child[slot] = LEAF;
-                continue;
-            }
-            if src.is_leaf(slot) {
-                let (first, count) = src.child_primitives(slot);
-                let range = first as usize..(first + count) as usize;
-                let tris = leaf_triangles.get(range)?;
-                if tris.is_empty() || count > 4 {
-                    return None;
-                }
-                let (mut lo, mut hi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
-                for v in tris.iter().flatten() {
-                    lo = lo.min(*v);
-                    hi = hi.max(*v);
-                }
-                set_slot(&mut nodes[top.node], slot, lo, hi);
-                top.lo = top.lo.min(lo);
-                top.hi = top.hi.max(hi);
-                nodes[top.node].child[slot] = LEAF | ((count - 1) << INDEX_BITS) | first;
-                continue;
-            }
-            let child = src.child_node_index(slot) as usize;
-            if child >= cwbvh.nodes.len() || visited[child] || depth + 1 >= MAX_DEPTH {
-                return None;
-            }
-            visited[child] = true;
-            nodes[top.node].child[slot] = child as u32;
-            path.push(Frame {
-                node: child,
-                slot: 0,
-                lo: Vec3A::INFINITY,
-                hi: Vec3A::NEG_INFINITY,
-            });
-        }
+        fill(&mut nodes, cwbvh, leaf_triangles, 0, 1)?;
         Some(WideBvh { nodes })
     }
 
@@ -173,9 +106,9 @@ impl WideBvh {
         }
     }
 
-    /// [`Self::any_hit`] for each ray `(origin, dir, t_max)` of `rays`, into `out`, with
-    /// `hit(ray, k)` the triangle test. Up to [`LANES`] rays are traversed together, a node of
-    /// each in turn: their node and triangle loads do not depend on one another, so their cache
+    /// [`Self::any_hit`] for each ray `(origin, dir, t_max)` of `rays` (at most [`LANES`]),
+    /// into `out`, with `hit(ray, k)` the triangle test. The rays are traversed together, a
+    /// node of each in turn: their node and triangle loads do not depend on one another, so their cache
     /// misses overlap where one ray's would follow each other. The answers are those of
     /// [`Self::any_hit`].
     pub(super) fn any_hit_many(
@@ -194,38 +127,43 @@ impl WideBvh {
         mut hit: impl FnMut(usize, usize) -> bool,
         out: &mut [bool],
     ) {
-        for (c, chunk) in rays.chunks(LANES).enumerate() {
-            let base = c * LANES;
-            let mut lanes: [Traversal<N>; LANES] = std::array::from_fn(|r| {
-                let (origin, dir, t_max) = chunk.get(r).copied().unwrap_or(chunk[0]);
-                Traversal::new(origin, dir, t_max)
-            });
-            let mut active = (1u32 << chunk.len()) - 1;
-            while active != 0 {
-                let mut todo = active;
-                while todo != 0 {
-                    let r = todo.trailing_zeros() as usize;
-                    todo &= todo - 1;
-                    let answer = match lanes[r].step(&self.nodes, &mut |k| hit(base + r, k)) {
-                        Step::Continue => continue,
-                        Step::Hit => true,
-                        Step::Miss => false,
-                        // A deep tree: this ray starts again alone, with the full stack.
-                        Step::Overflow => {
-                            let (origin, dir, t_max) = chunk[r];
-                            self.any_hit(origin, dir, t_max, |k| hit(base + r, k))
-                        }
-                    };
-                    out[base + r] = answer;
-                    active &= !(1 << r);
-                }
+        assert!(
+            rays.len() <= LANES && out.len() >= rays.len(),
+            "a batch of at most {LANES}"
+        );
+        let mut lanes: [Traversal<N>; LANES] = std::array::from_fn(|r| {
+            // Lanes past the batch are never stepped.
+            let (origin, dir, t_max) =
+                rays.get(r)
+                    .copied()
+                    .unwrap_or((Vec3A::ZERO, Vec3A::ONE, 0.0));
+            Traversal::new(origin, dir, t_max)
+        });
+        let mut active = (1u32 << rays.len()) - 1;
+        while active != 0 {
+            let mut todo = active;
+            while todo != 0 {
+                let r = todo.trailing_zeros() as usize;
+                todo &= todo - 1;
+                let answer = match lanes[r].step(&self.nodes, &mut |k| hit(r, k)) {
+                    Step::Continue => continue,
+                    Step::Hit => true,
+                    Step::Miss => false,
+                    // A deep tree: this ray starts again alone, with the full stack.
+                    Step::Overflow => {
+                        let (origin, dir, t_max) = rays[r];
+                        self.any_hit(origin, dir, t_max, |k| hit(r, k))
+                    }
+                };
+                out[r] = answer;
+                active &= !(1 << r);
             }
         }
     }
 }
 
-/// The rays [`WideBvh::any_hit_many`] traverses together, and the stack each has there (a
-/// ray that needs more starts again alone).
+/// The most rays [`WideBvh::any_hit_many`] traverses together, and the stack each has there
+/// (a ray that needs more starts again alone).
 pub(super) const LANES: usize = 8;
 const LANE_STACK: usize = 32;
 
@@ -345,6 +283,52 @@ impl Node {
             )
         })
     }
+}
+
+/// Fills node `node` (at depth `depth`, the root's 1) and the subtree under it, children
+/// first, and returns the node's box: the exact bound of its leaves' triangles. `None` for a
+/// tree deeper than [`MAX_DEPTH`] (which also ends a cycle) or a leaf that does not fit.
+fn fill(
+    nodes: &mut [Node],
+    cwbvh: &CwBvh,
+    leaf_triangles: &[[Vec3A; 3]],
+    node: usize,
+    depth: usize,
+) -> Option<(Vec3A, Vec3A)> {
+    if depth > MAX_DEPTH {
+        return None;
+    }
+    let src = cwbvh.nodes.get(node)?;
+    let (mut node_lo, mut node_hi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+    for slot in 0..8 {
+        let (code, (lo, hi)) = if src.is_child_empty(slot) {
+            continue; // the slot keeps its empty box
+        } else if src.is_leaf(slot) {
+            let (first, count) = src.child_primitives(slot);
+            let tris = leaf_triangles.get(first as usize..(first + count) as usize)?;
+            if tris.is_empty() || count > 4 {
+                return None;
+            }
+            let bound = tris
+                .iter()
+                .flatten()
+                .fold((Vec3A::INFINITY, Vec3A::NEG_INFINITY), |(lo, hi), v| {
+                    (lo.min(*v), hi.max(*v))
+                });
+            (LEAF | ((count - 1) << INDEX_BITS) | first, bound)
+        } else {
+            let child = src.child_node_index(slot);
+            (
+                child,
+                fill(nodes, cwbvh, leaf_triangles, child as usize, depth + 1)?,
+            )
+        };
+        nodes[node].child[slot] = code;
+        set_slot(&mut nodes[node], slot, lo, hi);
+        node_lo = node_lo.min(lo);
+        node_hi = node_hi.max(hi);
+    }
+    Some((node_lo, node_hi))
 }
 
 fn set_slot(node: &mut Node, slot: usize, lo: Vec3A, hi: Vec3A) {
