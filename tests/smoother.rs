@@ -12,9 +12,10 @@
 //! case (family level 0.01), and it first asserts that `0.5% + z·se` is below 1% (1.5% on the
 //! sphere, which covers few pixels): a bias of that size cannot pass. Each run prints `se`.
 //!
-//! A smoother that dropped the transition (merging the backward estimate of frame `t + 1` as if
-//! it were frame `t`'s) fails the switching cases: at frame 14 the backward filter already sees
-//! the sun of frame 15, tens of percent of the frame's light.
+//! A smoother that weighed a later frame's observations with that frame's radiance instead of
+//! frame `t`'s (the future's light leaking into the past) fails the switching cases: at frame 14
+//! the backward filter already holds the rays drawn towards the sun of frame 15, tens of percent
+//! of the frame's light.
 
 mod common;
 
@@ -22,7 +23,7 @@ use common::bias::{check_bias, distribution, input, scene, switching};
 use common::spinning_hdri as spinning;
 use dynibl::estimator::smoother::SmootherOptions;
 use dynibl::estimator::{self, EstimatorConfig, Method};
-use dynibl::frame::EnvFrame;
+use dynibl::frame::{EnvFrame, RenderedFrame};
 use dynibl::sampling::env::EnvDistribution;
 
 /// [`check_bias`] for the smoother with lookahead `window`.
@@ -77,107 +78,73 @@ fn unbiased_before_and_after_the_sun_switches_off() {
     eprintln!("worst |bias| {:.3}%", 100.0 * worst);
 }
 
-/// With a window of 0 the smoother is the forward filter: the particle filter's images, bit for
-/// bit, and no frame held back.
-#[test]
-fn a_window_of_zero_is_the_particle_filter() {
+/// Renders `frames` with `config` through `submit` and `drain`, checking that frame `k` comes out
+/// once frame `k + lookahead` has been seen (or at the end), every frame once and in order.
+fn smoothed(config: EstimatorConfig, frames: &[EnvFrame]) -> Vec<Vec<glam::Vec3>> {
     let (scene, points) = scene();
-    let frames = spinning("sunset.exr", 30.0, 6);
     let dists: Vec<EnvDistribution> = frames.iter().map(distribution).collect();
-    let config = EstimatorConfig {
-        spp: 8,
-        candidates: 64,
-        seed: 3,
-        ..EstimatorConfig::default()
-    };
-    let mut pf = estimator::estimator(Method::ParticleFilter, config);
-    let mut smoother = estimator::estimator(
-        Method::Smoother,
-        EstimatorConfig {
-            smoother: SmootherOptions {
-                window: Some(0),
-                ..SmootherOptions::default()
-            },
-            ..config
-        },
-    );
-    assert_eq!(smoother.latency(), Some(0));
-    for (t, (env, dist)) in frames.iter().zip(&dists).enumerate() {
-        let input = input(env, dist, t as u32);
-        let (a, stats_a) = pf.render(&points, scene.bvh(), &input);
-        let out = smoother.submit(&points, scene.bvh(), &input);
-        assert_eq!(out.len(), 1, "frame {t} comes out at once");
-        let (b, stats_b) = &out[0];
-        assert_eq!(stats_a, *stats_b, "frame {t}: the same work");
-        assert!(
-            a.pixels
-                .iter()
-                .zip(&b.pixels)
-                .all(|(x, y)| x.to_array().map(f32::to_bits) == y.to_array().map(f32::to_bits)),
-            "frame {t}: the same image bit for bit"
-        );
-    }
-    assert!(smoother.drain(&points, scene.bvh()).is_empty());
-}
-
-/// With a window of `L`, frame `t` comes out once frame `t + L` has been seen (or earlier: the
-/// frames of a block come out together), every frame once and in order, the last ones at the
-/// end; the smoothed images differ from the filter's; and the causal `render` of the smoother is
-/// the filter's image.
-#[test]
-fn a_window_holds_each_frame_until_its_lookahead_and_emits_every_frame_once_in_order() {
-    let (scene, points) = scene();
-    let frames = spinning("sunset.exr", 30.0, 10);
-    let dists: Vec<EnvDistribution> = frames.iter().map(distribution).collect();
-    let window = 3u32;
-    let config = EstimatorConfig {
-        spp: 4,
-        candidates: 32,
-        seed: 5,
-        smoother: SmootherOptions {
-            window: Some(window),
-            ..SmootherOptions::default()
-        },
-        ..EstimatorConfig::default()
-    };
     let mut smoother = estimator::estimator(Method::Smoother, config);
-    let mut causal = estimator::estimator(Method::Smoother, config);
-    let mut pf = estimator::estimator(Method::ParticleFilter, config);
-    assert_eq!(smoother.latency(), Some(window));
-    let (mut out, mut filtered) = (Vec::new(), Vec::new());
+    let lookahead = smoother.latency().expect("a bounded lookahead");
+    let mut out: Vec<RenderedFrame> = Vec::new();
     for (t, (env, dist)) in frames.iter().zip(&dists).enumerate() {
-        let input = input(env, dist, t as u32);
-        let filter = pf.render(&points, scene.bvh(), &input).0;
-        assert_eq!(
-            causal.render(&points, scene.bvh(), &input).0.pixels,
-            filter.pixels,
-            "frame {t}: the causal image is the filter's"
-        );
-        filtered.push(filter);
-        for (frame, stats) in smoother.submit(&points, scene.bvh(), &input) {
+        for (frame, stats) in smoother.submit(&points, scene.bvh(), &input(env, dist, t as u32)) {
             let k = out.len() as u32;
-            assert!(
-                k + window >= t as u32,
-                "frame {k} written {t} frames in, late"
-            );
-            assert!(k <= t as u32, "frame {k} written before it was seen");
-            assert!(stats.surface_points > 0);
+            assert_eq!(k + lookahead, t as u32, "frame {k} written when frame {t} came");
+            assert!(stats.surface_points > 0 && stats.shadow_rays > 0);
             out.push(frame);
         }
     }
-    assert_eq!(out.len(), 8, "two full blocks of 4");
-    out.extend(
-        smoother
-            .drain(&points, scene.bvh())
-            .into_iter()
-            .map(|(f, _)| f),
-    );
-    assert_eq!(out.len(), 10, "the last two frames at the end");
+    let n = frames.len() as u32;
+    assert_eq!(out.len() as u32, n.saturating_sub(lookahead), "before the end");
+    out.extend(smoother.drain(&points, scene.bvh()).into_iter().map(|(f, _)| f));
+    assert_eq!(out.len(), frames.len(), "every frame once");
     for (k, frame) in out.iter().enumerate() {
         assert_eq!(frame.number, frames[k].number, "in order");
-        assert_ne!(frame.pixels, filtered[k].pixels, "frame {k} is smoothed");
     }
     assert!(smoother.drain(&points, scene.bvh()).is_empty());
+    out.into_iter().map(|f| f.pixels).collect()
+}
+
+/// Frame `t` depends on frames up to `t + L` and on no later one: a run over the sequence cut
+/// after frame `t + L` gives frame `t` bit for bit. With `L = 0` that is the forward filter:
+/// each frame is written as it comes, from its past alone, and equals the causal image that
+/// `render` returns. And the lookahead changes the images (the backward filter is used).
+#[test]
+fn each_frame_sees_its_lookahead_and_no_further_and_a_window_of_zero_is_the_forward_filter() {
+    let frames = spinning("sunset.exr", 30.0, 9);
+    let config = |window| EstimatorConfig {
+        spp: 6,
+        seed: 3,
+        smoother: SmootherOptions {
+            window,
+            reach: 4,
+        },
+        ..EstimatorConfig::default()
+    };
+    for window in [0u32, 2] {
+        let full = smoothed(config(Some(window)), &frames);
+        for t in [1usize, 4, 6] {
+            let cut = smoothed(config(Some(window)), &frames[..t + 1 + window as usize]);
+            assert_eq!(cut[t], full[t], "window {window}, frame {t}");
+        }
+        if window == 0 {
+            let (scene, points) = scene();
+            let mut causal = estimator::estimator(Method::Smoother, config(Some(0)));
+            for (t, env) in frames.iter().enumerate() {
+                let dist = distribution(env);
+                let image = causal.render(&points, scene.bvh(), &input(env, &dist, t as u32)).0;
+                assert_eq!(image.pixels, full[t], "frame {t}: render is the forward filter");
+            }
+        }
+    }
+    let forward = smoothed(config(Some(0)), &frames);
+    let smoothed_2 = smoothed(config(Some(2)), &frames);
+    let offline = smoothed(config(None), &frames);
+    for t in 0..frames.len() - 1 {
+        assert_ne!(forward[t], smoothed_2[t], "frame {t} uses its lookahead");
+    }
+    assert_eq!(offline.len(), frames.len());
+    assert_ne!(offline[0], smoothed_2[0], "without a window the lookahead is the reach");
 }
 
 /// `stream --method smoother --window L` writes the images `render` writes with the same
@@ -211,8 +178,8 @@ fn stream_runs_the_smoother_with_its_lookahead_as_render_does() {
         let stderr = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.success(), "{command}: {stderr}");
         assert!(
-            stderr.contains("window 2: blocks of 3 frames, each frame at most 2 frames late")
-                && stderr.contains("bytes per shading point"),
+            stderr.contains("window 2: each frame written 2 frames late")
+                && stderr.contains("MB per held frame"),
             "{command} reports the held memory: {stderr}"
         );
     };

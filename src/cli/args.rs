@@ -302,11 +302,14 @@ pub struct EstimatorArgs {
     /// a diffuse point's horizon, much less noise; unbiased). On the CPU.
     #[arg(long, help_heading = "Per-frame sampling (--method env, brdf, mis)")]
     pub env_cosine: bool,
-    /// Smoother: lookahead in frames; frames are smoothed in blocks of L + 1, each written at
-    /// most L frames late (0: the forward filter alone, as `pf`; default: the whole sequence,
-    /// which needs a source of known length).
+    /// Smoother: lookahead in frames; frame t is written once frame t + L has been seen (0: the
+    /// forward filter alone, from past frames only; default: the reach), at most 64.
     #[arg(long, value_name = "L", help_heading = "Smoother (--method smoother)")]
     pub window: Option<u32>,
+    /// Smoother: how many frames before each frame (and after it, without --window) its
+    /// estimate pools, at most 64.
+    #[arg(long, value_name = "R", default_value_t = 16, help_heading = "Smoother (--method smoother)")]
+    pub reach: u32,
 }
 
 fn parse_kernel_mix(s: &str) -> Result<KernelMix, String> {
@@ -447,7 +450,7 @@ impl EstimatorArgs {
             },
             smoother: SmootherOptions {
                 window: self.window,
-                ..base.smoother
+                reach: self.reach,
             },
             restir: RestirOptions {
                 history_cap: self.restir_history_cap,
@@ -481,8 +484,8 @@ pub struct RenderOptions {
     #[arg(long, default_value = "builtin:sphere-plane")]
     pub scene: String,
     /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
-    /// restir-unbiased, smoother (the particle filter smoothed over recorded frames, see
-    /// --window).
+    /// restir-unbiased, smoother (two-filter smoothing over recorded frames: each frame pools the
+    /// light samples of the frames around it, see --window and --reach).
     #[arg(long, default_value = "mis")]
     pub method: Method,
     /// Light samples (shadow rays) per shading point per frame (1 to 65536).

@@ -89,17 +89,20 @@ impl RenderMemory {
             0
         };
         let env = self.env_texels.unwrap_or(0) * (3 * size(size_of::<Vec3>()) + 32) + cosine;
-        // The smoother's held frames: its per-point and per-texel state and the image each
-        // becomes, plus the map and mean it carries between blocks.
+        // The smoother's held frames: their observations, maps and local estimates (a bound,
+        // at the default residual count), and the image each becomes.
         let held = if self.held_frames == 0 {
             0
         } else {
+            let residual = dynibl::estimator::particle_filter::NormaliserOptions::default().residual;
             let per_frame = dynibl::estimator::smoother::Smoother::bytes_per_window_frame(
                 points,
                 self.env_texels.unwrap_or(0),
+                self.spp,
+                residual,
             )
             .saturating_add(image / 2);
-            (self.held_frames + 1).saturating_mul(per_frame)
+            self.held_frames.saturating_mul(per_frame)
         };
         points
             .saturating_mul(per_point)

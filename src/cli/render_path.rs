@@ -14,7 +14,7 @@ use super::outputs::{self, Output, OutputLocks};
 use super::progress;
 use super::signals::Interrupt;
 use dynibl::Error;
-use dynibl::estimator::smoother::Smoother;
+use dynibl::estimator::smoother::{Smoother, SmootherOptions};
 use dynibl::estimator::{FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::RenderedFrame;
 use dynibl::io::pfm::PfmRowOrder;
@@ -260,24 +260,9 @@ impl RenderPath<'_> {
         inputs.extend(scene_file(&r.scene));
         let locks = outputs::prepare(&outputs.files(), &inputs, frames.as_deref())?;
         let env_texels = source.size().map(|(w, h)| u64::from(w) * u64::from(h));
-        // The smoother holds its window's frames (the whole sequence without a window, which
-        // only a source of known length bounds).
-        let window = match (r.method, r.estimator_config().smoother.window) {
-            (Method::Smoother, Some(0)) => Some(0),
-            (Method::Smoother, Some(l)) => Some(u64::from(l) + 1),
-            (Method::Smoother, None) => match source.len_hint() {
-                Some(n) => Some(n as u64),
-                None => {
-                    eprintln!(
-                        "warning: the smoother without --window holds every frame of a source \
-                         whose length is not known (its memory grows with each frame, as printed \
-                         below); --window L bounds it"
-                    );
-                    Some(1)
-                }
-            },
-            _ => None,
-        };
+        // The smoother holds the frames within its reach and lookahead.
+        let smoother = r.estimator_config().smoother;
+        let window = (r.method == Method::Smoother).then(|| u64::from(smoother.held_frames()));
         let memory = RenderMemory {
             size,
             pixel_samples: r.pixel_samples,
@@ -290,30 +275,27 @@ impl RenderPath<'_> {
         };
         limits::ensure_memory(&schedule.describe(size, memory.points()), memory.bytes())?;
         if let Some(held) = window {
-            let per_frame =
-                Smoother::bytes_per_window_frame(memory.points(), env_texels.unwrap_or(0));
-            let lookahead = match r.estimator_config().smoother.window {
-                Some(0) => "window 0: the forward filter alone, no frame held".into(),
-                Some(l) => format!(
-                    "window {l}: blocks of {} frames, each frame at most {l} frames late",
-                    u64::from(l) + 1
+            let config = r.estimator_config();
+            let per_frame = Smoother::bytes_per_window_frame(
+                memory.points(),
+                env_texels.unwrap_or(0),
+                config.spp,
+                config.pf.normaliser.sanitised().residual,
+            );
+            let lookahead = match smoother.window {
+                Some(0) => "window 0: the forward filter alone".to_string(),
+                Some(l) => format!("window {l}: each frame written {l} frames late"),
+                None => format!(
+                    "no window: each frame written {} frames late",
+                    smoother.lookahead()
                 ),
-                None => "no window: the whole sequence held".into(),
             };
             eprintln!(
-                "smoother, {lookahead}; {} bytes per shading point and {} per environment texel \
-                 per held frame, {:.1} MB per held frame{}",
-                Smoother::BYTES_PER_POINT,
-                Smoother::BYTES_PER_TEXEL,
+                "smoother, {lookahead}, pooling {} frames before it; {held} frames held, at most \
+                 {:.1} MB per held frame ({:.1} MB in all)",
+                smoother.reach.min(SmootherOptions::MAX_REACH),
                 per_frame as f64 / 1e6,
-                if r.estimator_config().smoother.window.is_none() && source.len_hint().is_none() {
-                    String::new()
-                } else {
-                    format!(
-                        ", {:.1} MB in all",
-                        per_frame.saturating_mul(held) as f64 / 1e6
-                    )
-                }
+                per_frame.saturating_mul(held) as f64 / 1e6
             );
         }
         let points = ShadingPoints::build_region(&scene, r.pixel_samples, region)?;

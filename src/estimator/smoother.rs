@@ -1,113 +1,105 @@
-//! The two-filter smoother for recorded HDR video (`--method smoother`): the particle filter's
-//! estimates as observations, a forward Kalman filter and a backward information filter over
-//! them through an unbiased estimate of the change between frames, and a precision-weighted merge
-//! in which each frame's observation counts once (Briers, Doucet & Maskell 2010).
+//! The two-filter smoother for recorded HDR video (`--method smoother`): every frame's light
+//! samples, with the visibility their shadow rays found, kept for the frames around it, and each
+//! frame estimated from the samples of the frames before it (the forward filter) and after it
+//! (the backward information filter), merged by the balance heuristic so that every frame's
+//! samples count once (after Briers, Doucet & Maskell 2010, in importance-sampling form).
 //!
 //! ## Model
-//! Per shading point and colour channel `c` the latent state is the frame's integral
+//! The scene and the camera are static, so at a shading point the light transport
+//! `h(ω) = f_r(ω → wo) cos θ · V(ω)` does not change from frame to frame; only the environment
+//! `L_t` does, and it is *known*: the recorded frames are inputs. The latent state of a point is
+//! `h` itself, and every frame's quantity of interest is a known linear functional of it,
 //!
 //! ```text
-//! θ_{t,c} = ∫ f_c cos V L_{t,c} dω ,
+//! θ_{t,c} = ∫ h(ω) L_{t,c}(ω) dω          (channel c),
 //! ```
 //!
-//! the reflected radiance every estimator renders. The scene, the camera and so `V` are static;
-//! only the environment `L_t` changes, and it is *known*: the recorded frames are inputs, not
-//! observations.
+//! so the transition from frame `s` to frame `t` is exact: a direction `ω` with its traced
+//! visibility, drawn in frame `s`, is an observation of `h(ω)` that frame `t` weighs with its own
+//! radiance `L_t(ω)`. Each frame `s` observes `h` through fresh directions drawn from densities
+//! `q_{s,j}` (technique `j`, count `n_{s,j}`) that depend on frame `s`'s map and the point alone.
 //!
-//! * **Observations.** `y_t`, the particle filter's estimate of frame `t` ([`ParticleFilter`],
-//!   run forward over the sequence with the run's seed): unbiased for `θ_t` to its `O(1/N)`
-//!   self-normalisation term (measured within 0.5% in `tests/pf_bias.rs`).
-//! * **Transition.** `θ_t − θ_{t+1} = ∫ f cos V (L_t − L_{t+1}) dω` exactly. The change
-//!   `D_t` is estimated from the two recorded frames themselves, with its own random numbers and
-//!   `R` shadow rays ([`SmootherOptions::transition_rays`]): the map's change is split into the
-//!   mass that vanishes from `t` to `t + 1` and the mass that appears,
-//!   `ΔL⁺ = (L_t − L_{t+1})⁺` and `ΔL⁻ = (L_{t+1} − L_t)⁺` per channel (the particle filter's
-//!   persisting/appearing split, and reversed for the backward pass), each part sampled from
-//!   its own luminance distribution:
+//! * **Forward filter** at frame `t`: the observations of frames `t − R … t` (the reach `R`,
+//!   [`SmootherOptions::reach`]) with their density `M⁺_t(ω) = Σ_{s ≤ t} Σ_j n_{s,j} q_{s,j}(ω)`.
+//!   It is causal, and with a window of 0 it is the smoother's whole output.
+//! * **Backward information filter**: the observations of frames `t + 1 … t + L` (the lookahead
+//!   `L`, [`SmootherOptions::window`]) with `M⁻_t = Σ_{s > t} Σ_j n_{s,j} q_{s,j}`, started at
+//!   the last frame seen from the empty set, the artificial prior that carries no information.
+//!   On its own it does not cover frame `t` (a light that vanishes at `t + 1` is drawn by no
+//!   later frame), which is why it is only ever used merged.
+//! * **Merge**: every observation `x` of either filter is weighted for frame `t` by
+//!   `1 / (M⁺_t(x) + M⁻_t(x))`: the balance heuristic over both filters' techniques (Veach &
+//!   Guibas 1995), under which the forward filter's share of the weight at `x` is
+//!   `M⁺/(M⁺ + M⁻)`, the share of the density — of the information about `h` near `x` — that it
+//!   holds. That is the importance-sampling form of the precision-weighted merge of a two-filter
+//!   smoother, and each frame's observations enter once.
 //!
-//!   ```text
-//!   D̂_t = (1/R⁺) Σ f cos V ΔL⁺ / p⁺  −  (1/R⁻) Σ f cos V ΔL⁻ / p⁻
-//!   ```
+//! ## The estimate
+//! With the normaliser's decomposition ([`super::particle_filter::normaliser`]): the map's
+//! bright texels `B_t` (a sun) apart from the rest, `k_d` the BRDF's Lambertian part,
 //!
-//!   (with one ray, one part picked by its share of the changed mass and weighted by the inverse
-//!   of that share). It is unbiased for `θ_t − θ_{t+1}`: each density is positive wherever its
-//!   part is. Where a sun moves, `ΔL⁺` and `ΔL⁻` are its trailing and leading edges, and each
-//!   term is exact where those texels are wholly visible or wholly blocked from the point; where
-//!   the map did not change, `D̂ = 0` without a ray.
-//! * **Variances, from independent pilots.** The image's probes
-//!   ([`ShadingPoints::probes`]: one surface point in each run of 32 keys, at an offset of its
-//!   own, or about 8192 of them in a larger image) are pilot points, where two more particle filters run with seeds of their
-//!   own ([`pilot_seed`]) and two more transition estimates are drawn with random numbers of
-//!   their own. Half the mean squared luminance difference of the two replicates over the pilot
-//!   points estimates the variance of one: `R_t` for the filter in frame `t`, `Q_t` for the
-//!   transition from `t` to `t + 1` (drawn first: a transition with `Q_t` above
-//!   [`MAX_TRANSITION_VARIANCE`] `R_t` is not traced at all, and the filters are not predicted
-//!   through it). The pilots' rays count in the budget (at most about `2/32` of the whole image's
-//!   filter work, which every tile of it runs too). The gains are one set per frame for the
-//!   whole image, the same in every tile of it.
-//! * **Forward Kalman filter** (causal, carried from block to block):
-//!   `m_{t|t−1} = m_{t−1} − D̂_{t−1}`, `P_{t|t−1} = P_{t−1} + Q_{t−1}`, gain
-//!   `K_t = P_{t|t−1} / (P_{t|t−1} + R_t)`, `m_t = m_{t|t−1} + K_t (y_t − m_{t|t−1})`,
-//!   `P_t = (1 − K_t) P_{t|t−1}`; it holds `y_0 … y_t`.
-//! * **Backward information filter**, from the last frame `e` of the block down, started from
-//!   an artificial prior of zero precision (so its first update is `y_e` alone):
-//!   `b_{s|s+1} = b_{s+1} + D̂_s`, `B_{s|s+1} = B_{s+1} + Q_s`, then the update with `y_s` as
-//!   above. Predicted to frame `t`, `b_{t|t+1}` holds `y_{t+1} … y_e` only.
-//! * **Merge** by precision: `θ̂_t = (P_t⁻¹ m_t + B_{t|t+1}⁻¹ b_{t|t+1}) / (P_t⁻¹ + B_{t|t+1}⁻¹)`.
-//!   Frame `t`'s observation enters through `m_t` alone, every later one through `b` alone:
-//!   each counts once. The last frame of a block has no backward part.
+//! ```text
+//! θ̂_t = k_d Ê_t + R̂_t − B̂_t + S_t ,
+//! ```
 //!
-//! Why the filter's estimates as observations rather than independent per-frame estimates: per
-//! ray, the filter's estimate is far more precise than any per-frame one (on `sun-slow`,
-//! RMSE² × rays is 0.0105 for the filter against 0.64 for MIS), because its particles carry the
-//! visibility they found from frame to frame; observations of MIS quality would add almost
-//! nothing to it. The price: the filter's errors are strongly correlated from frame to frame
-//! (its particles persist; the pilots' differences give a correlation of about 0.9 between
-//! consecutive frames on `sun-slow` at 30 particles), which the model ignores, so a mean over
-//! frames removes less of them than the gains expect; the merge gains mainly in flicker (README,
-//! "The smoother"). (Counting the observations with the variance of a mean of correlated terms,
-//! `R (1 + ρ)/(1 − ρ)`, was tried: it leans on the transitions so much that their noise doubled
-//! the error on `lights`.)
+//! * `k_d Ê_t`: the unshadowed Lambertian light of the rest of the map from the frame's shared
+//!   lattice (no rays; as the particle filter's normaliser);
+//! * `R̂_t`: the unshadowed glossy residual `∫_rest (f − k_d) cos L_t`, pooled: each frame draws
+//!   `n` directions at a glossy point (half from its rest distribution, half from the BRDF;
+//!   [`crate::estimator::particle_filter::NormaliserOptions::residual`]) with fresh random
+//!   numbers, and frame `t` weighs all of them in the window by the merge above;
+//! * `B̂_t`: the blocked light `∫_D f cos L_t (1 − V)` over `D` = the rest of the map (or the
+//!   whole map in a frame whose bright texels are not taken apart), pooled the same way from
+//!   each frame's `spp` shadow rays (its rest distribution, the bright texels while they are not
+//!   taken apart, and the BRDF);
+//! * `S_t = Σ_{k ∈ B_t} g_k V(ω_k)`: the bright texels' light, `g_k = f cos L_k Ω_k` at the
+//!   shared direction `ω_k` of texel `k`, which is the same in every frame (its jitter depends
+//!   on the seed and the texel). So its visibility is traced once and *remembered* while the
+//!   texel stays bright: in a frame, the texels newly bright are traced (the brightest
+//!   [`SUN_TEXELS_PER_FRAME`] of them), and the light of any still unknown is estimated from
+//!   `--pf-bright-rays` rays picked among them by systematic sampling with a fresh uniform. A
+//!   still or slow sun is then exact in its penumbra as in its umbra, at a ray or two a frame.
+//!
+//! Each channel is clamped at 0 after the sum, as the filter does.
 //!
 //! ## Why the result is unbiased
-//! Any affine combination `Σ_s w_s (ŷ_s + D̂_{s→t})` with `Σ_s w_s = 1`, where `ŷ_s` is unbiased
-//! for `θ_s`, `D̂_{s→t}` is unbiased for `θ_t − θ_s`, and the weights are fixed independently of
-//! those estimates' random numbers, is unbiased for `θ_t`: its expectation is
-//! `Σ_s w_s (θ_s + θ_t − θ_s) = θ_t`. The forward filter, the backward filter and the merge are
-//! such combinations (by induction: `m_{t|t−1}` and `b_{t|t+1}` are unbiased for `θ_t`, and
-//! each update and the merge is a convex combination of two estimates of `θ_t`). Their gains
-//! come from the pilots' variances, whose random numbers (the pilot filters' seeds, the pilot
-//! transitions' sample range) are used nowhere in the estimates, and from the maps; so no gain
-//! can correlate with an estimate, and the variances set only how much error the merge removes,
-//! never its mean. The transition's random numbers are its own, so `D̂` is unbiased whatever the
-//! observations did. Each channel is clamped at 0 after the merge (and only there), as the
-//! filter itself does, which moves the mean only at near-black points.
+//! `k_d Ê_t` is unbiased (the normaliser). For the pooled parts: the frames in the window, their
+//! techniques, counts and densities are fixed by the maps and the point, never by a random
+//! number, and every sample is drawn independently; the integrand's domain `D` is fixed by frame
+//! `t`'s map; and frame `t`'s own techniques cover it (its rest distribution is positive wherever
+//! `L_t` is, off the bright texels, and the BRDF wherever `f cos θ > 0`). Under those conditions
+//! the multi-sample balance-heuristic estimator is unbiased (Veach 1997, thm. 9.2), whatever the
+//! other frames' densities are: they change the variance, not the mean. So a future frame's
+//! light cannot leak into the past: a direction drawn towards a sun that appears at `t + 1` is
+//! weighed with `L_t`, which is dark there. In `S_t`, each bright texel's term is unbiased for
+//! the texel's integral (its direction is uniform in the texel), exact once its visibility is
+//! known; which texels are known depends on earlier frames' random picks, but the picks among the
+//! unknown ones use a uniform drawn fresh in frame `t`, so given the earlier frames that part is
+//! unbiased too. The backward filter does not add to the remembered visibility: a texel that a
+//! later frame happened to trace would make frame `t`'s unknown set depend on frame `t`'s own
+//! picks.
 //!
 //! ## Windows, latency and memory
-//! With [`SmootherOptions::window`] `L`, the frames are taken in blocks of `L + 1`: the filter
-//! runs over every frame as it arrives; when a block's last frame has been seen, the block is
-//! smoothed and its frames are written, the first of them `L` frames late. A window of 0 is the
-//! filter alone: the same images as `--method pf` with the same options, bit for bit. Without
-//! a window the whole sequence is one block (offline). Per held frame the smoother keeps the
-//! filter's estimate (12 bytes per shading point) and the environment map (12 bytes per
-//! texel); smoothing a block adds, for its duration, the transitions and the forward filter's
-//! means (24 bytes per shading point per frame; [`Smoother::bytes_per_window_frame`]) and two
-//! difference maps with their sampling tables. Between blocks it carries the forward filter's
-//! last mean and map.
+//! Frame `t` is written once frame `t + L` has been seen, or at the end of the sequence; without a
+//! window `L` is the reach `R`, so every frame pools the `R` frames on either side (offline, the
+//! whole sequence when it is no longer than `R + 1` frames). A window of 0 is the forward filter
+//! alone: each frame is written as it arrives, from its past alone. The smoother holds `R + L + 1`
+//! frames: per frame the map and its rest distribution, each point's `k_d Ê + S` and the
+//! observations it keeps — only the *blocked* shadow rays (a visible one adds nothing to `B̂`) and
+//! the residual's directions, 20 bytes each ([`Smoother::bytes_per_window_frame`] bounds it; the
+//! run prints the bound and, at the end, what it held).
 //!
-//! ## Budget
-//! `--spp N` gives the filter its `N` particles; the transitions trace up to `R` more rays per
-//! point and frame, and the pilots at most about `2/32` of the whole image's filter work (in every tile). Every ray counts in
-//! [`RenderStats`], so `evaluate` compares the smoother with the filter at equal total rays.
+//! ## Cost
+//! Rays: `spp` per point and frame (fewer where a direction is below the horizon), plus the newly
+//! bright texels and the fallback's rays; all are counted in [`RenderStats`], so `evaluate`
+//! compares the smoother and the filter at equal total rays. Estimating a frame costs, per kept
+//! observation, one density per frame in the window: `O((R + L + 1)²)` lookups per point per
+//! frame, without rays.
 //!
-//! Random numbers: the filter's are the particle filter's (seed, position, point, sample); the
-//! transition from frame `t` to `t + 1` draws from (seed, position of `t`, point,
-//! [`SAMPLE_TRANSITION`] + s), a sample range that no stream of the filter uses, and its pilot
-//! replicates from `+ 256 + s` and `+ 512 + s`, keyed by the shading point's global index; the
-//! pilot filters by their own seeds and the pilot's position in the list of pilots. Nothing
-//! depends on thread scheduling, nor on the region rendered: a tile (`render --tile`) runs the
-//! whole image's pilots, draws its points' numbers by their keys and makes the single-process
-//! render's pixels bit for bit.
+//! Random numbers: the shadow rays' directions from (seed, position, point key,
+//! [`SAMPLE_OBSERVATION`] + k), the residual's from `+ 4096 + k`, the fallback's uniform from
+//! `+ 8192`; the normaliser's shared set from the seed alone. Nothing depends on thread
+//! scheduling or on the region rendered: a tile makes the single-process render's pixels.
 //!
 //! ## References
 //! - M. Briers, A. Doucet, S. Maskell, "Smoothing algorithms for state-space models", Annals of
@@ -115,239 +107,121 @@
 //!   artificial prior).
 //! - D. C. Fraser, J. E. Potter, "The optimum linear smoother as a combination of two optimum
 //!   linear filters", IEEE Trans. Automatic Control 14(4), 1969 (the precision-weighted merge).
+//! - E. Veach, L. Guibas, "Optimally Combining Sampling Techniques for Monte Carlo Rendering",
+//!   SIGGRAPH 1995; E. Veach, PhD thesis, Stanford 1997, ch. 9 (the multi-sample balance
+//!   heuristic and its unbiasedness).
 
-use super::particle_filter::ParticleFilter;
+use super::particle_filter::kernel::{brdf_sample_f_cos, f_cos};
+use super::particle_filter::normaliser::{CosineCache, FrameNormaliser, SharedDirections};
+use super::particle_filter::{PfOptions, SPLIT_MIN_SHARE};
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoint, ShadingPoints,
     SurfacePoint, image_of_estimates, visible,
 };
-use crate::estimator::particle_filter::kernel::f_cos;
+use crate::brdf::Brdf;
 use crate::frame::{EnvFrame, RenderedFrame, luminance};
-use crate::sampling::env::{EnvDistribution, EnvDistributionOptions, SamplerKind};
+use crate::sampling::env::EnvDistribution;
+use crate::sampling::latlong::direction_to_texel;
 use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
+use std::collections::VecDeque;
 
 /// The smoother's options.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SmootherOptions {
-    /// The lookahead `L` in frames: frames are smoothed in blocks of `L + 1` and each is written
-    /// once the block's last frame has been seen (0: the filter alone; `None`: the whole
-    /// sequence, offline).
+    /// The lookahead `L` in frames: frame `t` is written once frame `t + L` has been seen (0: the
+    /// forward filter alone; `None`: the reach).
     pub window: Option<u32>,
-    /// Shadow rays per point and frame for the transition estimate (default 2, at most 64; 0 is
-    /// taken as 1).
-    pub transition_rays: u32,
+    /// The reach `R`: how many frames before (and, without a window, after) a frame it pools
+    /// (default 16, at most [`SmootherOptions::MAX_REACH`]).
+    pub reach: u32,
 }
 
 impl Default for SmootherOptions {
     fn default() -> Self {
         SmootherOptions {
             window: None,
-            transition_rays: 2,
+            reach: 16,
         }
     }
 }
 
 impl SmootherOptions {
-    /// The most shadow rays per point and frame for the transition.
-    pub const MAX_TRANSITION_RAYS: u32 = 64;
+    /// The largest reach and lookahead.
+    pub const MAX_REACH: u32 = 64;
+
+    /// The lookahead in use: the window, or the reach without one (both at most
+    /// [`Self::MAX_REACH`]).
+    pub fn lookahead(&self) -> u32 {
+        self.window
+            .unwrap_or(self.reach)
+            .min(Self::MAX_REACH)
+    }
+
+    /// The frames held at once: reach + lookahead + 1.
+    pub fn held_frames(&self) -> u32 {
+        self.reach.min(Self::MAX_REACH) + self.lookahead() + 1
+    }
 }
 
-/// The first `sample` key of the transition's random numbers: apart from the particle filter's
+/// The first `sample` key of the smoother's random numbers: apart from the particle filter's
 /// streams (`0..M`, `2³⁰ + i`, `2³¹ + j`, the normaliser's `3·2³⁰ + …` and the top of the range).
-pub const SAMPLE_TRANSITION: u32 = 5 << 29;
-/// The transition's part choice with a single ray (after the samples' own keys).
-const CHOICE_SAMPLE: u32 = 2 * SmootherOptions::MAX_TRANSITION_RAYS;
+pub const SAMPLE_OBSERVATION: u32 = 5 << 29;
+/// The residual's directions start at `SAMPLE_OBSERVATION + RESIDUAL_OFFSET`.
+const RESIDUAL_OFFSET: u32 = 4096;
+/// The fallback's uniform for the bright texels still unknown.
+const FALLBACK_OFFSET: u32 = 8192;
+/// The most newly bright texels whose visibility a point traces in one frame (the brightest
+/// first); the light of the others is estimated by the fallback's rays.
+pub const SUN_TEXELS_PER_FRAME: usize = 4;
 
-/// The pilot transition replicates' sample keys start at `SAMPLE_TRANSITION + PILOT_SAMPLES · (k + 1)`.
-const PILOT_SAMPLES: u32 = 256;
-/// A transition whose variance exceeds this many times the observations' (from the pilots) is
-/// not traced, and the filters are not predicted through it.
-pub const MAX_TRANSITION_VARIANCE: f64 = 0.5;
-
-/// The seed of pilot filter `k`: a fixed function of the run's seed, so that the pilots' random
-/// numbers — the normaliser's common ones included — are independent of the filter's and of each
-/// other's.
-pub fn pilot_seed(seed: u32, k: u32) -> u32 {
-    (seed ^ 0x5A0C_7E11)
-        .wrapping_mul(0x9E37_79B9)
-        .rotate_left(13 + 6 * k)
-        .wrapping_add(0x632B_E5AB_u32.wrapping_mul(k + 1))
+/// One kept observation: a direction's texel, its value (`f cos θ` for a blocked shadow ray,
+/// `(f − k_d) cos θ` for a residual direction) and its BRDF sampling density.
+#[derive(Clone, Copy, Debug)]
+struct Observation {
+    texel: u32,
+    value: Vec3,
+    pdf_brdf: f32,
 }
 
-/// One frame held until its block is smoothed.
+/// The techniques' counts of one frame.
+#[derive(Clone, Copy, Debug, Default)]
+struct Counts {
+    /// Shadow rays from the rest distribution, the bright texels and the BRDF.
+    env: u32,
+    bright: u32,
+    brdf: u32,
+    /// Residual directions from the rest distribution and the BRDF.
+    residual_env: u32,
+    residual_brdf: u32,
+}
+
+/// One frame's observations, held while frames within reach of it are estimated.
 struct Held {
     env: EnvFrame,
     position: u32,
-    /// The filter's estimate per shading point, `y_t`.
-    observation: Vec<Vec3>,
-    /// The two pilot filters' estimates at the pilot points.
-    pilot: [Vec<Vec3>; 2],
-    /// The filter's work in this frame (the pilots' rays included).
+    shared: SharedDirections,
+    counts: Counts,
+    /// Whether the bright texels are apart (in `S_t`) rather than in the pooled domain.
+    split: bool,
+    /// Per point, `k_d Ê_t + S_t` (or `+ G_t` when the bright texels are not apart).
+    local: Vec<Vec3>,
+    /// Per point, the range of its blocked observations and of its residual ones.
+    blocked_start: Vec<u32>,
+    blocked: Vec<Observation>,
+    residual_start: Vec<u32>,
+    residual: Vec<Observation>,
     stats: RenderStats,
 }
 
-/// The pilot points (the image's probes, [`ShadingPoints::probes`]) and the two independent particle filters run there, whose differences
-/// measure the filter's variance.
-struct Pilots {
-    points: Vec<SurfacePoint>,
-    /// Their keys (indices among the whole image's points).
-    indices: Vec<u32>,
-    filters: [ParticleFilter; 2],
-}
-
-impl Pilots {
-    fn new(points: &ShadingPoints, config: &EstimatorConfig) -> Pilots {
-        let (indices, points): (Vec<u32>, Vec<SurfacePoint>) =
-            points.probes().iter().copied().unzip();
-        let filter = |k: u32| {
-            ParticleFilter::new(EstimatorConfig {
-                seed: pilot_seed(config.seed, k),
-                ..*config
-            })
-        };
-        Pilots {
-            points,
-            indices,
-            filters: [filter(0), filter(1)],
-        }
-    }
-}
-
-/// Half the mean squared luminance difference of two independent replicates over the pilot
-/// points: an unbiased estimate of one replicate's variance, averaged over the points.
-fn pilot_variance(a: &[Vec3], b: &[Vec3]) -> f64 {
-    let n = a.len().min(b.len());
-    if n == 0 {
-        return 0.0;
-    }
-    let sum: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (luminance(*x - *y) as f64).powi(2))
-        .sum();
-    0.5 * sum / n as f64
-}
-
-/// The forward Kalman filter's state at the last frame of the previous block.
-struct Carried {
-    env: EnvFrame,
-    position: u32,
-    mean: Vec<Vec3>,
-    variance: f64,
-}
-
-/// The change between two frames, `ΔL⁺ = (L_t − L_{t+1})⁺` and `ΔL⁻ = (L_{t+1} − L_t)⁺`, with
-/// their distributions (`None` where a part has no mass).
-struct Transition {
-    vanishing: Option<EnvDistribution>,
-    appearing: Option<EnvDistribution>,
-}
-
-impl Transition {
-    /// The change from `later` back to `earlier`; `None` when their sizes differ.
-    fn between(earlier: &EnvFrame, later: &EnvFrame) -> Option<Transition> {
-        let (w, h) = (earlier.width(), earlier.height());
-        if (later.width(), later.height()) != (w, h) {
-            return None;
-        }
-        let n = (w * h) as usize;
-        let mut plus = vec![Vec3::ZERO; n];
-        let mut minus = vec![Vec3::ZERO; n];
-        let clean = |v: Vec3| {
-            Vec3::new(
-                if v.x.is_finite() { v.x.max(0.0) } else { 0.0 },
-                if v.y.is_finite() { v.y.max(0.0) } else { 0.0 },
-                if v.z.is_finite() { v.z.max(0.0) } else { 0.0 },
-            )
-        };
-        plus.par_chunks_mut(w as usize)
-            .zip(minus.par_chunks_mut(w as usize))
-            .enumerate()
-            .for_each(|(j, (p_row, m_row))| {
-                let (a, b) = (earlier.row(j as u32), later.row(j as u32));
-                for i in 0..w as usize {
-                    let d = clean(a[i]) - clean(b[i]);
-                    p_row[i] = d.max(Vec3::ZERO);
-                    m_row[i] = (-d).max(Vec3::ZERO);
-                }
-            });
-        let options = EnvDistributionOptions {
-            sampler: SamplerKind::Alias,
-            compensated: false,
-            cosine: false,
-        };
-        let part = |texels: Vec<Vec3>| {
-            let d = EnvDistribution::from_frame(
-                EnvFrame::new(earlier.number, earlier.time, w, h, texels),
-                options,
-            );
-            (d.integral() > 0.0 && d.integral().is_finite()).then_some(d)
-        };
-        Some(Transition {
-            vanishing: part(plus),
-            appearing: part(minus),
-        })
-    }
-
-    /// Whether nothing changed.
-    fn is_still(&self) -> bool {
-        self.vanishing.is_none() && self.appearing.is_none()
-    }
-
-    /// `D̂ = θ_t − θ_{t+1}` at `p` (module documentation) with `rays` shadow rays at most, and
-    /// the rays traced.
-    fn estimate(
-        &self,
-        p: &SurfacePoint,
-        bvh: &Bvh,
-        rays: u32,
-        rng: impl Fn(u32) -> SampleRng,
-    ) -> (Vec3, u32) {
-        let (mut v, mut a) = (self.vanishing.as_ref(), self.appearing.as_ref());
-        // With one ray and both parts: one part, picked with probability by its share of the
-        // map's changed mass and weighted by its inverse (unbiased).
-        let mut scale = (1.0f32, 1.0f32);
-        if let (1, Some(dv), Some(da)) = (rays, v, a) {
-            let share = dv.integral() / (dv.integral() + da.integral());
-            if rng(CHOICE_SAMPLE).next_f32() < share {
-                (a, scale.0) = (None, 1.0 / share);
-            } else {
-                (v, scale.1) = (None, 1.0 / (1.0 - share));
-            }
-        }
-        let (n_v, n_a) = match (v, a) {
-            (Some(_), Some(_)) => (rays.div_ceil(2).max(1), (rays / 2).max(1)),
-            (Some(_), None) => (rays.max(1), 0),
-            (None, Some(_)) => (0, rays.max(1)),
-            (None, None) => return (Vec3::ZERO, 0),
-        };
-        let mut traced = 0u32;
-        let mut part = |d: &EnvDistribution, count: u32, first: u32| {
-            let mut sum = Vec3::ZERO;
-            for s in 0..count {
-                let sample = d.sample(rng(first + s).next_vec2());
-                let fc = f_cos(p, sample.direction);
-                if sample.pdf.is_nan() || sample.pdf <= 0.0 || luminance(fc) <= 0.0 {
-                    continue;
-                }
-                traced += 1;
-                if visible(p, bvh, sample.direction) {
-                    sum += fc * sample.radiance / sample.pdf;
-                }
-            }
-            sum / count as f32
-        };
-        let mut d = Vec3::ZERO;
-        if let Some(v) = v {
-            d += scale.0 * part(v, n_v, 0);
-        }
-        if let Some(a) = a {
-            d -= scale.1 * part(a, n_a, n_v);
-        }
-        (d, traced)
+impl Held {
+    fn bytes(&self) -> u64 {
+        let texels = u64::from(self.env.width()) * u64::from(self.env.height());
+        texels * Smoother::BYTES_PER_TEXEL
+            + (self.local.len() as u64) * (size_of::<Vec3>() as u64 + 8)
+            + ((self.blocked.len() + self.residual.len()) * size_of::<Observation>()) as u64
     }
 }
 
@@ -355,17 +229,13 @@ impl Transition {
 pub struct Smoother {
     config: EstimatorConfig,
     options: SmootherOptions,
-    filter: ParticleFilter,
-    /// The frames of the current block, oldest first.
-    held: Vec<Held>,
-    /// The position of the last frame.
-    last_position: Option<u32>,
-    /// The pilot points and filters (made at the first frame).
-    pilots: Option<Pilots>,
-    /// The filter's work in the last frame.
-    last_filter_stats: RenderStats,
-    /// The forward Kalman filter's state at the end of the previous block.
-    carry: Option<Carried>,
+    held: VecDeque<Held>,
+    /// The next frame to write.
+    next: Option<u32>,
+    /// Per point, the bright texels whose shared direction's visibility is known.
+    known: Vec<Vec<(u32, bool)>>,
+    /// The most bytes held at once.
+    peak_bytes: u64,
     /// A one-texel distribution for the frames' [`FrameInput`]s when their images are made
     /// (the per-pixel loop reads only the environment).
     no_distribution: EnvDistribution,
@@ -381,22 +251,19 @@ impl std::fmt::Debug for Smoother {
 }
 
 impl Smoother {
-    /// A smoother over a particle filter with `config.spp` particles and the options
-    /// `config.pf`, with the smoother's options `config.smoother`.
+    /// A smoother with `config.spp` shadow rays per point and frame, the normaliser and
+    /// bright-texel options of `config.pf` and the options `config.smoother`.
     pub fn new(config: EstimatorConfig) -> Self {
         let mut options = config.smoother;
-        options.transition_rays = options
-            .transition_rays
-            .clamp(1, SmootherOptions::MAX_TRANSITION_RAYS);
+        options.reach = options.reach.min(SmootherOptions::MAX_REACH);
+        options.window = options.window.map(|l| l.min(SmootherOptions::MAX_REACH));
         Smoother {
             config,
             options,
-            filter: ParticleFilter::new(config),
-            held: Vec::new(),
-            last_position: None,
-            pilots: None,
-            last_filter_stats: RenderStats::default(),
-            carry: None,
+            held: VecDeque::new(),
+            next: None,
+            known: Vec::new(),
+            peak_bytes: 0,
             no_distribution: EnvDistribution::new(&EnvFrame::constant(1, 1, Vec3::ONE)),
         }
     }
@@ -406,269 +273,503 @@ impl Smoother {
         &self.options
     }
 
-    /// The most bytes held per frame of the window, for `points` shading points and an
-    /// environment of `env_texels` texels: 36 per shading point (the filter's estimate, and while
-    /// a block is smoothed its transition and forward mean) and 12 per texel (the map). Not
-    /// included: the pilots' estimates (24 bytes per probe and frame), and, once per run, the
-    /// map and mean carried between blocks and the two difference maps with their tables.
-    pub fn bytes_per_window_frame(points: u64, env_texels: u64) -> u64 {
-        points * Self::BYTES_PER_POINT + env_texels * Self::BYTES_PER_TEXEL
+    /// The most bytes held at once so far.
+    pub fn peak_bytes(&self) -> u64 {
+        self.peak_bytes
     }
 
-    /// The bytes per shading point and held frame (module documentation, "Windows").
-    pub const BYTES_PER_POINT: u64 = 3 * size_of::<Vec3>() as u64;
-    /// The bytes per environment texel and held frame.
-    pub const BYTES_PER_TEXEL: u64 = size_of::<Vec3>() as u64;
-
-    /// The frames a block holds before it is smoothed (`None`: unbounded).
-    fn block_len(&self) -> Option<usize> {
-        self.options.window.map(|l| l as usize + 1)
+    /// A bound on the bytes held per frame of the window, for `points` shading points, an
+    /// environment of `env_texels` texels, `spp` shadow rays and `residual` residual directions:
+    /// per point its local estimate and ranges (20 bytes) and at most `spp + residual`
+    /// observations of 20 bytes (only blocked rays are kept, so usually far fewer), and per texel
+    /// [`Self::BYTES_PER_TEXEL`].
+    pub fn bytes_per_window_frame(points: u64, env_texels: u64, spp: u32, residual: u32) -> u64 {
+        points * (Self::BYTES_PER_POINT + Self::BYTES_PER_OBSERVATION * u64::from(spp + residual))
+            + env_texels * Self::BYTES_PER_TEXEL
     }
 
-    /// Takes frame `input` and returns the frames now complete, in order: with a window of 0
-    /// this frame (the filter's image), else nothing until a block is full, then the whole
-    /// block. Frames must come in sequence order; a position that does not follow the last one
-    /// smooths the held block first and starts the filter afresh.
+    /// The bytes per shading point and held frame besides its observations.
+    pub const BYTES_PER_POINT: u64 = size_of::<Vec3>() as u64 + 8;
+    /// The bytes of one kept observation.
+    pub const BYTES_PER_OBSERVATION: u64 = size_of::<Observation>() as u64;
+    /// The bytes per environment texel and held frame: the map and its rest distribution.
+    pub const BYTES_PER_TEXEL: u64 = size_of::<Vec3>() as u64 + 8;
+
+    /// The counts of frame `shared`'s techniques, with the bright texels apart (`split`) or not.
+    fn counts(&self, shared: &SharedDirections, split: bool) -> Counts {
+        let r = self.config.spp;
+        let residual = self.config.pf.normaliser.sanitised().residual;
+        let has_rest = shared.rest_distribution().is_some();
+        let (residual_env, residual_brdf) = if has_rest {
+            (residual / 2, residual - residual / 2)
+        } else {
+            (0, residual)
+        };
+        if r < 2 {
+            // One ray: from the BRDF, which covers every direction the point reflects from.
+            return Counts {
+                brdf: r,
+                residual_env,
+                residual_brdf,
+                ..Counts::default()
+            };
+        }
+        let bright = if shared.bright_count() > 0 && !split {
+            ((r as f32 * shared.bright_share() * 0.5).round() as u32).clamp(1, r - 1)
+        } else {
+            0
+        };
+        let left = r - bright;
+        let env = if has_rest { left.div_ceil(2) } else { 0 };
+        Counts {
+            env,
+            bright,
+            brdf: left - env,
+            residual_env,
+            residual_brdf,
+        }
+    }
+
+    /// Draws frame `input`'s observations at every point and holds them.
+    fn observe(&mut self, points: &ShadingPoints, bvh: &Bvh, input: &FrameInput<'_>) {
+        let n_points = points.points().len();
+        if self.known.len() != n_points {
+            self.known = vec![Vec::new(); n_points];
+        }
+        let normaliser_options = self.config.pf.normaliser.sanitised();
+        let mut shared = SharedDirections::default();
+        shared.rebuild(input.env, self.config.seed, &normaliser_options);
+        let bright_rays = self.config.pf.bright_rays.min(PfOptions::MAX_BRIGHT_RAYS);
+        let split = bright_rays > 0
+            && shared.bright_count() > 0
+            && shared.bright_share() >= SPLIT_MIN_SHARE;
+        let counts = self.counts(&shared, split);
+        let spp = self.config.spp;
+        let normaliser = FrameNormaliser {
+            input,
+            shared: &shared,
+            seed: self.config.seed,
+            frame_key: input.position,
+            residual: 0,
+            include_bright: false,
+            carry: None,
+        };
+        let ctx = FrameContext {
+            shared: &shared,
+            env: input.env,
+            bvh,
+            seed: self.config.seed,
+            position: input.position,
+            counts,
+            split,
+            bright_rays,
+        };
+        let results: Vec<PointObservations> = points
+            .points()
+            .par_iter()
+            .zip(self.known.par_iter_mut())
+            .enumerate()
+            .map_init(CosineCache::default, |cache, (index, (p, known))| {
+                let ShadingPoint::Surface(s) = p else {
+                    return PointObservations::default();
+                };
+                if spp == 0 {
+                    // No rays: surfaces stay black, as with the other methods at 0 spp.
+                    return PointObservations::default();
+                }
+                let key = points.key(index);
+                let base = normaliser.estimate(s, key, cache, Vec3::ZERO).z;
+                ctx.point(s, key, base, known)
+            })
+            .collect();
+        let mut stats = RenderStats {
+            surface_points: points.surface_count() as u64,
+            ..RenderStats::default()
+        };
+        let mut held = Held {
+            env: input.env.clone(),
+            position: input.position,
+            shared,
+            counts,
+            split,
+            local: Vec::with_capacity(n_points),
+            blocked_start: Vec::with_capacity(n_points + 1),
+            blocked: Vec::new(),
+            residual_start: Vec::with_capacity(n_points + 1),
+            residual: Vec::new(),
+            stats: RenderStats::default(),
+        };
+        held.blocked_start.push(0);
+        held.residual_start.push(0);
+        for r in results {
+            held.local.push(r.local);
+            held.blocked.extend(r.blocked);
+            held.blocked_start.push(held.blocked.len() as u32);
+            held.residual.extend(r.residual);
+            held.residual_start.push(held.residual.len() as u32);
+            stats.shadow_rays += r.rays;
+            stats.shading_samples += r.rays + r.evaluations;
+        }
+        held.stats = stats;
+        self.held.push_back(held);
+        let bytes = self.held.iter().map(Held::bytes).sum();
+        self.peak_bytes = self.peak_bytes.max(bytes);
+    }
+
+    /// Frame `t`'s image from the held frames `t − R … last` (`last` = `t` for the forward
+    /// filter's image), with frame `t`'s work.
+    fn estimate(&self, points: &ShadingPoints, t: u32, last: u32) -> (RenderedFrame, RenderStats) {
+        let first = t.saturating_sub(self.options.reach);
+        let window: Vec<&Held> = self
+            .held
+            .iter()
+            .filter(|h| (first..=last).contains(&h.position))
+            .collect();
+        let target = *window
+            .iter()
+            .find(|h| h.position == t)
+            .expect("the frame estimated is held");
+        let brdf: f32 = window.iter().map(|h| h.counts.brdf as f32).sum();
+        let residual_brdf: f32 = window.iter().map(|h| h.counts.residual_brdf as f32).sum();
+        let radiance = target.env.texels();
+        // The merged density of the window's rest and bright techniques at a texel.
+        let blocked_density = |texel: u32| -> f32 {
+            window
+                .iter()
+                .map(|h| {
+                    h.counts.env as f32 * h.shared.rest_pdf(texel)
+                        + h.counts.bright as f32 * h.shared.bright_pdf(texel)
+                })
+                .sum()
+        };
+        let residual_density = |texel: u32| -> f32 {
+            window
+                .iter()
+                .map(|h| h.counts.residual_env as f32 * h.shared.rest_pdf(texel))
+                .sum()
+        };
+        let mut estimates: Vec<Vec3> = (0..points.points().len())
+            .into_par_iter()
+            .map(|j| {
+                let mut blocked = Vec3::ZERO;
+                let mut residual = Vec3::ZERO;
+                for h in &window {
+                    let range = h.blocked_start[j] as usize..h.blocked_start[j + 1] as usize;
+                    for o in &h.blocked[range] {
+                        if target.split && target.shared.is_bright(o.texel) {
+                            continue;
+                        }
+                        let g = o.value * radiance[o.texel as usize];
+                        if g == Vec3::ZERO {
+                            continue;
+                        }
+                        let m = brdf * o.pdf_brdf + blocked_density(o.texel);
+                        if m > 0.0 {
+                            blocked += g / m;
+                        }
+                    }
+                    let range = h.residual_start[j] as usize..h.residual_start[j + 1] as usize;
+                    for o in &h.residual[range] {
+                        if target.shared.is_bright(o.texel) {
+                            continue;
+                        }
+                        let g = o.value * radiance[o.texel as usize];
+                        if g == Vec3::ZERO {
+                            continue;
+                        }
+                        let m = residual_brdf * o.pdf_brdf + residual_density(o.texel);
+                        if m > 0.0 {
+                            residual += g / m;
+                        }
+                    }
+                }
+                // Radiance is not negative; the clamp moves the mean only at near-black points.
+                (target.local[j] + residual - blocked).max(Vec3::ZERO)
+            })
+            .collect();
+        let input = FrameInput {
+            env: &target.env,
+            distribution: &self.no_distribution,
+            position: t,
+        };
+        (
+            image_of_estimates(points, &input, &mut estimates),
+            target.stats,
+        )
+    }
+
+    /// The frames whose lookahead has been seen (every held one when `all`), in order; drops the
+    /// frames no later frame reaches.
+    fn complete(&mut self, points: &ShadingPoints, all: bool) -> Vec<(RenderedFrame, RenderStats)> {
+        let mut out = Vec::new();
+        let Some(newest) = self.held.back().map(|h| h.position) else {
+            return out;
+        };
+        let lookahead = self.options.lookahead();
+        while let Some(t) = self.next {
+            if t > newest || (!all && t.saturating_add(lookahead) > newest) {
+                break;
+            }
+            out.push(self.estimate(points, t, newest.min(t.saturating_add(lookahead))));
+            self.next = Some(t + 1);
+            let keep_from = (t + 1).saturating_sub(self.options.reach).min(newest);
+            while self.held.front().is_some_and(|h| h.position < keep_from) {
+                self.held.pop_front();
+            }
+        }
+        out
+    }
+
+    /// Takes frame `input` and returns the frames now complete, in order. Frames must come in
+    /// sequence order with maps of one size; a frame that does not follow the last one (or whose
+    /// map has another size) completes the held frames first and starts afresh.
     pub fn push(
         &mut self,
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> Vec<(RenderedFrame, RenderStats)> {
-        if self.options.window == Some(0) {
-            return vec![self.filter.render(points, bvh, input)];
-        }
-        let follows = self.last_position.is_some_and(|l| input.position > l);
+        let mut out = self.receive(points, bvh, input);
+        out.extend(self.complete(points, false));
+        out
+    }
+
+    /// Observes frame `input` and holds it; returns the held frames that a break in the
+    /// sequence completed first.
+    fn receive(
+        &mut self,
+        points: &ShadingPoints,
+        bvh: &Bvh,
+        input: &FrameInput<'_>,
+    ) -> Vec<(RenderedFrame, RenderStats)> {
+        let follows = self.held.back().is_some_and(|h| {
+            h.position.checked_add(1) == Some(input.position)
+                && (h.env.width(), h.env.height()) == (input.env.width(), input.env.height())
+        }) && self.known.len() == points.points().len();
         let mut out = Vec::new();
         if !follows {
-            out = self.finish(points, bvh);
-            self.carry = None;
+            out = self.finish(points);
+            self.known.clear();
+            self.next = Some(input.position);
         }
-        if !follows || self.pilots.is_none() {
-            self.pilots = Some(Pilots::new(points, &self.config));
+        self.observe(points, bvh, input);
+        out
+    }
+
+    /// Returns the frames still held (the end of the sequence) and forgets them.
+    pub fn finish(&mut self, points: &ShadingPoints) -> Vec<(RenderedFrame, RenderStats)> {
+        let out = self.complete(points, true);
+        self.held.clear();
+        self.next = None;
+        out
+    }
+}
+
+/// What one point observed in one frame.
+#[derive(Default)]
+struct PointObservations {
+    local: Vec3,
+    blocked: Vec<Observation>,
+    residual: Vec<Observation>,
+    rays: u64,
+    evaluations: u64,
+}
+
+/// What a frame's observations read.
+struct FrameContext<'a> {
+    shared: &'a SharedDirections,
+    env: &'a EnvFrame,
+    bvh: &'a Bvh,
+    seed: u32,
+    position: u32,
+    counts: Counts,
+    split: bool,
+    bright_rays: u32,
+}
+
+impl FrameContext<'_> {
+    fn texel(&self, wi: Vec3) -> u32 {
+        let (i, j) = direction_to_texel(wi, self.env.width(), self.env.height());
+        j * self.env.width() + i
+    }
+
+    /// One point's observations; `base` is its `k_d Ê_t` and `known` its remembered bright
+    /// texels.
+    fn point(
+        &self,
+        p: &SurfacePoint,
+        key: u32,
+        base: Vec3,
+        known: &mut Vec<(u32, bool)>,
+    ) -> PointObservations {
+        let mut out = PointObservations::default();
+        let mut terms = Vec::new();
+        let bright = if self.split {
+            let (light, rays) = self.sun_light(p, key, known, &mut terms);
+            out.rays += rays;
+            light
+        } else {
+            known.clear();
+            self.shared.bright_terms_by_texel(p, &mut terms)
+        };
+        out.evaluations += terms.len() as u64;
+        out.local = base + bright;
+        let c = self.counts;
+        for k in 0..c.env + c.bright + c.brdf {
+            let mut rng = SampleRng::new(self.seed, self.position, key, SAMPLE_OBSERVATION + k);
+            let (u, v) = (rng.next_vec2(), rng.next_vec2());
+            let drawn = if k < c.env + c.bright {
+                let wi = if k < c.env {
+                    self.shared.sample_rest(u).map(|(wi, _, _)| wi)
+                } else {
+                    self.shared.sample_bright(u).map(|(wi, _)| wi)
+                };
+                wi.map(|wi| {
+                    let pdf = p.material.eval_pdf(p.wo, p.basis.to_local(wi)).1;
+                    (wi, f_cos(p, wi), pdf)
+                })
+            } else {
+                p.material.sample(p.wo, u, v.x).map(|b| {
+                    let (wi, fc) = brdf_sample_f_cos(p, &b);
+                    (wi, fc, b.pdf)
+                })
+            };
+            let Some((wi, value, pdf_brdf)) = drawn else {
+                continue;
+            };
+            if luminance(value) <= 0.0 {
+                continue;
+            }
+            out.rays += 1;
+            if !visible(p, self.bvh, wi) {
+                out.blocked.push(Observation {
+                    texel: self.texel(wi),
+                    value,
+                    pdf_brdf,
+                });
+            }
         }
-        self.last_position = Some(input.position);
-        let mut stats = self.filter.advance(points, bvh, input);
-        self.last_filter_stats = stats;
-        let Pilots {
-            points: pilot_points,
-            filters,
-            ..
-        } = self.pilots.as_mut().expect("made above");
-        let pilot = filters.each_mut().map(|f| {
-            let (y, work) = f.render_surface_points(pilot_points, bvh, input);
-            stats.shadow_rays += work.shadow_rays;
-            stats.shading_samples += work.shading_samples;
-            y
-        });
-        self.held.push(Held {
-            env: input.env.clone(),
-            position: input.position,
-            observation: self.filter.estimates().to_vec(),
-            pilot,
-            stats,
-        });
-        if self.block_len().is_some_and(|n| self.held.len() >= n) {
-            out.extend(self.smooth_block(points, bvh));
+        if !p.material.is_lambertian() {
+            self.residual(p, key, &mut out);
         }
         out
     }
 
-    /// Smooths and returns the frames still held (the end of the sequence).
-    pub fn finish(
-        &mut self,
-        points: &ShadingPoints,
-        bvh: &Bvh,
-    ) -> Vec<(RenderedFrame, RenderStats)> {
-        self.smooth_block(points, bvh)
-    }
-
-    /// `D̂ = θ_a − θ_b` per shading point between consecutive frames `a` (with its position)
-    /// and `b` with its variance `Q` from the pilots, and the work. `None` where the maps' sizes
-    /// differ, and — without tracing the transition's rays — where `Q` exceeds
-    /// [`MAX_TRANSITION_VARIANCE`] times `r`, the observations' variance, so that a prediction
-    /// through it would count for little.
-    fn transition(
-        &self,
-        points: &ShadingPoints,
-        bvh: &Bvh,
-        (a, position): (&EnvFrame, u32),
-        b: &EnvFrame,
-        r: f64,
-    ) -> (Option<(Vec<Vec3>, f64)>, RenderStats) {
-        let mut stats = RenderStats::default();
-        let Some(transition) = Transition::between(a, b) else {
-            return (None, stats);
-        };
-        let mut count = |traced: u32| {
-            stats.shadow_rays += u64::from(traced);
-            stats.shading_samples += u64::from(traced);
-        };
-        if transition.is_still() {
-            return (Some((vec![Vec3::ZERO; points.points().len()], 0.0)), stats);
-        }
-        let (rays, seed) = (self.options.transition_rays, self.config.seed);
-        let estimate = |s: &SurfacePoint, index: u32, first: u32| {
-            transition.estimate(s, bvh, rays, |sample| {
-                SampleRng::new(seed, position, index, SAMPLE_TRANSITION + first + sample)
-            })
-        };
-        // Two replicates at the pilot points first, with random numbers of their own: their
-        // difference measures the transition's variance.
-        let mut q = 0.0;
-        if let Some(pilots) = &self.pilots {
-            let [x, y] = [1, 2].map(|k| {
-                pilots
-                    .points
-                    .par_iter()
-                    .zip(&pilots.indices)
-                    .map(|(s, &index)| estimate(s, index, PILOT_SAMPLES * k))
-                    .collect::<Vec<_>>()
-            });
-            x.iter().chain(&y).for_each(|(_, traced)| count(*traced));
-            let x: Vec<Vec3> = x.into_iter().map(|(v, _)| v).collect();
-            let y: Vec<Vec3> = y.into_iter().map(|(v, _)| v).collect();
-            q = pilot_variance(&x, &y);
-        }
-        if q > MAX_TRANSITION_VARIANCE * r {
-            return (None, stats);
-        }
-        let results: Vec<(Vec3, u32)> = points
-            .points()
-            .par_iter()
-            .enumerate()
-            .map(|(index, p)| match p {
-                ShadingPoint::Surface(s) => estimate(s, points.key(index), 0),
-                ShadingPoint::Background(_) => (Vec3::ZERO, 0),
-            })
-            .collect();
-        let d = results
-            .into_iter()
-            .map(|(v, traced)| {
-                count(traced);
-                v
-            })
-            .collect();
-        (Some((d, q)), stats)
-    }
-
-    /// Smooths the held block (module documentation) and returns its frames; empties it.
-    fn smooth_block(
-        &mut self,
-        points: &ShadingPoints,
-        bvh: &Bvh,
-    ) -> Vec<(RenderedFrame, RenderStats)> {
-        let held = std::mem::take(&mut self.held);
-        let k = held.len();
-        if k == 0 {
-            return Vec::new();
-        }
-        let mut stats: Vec<RenderStats> = held.iter().map(|h| h.stats).collect();
-        let mut add_work = |i: usize, work: &RenderStats| {
-            stats[i].shadow_rays += work.shadow_rays;
-            stats[i].shading_samples += work.shading_samples;
-        };
-        // The observations' variance, from the pilots.
-        let r = |h: &Held| pilot_variance(&h.pilot[0], &h.pilot[1]).max(f64::MIN_POSITIVE);
-        // D̂_i = θ_i − θ_{i+1} within the block, and from the last frame before it.
-        let mut d: Vec<Option<(Vec<Vec3>, f64)>> = Vec::with_capacity(k);
-        for i in 0..k - 1 {
-            let h = &held[i];
-            let (t, work) =
-                self.transition(points, bvh, (&h.env, h.position), &held[i + 1].env, r(h));
-            add_work(i, &work);
-            d.push(t);
-        }
-        let carried = self.carry.take().and_then(|c| {
-            if c.position.checked_add(1) != Some(held[0].position) {
-                return None;
-            }
-            let (t, work) =
-                self.transition(points, bvh, (&c.env, c.position), &held[0].env, r(&held[0]));
-            add_work(0, &work);
-            let (v, q) = t?;
-            Some((c.mean, c.variance, v, q))
-        });
-        let predict = |mean: &[Vec3], change: &[Vec3], sign: f32| -> Vec<Vec3> {
-            mean.iter()
-                .zip(change)
-                .map(|(m, d)| *m + sign * *d)
-                .collect()
-        };
-        let update = |(mean, p): (Vec<Vec3>, f64), y: &[Vec3], r: f64| -> (Vec<Vec3>, f64) {
-            let gain = (p / (p + r)) as f32;
-            let mean = mean
-                .iter()
-                .zip(y)
-                .map(|(m, y)| *m + gain * (*y - *m))
-                .collect();
-            (mean, r * p / (p + r))
-        };
-
-        // The forward Kalman filter.
-        let mut forward: Vec<(Vec<Vec3>, f64)> = Vec::with_capacity(k);
-        for i in 0..k {
-            let prediction = if i == 0 {
-                carried
-                    .as_ref()
-                    .map(|(m, p, dv, q)| (predict(m, dv, -1.0), p + q))
+    /// The glossy residual's directions, `(f − k_d) cos θ` at each.
+    fn residual(&self, p: &SurfacePoint, key: u32, out: &mut PointObservations) {
+        let c = self.counts;
+        let kd = p.material.lambertian_part();
+        for k in 0..c.residual_env + c.residual_brdf {
+            let sample = SAMPLE_OBSERVATION + RESIDUAL_OFFSET + k;
+            let mut rng = SampleRng::new(self.seed, self.position, key, sample);
+            let (u, v) = (rng.next_vec2(), rng.next_vec2());
+            let drawn = if k < c.residual_env {
+                self.shared.sample_rest(u).and_then(|(wi, _, _)| {
+                    let local = p.basis.to_local(wi);
+                    (local.z > 0.0).then(|| {
+                        let (f, pdf) = p.material.eval_pdf(p.wo, local);
+                        (wi, f * local.z, local.z, pdf)
+                    })
+                })
             } else {
-                d[i - 1]
-                    .as_ref()
-                    .map(|(dv, q)| (predict(&forward[i - 1].0, dv, -1.0), forward[i - 1].1 + q))
+                p.material
+                    .sample(p.wo, u, v.x)
+                    .map(|b| (p.basis.to_world(b.wi), b.f * b.wi.z, b.wi.z, b.pdf))
             };
-            let (y, ri) = (&held[i].observation, r(&held[i]));
-            forward.push(match prediction {
-                Some(prediction) => update(prediction, y, ri),
-                None => (y.clone(), ri),
-            });
-        }
-        let last = &held[k - 1];
-        self.carry = Some(Carried {
-            env: last.env.clone(),
-            position: last.position,
-            mean: forward[k - 1].0.clone(),
-            variance: forward[k - 1].1,
-        });
-
-        // The backward information filter, merged with the forward one frame by frame.
-        let mut out: Vec<Option<(RenderedFrame, RenderStats)>> = (0..k).map(|_| None).collect();
-        let mut backward: Option<(Vec<Vec3>, f64)> = None;
-        let mut merged = vec![Vec3::ZERO; points.points().len()];
-        for i in (0..k).rev() {
-            let h = &held[i];
-            // b_{i|i+1}: the backward estimate of frame i + 1 predicted to frame i.
-            let prediction = match (backward.take(), d.get(i)) {
-                (Some((b, bv)), Some(Some((dv, q)))) => Some((predict(&b, dv, 1.0), bv + q)),
-                _ => None,
+            out.evaluations += 1;
+            let Some((wi, f_cos, cos, pdf_brdf)) = drawn else {
+                continue;
             };
-            let (m, p) = &forward[i];
-            let lambda = prediction
-                .as_ref()
-                .map_or(0.0, |(_, bv)| (p / (p + bv)) as f32);
-            for (j, out) in merged.iter_mut().enumerate() {
-                let b = prediction.as_ref().map_or(Vec3::ZERO, |(b, _)| b[j]);
-                *out = if lambda > 0.0 {
-                    (1.0 - lambda) * m[j] + lambda * b
-                } else {
-                    m[j]
-                }
-                .max(Vec3::ZERO);
+            if wi.dot(p.geometric_normal) <= 0.0 || cos <= 0.0 {
+                continue;
             }
-            let ri = r(h);
-            backward = Some(match prediction {
-                Some(prediction) => update(prediction, &h.observation, ri),
-                None => (h.observation.clone(), ri),
-            });
-            let input = FrameInput {
-                env: &h.env,
-                distribution: &self.no_distribution,
-                position: h.position,
-            };
-            let frame = image_of_estimates(points, &input, &mut merged);
-            out[i] = Some((frame, stats[i]));
+            let value = f_cos - kd * cos;
+            if value != Vec3::ZERO {
+                out.residual.push(Observation {
+                    texel: self.texel(wi),
+                    value,
+                    pdf_brdf,
+                });
+            }
         }
-        out.into_iter().flatten().collect()
+    }
+
+    /// `S_t`: the bright texels' light at `p` with the visibility of their shared directions
+    /// remembered in `known` (module documentation), and the rays traced.
+    fn sun_light(
+        &self,
+        p: &SurfacePoint,
+        key: u32,
+        known: &mut Vec<(u32, bool)>,
+        terms: &mut Vec<(u32, Vec3, Vec3)>,
+    ) -> (Vec3, u64) {
+        self.shared.bright_terms_by_texel(p, terms);
+        let mut next: Vec<(u32, bool)> = Vec::with_capacity(terms.len());
+        let mut light = Vec3::ZERO;
+        let mut unknown: Vec<(u32, Vec3, Vec3)> = Vec::new();
+        for &(t, wi, g) in terms.iter() {
+            match known.binary_search_by_key(&t, |&(k, _)| k) {
+                Ok(i) => {
+                    next.push(known[i]);
+                    if known[i].1 {
+                        light += g;
+                    }
+                }
+                Err(_) => unknown.push((t, wi, g)),
+            }
+        }
+        let mut rays = 0u64;
+        // The brightest unknown texels are traced (a fixed order: by luminance, then texel).
+        unknown.sort_by(|a, b| {
+            luminance(b.2)
+                .total_cmp(&luminance(a.2))
+                .then(a.0.cmp(&b.0))
+        });
+        let traced = unknown.len().min(SUN_TEXELS_PER_FRAME);
+        for &(t, wi, g) in &unknown[..traced] {
+            rays += 1;
+            let v = visible(p, self.bvh, wi);
+            next.push((t, v));
+            if v {
+                light += g;
+            }
+        }
+        // The rest by systematic sampling ∝ lum(g) with a fresh uniform (unbiased given the
+        // texels known), whose traced texels are remembered too.
+        let rest = &unknown[traced..];
+        let total: Vec3 = rest.iter().map(|x| x.2).sum();
+        let lum_total = luminance(total);
+        if !rest.is_empty() && self.bright_rays > 0 && lum_total > 0.0 && lum_total.is_finite() {
+            let sample = SAMPLE_OBSERVATION + FALLBACK_OFFSET;
+            let offset = SampleRng::new(self.seed, self.position, key, sample).next_f32();
+            let step = lum_total / self.bright_rays as f32;
+            let mut blocked = Vec3::ZERO;
+            let (mut k, mut cumulative) = (0usize, 0.0f32);
+            for s in 0..self.bright_rays {
+                let target = (s as f32 + offset) * step;
+                while k + 1 < rest.len() && cumulative + luminance(rest[k].2) <= target {
+                    cumulative += luminance(rest[k].2);
+                    k += 1;
+                }
+                let (t, wi, g) = rest[k];
+                let lum = luminance(g);
+                if lum.is_nan() || lum <= 0.0 {
+                    continue;
+                }
+                rays += 1;
+                let v = visible(p, self.bvh, wi);
+                if !next.iter().any(|&(x, _)| x == t) {
+                    next.push((t, v));
+                }
+                if !v {
+                    blocked += g * (step / lum);
+                }
+            }
+            light += total - blocked;
+        }
+        next.sort_unstable_by_key(|&(t, _)| t);
+        *known = next;
+        (light, rays)
     }
 }
 
@@ -677,21 +778,19 @@ impl Estimator for Smoother {
         Method::Smoother.name()
     }
 
-    /// The filter's (causal) image of this frame; the frame is also held for smoothing, but the
-    /// smoothed frames come only from [`Estimator::submit`] and [`Estimator::drain`].
+    /// The forward filter's (causal) image of this frame; the frame is also held for smoothing,
+    /// but the smoothed frames come only from [`Estimator::submit`] and [`Estimator::drain`].
     fn render(
         &mut self,
         points: &ShadingPoints,
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> (RenderedFrame, RenderStats) {
-        if self.options.window == Some(0) {
-            return self.filter.render(points, bvh, input);
-        }
-        let _ = self.push(points, bvh, input);
-        let mut estimates = self.filter.estimates().to_vec();
-        let frame = image_of_estimates(points, input, &mut estimates);
-        (frame, self.last_filter_stats)
+        let _ = self.receive(points, bvh, input);
+        let t = input.position;
+        let frame = self.estimate(points, t, t);
+        let _ = self.complete(points, false);
+        frame
     }
 
     fn submit(
@@ -703,11 +802,11 @@ impl Estimator for Smoother {
         self.push(points, bvh, input)
     }
 
-    fn drain(&mut self, points: &ShadingPoints, bvh: &Bvh) -> Vec<(RenderedFrame, RenderStats)> {
-        self.finish(points, bvh)
+    fn drain(&mut self, points: &ShadingPoints, _bvh: &Bvh) -> Vec<(RenderedFrame, RenderStats)> {
+        self.finish(points)
     }
 
     fn latency(&self) -> Option<u32> {
-        self.options.window
+        Some(self.options.lookahead())
     }
 }

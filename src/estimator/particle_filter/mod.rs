@@ -1429,36 +1429,59 @@ impl FrameContext<'_> {
         scratch: &mut Scratch,
         acc: &mut Counters,
     ) -> Vec3 {
-        let total = self.shared.bright_terms(p, &mut scratch.bright);
-        let lum_total = luminance(total);
-        if lum_total.is_nan() || lum_total <= 0.0 {
-            return total.max(Vec3::ZERO);
-        }
-        let rays = self.options.bright_rays;
-        let offset = SampleRng::new(self.config.seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
-        let step = lum_total / rays as f32;
-        let mut blocked = Vec3::ZERO;
-        let (mut k, mut cumulative) = (0usize, 0.0f32);
-        for s in 0..rays {
-            let target = (s as f32 + offset) * step;
-            while k + 1 < scratch.bright.len()
-                && cumulative + luminance(scratch.bright[k].1) <= target
-            {
-                cumulative += luminance(scratch.bright[k].1);
-                k += 1;
-            }
-            let (wi, g) = scratch.bright[k];
-            let lum = luminance(g);
-            if lum.is_nan() || lum <= 0.0 {
-                continue;
-            }
-            acc.render.shadow_rays += 1;
-            if !visible(p, self.bvh, wi) {
-                blocked += g * (step / lum);
-            }
-        }
-        total - blocked
+        let (light, traced) = bright_light(
+            self.shared,
+            p,
+            index,
+            self.config.seed,
+            self.options.bright_rays,
+            self.bvh,
+            &mut scratch.bright,
+        );
+        acc.render.shadow_rays += u64::from(traced);
+        light
     }
+}
+
+/// The bright texels' light that reaches `p` (point key `index`), `Σ_k g_k V(ω_k)`, from
+/// `rays` shadow rays picked by systematic sampling with one uniform common to all frames
+/// ([`FrameContext::bright_estimate`]), with the rays traced; `terms` is scratch space.
+pub(crate) fn bright_light(
+    shared: &SharedDirections,
+    p: &SurfacePoint,
+    index: u32,
+    seed: u32,
+    rays: u32,
+    bvh: &Bvh,
+    terms: &mut Vec<(Vec3, Vec3)>,
+) -> (Vec3, u32) {
+    let total = shared.bright_terms(p, terms);
+    let lum_total = luminance(total);
+    if lum_total.is_nan() || lum_total <= 0.0 || rays == 0 {
+        return (total.max(Vec3::ZERO), 0);
+    }
+    let offset = SampleRng::new(seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
+    let step = lum_total / rays as f32;
+    let mut blocked = Vec3::ZERO;
+    let (mut k, mut cumulative) = (0usize, 0.0f32);
+    let mut traced = 0;
+    for s in 0..rays {
+        let target = (s as f32 + offset) * step;
+        while k + 1 < terms.len() && cumulative + luminance(terms[k].1) <= target {
+            cumulative += luminance(terms[k].1);
+            k += 1;
+        }
+        let (wi, g) = terms[k];
+        let lum = luminance(g);
+        if lum.is_nan() || lum <= 0.0 {
+            continue;
+        }
+        traced += 1;
+        if !visible(p, bvh, wi) {
+            blocked += g * (step / lum);
+        }
+    }
+    (total - blocked, traced)
 }
 
 /// The number of births per frame for `n` particles: `⌈fraction · n⌉` (0 for a fraction of 0).

@@ -650,6 +650,25 @@ impl SharedDirections {
         sum
     }
 
+    /// [`Self::bright_terms`] with each term's texel: `(texel, direction, g_k)` for the bright
+    /// texels whose term is not 0, in ascending texel order; returns `G`.
+    pub fn bright_terms_by_texel(
+        &self,
+        p: &SurfacePoint,
+        out: &mut Vec<(u32, Vec3, Vec3)>,
+    ) -> Vec3 {
+        out.clear();
+        let mut sum = Vec3::ZERO;
+        for (&(t, _), (wi, weight)) in self.bright.iter().zip(self.bright_directions()) {
+            let g = super::kernel::f_cos(p, wi) * weight;
+            if g != Vec3::ZERO {
+                sum += g;
+                out.push((t, wi, g));
+            }
+        }
+        sum
+    }
+
     /// The number of shared directions.
     pub fn len(&self) -> usize {
         self.dirs.x.len()
