@@ -632,9 +632,20 @@ impl Evaluation<'_> {
             level = next;
         }
         let error = |r: &Row| (measure(r) / target - 1.0).abs();
+        // At equal rays, a run that traces more than the target (by over 1%) is kept only when
+        // no run within twice the tolerance traces fewer, so that a coarse budget (a method
+        // whose rays come in steps of 10%) is not compared with more rays than the target.
+        let under = |r: &Row| measure(r) <= target * 1.01;
+        let fallback = !tried
+            .iter()
+            .any(|(_, o)| under(o) && error(o) <= 2.0 * CALIBRATION_TOLERANCE);
+        let over = |r: &Row| budget == Budget::EqualRays && !under(r) && !fallback;
+        let keep: Vec<bool> = tried.iter().map(|(_, r)| !over(r)).collect();
         Ok(tried
             .into_iter()
-            .map(|(_, r)| r)
+            .zip(keep)
+            .filter(|(_, k)| *k)
+            .map(|((_, r), _)| r)
             .min_by(|a, b| error(a).total_cmp(&error(b)))
             .expect("at least one run"))
     }

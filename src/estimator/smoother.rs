@@ -177,6 +177,11 @@ const FALLBACK_OFFSET: u32 = 8192;
 /// first); the light of the others is estimated by the fallback's rays.
 pub const SUN_TEXELS_PER_FRAME: usize = 4;
 
+/// A bright texel whose shared direction's visibility a point knows: the texel, whether the
+/// direction is visible, and the last frame the texel was bright in (a texel that has not been
+/// bright for the reach is forgotten).
+type Known = (u32, bool, u32);
+
 /// One kept observation: a direction's texel, its value (`f cos θ` for a blocked shadow ray,
 /// `(f − k_d) cos θ` for a residual direction) and its BRDF sampling density.
 #[derive(Clone, Copy, Debug)]
@@ -233,7 +238,7 @@ pub struct Smoother {
     /// The next frame to write.
     next: Option<u32>,
     /// Per point, the bright texels whose shared direction's visibility is known.
-    known: Vec<Vec<(u32, bool)>>,
+    known: Vec<Vec<Known>>,
     /// The most bytes held at once.
     peak_bytes: u64,
     /// A one-texel distribution for the frames' [`FrameInput`]s when their images are made
@@ -363,6 +368,7 @@ impl Smoother {
             counts,
             split,
             bright_rays,
+            reach: self.options.reach,
         };
         let results: Vec<PointObservations> = points
             .points()
@@ -585,6 +591,7 @@ struct FrameContext<'a> {
     counts: Counts,
     split: bool,
     bright_rays: u32,
+    reach: u32,
 }
 
 impl FrameContext<'_> {
@@ -600,7 +607,7 @@ impl FrameContext<'_> {
         p: &SurfacePoint,
         key: u32,
         base: Vec3,
-        known: &mut Vec<(u32, bool)>,
+        known: &mut Vec<Known>,
     ) -> PointObservations {
         let mut out = PointObservations::default();
         let mut terms = Vec::new();
@@ -609,7 +616,6 @@ impl FrameContext<'_> {
             out.rays += rays;
             light
         } else {
-            known.clear();
             self.shared.bright_terms_by_texel(p, &mut terms)
         };
         out.evaluations += terms.len() as u64;
@@ -700,17 +706,18 @@ impl FrameContext<'_> {
         &self,
         p: &SurfacePoint,
         key: u32,
-        known: &mut Vec<(u32, bool)>,
+        known: &mut Vec<Known>,
         terms: &mut Vec<(u32, Vec3, Vec3)>,
     ) -> (Vec3, u64) {
         self.shared.bright_terms_by_texel(p, terms);
-        let mut next: Vec<(u32, bool)> = Vec::with_capacity(terms.len());
+        let now = self.position;
+        let mut next: Vec<Known> = Vec::with_capacity(terms.len());
         let mut light = Vec3::ZERO;
         let mut unknown: Vec<(u32, Vec3, Vec3)> = Vec::new();
         for &(t, wi, g) in terms.iter() {
-            match known.binary_search_by_key(&t, |&(k, _)| k) {
+            match known.binary_search_by_key(&t, |&(k, _, _)| k) {
                 Ok(i) => {
-                    next.push(known[i]);
+                    next.push((t, known[i].1, now));
                     if known[i].1 {
                         light += g;
                     }
@@ -729,7 +736,7 @@ impl FrameContext<'_> {
         for &(t, wi, g) in &unknown[..traced] {
             rays += 1;
             let v = visible(p, self.bvh, wi);
-            next.push((t, v));
+            next.push((t, v, now));
             if v {
                 light += g;
             }
@@ -758,8 +765,8 @@ impl FrameContext<'_> {
                 }
                 rays += 1;
                 let v = visible(p, self.bvh, wi);
-                if !next.iter().any(|&(x, _)| x == t) {
-                    next.push((t, v));
+                if !next.iter().any(|&(x, _, _)| x == t) {
+                    next.push((t, v, now));
                 }
                 if !v {
                     blocked += g * (step / lum);
@@ -767,7 +774,15 @@ impl FrameContext<'_> {
             }
             light += total - blocked;
         }
-        next.sort_unstable_by_key(|&(t, _)| t);
+        // Texels no longer bright are remembered for the reach (clouds pass, lights flicker).
+        let since = now.saturating_sub(self.reach);
+        next.sort_unstable_by_key(|&(t, _, _)| t);
+        for &old in known.iter() {
+            if old.2 >= since && next.binary_search_by_key(&old.0, |&(t, _, _)| t).is_err() {
+                next.push(old);
+            }
+        }
+        next.sort_unstable_by_key(|&(t, _, _)| t);
         *known = next;
         (light, rays)
     }
