@@ -89,14 +89,27 @@ fn smoothed(config: EstimatorConfig, frames: &[EnvFrame]) -> Vec<Vec<glam::Vec3>
     for (t, (env, dist)) in frames.iter().zip(&dists).enumerate() {
         for (frame, stats) in smoother.submit(&points, scene.bvh(), &input(env, dist, t as u32)) {
             let k = out.len() as u32;
-            assert_eq!(k + lookahead, t as u32, "frame {k} written when frame {t} came");
+            assert_eq!(
+                k + lookahead,
+                t as u32,
+                "frame {k} written when frame {t} came"
+            );
             assert!(stats.surface_points > 0 && stats.shadow_rays > 0);
             out.push(frame);
         }
     }
     let n = frames.len() as u32;
-    assert_eq!(out.len() as u32, n.saturating_sub(lookahead), "before the end");
-    out.extend(smoother.drain(&points, scene.bvh()).into_iter().map(|(f, _)| f));
+    assert_eq!(
+        out.len() as u32,
+        n.saturating_sub(lookahead),
+        "before the end"
+    );
+    out.extend(
+        smoother
+            .drain(&points, scene.bvh())
+            .into_iter()
+            .map(|(f, _)| f),
+    );
     assert_eq!(out.len(), frames.len(), "every frame once");
     for (k, frame) in out.iter().enumerate() {
         assert_eq!(frame.number, frames[k].number, "in order");
@@ -115,10 +128,7 @@ fn each_frame_sees_its_lookahead_and_no_further_and_a_window_of_zero_is_the_forw
     let config = |window| EstimatorConfig {
         spp: 6,
         seed: 3,
-        smoother: SmootherOptions {
-            window,
-            reach: 4,
-        },
+        smoother: SmootherOptions { window, reach: 4 },
         ..EstimatorConfig::default()
     };
     for window in [0u32, 2] {
@@ -132,8 +142,13 @@ fn each_frame_sees_its_lookahead_and_no_further_and_a_window_of_zero_is_the_forw
             let mut causal = estimator::estimator(Method::Smoother, config(Some(0)));
             for (t, env) in frames.iter().enumerate() {
                 let dist = distribution(env);
-                let image = causal.render(&points, scene.bvh(), &input(env, &dist, t as u32)).0;
-                assert_eq!(image.pixels, full[t], "frame {t}: render is the forward filter");
+                let image = causal
+                    .render(&points, scene.bvh(), &input(env, &dist, t as u32))
+                    .0;
+                assert_eq!(
+                    image.pixels, full[t],
+                    "frame {t}: render is the forward filter"
+                );
             }
         }
     }
@@ -144,7 +159,10 @@ fn each_frame_sees_its_lookahead_and_no_further_and_a_window_of_zero_is_the_forw
         assert_ne!(forward[t], smoothed_2[t], "frame {t} uses its lookahead");
     }
     assert_eq!(offline.len(), frames.len());
-    assert_ne!(offline[0], smoothed_2[0], "without a window the lookahead is the reach");
+    assert_ne!(
+        offline[0], smoothed_2[0],
+        "without a window the lookahead is the reach"
+    );
 }
 
 /// `stream --method smoother --window L` writes the images `render` writes with the same

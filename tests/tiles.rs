@@ -7,7 +7,7 @@
 mod common;
 
 use common::config;
-use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoint, ShadingPoints};
+use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use dynibl::frame::{EnvFrame, luminance};
 use dynibl::io::exr::{Compression, SampleKind, exr_info};
 use dynibl::sampling::env::EnvDistribution;
@@ -171,21 +171,6 @@ fn a_region_has_the_whole_images_points_and_keys() {
         assert_eq!(whole.key(i), i as u32);
     }
     assert!(ShadingPoints::build_region(&scene, 1, Region::full(41, 30)).is_err());
-    // The probes are the whole image's in every region: one key in each run of 32, at offsets
-    // that differ from run to run (not one column of the image).
-    let keys = |p: &ShadingPoints| p.probes().iter().map(|(k, _)| *k).collect::<Vec<_>>();
-    assert_eq!(keys(&part), keys(&whole));
-    let probes = keys(&whole);
-    assert!(probes.len() > 20, "{} probes", probes.len());
-    assert!(probes.windows(2).all(|w| w[0] / 32 < w[1] / 32));
-    let offsets: std::collections::BTreeSet<u32> = probes.iter().map(|k| k % 32).collect();
-    assert!(offsets.len() > 8, "offsets {offsets:?}");
-    for (key, s) in whole.probes() {
-        let ShadingPoint::Surface(p) = whole.points()[*key as usize] else {
-            panic!("probe {key} is not a surface point");
-        };
-        assert_eq!(format!("{s:?}"), format!("{p:?}"));
-    }
 }
 
 /// Every method but restir's spatial reuse (the smoother over the whole sequence and with a

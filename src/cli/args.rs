@@ -308,7 +308,12 @@ pub struct EstimatorArgs {
     pub window: Option<u32>,
     /// Smoother: how many frames before each frame (and after it, without --window) its
     /// estimate pools, at most 64.
-    #[arg(long, value_name = "R", default_value_t = 16, help_heading = "Smoother (--method smoother)")]
+    #[arg(
+        long,
+        value_name = "R",
+        default_value_t = 16,
+        help_heading = "Smoother (--method smoother)"
+    )]
     pub reach: u32,
 }
 

@@ -70,7 +70,7 @@ impl RenderMemory {
         let per_point = size(size_of::<ShadingPoint>()) + 2 * size(size_of::<PointEstimate>());
         let state = match self.method {
             // Particles, their copy for resampling, candidates and per-point state (the
-            // smoother's pilot filters, at one point in 32 at most, are within the bound).
+            // smoother's remembered bright texels are within the bound).
             Method::ParticleFilter | Method::Smoother => {
                 points.saturating_mul(spp.saturating_mul(3 * size(size_of::<Particle>())) + 64)
             }
@@ -94,7 +94,8 @@ impl RenderMemory {
         let held = if self.held_frames == 0 {
             0
         } else {
-            let residual = dynibl::estimator::particle_filter::NormaliserOptions::default().residual;
+            let residual =
+                dynibl::estimator::particle_filter::NormaliserOptions::default().residual;
             let per_frame = dynibl::estimator::smoother::Smoother::bytes_per_window_frame(
                 points,
                 self.env_texels.unwrap_or(0),

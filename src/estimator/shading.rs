@@ -6,7 +6,6 @@
 //! not move between frames, which is what lets the particle filter keep particles per point.
 
 use crate::brdf::{Material, ShadingBasis};
-use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::offset_ray_origin;
 use crate::scene::camera::pixel_offsets;
 use crate::scene::{Hit, Scene};
@@ -71,19 +70,7 @@ pub struct ShadingPoints {
     points: Vec<ShadingPoint>,
     image: (u32, u32),
     region: Region,
-    probes: Vec<(u32, SurfacePoint)>,
 }
-
-/// One of [`ShadingPoints::probes`] per this many consecutive keys in an image of at most
-/// `PROBE_STRIDE · PROBES_TARGET` points; larger images space them further apart, so that
-/// there are about `PROBES_TARGET`.
-pub const PROBE_STRIDE: u32 = 32;
-
-/// About how many probe keys a large image has (see [`ShadingPoints::probes`]).
-pub const PROBES_TARGET: u32 = 8192;
-
-/// The seed of the probes' offsets within their runs of keys.
-const PROBE_SEED: u32 = 0x7072_6f62;
 
 impl ShadingPoints {
     /// Traces the primary rays of `scene`'s camera, `per_pixel` fixed rays per pixel (at least 1).
@@ -120,27 +107,6 @@ impl ShadingPoints {
                 })
             })
             .collect();
-        let total = u64::from(camera.width()) * u64::from(camera.height()) * u64::from(per_pixel);
-        let stride = u64::from(PROBE_STRIDE).max(total.div_ceil(u64::from(PROBES_TARGET)));
-        let probes = (0..total.div_ceil(stride))
-            .into_par_iter()
-            .filter_map(|i| {
-                // One probe per run of `stride` keys, at an offset of its own (not the same
-                // column of every row).
-                let first = i * stride;
-                let len = stride.min(total - first);
-                let jitter = SampleRng::new(PROBE_SEED, 0, i as u32, 0).next_u32();
-                let key = first + u64::from(jitter) % len;
-                let (pixel, k) = (key / u64::from(per_pixel), key % u64::from(per_pixel));
-                let width = u64::from(camera.width());
-                let (x, y) = ((pixel % width) as u32, (pixel / width) as u32);
-                let (origin, dir) = camera.ray(x, y, offsets[k as usize]);
-                match shade_primary(scene, origin, dir) {
-                    ShadingPoint::Surface(s) => Some((key as u32, s)),
-                    ShadingPoint::Background(_) => None,
-                }
-            })
-            .collect();
         ShadingPoints {
             width,
             height,
@@ -148,18 +114,7 @@ impl ShadingPoints {
             points,
             image: (camera.width(), camera.height()),
             region,
-            probes,
         }
-    }
-
-    /// A fixed sample of the whole image's surface points, the same for every region, with
-    /// their keys, in key order: the keys are cut into runs of [`PROBE_STRIDE`] (in an image of
-    /// more than `PROBE_STRIDE · PROBES_TARGET` points, of `⌈points / PROBES_TARGET⌉`), and each
-    /// run has one probe at a pseudo-random offset of its own, so that they do not line up in
-    /// columns. An estimator that tunes itself from statistics over the image (the smoother's
-    /// gains) measures them here, so that every tile of a render makes the same choice.
-    pub fn probes(&self) -> &[(u32, SurfacePoint)] {
-        &self.probes
     }
 
     /// Width in pixels of what is rendered (the region's).

@@ -155,9 +155,7 @@ impl SmootherOptions {
     /// The lookahead in use: the window, or the reach without one (both at most
     /// [`Self::MAX_REACH`]).
     pub fn lookahead(&self) -> u32 {
-        self.window
-            .unwrap_or(self.reach)
-            .min(Self::MAX_REACH)
+        self.window.unwrap_or(self.reach).min(Self::MAX_REACH)
     }
 
     /// The frames held at once: reach + lookahead + 1.
