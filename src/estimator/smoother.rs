@@ -209,6 +209,10 @@ struct Held {
     counts: Counts,
     /// Whether the bright texels are apart (in `S_t`) rather than in the pooled domain.
     split: bool,
+    /// Per texel, this frame's share of the merged densities: `n_env p'_e + n_bright p_B` for
+    /// the shadow rays and `n p'_e` for the residual's directions.
+    blocked_density: Vec<f32>,
+    residual_density: Vec<f32>,
     /// Per point, `k_d Ê_t + S_t` (or `+ G_t` when the bright texels are not apart).
     local: Vec<Vec3>,
     /// Per point, the range of its blocked observations and of its residual ones.
@@ -295,8 +299,9 @@ impl Smoother {
     pub const BYTES_PER_POINT: u64 = size_of::<Vec3>() as u64 + 8;
     /// The bytes of one kept observation.
     pub const BYTES_PER_OBSERVATION: u64 = size_of::<Observation>() as u64;
-    /// The bytes per environment texel and held frame: the map and its rest distribution.
-    pub const BYTES_PER_TEXEL: u64 = size_of::<Vec3>() as u64 + 8;
+    /// The bytes per environment texel and held frame: the map, its rest distribution and the
+    /// frame's two density tables.
+    pub const BYTES_PER_TEXEL: u64 = size_of::<Vec3>() as u64 + 16;
 
     /// The counts of frame `shared`'s techniques, with the bright texels apart (`split`) or not.
     fn counts(&self, shared: &SharedDirections, split: bool) -> Counts {
@@ -390,12 +395,15 @@ impl Smoother {
             surface_points: points.surface_count() as u64,
             ..RenderStats::default()
         };
+        let (blocked_density, residual_density) = densities(&shared, counts, input.env);
         let mut held = Held {
             env: input.env.clone(),
             position: input.position,
             shared,
             counts,
             split,
+            blocked_density,
+            residual_density,
             local: Vec::with_capacity(n_points),
             blocked_start: Vec::with_capacity(n_points + 1),
             blocked: Vec::new(),
@@ -436,22 +444,26 @@ impl Smoother {
         let brdf: f32 = window.iter().map(|h| h.counts.brdf as f32).sum();
         let residual_brdf: f32 = window.iter().map(|h| h.counts.residual_brdf as f32).sum();
         let radiance = target.env.texels();
-        // The merged density of the window's rest and bright techniques at a texel.
-        let blocked_density = |texel: u32| -> f32 {
-            window
-                .iter()
-                .map(|h| {
-                    h.counts.env as f32 * h.shared.rest_pdf(texel)
-                        + h.counts.bright as f32 * h.shared.bright_pdf(texel)
-                })
-                .sum()
-        };
-        let residual_density = |texel: u32| -> f32 {
-            window
-                .iter()
-                .map(|h| h.counts.residual_env as f32 * h.shared.rest_pdf(texel))
-                .sum()
-        };
+        // The merged densities of the window's rest and bright techniques (for the shadow rays)
+        // and of its rest technique (for the residual), per texel: sums of the frames' own.
+        let width = target.env.width() as usize;
+        let mut blocked_density = vec![0.0f32; radiance.len()];
+        let mut residual_density = vec![0.0f32; radiance.len()];
+        blocked_density
+            .par_chunks_mut(width)
+            .zip(residual_density.par_chunks_mut(width))
+            .enumerate()
+            .for_each(|(j, (blocked_row, residual_row))| {
+                let row = j * width..(j + 1) * width;
+                for h in &window {
+                    for (b, d) in blocked_row.iter_mut().zip(&h.blocked_density[row.clone()]) {
+                        *b += d;
+                    }
+                    for (r, d) in residual_row.iter_mut().zip(&h.residual_density[row.clone()]) {
+                        *r += d;
+                    }
+                }
+            });
         let mut estimates: Vec<Vec3> = (0..points.points().len())
             .into_par_iter()
             .map(|j| {
@@ -467,7 +479,7 @@ impl Smoother {
                         if g == Vec3::ZERO {
                             continue;
                         }
-                        let m = brdf * o.pdf_brdf + blocked_density(o.texel);
+                        let m = brdf * o.pdf_brdf + blocked_density[o.texel as usize];
                         if m > 0.0 {
                             blocked += g / m;
                         }
@@ -481,7 +493,7 @@ impl Smoother {
                         if g == Vec3::ZERO {
                             continue;
                         }
-                        let m = residual_brdf * o.pdf_brdf + residual_density(o.texel);
+                        let m = residual_brdf * o.pdf_brdf + residual_density[o.texel as usize];
                         if m > 0.0 {
                             residual += g / m;
                         }
@@ -563,10 +575,36 @@ impl Smoother {
     /// Returns the frames still held (the end of the sequence) and forgets them.
     pub fn finish(&mut self, points: &ShadingPoints) -> Vec<(RenderedFrame, RenderStats)> {
         let out = self.complete(points, true);
+        if !out.is_empty() {
+            tracing::info!(
+                "smoother: at most {:.1} MB of frames held",
+                self.peak_bytes as f64 / 1e6
+            );
+        }
         self.held.clear();
         self.next = None;
         out
     }
+}
+
+/// Per texel of `env`'s map, a frame's share of the merged densities ([`Held`]).
+fn densities(shared: &SharedDirections, counts: Counts, env: &EnvFrame) -> (Vec<f32>, Vec<f32>) {
+    let n = env.texels().len();
+    let width = env.width() as usize;
+    let (mut blocked, mut residual) = (vec![0.0f32; n], vec![0.0f32; n]);
+    blocked
+        .par_chunks_mut(width)
+        .zip(residual.par_chunks_mut(width))
+        .enumerate()
+        .for_each(|(j, (b_row, r_row))| {
+            for (i, (b, r)) in b_row.iter_mut().zip(r_row).enumerate() {
+                let texel = (j * width + i) as u32;
+                let rest = shared.rest_pdf(texel);
+                *b = counts.env as f32 * rest + counts.bright as f32 * shared.bright_pdf(texel);
+                *r = counts.residual_env as f32 * rest;
+            }
+        });
+    (blocked, residual)
 }
 
 /// What one point observed in one frame.
