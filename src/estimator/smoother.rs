@@ -459,7 +459,10 @@ impl Smoother {
                     for (b, d) in blocked_row.iter_mut().zip(&h.blocked_density[row.clone()]) {
                         *b += d;
                     }
-                    for (r, d) in residual_row.iter_mut().zip(&h.residual_density[row.clone()]) {
+                    for (r, d) in residual_row
+                        .iter_mut()
+                        .zip(&h.residual_density[row.clone()])
+                    {
                         *r += d;
                     }
                 }
