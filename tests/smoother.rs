@@ -217,3 +217,39 @@ fn stream_runs_the_smoother_with_its_lookahead_as_render_does() {
     assert!(!dir.join("stream.0005.exr").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Under a still map (`city.exr`, whose sun holds enough of the light to be taken apart) the
+/// bright texels' visibility is traced once per point and then remembered: the first frame
+/// traces the sun's texels on top of the `spp` rays, the next the rest of them, and from then
+/// on a point traces only its `spp` rays (fewer where a direction is below its horizon). The
+/// remembered light's mean is checked by the bias tests above, whose switching cases take the
+/// sun apart.
+#[test]
+fn a_still_sun_is_traced_once_per_point_and_then_remembered() {
+    let (scene, points) = scene();
+    let frames = spinning("city.exr", 0.0, 6);
+    let dists: Vec<EnvDistribution> = frames.iter().map(distribution).collect();
+    let spp = 4u32;
+    let config = EstimatorConfig {
+        spp,
+        seed: 11,
+        smoother: SmootherOptions {
+            window: Some(0),
+            reach: 2,
+        },
+        ..EstimatorConfig::default()
+    };
+    let mut smoother = estimator::estimator(Method::Smoother, config);
+    let mut rays = Vec::new();
+    for (t, (env, dist)) in frames.iter().zip(&dists).enumerate() {
+        let out = smoother.submit(&points, scene.bvh(), &input(env, dist, t as u32));
+        let (_, stats) = &out[0];
+        rays.push(stats.shadow_rays as f64 / stats.surface_points as f64);
+    }
+    eprintln!("rays per point and frame: {rays:?}");
+    // The first frame traces the sun's texels (up to four a frame) on top of the spp rays.
+    assert!(rays[0] > spp as f64 + 0.5, "frame 0: {}", rays[0]);
+    for (t, &r) in rays.iter().enumerate().skip(4) {
+        assert!(r <= spp as f64 + 1e-9, "frame {t}: {r} rays a point");
+    }
+}
