@@ -214,7 +214,9 @@ mod tests {
             held_frames: held,
             ..base
         };
-        let per_frame = 256 * 128 * 36 + 1024 * 512 * 12;
+        use dynibl::estimator::smoother::Smoother;
+        let per_frame =
+            256 * 128 * Smoother::BYTES_PER_POINT + 1024 * 512 * Smoother::BYTES_PER_TEXEL;
         assert!(smoother(9).bytes() >= smoother(0).bytes() + 9 * per_frame);
         assert!(base.bytes() > 256 * 128 * size_of::<ShadingPoint>() as u64);
     }
