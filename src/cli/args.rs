@@ -304,7 +304,12 @@ pub struct EstimatorArgs {
     pub env_cosine: bool,
     /// Smoother: lookahead in frames; frame t is written once frame t + L has been seen (0: the
     /// forward filter alone, from past frames only; default: the reach), at most 64.
-    #[arg(long, value_name = "L", help_heading = "Smoother (--method smoother)")]
+    #[arg(
+        long,
+        value_name = "L",
+        value_parser = u32_in(0, SmootherOptions::MAX_REACH),
+        help_heading = "Smoother (--method smoother)"
+    )]
     pub window: Option<u32>,
     /// Smoother: how many frames before each frame (and after it, without --window) its
     /// estimate pools, at most 64.
@@ -312,6 +317,7 @@ pub struct EstimatorArgs {
         long,
         value_name = "R",
         default_value_t = 16,
+        value_parser = u32_in(0, SmootherOptions::MAX_REACH),
         help_heading = "Smoother (--method smoother)"
     )]
     pub reach: u32,

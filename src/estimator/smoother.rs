@@ -50,15 +50,20 @@
 //!   numbers, and frame `t` weighs all of them in the window by the merge above;
 //! * `B̂_t`: the blocked light `∫_D f cos L_t (1 − V)` over `D` = the rest of the map (or the
 //!   whole map in a frame whose bright texels are not taken apart), pooled the same way from
-//!   each frame's `spp` shadow rays (its rest distribution, the bright texels while they are not
-//!   taken apart, and the BRDF);
-//! * `S_t = Σ_{k ∈ B_t} g_k V(ω_k)`: the bright texels' light, `g_k = f cos L_k Ω_k` at the
-//!   shared direction `ω_k` of texel `k`, which is the same in every frame (its jitter depends
-//!   on the seed and the texel). So its visibility is traced once and *remembered* while the
-//!   texel stays bright: in a frame, the texels newly bright are traced (the brightest
-//!   [`SUN_TEXELS_PER_FRAME`] of them), and the light of any still unknown is estimated from
-//!   `--pf-bright-rays` rays picked among them by systematic sampling with a fresh uniform. A
-//!   still or slow sun is then exact in its penumbra as in its umbra, at a ray or two a frame.
+//!   each frame's `spp` shadow rays: about half from its rest distribution and the others from
+//!   the BRDF (at least one; a single ray is the BRDF's), with a share from the bright texels
+//!   while they are not taken apart;
+//! * `S_t = Σ_{k ∈ B_t} g_k V(ω_k)`: the bright texels' light (taken apart, as in the filter,
+//!   when they hold at least 10% of the map's light and `--pf-bright-rays` is not 0),
+//!   `g_k = f cos L_k Ω_k` at the shared direction `ω_k` of texel `k`, which is the same in every
+//!   frame (its jitter depends on the seed and the texel). So its visibility is traced once and
+//!   *remembered* for as long as the texel was bright within the reach: in a frame, the
+//!   brightest [`SUN_TEXELS_PER_FRAME`] of the texels whose visibility is unknown are traced, and
+//!   the light of the others is estimated from `--pf-bright-rays` rays picked among them by
+//!   systematic sampling with a fresh uniform (a texel picked twice is traced once). A still or
+//!   slow sun is then exact in its penumbra as in its umbra, at a ray or two a frame. In a frame
+//!   whose bright texels are not taken apart, `S_t` is their unshadowed sum `G_t` and their
+//!   shadow is in `B̂_t`.
 //!
 //! Each channel is clamped at 0 after the sum, as the filter does.
 //!
@@ -66,8 +71,10 @@
 //! `k_d Ê_t` is unbiased (the normaliser). For the pooled parts: the frames in the window, their
 //! techniques, counts and densities are fixed by the maps and the point, never by a random
 //! number, and every sample is drawn independently; the integrand's domain `D` is fixed by frame
-//! `t`'s map; and frame `t`'s own techniques cover it (its rest distribution is positive wherever
-//! `L_t` is, off the bright texels, and the BRDF wherever `f cos θ > 0`). Under those conditions
+//! `t`'s map; and frame `t`'s own techniques cover it (every frame draws at least one ray and,
+//! at a glossy point, half its residual directions from the BRDF, whose density is positive
+//! wherever `f cos θ > 0`; a sample that fails, or falls below a horizon, still counts in its
+//! technique's `n` and adds 0). Under those conditions
 //! the multi-sample balance-heuristic estimator is unbiased (Veach 1997, thm. 9.2), whatever the
 //! other frames' densities are: they change the variance, not the mean. So a future frame's
 //! light cannot leak into the past: a direction drawn towards a sun that appears at `t + 1` is
@@ -84,21 +91,23 @@
 //! window `L` is the reach `R`, so every frame pools the `R` frames on either side (offline, the
 //! whole sequence when it is no longer than `R + 1` frames). A window of 0 is the forward filter
 //! alone: each frame is written as it arrives, from its past alone. The smoother holds `R + L + 1`
-//! frames: per frame the map and its rest distribution, each point's `k_d Ê + S` and the
-//! observations it keeps — only the *blocked* shadow rays (a visible one adds nothing to `B̂`) and
-//! the residual's directions, 20 bytes each ([`Smoother::bytes_per_window_frame`] bounds it; the
-//! run prints the bound and, at the end, what it held).
+//! frames: per frame the map, its rest distribution and its two density tables (28 bytes a
+//! texel), each point's `k_d Ê + S_t` and the observations it keeps — only the *blocked* shadow
+//! rays (a visible one adds nothing to `B̂`) and the residual's directions, 20 bytes each
+//! ([`Smoother::bytes_per_window_frame`] bounds it; the run prints the bound and logs, at the
+//! end, what it held). The residual is always drawn fresh and pooled: the normaliser's carried
+//! residual (`--pf-residual-memory`) is the filter's alone.
 //!
 //! ## Cost
 //! Rays: `spp` per point and frame (fewer where a direction is below the horizon), plus the newly
 //! bright texels and the fallback's rays; all are counted in [`RenderStats`], so `evaluate`
-//! compares the smoother and the filter at equal total rays. Estimating a frame costs, per kept
-//! observation, one density per frame in the window: `O((R + L + 1)²)` lookups per point per
-//! frame, without rays.
+//! compares the smoother and the filter at equal total rays. Each frame tabulates its densities
+//! per texel once; estimating a frame sums the window's tables (`R + L + 1` passes over the map)
+//! and then costs one lookup per kept observation of the window, without rays.
 //!
 //! Random numbers: the shadow rays' directions from (seed, position, point key,
-//! [`SAMPLE_OBSERVATION`] + k), the residual's from `+ 4096 + k`, the fallback's uniform from
-//! `+ 8192`; the normaliser's shared set from the seed alone. Nothing depends on thread
+//! [`SAMPLE_OBSERVATION`] + k), the residual's from `+ 2¹⁷ + k`, the fallback's uniform from
+//! `+ 2¹⁸` (disjoint ranges); the normaliser's shared set from the seed alone. Nothing depends on thread
 //! scheduling or on the region rendered: a tile makes the single-process render's pixels.
 //!
 //! ## References
@@ -167,10 +176,12 @@ impl SmootherOptions {
 /// The first `sample` key of the smoother's random numbers: apart from the particle filter's
 /// streams (`0..M`, `2³⁰ + i`, `2³¹ + j`, the normaliser's `3·2³⁰ + …` and the top of the range).
 pub const SAMPLE_OBSERVATION: u32 = 5 << 29;
-/// The residual's directions start at `SAMPLE_OBSERVATION + RESIDUAL_OFFSET`.
-const RESIDUAL_OFFSET: u32 = 4096;
-/// The fallback's uniform for the bright texels still unknown.
-const FALLBACK_OFFSET: u32 = 8192;
+/// The residual's directions start at `SAMPLE_OBSERVATION + RESIDUAL_OFFSET`, above every shadow
+/// ray's key (at most 2¹⁶ of them).
+const RESIDUAL_OFFSET: u32 = 1 << 17;
+/// The fallback's uniform for the bright texels still unknown, above every residual direction's
+/// key (at most 1024 of them).
+const FALLBACK_OFFSET: u32 = 1 << 18;
 /// The most newly bright texels whose visibility a point traces in one frame (the brightest
 /// first); the light of the others is estimated by the fallback's rays.
 pub const SUN_TEXELS_PER_FRAME: usize = 4;
@@ -239,6 +250,8 @@ pub struct Smoother {
     held: VecDeque<Held>,
     /// The next frame to write.
     next: Option<u32>,
+    /// The last frame observed: its position, map size and number of shading points.
+    last: Option<(u32, (u32, u32), usize)>,
     /// Per point, the bright texels whose shared direction's visibility is known.
     known: Vec<Vec<Known>>,
     /// The most bytes held at once.
@@ -269,6 +282,7 @@ impl Smoother {
             options,
             held: VecDeque::new(),
             next: None,
+            last: None,
             known: Vec::new(),
             peak_bytes: 0,
             no_distribution: EnvDistribution::new(&EnvFrame::constant(1, 1, Vec3::ONE)),
@@ -328,7 +342,12 @@ impl Smoother {
             0
         };
         let left = r - bright;
-        let env = if has_rest { left.div_ceil(2) } else { 0 };
+        // At least one ray from the BRDF, which covers every direction the point reflects from.
+        let env = if has_rest {
+            left.div_ceil(2).min(left - 1)
+        } else {
+            0
+        };
         Counts {
             env,
             bright,
@@ -382,8 +401,10 @@ impl Smoother {
                 let ShadingPoint::Surface(s) = p else {
                     return PointObservations::default();
                 };
-                if spp == 0 {
-                    // No rays: surfaces stay black, as with the other methods at 0 spp.
+                if spp == 0 || s.wo.z <= 0.0 {
+                    // No rays: surfaces stay black, as with the other methods at 0 spp; and a
+                    // point seen from below its shading horizon reflects nothing (the
+                    // normaliser's convention).
                     return PointObservations::default();
                 }
                 let key = points.key(index);
@@ -520,6 +541,13 @@ impl Smoother {
     /// The frames whose lookahead has been seen (every held one when `all`), in order; drops the
     /// frames no later frame reaches.
     fn complete(&mut self, points: &ShadingPoints, all: bool) -> Vec<(RenderedFrame, RenderStats)> {
+        self.advance(all, |s, t, last| s.estimate(points, t, last))
+    }
+
+    /// Moves [`Self::complete`]'s frames along, making each one's image with `emit` (given the
+    /// frame and the last frame its window reaches), and drops the frames that no later frame
+    /// reaches.
+    fn advance<T>(&mut self, all: bool, mut emit: impl FnMut(&Self, u32, u32) -> T) -> Vec<T> {
         let mut out = Vec::new();
         let Some(newest) = self.held.back().map(|h| h.position) else {
             return out;
@@ -529,9 +557,9 @@ impl Smoother {
             if t > newest || (!all && t.saturating_add(lookahead) > newest) {
                 break;
             }
-            out.push(self.estimate(points, t, newest.min(t.saturating_add(lookahead))));
-            self.next = Some(t + 1);
-            let keep_from = (t + 1).saturating_sub(self.options.reach).min(newest);
+            out.push(emit(self, t, newest.min(t.saturating_add(lookahead))));
+            self.next = t.checked_add(1);
+            let keep_from = t.saturating_add(1).saturating_sub(self.options.reach);
             while self.held.front().is_some_and(|h| h.position < keep_from) {
                 self.held.pop_front();
             }
@@ -561,13 +589,26 @@ impl Smoother {
         bvh: &Bvh,
         input: &FrameInput<'_>,
     ) -> Vec<(RenderedFrame, RenderStats)> {
-        let follows = self.held.back().is_some_and(|h| {
-            h.position.checked_add(1) == Some(input.position)
-                && (h.env.width(), h.env.height()) == (input.env.width(), input.env.height())
-        }) && self.known.len() == points.points().len();
+        let size = (input.env.width(), input.env.height());
+        let n_points = points.points().len();
+        let last = self.last.replace((input.position, size, n_points));
+        let follows = last.is_some_and(|(position, last_size, last_points)| {
+            position.checked_add(1) == Some(input.position) && last_size == size && {
+                // The held frames' observations are indexed by their points; another set of
+                // points (which a caller never passes within one sequence) cannot finish them.
+                debug_assert_eq!(
+                    last_points, n_points,
+                    "one set of shading points a sequence"
+                );
+                last_points == n_points
+            }
+        });
         let mut out = Vec::new();
         if !follows {
-            out = self.finish(points);
+            if last.is_some_and(|(_, _, p)| p == n_points) {
+                out = self.finish(points);
+            }
+            self.held.clear();
             self.known.clear();
             self.next = Some(input.position);
         }
@@ -578,7 +619,8 @@ impl Smoother {
     /// Returns the frames still held (the end of the sequence) and forgets them.
     pub fn finish(&mut self, points: &ShadingPoints) -> Vec<(RenderedFrame, RenderStats)> {
         let out = self.complete(points, true);
-        if !out.is_empty() {
+        self.last = None;
+        if self.peak_bytes > 0 {
             tracing::info!(
                 "smoother: at most {:.1} MB of frames held",
                 self.peak_bytes as f64 / 1e6
@@ -802,11 +844,16 @@ impl FrameContext<'_> {
                 if lum.is_nan() || lum <= 0.0 {
                     continue;
                 }
-                rays += 1;
-                let v = visible(p, self.bvh, wi);
-                if !next.iter().any(|&(x, _, _)| x == t) {
-                    next.push((t, v, now));
-                }
+                // A texel picked twice is traced once.
+                let v = match next.iter().find(|&&(x, _, _)| x == t) {
+                    Some(&(_, v, _)) => v,
+                    None => {
+                        rays += 1;
+                        let v = visible(p, self.bvh, wi);
+                        next.push((t, v, now));
+                        v
+                    }
+                };
                 if !v {
                     blocked += g * (step / lum);
                 }
@@ -843,7 +890,8 @@ impl Estimator for Smoother {
         let _ = self.receive(points, bvh, input);
         let t = input.position;
         let frame = self.estimate(points, t, t);
-        let _ = self.complete(points, false);
+        // The smoothed frames are not wanted here: move along without making them.
+        let _ = self.advance(false, |_, _, _| ());
         frame
     }
 
