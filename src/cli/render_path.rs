@@ -262,7 +262,10 @@ impl RenderPath<'_> {
         let env_texels = source.size().map(|(w, h)| u64::from(w) * u64::from(h));
         // The smoother holds the frames within its reach and lookahead.
         let smoother = r.estimator_config().smoother;
-        let window = (r.method == Method::Smoother).then(|| u64::from(smoother.held_frames()));
+        let window = (r.method == Method::Smoother).then(|| {
+            let held = u64::from(smoother.held_frames());
+            source.len_hint().map_or(held, |n| held.min(n as u64))
+        });
         let memory = RenderMemory {
             size,
             pixel_samples: r.pixel_samples,

@@ -495,33 +495,27 @@ impl Smoother {
                 let mut residual = Vec3::ZERO;
                 for h in &window {
                     let range = h.blocked_start[j] as usize..h.blocked_start[j + 1] as usize;
-                    for o in &h.blocked[range] {
-                        if target.split && target.shared.is_bright(o.texel) {
-                            continue;
-                        }
-                        let g = o.value * radiance[o.texel as usize];
-                        if g == Vec3::ZERO {
-                            continue;
-                        }
-                        let m = brdf * o.pdf_brdf + blocked_density[o.texel as usize];
-                        if m > 0.0 {
-                            blocked += g / m;
-                        }
-                    }
+                    let pool = Pool {
+                        radiance,
+                        brdf,
+                        density: &blocked_density,
+                    };
+                    pool.add(
+                        &h.blocked[range],
+                        |t| target.split && target.shared.is_bright(t),
+                        &mut blocked,
+                    );
                     let range = h.residual_start[j] as usize..h.residual_start[j + 1] as usize;
-                    for o in &h.residual[range] {
-                        if target.shared.is_bright(o.texel) {
-                            continue;
-                        }
-                        let g = o.value * radiance[o.texel as usize];
-                        if g == Vec3::ZERO {
-                            continue;
-                        }
-                        let m = residual_brdf * o.pdf_brdf + residual_density[o.texel as usize];
-                        if m > 0.0 {
-                            residual += g / m;
-                        }
-                    }
+                    let pool = Pool {
+                        radiance,
+                        brdf: residual_brdf,
+                        density: &residual_density,
+                    };
+                    pool.add(
+                        &h.residual[range],
+                        |t| target.shared.is_bright(t),
+                        &mut residual,
+                    );
                 }
                 // Radiance is not negative; the clamp moves the mean only at near-black points.
                 (target.local[j] + residual - blocked).max(Vec3::ZERO)
@@ -629,6 +623,35 @@ impl Smoother {
         self.held.clear();
         self.next = None;
         out
+    }
+}
+
+/// One pooled sum's terms for a target frame: its radiance, the window's BRDF count and merged
+/// density per texel.
+struct Pool<'a> {
+    radiance: &'a [Vec3],
+    brdf: f32,
+    density: &'a [f32],
+}
+
+impl Pool<'_> {
+    /// Adds the observations' terms `value · L_t / M` to `sum`, leaving out those whose texel
+    /// is outside the target's domain (`outside`).
+    #[inline]
+    fn add(&self, observations: &[Observation], outside: impl Fn(u32) -> bool, sum: &mut Vec3) {
+        for o in observations {
+            if outside(o.texel) {
+                continue;
+            }
+            let g = o.value * self.radiance[o.texel as usize];
+            if g == Vec3::ZERO {
+                continue;
+            }
+            let m = self.brdf * o.pdf_brdf + self.density[o.texel as usize];
+            if m > 0.0 {
+                *sum += g / m;
+            }
+        }
     }
 }
 
