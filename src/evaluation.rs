@@ -640,12 +640,10 @@ impl Evaluation<'_> {
             .iter()
             .any(|(_, o)| under(o) && error(o) <= 2.0 * CALIBRATION_TOLERANCE);
         let over = |r: &Row| budget == Budget::EqualRays && !under(r) && !fallback;
-        let keep: Vec<bool> = tried.iter().map(|(_, r)| !over(r)).collect();
         Ok(tried
             .into_iter()
-            .zip(keep)
-            .filter(|(_, k)| *k)
-            .map(|((_, r), _)| r)
+            .map(|(_, r)| r)
+            .filter(|r| !over(r))
             .min_by(|a, b| error(a).total_cmp(&error(b)))
             .expect("at least one run"))
     }

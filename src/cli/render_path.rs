@@ -14,7 +14,7 @@ use super::outputs::{self, Output, OutputLocks};
 use super::progress;
 use super::signals::Interrupt;
 use dynibl::Error;
-use dynibl::estimator::smoother::{Smoother, SmootherOptions};
+use dynibl::estimator::smoother::Smoother;
 use dynibl::estimator::{FrameInput, Method, RenderStats, ShadingPoints};
 use dynibl::frame::RenderedFrame;
 use dynibl::io::pfm::PfmRowOrder;
@@ -296,7 +296,7 @@ impl RenderPath<'_> {
             eprintln!(
                 "smoother, {lookahead}, pooling {} frames before it; {held} frames held, at most \
                  {:.1} MB per held frame ({:.1} MB in all)",
-                smoother.reach.min(SmootherOptions::MAX_REACH),
+                smoother.reach,
                 per_frame as f64 / 1e6,
                 per_frame.saturating_mul(held) as f64 / 1e6
             );

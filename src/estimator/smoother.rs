@@ -120,9 +120,8 @@
 //!   SIGGRAPH 1995; E. Veach, PhD thesis, Stanford 1997, ch. 9 (the multi-sample balance
 //!   heuristic and its unbiasedness).
 
-use super::particle_filter::kernel::{brdf_sample_f_cos, f_cos};
 use super::particle_filter::normaliser::{CosineCache, FrameNormaliser, SharedDirections};
-use super::particle_filter::{PfOptions, SPLIT_MIN_SHARE};
+use super::particle_filter::{PfOptions, SPLIT_MIN_SHARE, systematic};
 use super::{
     Estimator, EstimatorConfig, FrameInput, Method, RenderStats, ShadingPoint, ShadingPoints,
     SurfacePoint, image_of_estimates, visible,
@@ -238,8 +237,8 @@ impl Held {
     fn bytes(&self) -> u64 {
         let texels = u64::from(self.env.width()) * u64::from(self.env.height());
         texels * Smoother::BYTES_PER_TEXEL
-            + (self.local.len() as u64) * (size_of::<Vec3>() as u64 + 8)
-            + ((self.blocked.len() + self.residual.len()) * size_of::<Observation>()) as u64
+            + (self.local.len() as u64) * Smoother::BYTES_PER_POINT
+            + ((self.blocked.len() + self.residual.len()) as u64) * Smoother::BYTES_PER_OBSERVATION
     }
 }
 
@@ -488,6 +487,16 @@ impl Smoother {
                     }
                 }
             });
+        let blocked_pool = Pool {
+            radiance,
+            brdf,
+            density: &blocked_density,
+        };
+        let residual_pool = Pool {
+            radiance,
+            brdf: residual_brdf,
+            density: &residual_density,
+        };
         let mut estimates: Vec<Vec3> = (0..points.points().len())
             .into_par_iter()
             .map(|j| {
@@ -495,23 +504,13 @@ impl Smoother {
                 let mut residual = Vec3::ZERO;
                 for h in &window {
                     let range = h.blocked_start[j] as usize..h.blocked_start[j + 1] as usize;
-                    let pool = Pool {
-                        radiance,
-                        brdf,
-                        density: &blocked_density,
-                    };
-                    pool.add(
+                    blocked_pool.add(
                         &h.blocked[range],
                         |t| target.split && target.shared.is_bright(t),
                         &mut blocked,
                     );
                     let range = h.residual_start[j] as usize..h.residual_start[j + 1] as usize;
-                    let pool = Pool {
-                        radiance,
-                        brdf: residual_brdf,
-                        density: &residual_density,
-                    };
-                    pool.add(
+                    residual_pool.add(
                         &h.residual[range],
                         |t| target.shared.is_bright(t),
                         &mut residual,
@@ -585,7 +584,7 @@ impl Smoother {
     ) -> Vec<(RenderedFrame, RenderStats)> {
         let size = (input.env.width(), input.env.height());
         let n_points = points.points().len();
-        let last = self.last.replace((input.position, size, n_points));
+        let last = self.last;
         let follows = last.is_some_and(|(position, last_size, last_points)| {
             position.checked_add(1) == Some(input.position) && last_size == size && {
                 // The held frames' observations are indexed by their points; another set of
@@ -606,6 +605,8 @@ impl Smoother {
             self.known.clear();
             self.next = Some(input.position);
         }
+        // After `finish`, which forgets the last frame.
+        self.last = Some((input.position, size, n_points));
         self.observe(points, bvh, input);
         out
     }
@@ -675,6 +676,17 @@ fn densities(shared: &SharedDirections, counts: Counts, env: &EnvFrame) -> (Vec<
     (blocked, residual)
 }
 
+/// The densities a frame draws its directions from.
+#[derive(Clone, Copy)]
+enum Technique {
+    /// The map without its bright texels.
+    Rest,
+    /// The bright texels alone.
+    Bright,
+    /// The BRDF.
+    Brdf,
+}
+
 /// What one point observed in one frame.
 #[derive(Default)]
 struct PointObservations {
@@ -726,27 +738,17 @@ impl FrameContext<'_> {
         out.local = base + bright;
         let c = self.counts;
         for k in 0..c.env + c.bright + c.brdf {
-            let mut rng = SampleRng::new(self.seed, self.position, key, SAMPLE_OBSERVATION + k);
-            let (u, v) = (rng.next_vec2(), rng.next_vec2());
-            let drawn = if k < c.env + c.bright {
-                let wi = if k < c.env {
-                    self.shared.sample_rest(u).map(|(wi, _, _)| wi)
-                } else {
-                    self.shared.sample_bright(u).map(|(wi, _)| wi)
-                };
-                wi.map(|wi| {
-                    let pdf = p.material.eval_pdf(p.wo, p.basis.to_local(wi)).1;
-                    (wi, f_cos(p, wi), pdf)
-                })
+            let technique = if k < c.env {
+                Technique::Rest
+            } else if k < c.env + c.bright {
+                Technique::Bright
             } else {
-                p.material.sample(p.wo, u, v.x).map(|b| {
-                    let (wi, fc) = brdf_sample_f_cos(p, &b);
-                    (wi, fc, b.pdf)
-                })
+                Technique::Brdf
             };
-            let Some((wi, value, pdf_brdf)) = drawn else {
+            let Some((wi, f, cos, pdf_brdf)) = self.draw(p, technique, key, k) else {
                 continue;
             };
+            let value = f * cos;
             if luminance(value) <= 0.0 {
                 continue;
             }
@@ -765,35 +767,57 @@ impl FrameContext<'_> {
         out
     }
 
+    /// A direction of `technique` at `p` from the random numbers of sample `SAMPLE_OBSERVATION +
+    /// sample`: the world direction, `f_r`, `cos θ` and the BRDF's sampling density there;
+    /// `None` when the draw fails or the direction is below either horizon (a sample that
+    /// still counts in its technique's `n` and adds 0).
+    fn draw(
+        &self,
+        p: &SurfacePoint,
+        technique: Technique,
+        key: u32,
+        sample: u32,
+    ) -> Option<(Vec3, Vec3, f32, f32)> {
+        let mut rng = SampleRng::new(self.seed, self.position, key, SAMPLE_OBSERVATION + sample);
+        let (u, v) = (rng.next_vec2(), rng.next_vec2());
+        let (wi, f, cos, pdf) = match technique {
+            Technique::Brdf => {
+                let b = p.material.sample(p.wo, u, v.x)?;
+                (p.basis.to_world(b.wi), b.f, b.wi.z, b.pdf)
+            }
+            Technique::Rest | Technique::Bright => {
+                let wi = if matches!(technique, Technique::Rest) {
+                    self.shared.sample_rest(u)?.0
+                } else {
+                    self.shared.sample_bright(u)?.0
+                };
+                let local = p.basis.to_local(wi);
+                if local.z <= 0.0 {
+                    return None;
+                }
+                let (f, pdf) = p.material.eval_pdf(p.wo, local);
+                (wi, f, local.z, pdf)
+            }
+        };
+        (cos > 0.0 && wi.dot(p.geometric_normal) > 0.0).then_some((wi, f, cos, pdf))
+    }
+
     /// The glossy residual's directions, `(f − k_d) cos θ` at each.
     fn residual(&self, p: &SurfacePoint, key: u32, out: &mut PointObservations) {
         let c = self.counts;
         let kd = p.material.lambertian_part();
         for k in 0..c.residual_env + c.residual_brdf {
-            let sample = SAMPLE_OBSERVATION + RESIDUAL_OFFSET + k;
-            let mut rng = SampleRng::new(self.seed, self.position, key, sample);
-            let (u, v) = (rng.next_vec2(), rng.next_vec2());
-            let drawn = if k < c.residual_env {
-                self.shared.sample_rest(u).and_then(|(wi, _, _)| {
-                    let local = p.basis.to_local(wi);
-                    (local.z > 0.0).then(|| {
-                        let (f, pdf) = p.material.eval_pdf(p.wo, local);
-                        (wi, f * local.z, local.z, pdf)
-                    })
-                })
+            let technique = if k < c.residual_env {
+                Technique::Rest
             } else {
-                p.material
-                    .sample(p.wo, u, v.x)
-                    .map(|b| (p.basis.to_world(b.wi), b.f * b.wi.z, b.wi.z, b.pdf))
+                Technique::Brdf
             };
             out.evaluations += 1;
-            let Some((wi, f_cos, cos, pdf_brdf)) = drawn else {
+            let Some((wi, f, cos, pdf_brdf)) = self.draw(p, technique, key, RESIDUAL_OFFSET + k)
+            else {
                 continue;
             };
-            if wi.dot(p.geometric_normal) <= 0.0 || cos <= 0.0 {
-                continue;
-            }
-            let value = f_cos - kd * cos;
+            let value = f * cos - kd * cos;
             if value != Vec3::ZERO {
                 out.residual.push(Observation {
                     texel: self.texel(wi),
@@ -853,44 +877,45 @@ impl FrameContext<'_> {
         if !rest.is_empty() && self.bright_rays > 0 && lum_total > 0.0 && lum_total.is_finite() {
             let sample = SAMPLE_OBSERVATION + FALLBACK_OFFSET;
             let offset = SampleRng::new(self.seed, self.position, key, sample).next_f32();
-            let step = lum_total / self.bright_rays as f32;
             let mut blocked = Vec3::ZERO;
-            let (mut k, mut cumulative) = (0usize, 0.0f32);
-            for s in 0..self.bright_rays {
-                let target = (s as f32 + offset) * step;
-                while k + 1 < rest.len() && cumulative + luminance(rest[k].2) <= target {
-                    cumulative += luminance(rest[k].2);
-                    k += 1;
-                }
-                let (t, wi, g) = rest[k];
-                let lum = luminance(g);
-                if lum.is_nan() || lum <= 0.0 {
-                    continue;
-                }
-                // A texel picked twice is traced once.
-                let v = match next.iter().find(|&&(x, _, _)| x == t) {
-                    Some(&(_, v, _)) => v,
-                    None => {
-                        rays += 1;
-                        let v = visible(p, self.bvh, wi);
-                        next.push((t, v, now));
-                        v
+            let lum = |k: usize| luminance(rest[k].2);
+            systematic(
+                rest.len(),
+                lum,
+                lum_total,
+                self.bright_rays,
+                offset,
+                |k, step| {
+                    let (t, wi, g) = rest[k];
+                    let lum = luminance(g);
+                    if lum.is_nan() || lum <= 0.0 {
+                        return;
                     }
-                };
-                if !v {
-                    blocked += g * (step / lum);
-                }
-            }
+                    // A texel picked twice is traced once.
+                    let v = match next.iter().find(|&&(x, _, _)| x == t) {
+                        Some(&(_, v, _)) => v,
+                        None => {
+                            rays += 1;
+                            let v = visible(p, self.bvh, wi);
+                            next.push((t, v, now));
+                            v
+                        }
+                    };
+                    if !v {
+                        blocked += g * (step / lum);
+                    }
+                },
+            );
             light += total - blocked;
         }
         // Texels no longer bright are remembered for the reach (clouds pass, lights flicker).
         let since = now.saturating_sub(self.reach);
-        next.sort_unstable_by_key(|&(t, _, _)| t);
-        for &old in known.iter() {
-            if old.2 >= since && next.binary_search_by_key(&old.0, |&(t, _, _)| t).is_err() {
-                next.push(old);
-            }
-        }
+        let bright_now = |t: u32| terms.binary_search_by_key(&t, |&(x, _, _)| x).is_ok();
+        next.extend(
+            known
+                .iter()
+                .filter(|old| old.2 >= since && !bright_now(old.0)),
+        );
         next.sort_unstable_by_key(|&(t, _, _)| t);
         *known = next;
         (light, rays)

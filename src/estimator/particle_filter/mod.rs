@@ -1461,27 +1461,44 @@ pub(crate) fn bright_light(
         return (total.max(Vec3::ZERO), 0);
     }
     let offset = SampleRng::new(seed, CRN_FRAME, index, SAMPLE_BRIGHT).next_f32();
-    let step = lum_total / rays as f32;
     let mut blocked = Vec3::ZERO;
-    let (mut k, mut cumulative) = (0usize, 0.0f32);
     let mut traced = 0;
-    for s in 0..rays {
-        let target = (s as f32 + offset) * step;
-        while k + 1 < terms.len() && cumulative + luminance(terms[k].1) <= target {
-            cumulative += luminance(terms[k].1);
-            k += 1;
-        }
+    let lum = |k: usize| luminance(terms[k].1);
+    systematic(terms.len(), lum, lum_total, rays, offset, |k, step| {
         let (wi, g) = terms[k];
         let lum = luminance(g);
         if lum.is_nan() || lum <= 0.0 {
-            continue;
+            return;
         }
         traced += 1;
         if !visible(p, bvh, wi) {
             blocked += g * (step / lum);
         }
-    }
+    });
     (total - blocked, traced)
+}
+
+/// Systematic sampling of `rays` picks among `len` terms in proportion to their luminances
+/// `lum(k)`, which sum to `total`, with the uniform `offset`: calls `pick(k, step)` for each
+/// pick in order, `step = total / rays` being the luminance a pick stands for.
+pub(crate) fn systematic(
+    len: usize,
+    lum: impl Fn(usize) -> f32,
+    total: f32,
+    rays: u32,
+    offset: f32,
+    mut pick: impl FnMut(usize, f32),
+) {
+    let step = total / rays as f32;
+    let (mut k, mut cumulative) = (0usize, 0.0f32);
+    for s in 0..rays {
+        let target = (s as f32 + offset) * step;
+        while k + 1 < len && cumulative + lum(k) <= target {
+            cumulative += lum(k);
+            k += 1;
+        }
+        pick(k, step);
+    }
 }
 
 /// The number of births per frame for `n` particles: `⌈fraction · n⌉` (0 for a fraction of 0).

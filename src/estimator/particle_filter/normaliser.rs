@@ -640,12 +640,9 @@ impl SharedDirections {
     pub fn bright_terms(&self, p: &SurfacePoint, out: &mut Vec<(Vec3, Vec3)>) -> Vec3 {
         out.clear();
         let mut sum = Vec3::ZERO;
-        for (wi, weight) in self.bright_directions() {
-            let g = super::kernel::f_cos(p, wi) * weight;
-            if g != Vec3::ZERO {
-                sum += g;
-                out.push((wi, g));
-            }
+        for (_, wi, g) in self.bright_term_iter(p) {
+            sum += g;
+            out.push((wi, g));
         }
         sum
     }
@@ -659,14 +656,23 @@ impl SharedDirections {
     ) -> Vec3 {
         out.clear();
         let mut sum = Vec3::ZERO;
-        for (&(t, _), (wi, weight)) in self.bright.iter().zip(self.bright_directions()) {
-            let g = super::kernel::f_cos(p, wi) * weight;
-            if g != Vec3::ZERO {
-                sum += g;
-                out.push((t, wi, g));
-            }
+        for term in self.bright_term_iter(p) {
+            sum += term.2;
+            out.push(term);
         }
         sum
+    }
+
+    /// The bright texels' nonzero terms at `p`, `(texel, direction, g_k)`, in texel order.
+    fn bright_term_iter<'a>(
+        &'a self,
+        p: &'a SurfacePoint,
+    ) -> impl Iterator<Item = (u32, Vec3, Vec3)> + 'a {
+        self.bright
+            .iter()
+            .zip(self.bright_directions())
+            .map(|(&(t, _), (wi, weight))| (t, wi, super::kernel::f_cos(p, wi) * weight))
+            .filter(|&(_, _, g)| g != Vec3::ZERO)
     }
 
     /// The number of shared directions.
