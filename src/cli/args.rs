@@ -496,7 +496,10 @@ pub struct RenderOptions {
     pub scene: String,
     /// Estimator: env, brdf, mis, bir, bir-env, bir-brdf, pf (particle filter), restir,
     /// restir-unbiased, smoother (two-filter smoothing over recorded frames: each frame pools the
-    /// light samples of the frames around it, see --window and --reach).
+    /// light samples of the frames around it, see --window and --reach); and, on the filter's
+    /// unshadowed integral without its particles: mis-cv (less a fresh MIS estimate of the
+    /// blocked light, unbiased), ratio (times the visible share of fresh MIS samples, Heitz et
+    /// al. 2018; biased), pf-fresh (the filter with its particles drawn afresh every frame).
     #[arg(long, default_value = "mis")]
     pub method: Method,
     /// Light samples (shadow rays) per shading point per frame (1 to 65536).
@@ -624,7 +627,10 @@ impl RenderOptions {
     fn method_options(&self) -> String {
         let config = self.estimator_config();
         match self.method {
-            Method::ParticleFilter => format!("{:?}", config.pf),
+            Method::ParticleFilter | Method::PfFresh => format!("{:?}", config.pf),
+            Method::MisCv | Method::Ratio => {
+                format!("{:?}, sampler {:?}", config.pf, config.sampler)
+            }
             Method::Restir { .. } => format!("{:?}", config.restir),
             Method::Env | Method::Brdf | Method::Mis => {
                 let mut options = Vec::new();

@@ -71,13 +71,15 @@ impl RenderMemory {
         let state = match self.method {
             // Particles, their copy for resampling, candidates and per-point state (the
             // smoother's remembered bright texels are within the bound).
-            Method::ParticleFilter | Method::Smoother => {
+            Method::ParticleFilter | Method::PfFresh | Method::Smoother => {
                 points.saturating_mul(spp.saturating_mul(3 * size(size_of::<Particle>())) + 64)
             }
             // Reservoirs of this frame and the last, and the spatial pass's copy.
             Method::Restir { .. } => {
                 points.saturating_mul(spp.saturating_mul(3 * size(size_of::<Reservoir>())))
             }
+            // The normaliser's carried residual per point.
+            Method::MisCv | Method::Ratio => points.saturating_mul(size(size_of::<Vec3>())),
             _ => 0,
         };
         let frames = self.frames_in_flight.max(1) + 2;

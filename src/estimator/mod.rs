@@ -23,6 +23,7 @@
 //! rendered on its own (a tile) gets the whole image's numbers for its pixels.
 
 pub mod bir;
+pub mod control_variate;
 pub mod particle_filter;
 pub mod per_frame;
 pub mod restir;
@@ -51,6 +52,14 @@ pub enum Method {
     Bir(bir::CandidateSource),
     /// The sequential Monte Carlo particle filter, particles carried across frames.
     ParticleFilter,
+    /// The particle filter's ablation: its particles drawn afresh by BIR every frame.
+    PfFresh,
+    /// Per frame, the filter's unshadowed integral less a fresh MIS estimate of the blocked
+    /// light (a difference estimator; unbiased).
+    MisCv,
+    /// Per frame, the filter's unshadowed integral times the ratio of shadowed to unshadowed
+    /// MIS estimates from the same samples (Heitz, Hill & McGuire 2018; biased, consistent).
+    Ratio,
     /// Temporal weighted-reservoir resampling (ReSTIR-style), biased or unbiased.
     Restir {
         /// Whether the unbiased variant (extra visibility checks for reused samples) is used.
@@ -71,6 +80,9 @@ impl Method {
             Method::Bir(bir::CandidateSource::Brdf) => "bir-brdf",
             Method::Bir(bir::CandidateSource::Both) => "bir",
             Method::ParticleFilter => "pf",
+            Method::PfFresh => "pf-fresh",
+            Method::MisCv => "mis-cv",
+            Method::Ratio => "ratio",
             Method::Restir { unbiased: false } => "restir",
             Method::Restir { unbiased: true } => "restir-unbiased",
             Method::Smoother => "smoother",
@@ -89,13 +101,16 @@ impl std::str::FromStr for Method {
             "bir-env" => Method::Bir(bir::CandidateSource::Env),
             "bir-brdf" => Method::Bir(bir::CandidateSource::Brdf),
             "pf" => Method::ParticleFilter,
+            "pf-fresh" => Method::PfFresh,
+            "mis-cv" => Method::MisCv,
+            "ratio" => Method::Ratio,
             "restir" => Method::Restir { unbiased: false },
             "restir-unbiased" => Method::Restir { unbiased: true },
             "smoother" => Method::Smoother,
             _ => {
                 return Err(format!(
-                    "unknown method `{s}` (expected env, brdf, mis, bir, bir-env, bir-brdf, pf, restir, \
-                     restir-unbiased or smoother)"
+                    "unknown method `{s}` (expected env, brdf, mis, mis-cv, ratio, bir, bir-env, \
+                     bir-brdf, pf, pf-fresh, restir, restir-unbiased or smoother)"
                 ));
             }
         })
@@ -379,6 +394,15 @@ pub fn estimator(method: Method, config: EstimatorConfig) -> Box<dyn Estimator> 
         }
         Method::Bir(source) => Box::new(bir::Bir::new(source, config)),
         Method::ParticleFilter => Box::new(particle_filter::ParticleFilter::new(config)),
+        Method::PfFresh => Box::new(particle_filter::ParticleFilter::redrawn(config)),
+        Method::MisCv => Box::new(control_variate::ControlVariate::new(
+            control_variate::Combination::Difference,
+            config,
+        )),
+        Method::Ratio => Box::new(control_variate::ControlVariate::new(
+            control_variate::Combination::Ratio,
+            config,
+        )),
         Method::Restir { unbiased } => Box::new(restir::Restir::with_options(
             unbiased,
             config,

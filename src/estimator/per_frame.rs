@@ -86,20 +86,20 @@ impl PerFrame {
 }
 
 /// The technique tags of the per-pixel nets ([`LightSampler::Sobol`]).
-const NET_ENV: u32 = 0x656e_7600;
-const NET_BRDF: u32 = 0x6272_6400;
+pub(crate) const NET_ENV: u32 = 0x656e_7600;
+pub(crate) const NET_BRDF: u32 = 0x6272_6400;
 
 /// The 2-D uniforms of one technique's `n` samples at the shading point with key `point`, one
 /// of `per_pixel` points of its pixel: either each sample's own stream, or that point's share of
 /// the pixel's net.
 #[derive(Clone, Copy, Debug)]
-struct Uniforms {
+pub(crate) struct Uniforms {
     net: Option<(ScrambledSobol, u32)>,
 }
 
 impl Uniforms {
     #[inline]
-    fn new(
+    pub(crate) fn new(
         config: &EstimatorConfig,
         input: &FrameInput<'_>,
         (point, per_pixel): (u32, u32),
@@ -119,7 +119,7 @@ impl Uniforms {
     /// by two dimensions either way (without hashing for the net), so what it draws next is
     /// the same.
     #[inline]
-    fn get(&self, k: u32, rng: &mut SampleRng) -> Vec2 {
+    pub(crate) fn get(&self, k: u32, rng: &mut SampleRng) -> Vec2 {
         match self.net {
             Some((net, first)) => {
                 *rng = rng.clone().at_dimension(rng.dimension() + 2);
@@ -132,7 +132,7 @@ impl Uniforms {
     /// Sample `k`'s uniforms when nothing else is drawn from its stream (`key` = `(config,
     /// input, point)`): the net's point, else the first two numbers of sample `k`'s stream.
     #[inline]
-    fn get_alone(&self, k: u32, key: (&EstimatorConfig, &FrameInput<'_>, u32)) -> Vec2 {
+    pub(crate) fn get_alone(&self, k: u32, key: (&EstimatorConfig, &FrameInput<'_>, u32)) -> Vec2 {
         match self.net {
             Some((net, first)) => net.point(first.wrapping_add(k)),
             None => sample_rng(key.0, key.1, key.2, k).next_vec2(),
@@ -253,7 +253,7 @@ const LANES: usize = 8;
 /// Terms of one point's estimate waiting for their shadow rays: up to [`LANES`] of them are
 /// traced together ([`Bvh::occluded_many`]), and the visible ones added to the estimate in the
 /// order they were pushed, so the sum is the one of tracing each at once.
-struct Shadowed<'a> {
+pub(crate) struct Shadowed<'a> {
     p: &'a SurfacePoint,
     bvh: &'a Bvh,
     rays: [ShadowRay; LANES],
@@ -267,7 +267,7 @@ impl<'a> Shadowed<'a> {
     /// With `blocked`, the terms of blocked directions (below the geometric horizon, or
     /// occluded) are subtracted instead of the visible ones added: the estimate of
     /// `∫ f L cos (V − 1)` that a known unshadowed integral needs.
-    fn new(p: &'a SurfacePoint, bvh: &'a Bvh, blocked: bool) -> Self {
+    pub(crate) fn new(p: &'a SurfacePoint, bvh: &'a Bvh, blocked: bool) -> Self {
         let ray = ShadowRay {
             origin: p.origin,
             dir: Vec3::Y,
@@ -286,7 +286,7 @@ impl<'a> Shadowed<'a> {
     /// The term `term` of direction `wi_world`, counted if the environment is visible there
     /// (below the geometric horizon it is not, and no ray is traced).
     #[inline]
-    fn push(&mut self, wi_world: Vec3, term: Vec3, out: &mut PointEstimate) {
+    pub(crate) fn push(&mut self, wi_world: Vec3, term: Vec3, out: &mut PointEstimate) {
         if wi_world.dot(self.p.geometric_normal) <= 0.0 {
             if self.blocked {
                 out.radiance -= term;
@@ -301,7 +301,7 @@ impl<'a> Shadowed<'a> {
         }
     }
 
-    fn flush(&mut self, out: &mut PointEstimate) {
+    pub(crate) fn flush(&mut self, out: &mut PointEstimate) {
         let mut occluded = [false; LANES];
         let n = self.len;
         self.bvh.occluded_many(&self.rays[..n], &mut occluded[..n]);

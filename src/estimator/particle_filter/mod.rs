@@ -453,14 +453,11 @@ pub struct ParticleFilter {
     states: Vec<PointState>,
     /// The last frame's estimate per shading point (0 for background points).
     radiance: Vec<Vec3>,
-    /// A copy of the previous environment frame (for `γ_{t−1}` at new proposals).
-    previous_env: Option<EnvFrame>,
-    /// The normaliser's shared directions of the current frame.
-    shared: SharedDirections,
-    /// Those of the previous frame (its bright texels, which its targets left out).
-    previous_shared: SharedDirections,
-    /// Whether the previous frame took its bright texels apart.
-    previous_split: bool,
+    /// The normaliser's tables of this frame and the last.
+    tables: FrameTables,
+    /// Whether every frame starts afresh from BIR (`pf-fresh`, the ablation of carrying the
+    /// particles); the normaliser still carries its residual.
+    redraw: bool,
     last_position: Option<u32>,
     last_stats: PfStats,
 }
@@ -475,12 +472,21 @@ impl ParticleFilter {
             particles: Vec::new(),
             states: Vec::new(),
             radiance: Vec::new(),
-            previous_env: None,
-            shared: SharedDirections::default(),
-            previous_shared: SharedDirections::default(),
-            previous_split: false,
+            tables: FrameTables::default(),
+            redraw: false,
             last_position: None,
             last_stats: PfStats::default(),
+        }
+    }
+
+    /// The ablation of the filter's sequential part (`pf-fresh`): every frame draws each
+    /// point's particles afresh by BIR, as the first frame does, and estimates with them as the
+    /// filter does; the normaliser (its shared directions, bright texels and carried residual)
+    /// is the filter's own. What `pf` gains over it is what carrying the particles adds.
+    pub fn redrawn(config: EstimatorConfig) -> Self {
+        ParticleFilter {
+            redraw: true,
+            ..Self::new(config)
         }
     }
 
@@ -559,7 +565,7 @@ impl ParticleFilter {
         let n = self.config.spp as usize;
         let fresh = self.states.len() != points.len()
             || self.particles.len() != points.len() * n
-            || self.previous_env.is_none()
+            || !self.tables.has_previous()
             || self.last_position.is_none_or(|last| input.position <= last);
         if fresh {
             self.states.clear();
@@ -591,53 +597,26 @@ impl ParticleFilter {
                 ..Counters::default()
             }
         } else {
-            let previous_env = if fresh {
-                None
-            } else {
-                self.previous_env.as_ref()
-            };
-            std::mem::swap(&mut self.shared, &mut self.previous_shared);
-            self.shared
-                .rebuild(input.env, self.config.seed, &self.options.normaliser);
-            let split =
-                self.options.bright_rays > 0 && self.shared.bright_share() >= SPLIT_MIN_SHARE;
-            let previous_split = std::mem::replace(&mut self.previous_split, split);
-            let texels = if split {
-                Texels::rest(input.env, &self.shared)
-            } else {
-                Texels::new(input)
-            };
-            let same_size =
-                previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
-            // The normaliser's carried residual, weighted down as the map changes.
-            let normaliser_options = &self.options.normaliser;
-            let carry = previous_env.and_then(|prev| {
-                Carry::between(
-                    &self.shared,
-                    input.env,
-                    &self.previous_shared,
-                    prev,
-                    normaliser_options.memory,
-                )
-            });
-            let residual_samples = normaliser_options.residual_samples(carry.is_some());
-            let residual_frame = normaliser_options.residual_frame(input.position);
+            let plan = self
+                .tables
+                .advance(input, self.config.seed, &self.options, fresh);
             let ctx = FrameContext {
-                shared: &self.shared,
-                split,
-                previous_bright: (previous_split && previous_env.is_some())
-                    .then_some(&self.previous_shared),
+                shared: plan.shared,
+                split: plan.split,
+                previous_bright: plan.previous_bright,
                 config: &self.config,
                 options: &self.options,
                 input,
-                texels,
+                texels: plan.texels,
                 bvh,
-                previous_env,
-                same_size,
+                // The ablation draws every point's particles afresh; the normaliser's carry
+                // (in the plan) still reads the last frame.
+                previous_env: if self.redraw { None } else { plan.previous_env },
+                same_size: plan.same_size,
                 probabilities: self.options.kernel.probabilities(),
-                carry,
-                residual_frame,
-                residual_samples,
+                carry: plan.carry,
+                residual_frame: plan.residual_frame,
+                residual_samples: plan.residual_samples,
             };
             points
                 .par_chunks(CHUNK)
@@ -673,27 +652,120 @@ impl ParticleFilter {
         };
         self.last_stats = counters.stats();
         self.last_position = Some(input.position);
+        self.tables.commit(input.env);
+        counters.render
+    }
+}
+
+/// The normaliser's tables that the estimators built on the unshadowed integral (`pf`,
+/// `pf-fresh`, `mis-cv`, `ratio`) rebuild every frame, and what they keep of the last frame:
+/// its shared directions (its bright texels, which its targets left out), whether it took its
+/// bright texels apart, and a copy of its map (for `γ_{t−1}` and the carried residual).
+#[derive(Debug, Default)]
+pub(crate) struct FrameTables {
+    shared: SharedDirections,
+    previous_shared: SharedDirections,
+    previous_split: bool,
+    previous_env: Option<EnvFrame>,
+}
+
+/// What one frame's [`FrameTables::advance`] decided, borrowed from the tables.
+pub(crate) struct FramePlan<'a> {
+    /// This frame's shared directions.
+    pub shared: &'a SharedDirections,
+    /// Whether this frame takes its bright texels apart ([`SPLIT_MIN_SHARE`]).
+    pub split: bool,
+    /// The previous frame's shared directions when it took its bright texels apart.
+    pub previous_bright: Option<&'a SharedDirections>,
+    /// The lookups of the particles' target: the rest of the map when split, else the whole.
+    pub texels: Texels<'a>,
+    /// The previous frame's map, `None` when the state is fresh.
+    pub previous_env: Option<&'a EnvFrame>,
+    /// Whether the previous map has this frame's size.
+    pub same_size: bool,
+    /// The normaliser's carry of the last frame's residual.
+    pub carry: Option<Carry<'a>>,
+    /// The normaliser's residual samples per glossy point.
+    pub residual_samples: u32,
+    /// The `frame` key of the residual's random numbers.
+    pub residual_frame: u32,
+}
+
+impl FrameTables {
+    /// Whether a previous frame was committed.
+    pub fn has_previous(&self) -> bool {
+        self.previous_env.is_some()
+    }
+
+    /// Rebuilds the shared directions for `input` (keyed by `seed`), keeping the last frame's,
+    /// and plans the frame; with `fresh` the last frame is ignored (a new sequence).
+    pub fn advance<'a>(
+        &'a mut self,
+        input: &'a FrameInput<'a>,
+        seed: u32,
+        options: &PfOptions,
+        fresh: bool,
+    ) -> FramePlan<'a> {
+        std::mem::swap(&mut self.shared, &mut self.previous_shared);
+        self.shared.rebuild(input.env, seed, &options.normaliser);
+        let split = options.bright_rays > 0 && self.shared.bright_share() >= SPLIT_MIN_SHARE;
+        let previous_split = std::mem::replace(&mut self.previous_split, split);
+        let previous_env = if fresh {
+            None
+        } else {
+            self.previous_env.as_ref()
+        };
+        let (shared, previous_shared) = (&self.shared, &self.previous_shared);
+        let texels = if split {
+            Texels::rest(input.env, shared)
+        } else {
+            Texels::new(input)
+        };
+        let same_size =
+            previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
+        // The normaliser's carried residual, weighted down as the map changes.
+        let normaliser = &options.normaliser;
+        let carry = previous_env.and_then(|prev| {
+            Carry::between(shared, input.env, previous_shared, prev, normaliser.memory)
+        });
+        FramePlan {
+            shared,
+            split,
+            previous_bright: (previous_split && previous_env.is_some()).then_some(previous_shared),
+            texels,
+            previous_env,
+            same_size,
+            residual_samples: normaliser.residual_samples(carry.is_some()),
+            residual_frame: normaliser.residual_frame(input.position),
+            carry,
+        }
+    }
+
+    /// Keeps a copy of `env`, the frame just rendered, as the next frame's previous map
+    /// (reusing the last copy's buffer when the sizes agree).
+    pub fn commit(&mut self, env: &EnvFrame) {
         match &mut self.previous_env {
-            Some(prev)
-                if (prev.width(), prev.height()) == (input.env.width(), input.env.height()) =>
-            {
+            Some(prev) if (prev.width(), prev.height()) == (env.width(), env.height()) => {
                 // In parallel: a 1024×512 frame is 6 MB, a serial millisecond per frame.
                 prev.texels_mut()
                     .par_chunks_mut(1 << 14)
-                    .zip(input.env.texels().par_chunks(1 << 14))
+                    .zip(env.texels().par_chunks(1 << 14))
                     .for_each(|(to, from)| to.copy_from_slice(from));
-                prev.number = input.env.number;
-                prev.time = input.env.time;
+                prev.number = env.number;
+                prev.time = env.time;
             }
-            _ => self.previous_env = Some(input.env.clone()),
+            _ => self.previous_env = Some(env.clone()),
         }
-        counters.render
     }
 }
 
 impl Estimator for ParticleFilter {
     fn name(&self) -> &'static str {
-        Method::ParticleFilter.name()
+        if self.redraw {
+            Method::PfFresh.name()
+        } else {
+            Method::ParticleFilter.name()
+        }
     }
 
     fn render(
