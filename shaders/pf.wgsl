@@ -79,7 +79,8 @@ struct PfParams {
     // tile's buffer of shading points.
     first_point: u32,
     point_offset: u32,
-    _pad0: u32,
+    // The shared directions that stand for the bright texels (the first ones).
+    bright_directions: u32,
 }
 
 struct Particle {
@@ -436,7 +437,7 @@ fn normalise(s: Surface, carried: vec3<f32>) -> Normalised {
     let kd = lambertian_part(s.m);
     var base = vec3<f32>(0.0);
     if !is_zero(kd) {
-        var start = params.bright_count;
+        var start = params.bright_directions;
         if include_bright {
             start = 0u;
         }
@@ -450,7 +451,7 @@ fn normalise(s: Surface, carried: vec3<f32>) -> Normalised {
     // The bright texels, one direction each.
     var bright = vec3<f32>(0.0);
     if include_bright {
-        for (var j = 0u; j < params.bright_count; j++) {
+        for (var j = 0u; j < params.bright_directions; j++) {
             let r = residual_at(s, kd, shared_direction(j));
             if r.valid {
                 bright += r.term * shared_weight(j);
@@ -1085,7 +1086,7 @@ fn bright_term(s: Surface, j: u32) -> vec3<f32> {
 
 fn next_nonzero_bright(s: Surface, start: u32) -> u32 {
     var j = start;
-    while j < params.bright_count && is_zero(bright_term(s, j)) {
+    while j < params.bright_directions && is_zero(bright_term(s, j)) {
         j++;
     }
     return j;
@@ -1094,7 +1095,7 @@ fn next_nonzero_bright(s: Surface, start: u32) -> u32 {
 fn bright_estimate(s: Surface) -> Estimate {
     var total = vec3<f32>(0.0);
     var nonzero = 0u;
-    for (var j = 0u; j < params.bright_count; j++) {
+    for (var j = 0u; j < params.bright_directions; j++) {
         let g = bright_term(s, j);
         if !is_zero(g) {
             total += g;

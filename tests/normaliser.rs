@@ -2,6 +2,8 @@
 //! channel on real HDRIs, for Lambertian and glossy points, against a deterministic quadrature
 //! over the map's texels.
 
+mod common;
+
 use dynibl::brdf::Material;
 use dynibl::estimator::particle_filter::normaliser::{
     Carry, CosineCache, FrameNormaliser, NormaliserOptions, SharedDirections,
@@ -136,7 +138,7 @@ fn carried_residual_is_unbiased_and_quieter_than_a_fresh_one() {
                     let mut out = Vec::new();
                     for (t, (env, dist)) in frames.iter().zip(&distributions).enumerate() {
                         std::mem::swap(&mut shared, &mut previous);
-                        shared.rebuild(env, s, &options);
+                        shared.rebuild(env, s, &options, SamplerKind::BinarySearch);
                         let carry = (t > 0)
                             .then(|| {
                                 Carry::between(&shared, env, &previous, &frames[t - 1], memory)
@@ -224,8 +226,12 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         dielectric,
         metal,
     ];
-    for name in ["sunset.exr", "city.exr"] {
-        let env = hdri(name);
+    for name in ["sunset.exr", "city.exr", "sunset.exr with a wide sun"] {
+        let env = if name.ends_with("wide sun") {
+            wide_sun(&hdri("sunset.exr"))
+        } else {
+            hdri(name)
+        };
         let dist = EnvDistribution::with_options(
             &env,
             EnvDistributionOptions {
@@ -246,12 +252,25 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         {
             let exact = quadrature(p, &env, 4);
             let seeds = 1500u32;
+            if name.ends_with("wide sun") {
+                let mut shared = SharedDirections::default();
+                shared.rebuild(&env, 0, &NormaliserOptions::default(), SamplerKind::Alias);
+                assert!(
+                    shared.bright_count() > 4 * SharedDirections::MAX_BRIGHT_DIRECTIONS
+                        && shared.bright_direction_count()
+                            <= SharedDirections::MAX_BRIGHT_DIRECTIONS,
+                    "the wide sun's {} bright texels are stood for by at most {} directions ({})",
+                    shared.bright_count(),
+                    SharedDirections::MAX_BRIGHT_DIRECTIONS,
+                    shared.bright_direction_count()
+                );
+            }
             let values: Vec<DVec3> = (0..seeds)
                 .into_par_iter()
                 .map(|s| {
                     let mut shared = SharedDirections::default();
                     let options = NormaliserOptions::default();
-                    shared.rebuild(&env, s, &options);
+                    shared.rebuild(&env, s, &options, SamplerKind::BinarySearch);
                     let mut cache = CosineCache::default();
                     let normaliser = FrameNormaliser {
                         input: &input,
@@ -294,4 +313,88 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
             }
         }
     }
+}
+
+/// The rest of the map's independent draws ([`SharedDirections::sample_rest`]) follow the
+/// density `rest_pdf` reports, through the CDFs and through the alias tables alike: a
+/// chi-square test over cells of 16 × 16 texels of a real HDRI with its sun taken apart
+/// (Šidák over the two samplers, family level 0.01), and never on a bright texel.
+#[test]
+fn rest_draws_follow_their_density_with_either_sampler() {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    let env = hdri("city.exr");
+    let (w, h) = (env.width(), env.height());
+    let cell = 16u32;
+    let (cw, ch) = (w / cell, h / cell);
+    let per = 1.0 - (1.0 - 0.01f64).powf(0.5);
+    for sampler in [SamplerKind::BinarySearch, SamplerKind::Alias] {
+        let mut shared = SharedDirections::default();
+        shared.rebuild(&env, 7, &NormaliserOptions::default(), sampler);
+        assert!(shared.bright_count() > 0, "city.exr's sun is taken apart");
+        // Expected mass per cell: Σ rest_pdf · Ω over its texels.
+        let mut expected = vec![0.0f64; (cw * ch) as usize];
+        for j in 0..h {
+            let omega = latlong::row_solid_angle(j, h) as f64 / w as f64;
+            for i in 0..w {
+                expected[((j / cell) * cw + i / cell) as usize] +=
+                    shared.rest_pdf(j * w + i) as f64 * omega;
+            }
+        }
+        let total: f64 = expected.iter().sum();
+        assert!(
+            (total - 1.0).abs() < 1e-3,
+            "{sampler:?}: the density integrates to {total}"
+        );
+        let n = 400_000u32;
+        let counts = (0..n)
+            .into_par_iter()
+            .fold(
+                || vec![0.0f64; (cw * ch) as usize],
+                |mut c, k| {
+                    let u = dynibl::sampling::rng::SampleRng::new(11, 0, k, 0).next_vec2();
+                    let (d, t, pdf) = shared.sample_rest(u).expect("the rest carries light");
+                    assert!(!shared.is_bright(t), "a draw on a bright texel");
+                    assert_eq!(pdf, shared.rest_pdf(t));
+                    let (i, j) = latlong::direction_to_texel(d, w, h);
+                    assert_eq!(j * w + i, t);
+                    c[((j / cell) * cw + i / cell) as usize] += 1.0;
+                    c
+                },
+            )
+            .reduce(
+                || vec![0.0f64; (cw * ch) as usize],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                    a
+                },
+            );
+        let expected: Vec<f64> = expected.iter().map(|e| e / total * n as f64).collect();
+        let (stat, dof) = common::chi_square(&counts, &expected);
+        let p = 1.0 - ChiSquared::new(dof as f64).unwrap().cdf(stat);
+        eprintln!("{sampler:?}: chi-square {stat:.1} on {dof} dof, p = {p:.3}");
+        assert!(
+            p > per,
+            "{sampler:?}: rest draws do not follow rest_pdf (p = {p})"
+        );
+    }
+}
+
+/// `env` with a sun of about 200 texels (a disc of radius 8 texels at 3·10⁴, 40° above the
+/// horizon) painted in: more bright texels than the normaliser's shared directions for them,
+/// as a sun covers at 4K.
+fn wide_sun(env: &EnvFrame) -> EnvFrame {
+    let mut out = env.clone();
+    let (w, h) = (env.width(), env.height());
+    let (ci, cj) = (w as i64 / 3, h as i64 * 50 / 180);
+    for j in (cj - 8)..=(cj + 8) {
+        for i in (ci - 8)..=(ci + 8) {
+            if (i - ci).pow(2) + (j - cj).pow(2) <= 64 {
+                out.texels_mut()[(j as u32 * w + i as u32) as usize] =
+                    Vec3::new(3.2e4, 3.0e4, 2.6e4);
+            }
+        }
+    }
+    out
 }

@@ -364,7 +364,12 @@ impl Smoother {
         }
         let normaliser_options = self.config.pf.normaliser.sanitised();
         let mut shared = SharedDirections::default();
-        shared.rebuild(input.env, self.config.seed, &normaliser_options);
+        shared.rebuild(
+            input.env,
+            self.config.seed,
+            &normaliser_options,
+            input.distribution.options().sampler,
+        );
         let bright_rays = self.config.pf.bright_rays.min(PfOptions::MAX_BRIGHT_RAYS);
         let split = bright_rays > 0
             && shared.bright_count() > 0

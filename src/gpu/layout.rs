@@ -488,14 +488,16 @@ pub struct PfParams {
     pub first_point: u32,
     /// The tile's first point's index in its buffer of shading points.
     pub point_offset: u32,
-    /// Padding to the uniform's 16-byte size multiple.
-    pub _pad: u32,
+    /// The shared directions that stand for the bright texels (the first of the shared
+    /// directions; `bright_count` or fewer).
+    pub bright_directions: u32,
 }
 const _: () = assert!(size_of::<PfParams>() == 208);
 const _: () = assert!(offset_of!(PfParams, point_count) == 48);
 const _: () = assert!(offset_of!(PfParams, carry) == 156);
 const _: () = assert!(offset_of!(PfParams, move_fraction) == 160);
 const _: () = assert!(offset_of!(PfParams, bright_mass) == 192);
+const _: () = assert!(offset_of!(PfParams, bright_directions) == 204);
 
 /// [`GpuParticle::texel_visibility`]'s top two bits: visibility not traced yet.
 pub const VISIBILITY_UNKNOWN: u32 = 0;

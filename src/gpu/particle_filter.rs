@@ -359,7 +359,14 @@ impl GpuParticleFilter {
 
         // The frame's shared tables, as `ParticleFilter::step` builds them.
         std::mem::swap(&mut self.shared, &mut self.previous_shared);
-        self.shared.rebuild(env, self.config.seed, &normaliser);
+        // The kernel inverts the rest distribution's CDFs, as the CPU filter does over a
+        // binary-search distribution.
+        self.shared.rebuild(
+            env,
+            self.config.seed,
+            &normaliser,
+            crate::sampling::env::SamplerKind::BinarySearch,
+        );
         let split = options.bright_rays > 0 && self.shared.bright_share() >= SPLIT_MIN_SHARE;
         let previous_split = std::mem::replace(&mut self.previous_split, split);
         let previous_env = if fresh {
@@ -481,7 +488,7 @@ impl GpuParticleFilter {
             bright_mass: shared.bright_mass(),
             first_point: 0,
             point_offset: 0,
-            _pad: 0,
+            bright_directions: shared.bright_direction_count() as u32,
         };
 
         // Into this frame's set of buffers; the other set holds the previous frame's texels.

@@ -707,7 +707,12 @@ impl FrameTables {
         fresh: bool,
     ) -> FramePlan<'a> {
         std::mem::swap(&mut self.shared, &mut self.previous_shared);
-        self.shared.rebuild(input.env, seed, &options.normaliser);
+        self.shared.rebuild(
+            input.env,
+            seed,
+            &options.normaliser,
+            input.distribution.options().sampler,
+        );
         let split = options.bright_rays > 0 && self.shared.bright_share() >= SPLIT_MIN_SHARE;
         let previous_split = std::mem::replace(&mut self.previous_split, split);
         let previous_env = if fresh {

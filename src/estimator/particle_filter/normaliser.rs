@@ -80,7 +80,9 @@ use super::kernel::Texels;
 use crate::brdf::Brdf;
 use crate::estimator::{FrameInput, SurfacePoint};
 use crate::frame::EnvFrame;
+use crate::sampling::alias::AliasTable2D;
 use crate::sampling::distribution::Distribution2D;
+use crate::sampling::env::SamplerKind;
 use crate::sampling::latlong;
 use crate::sampling::rng::SampleRng;
 use glam::{Vec2, Vec3};
@@ -203,11 +205,19 @@ pub struct SharedDirections {
     dirs: Directions,
     /// The bright texels of the frame (linear indices, ascending) and their masses.
     bright: Vec<(u32, f32)>,
+    /// The texel of each shared direction that stands for the bright texels (the first
+    /// directions of `dirs`), ascending.
+    bright_dir_texels: Vec<u32>,
+    /// The running sums of the bright texels' masses, in texel order (`Σ_{k' ≤ k} m_k'`).
+    bright_cumulative: Vec<f32>,
     /// The luminance mass of each cell of [`CELL`]² texels (row-major): where to look for bright
     /// texels.
     cell_mass: Vec<f32>,
     /// The distribution of the map without its bright texels, texel probability ∝ `lum(L) Ω`.
     rest: Option<Distribution2D>,
+    /// The same distribution as alias tables, for O(1) independent draws, when the frame's
+    /// own distribution samples by alias tables (the lattice always inverts `rest`'s CDFs).
+    rest_alias: Option<AliasTable2D>,
     /// The bright texels as a bit per texel (`j W + i`), for O(1) lookups.
     mask: Vec<u64>,
     /// The map's size.
@@ -266,9 +276,22 @@ impl Directions {
 impl SharedDirections {
     /// The most bright texels taken apart.
     pub const MAX_BRIGHT: usize = 256;
+    /// The most shared directions that stand for the bright texels (see
+    /// [`Self::bright_direction_count`]): what a point's bright terms cost, whatever the map's
+    /// resolution.
+    pub const MAX_BRIGHT_DIRECTIONS: usize = 16;
 
-    /// Rebuilds the set for `env`, keyed by `seed` (module documentation).
-    pub fn rebuild(&mut self, env: &EnvFrame, seed: u32, options: &NormaliserOptions) {
+    /// Rebuilds the set for `env`, keyed by `seed` (module documentation). Independent draws
+    /// from the rest of the map ([`Self::sample_rest`]) go through alias tables when `sampler`
+    /// is [`SamplerKind::Alias`] (O(1)) and through the CDFs otherwise (the GPU's tables): the
+    /// same distribution either way.
+    pub fn rebuild(
+        &mut self,
+        env: &EnvFrame,
+        seed: u32,
+        options: &NormaliserOptions,
+        sampler: SamplerKind,
+    ) {
         let (w, h) = (env.width(), env.height());
         let (ke, ku) = (options.shared_env, options.shared_uniform);
         let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
@@ -336,6 +359,13 @@ impl SharedDirections {
         self.width = w;
         self.height = h;
         let bright_mass: f64 = self.bright.iter().map(|&(_, m)| m as f64).sum();
+        self.bright_cumulative.clear();
+        let mut running = 0.0f32;
+        self.bright_cumulative
+            .extend(self.bright.iter().map(|&(_, m)| {
+                running += m;
+                running
+            }));
         self.bright_mass = bright_mass as f32;
         self.bright_share = if total > 0.0 && total.is_finite() {
             (bright_mass / total) as f32
@@ -371,6 +401,13 @@ impl SharedDirections {
             Some(d) => d.rebuild_from_row_fn(w, h, fill),
             None => self.rest = Some(Distribution2D::from_row_fn(w, h, fill)),
         }
+        match (sampler, &mut self.rest_alias) {
+            (SamplerKind::Alias, Some(a)) => a.rebuild_from_row_fn(w, h, fill),
+            (SamplerKind::Alias, None) => {
+                self.rest_alias = Some(AliasTable2D::from_row_fn(w, h, fill));
+            }
+            (SamplerKind::BinarySearch, _) => self.rest_alias = None,
+        }
         let rest = self.rest.as_ref().expect("built above");
         let rest_empty = rest.integral().is_nan() || rest.integral() <= 0.0;
         self.rest_empty = rest_empty;
@@ -393,12 +430,48 @@ impl SharedDirections {
 
         let dirs = &mut self.dirs;
         dirs.clear();
-        // The bright texels: one direction uniform in solid angle inside each, weight L Ω (an
-        // unbiased one-sample estimate of the texel's own integral).
-        for &(t, _) in bright {
+        let bright_dir_texels = &mut self.bright_dir_texels;
+        bright_dir_texels.clear();
+        // A direction uniform in solid angle inside bright texel t (its jitter common to all
+        // frames), standing for `weight`.
+        let mut push_bright = |t: u32, weight: Vec3| {
             let (i, j) = (t % w, t / w);
             let u = SampleRng::new(seed, CRN_FRAME, BRIGHT_POINT, t).next_vec2();
-            dirs.push(in_texel(i, j, u), env.texel(i, j) * texel_solid_angle(j));
+            dirs.push(in_texel(i, j, u), weight);
+            bright_dir_texels.push(t);
+        };
+        if bright.len() <= Self::MAX_BRIGHT_DIRECTIONS {
+            // One direction per bright texel, weight L Ω (an unbiased one-sample estimate of the
+            // texel's own integral).
+            for &(t, _) in bright {
+                push_bright(t, env.texel(t % w, t / w) * texel_solid_angle(t / w));
+            }
+        } else {
+            // More bright texels than directions (a sun at 4K covers hundreds): the directions
+            // are picked among them by systematic sampling in proportion to their masses
+            // `m = lum(L) Ω`, with an offset common to all frames. A texel picked `c` times
+            // stands for `c · (Σ_B m / D) · L / lum(L)`, whose expectation over the offset is its
+            // own `L Ω`, so the sums stay unbiased; their cost no longer grows with the map.
+            let picks = Self::MAX_BRIGHT_DIRECTIONS as u32;
+            let offset = SampleRng::new(seed, CRN_FRAME, BRIGHT_POINT, u32::MAX).next_f32();
+            let mut counts: Vec<(usize, u32)> = Vec::with_capacity(picks as usize);
+            super::systematic(
+                bright.len(),
+                |k| bright[k].1,
+                self.bright_mass,
+                picks,
+                offset,
+                |k, _| match counts.last_mut() {
+                    Some((last, c)) if *last == k => *c += 1,
+                    _ => counts.push((k, 1)),
+                },
+            );
+            let step = self.bright_mass / picks as f32;
+            for (k, c) in counts {
+                let t = bright[k].0;
+                let l = env.texel(t % w, t / w);
+                push_bright(t, l * (c as f32 * step / crate::frame::luminance(l)));
+            }
         }
 
         // The rest of the map: the lattice over its distribution and the lattice on the sphere.
@@ -533,10 +606,16 @@ impl SharedDirections {
         self.bright.len()
     }
 
-    /// The bright texels' directions with their weights `L Ω` (one direction each).
+    /// The shared directions that stand for the bright texels: one per bright texel while
+    /// there are at most [`Self::MAX_BRIGHT_DIRECTIONS`], else that many picked among them.
+    pub fn bright_direction_count(&self) -> usize {
+        self.bright_dir_texels.len()
+    }
+
+    /// The bright texels' directions with their weights (`L Ω` with one direction per texel).
     fn bright_directions(&self) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
         let d = &self.dirs;
-        (0..self.bright.len()).map(move |j| {
+        (0..self.bright_dir_texels.len()).map(move |j| {
             (
                 Vec3::new(d.x[j], d.y[j], d.z[j]),
                 Vec3::new(d.r[j], d.g[j], d.b[j]),
@@ -580,7 +659,10 @@ impl SharedDirections {
         if self.rest_empty {
             return None;
         }
-        let s = rest.sample(u);
+        let s = match &self.rest_alias {
+            Some(alias) => alias.sample(u),
+            None => rest.sample(u),
+        };
         let (i, j) = s.texel;
         let (w, h) = (self.width, self.height);
         let d = in_texel(i, j, s.frac, w, h);
@@ -600,15 +682,14 @@ impl SharedDirections {
             return None;
         }
         let target = u.x * self.bright_mass;
-        let mut cumulative = 0.0f32;
-        let mut pick = self.bright.len() - 1;
-        for (k, &(_, m)) in self.bright.iter().enumerate() {
-            if cumulative + m > target {
-                pick = k;
-                break;
-            }
-            cumulative += m;
-        }
+        // The first texel whose running sum of masses passes the target (a binary search over
+        // the running sums, which are added in texel order as a scan would add them).
+        let ends = &self.bright_cumulative;
+        let (pick, cumulative) = match ends.partition_point(|&c| c <= target) {
+            k if k == ends.len() => (k - 1, ends[k - 1]),
+            0 => (0, 0.0),
+            k => (k, ends[k - 1]),
+        };
         let (t, m) = self.bright[pick];
         let frac_x = ((target - cumulative) / m).clamp(0.0, 1.0 - f32::EPSILON / 2.0);
         let (w, h) = (self.width, self.height);
@@ -668,10 +749,10 @@ impl SharedDirections {
         &'a self,
         p: &'a SurfacePoint,
     ) -> impl Iterator<Item = (u32, Vec3, Vec3)> + 'a {
-        self.bright
+        self.bright_dir_texels
             .iter()
             .zip(self.bright_directions())
-            .map(|(&(t, _), (wi, weight))| (t, wi, super::kernel::f_cos(p, wi) * weight))
+            .map(|(&t, (wi, weight))| (t, wi, super::kernel::f_cos(p, wi) * weight))
             .filter(|&(_, _, g)| g != Vec3::ZERO)
     }
 
@@ -692,7 +773,11 @@ impl SharedDirections {
 
     /// `Ê_c` without the bright texels' directions: the rest of the map alone.
     pub fn cosine_sum_rest(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
-        self.cosine_sum_from(self.bright.len(), shading_normal, geometric_normal)
+        self.cosine_sum_from(
+            self.bright_dir_texels.len(),
+            shading_normal,
+            geometric_normal,
+        )
     }
 
     /// The cosine-weighted sum over the directions from index `start` on.
