@@ -378,7 +378,35 @@ fn render_and_stream_pf_on_the_gpu_match_the_cpu() {
     // devices with the binary-search sampler: the same random numbers, so the last frame's
     // pixels agree to 0.2% in the mean relative difference (measured: 7e-5 on both, from the
     // few points whose trajectories part), and the log names the adapter.
-    for command in ["render", "stream"] {
+    // At 1024×512 the synthetic sun covers more texels than the normaliser's 16 directions
+    // for them, which are then picked among them (checked below): `render` there too.
+    let sun = dynibl::source::synthetic::SyntheticSource::new(
+        dynibl::source::synthetic::SyntheticConfig {
+            width: 1024,
+            height: 512,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+    .frame_at(0);
+    let mut shared = dynibl::estimator::particle_filter::normaliser::SharedDirections::default();
+    shared.rebuild(
+        &sun,
+        0,
+        &Default::default(),
+        dynibl::sampling::env::SamplerKind::BinarySearch,
+    );
+    assert!(
+        shared.bright_count() > shared.bright_direction_count(),
+        "{} bright texels, {} directions",
+        shared.bright_count(),
+        shared.bright_direction_count()
+    );
+    for (command, env_size) in [
+        ("render", "128x64"),
+        ("stream", "128x64"),
+        ("render", "1024x512"),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let mut images = Vec::new();
         for device in ["cpu", "gpu"] {
@@ -391,7 +419,7 @@ fn render_and_stream_pf_on_the_gpu_match_the_cpu() {
                     "--env",
                     "synthetic",
                     "--env-size",
-                    "128x64",
+                    env_size,
                     "--frames",
                     "0-5",
                     "--method",
@@ -420,8 +448,8 @@ fn render_and_stream_pf_on_the_gpu_match_the_cpu() {
             );
         }
         let mean = common::mean_relative_difference(&images[0], &images[1]);
-        eprintln!("{command} pf: mean relative difference GPU vs CPU {mean:.2e}");
-        assert!(mean < 2e-3, "{command}: {mean}");
+        eprintln!("{command} pf at {env_size}: mean relative difference GPU vs CPU {mean:.2e}");
+        assert!(mean < 2e-3, "{command} at {env_size}: {mean}");
     }
 }
 
