@@ -1,17 +1,21 @@
 //! `dynibl evaluate`: every method against a cached high-budget reference, at equal shadow rays
-//! and at equal wall time, as a table, CSV, JSON and a PNG plot of error per frame.
+//! and at equal wall time, as a table, CSV, JSON, a PNG plot of error per frame, and per method
+//! the LDR-FLIP error map of one frame with the render and the reference as PNGs.
 
 use super::args::{EnvSampler, EstimatorArgs};
 use super::device::{self, Device};
-use super::{CliError, parse_frames, parse_size};
+use super::{CliError, parse_finite_f32, parse_frames, parse_size};
 use dynibl::Error;
 use dynibl::estimator::{EstimatorConfig, ShadingPoints};
 use dynibl::evaluation::{
-    self, ALL_METHODS, Budget, Clock, Evaluation, GpuRuns, Knob, MethodSpec, Row,
+    self, ALL_METHODS, Budget, Clock, Evaluation, GpuRuns, Knob, MethodSpec, Reference, Row,
 };
 use dynibl::filter::{FilterConfig, FrameFilter};
 use dynibl::frame::EnvFrame;
+use dynibl::frame::RenderedFrame;
 use dynibl::io::exr::{ExrWriteOptions, read_exr, write_exr};
+use dynibl::metrics::{ShadowBin, flip};
+use dynibl::output::tonemap::{DisplayTransform, ToneCurve};
 use dynibl::sampling::env::SamplerKind;
 use dynibl::scene::{LoadOptions, Scene};
 use dynibl::source::pattern::{FrameRange, SequencePattern};
@@ -22,17 +26,33 @@ use std::path::{Path, PathBuf};
 
 /// Evaluate every method on a scene and an environment sequence.
 ///
-/// A reference is rendered first — independent per-frame MIS at --reference-spp — and cached
-/// under the output folder, keyed by scene, sequence, sizes, frames and budget and by a hash of
-/// the scene's and the environment frames' contents (a replaced file gets a new reference). Then each
-/// method renders the sequence in frame order with --seeds seeds, twice: with its budget
-/// adjusted until it traces as many shadow rays per shading point and frame as MIS at --spp
-/// ("equal-rays"), and until its time per frame (the least over the seeds) is within ±5% of
-/// MIS's ("equal-time"; the reservoir method scales its candidates there). The table gives the
-/// budget, rays/pt/frame, ms/frame and its ratio to MIS, RMSE, relMSE, tRMSE (flicker) and the
-/// bias (mean signed error of the seed-averaged renders, with its standard error); it is also
-/// written as CSV and JSON, with a PNG plot of RMSE per frame, named after the sequence (a
-/// file's stem and a short hash of the sequence as given, `env-1a2b3c4d.csv`).
+/// A reference is rendered first — independent per-frame MIS at --reference-spp, as two
+/// halves of different seeds, and the first half again with visibility ignored (the
+/// unshadowed reference) — and cached under the output folder, keyed by scene, sequence,
+/// sizes, frames and budget and by a hash of the scene's and the environment frames' contents
+/// (a replaced file gets a new reference). Then each method renders the sequence in frame
+/// order with --seeds seeds, twice: with its budget adjusted until it traces as many shadow
+/// rays per shading point and frame as MIS at --spp ("equal-rays"), and until its time per
+/// frame (the least over the seeds) is within ±5% of MIS's ("equal-time"; the reservoir method
+/// scales its candidates there). `mis-best` is MIS in its strongest per-frame configuration
+/// (--sampler sobol, --env-cosine), on the CPU.
+///
+/// The table gives the budget, rays/pt/frame, ms/frame and its ratio to MIS, RMSE and tRMSE
+/// (flicker) — noise-corrected: the reference's own noise, estimated from its two halves, is
+/// removed from their mean squares; the CSV and JSON keep the raw values too — relMSE, the bias (mean
+/// signed error of the seed-averaged renders, with its standard error), the share of outlier
+/// pixels on the geometry (luminance below half or above twice the reference's) and the 99th
+/// percentile of the relative luminance error, mean LDR-FLIP (the frames tonemapped as --png
+/// writes them, with --exposure and --tonemap) and HDR-FLIP (linear frames), on every frame up
+/// to 32 frames, else 32 evenly strided, and the RMSE and tRMSE ratios against mis and against
+/// the best per-frame row of the budget (least RMSE among env, brdf, mis, mis-best, bir*). A
+/// second table gives the relative bias by shadowing (umbra, penumbra, open, binned by the
+/// reference's visibility fraction) with its standard error and the bin's share of the light.
+/// All of it is also written as CSV and JSON, with a PNG plot of RMSE per frame, named after
+/// the sequence (a file's stem and a short hash of the sequence as given, `env-1a2b3c4d.csv`),
+/// and per method (its equal-time row, or equal-rays with --no-equal-time) the LDR-FLIP error
+/// map of --error-map-frame in FLIP's magma colours, `STEM-METHOD-BUDGET-flip.png`, beside the
+/// tonemapped render `STEM-METHOD-BUDGET-render.png` and `STEM-reference.png`.
 ///
 /// Sequences: sun-slow, sun-fast, cloud, lights (the synthetic sky), hdri:FILE (an EXR or .hdr
 /// image spinning at --spin degrees per second), or any environment `render` accepts (an EXR
@@ -82,9 +102,21 @@ pub struct EvaluateArgs {
     /// machine).
     #[arg(long, default_value_t = Clock::Wall)]
     clock: Clock,
-    /// Output folder for the table, the plot and the cached reference.
+    /// Output folder for the table, the plot, the error maps and the cached reference.
     #[arg(short, long, default_value = "out/evaluate")]
     output: PathBuf,
+    /// Exposure in stops of the tonemapped frames LDR-FLIP compares (and of the PNGs), as
+    /// `render --exposure`.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_finite_f32)]
+    exposure: f32,
+    /// Tone curve of the tonemapped frames LDR-FLIP compares: aces, reinhard or clamp, as
+    /// `render --tonemap`.
+    #[arg(long, default_value = "aces")]
+    tonemap: ToneCurve,
+    /// The frame (a number of --frames) whose LDR-FLIP error map, render and reference are
+    /// written as PNGs (default: the middle one).
+    #[arg(long, value_name = "K")]
+    error_map_frame: Option<i64>,
     /// Where the methods run: `cpu`, `gpu` (wgpu; env, brdf, mis, bir; an error without an
     /// adapter or for a method without a GPU kernel) or `auto` (the GPU when there is one, each
     /// method without a kernel on the CPU, saying so). The table's times are then the GPU's; the
@@ -157,8 +189,10 @@ fn sequence_frames(a: &EvaluateArgs) -> Result<Vec<EnvFrame>, CliError> {
 /// geometry, materials, textures and camera, and every environment frame's texels as rendered
 /// (the content of an `hdri:` file or of each file of a sequence, after loading).
 fn reference_key(a: &EvaluateArgs, scene: &Scene, frames: &[EnvFrame]) -> String {
+    // `halves`: the layout of the cache (two halves and the unshadowed reference per frame),
+    // so that a cache of the single-image layout is never read as one.
     let raw = format!(
-        "{}_{}_{}x{}_{}x{}_f{}_r{}_s{}_fps{}",
+        "halves_{}_{}_{}x{}_{}x{}_f{}_r{}_s{}_fps{}",
         a.scene,
         a.sequence,
         a.size.0,
@@ -220,31 +254,45 @@ fn sanitised(text: &str) -> String {
         .collect()
 }
 
+/// The cached reference of `a`'s inputs, or a fresh one rendered and cached: per frame
+/// `ref-a.NNNN.exr` and `ref-b.NNNN.exr` (the halves) and `unshadowed.NNNN.exr`.
 fn load_or_render_reference(
     a: &EvaluateArgs,
     eval_points: &ShadingPoints,
     scene: &Scene,
     frames: &[EnvFrame],
     distributions: &[dynibl::sampling::env::EnvDistribution],
-) -> Result<Vec<Vec<Vec3>>, CliError> {
+) -> Result<Reference, CliError> {
     let dir = a
         .output
         .join("reference")
         .join(reference_key(a, scene, frames));
-    let path = |k: usize| dir.join(format!("ref.{k:04}.exr"));
-    if (0..frames.len()).all(|k| path(k).is_file()) {
+    const PARTS: [&str; 3] = ["ref-a", "ref-b", "unshadowed"];
+    let path = |part: &str, k: usize| dir.join(format!("{part}.{k:04}.exr"));
+    let cached = (0..frames.len()).all(|k| PARTS.iter().all(|p| path(p, k).is_file()));
+    if cached {
         eprintln!("reference: cached in {}", dir.display());
-        return (0..frames.len())
-            .map(|k| {
-                read_exr(path(k))
-                    .map(EnvFrame::into_texels)
-                    .map_err(CliError::from)
-            })
-            .collect();
+        let read = |part: &str| -> Result<Vec<Vec<Vec3>>, CliError> {
+            (0..frames.len())
+                .map(|k| {
+                    read_exr(path(part, k))
+                        .map(EnvFrame::into_texels)
+                        .map_err(CliError::from)
+                })
+                .collect()
+        };
+        return Ok(Reference::from_halves(
+            read(PARTS[0])?,
+            read(PARTS[1])?,
+            read(PARTS[2])?,
+        )?);
     }
     let bar = super::progress::frames(
         Some(frames.len()),
-        &format!("reference: MIS at {} spp", a.reference_spp),
+        &format!(
+            "reference: MIS at {} spp (two halves) and unshadowed",
+            a.reference_spp
+        ),
     );
     let t = std::time::Instant::now();
     let reference = evaluation::render_reference(
@@ -257,14 +305,22 @@ fn load_or_render_reference(
     );
     bar.finish_and_clear();
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    for (k, img) in reference.iter().enumerate() {
-        let f = EnvFrame::new(k as i64, 0.0, a.size.0, a.size.1, img.clone());
-        write_exr(path(k), &f, &ExrWriteOptions::default())?;
+    let parts = [
+        reference.half_a(),
+        reference.half_b(),
+        reference.unshadowed(),
+    ];
+    for (part, images) in PARTS.iter().zip(parts) {
+        for (k, img) in images.iter().enumerate() {
+            let f = EnvFrame::new(k as i64, 0.0, a.size.0, a.size.1, img.clone());
+            write_exr(path(part, k), &f, &ExrWriteOptions::default())?;
+        }
     }
     eprintln!(
-        "reference: {:.1} s, cached in {}",
+        "reference: {:.1} s, cached in {} (its own noise: RMSE {:.3e})",
         t.elapsed().as_secs_f64(),
-        dir.display()
+        dir.display(),
+        reference.noise_rmse()
     );
     Ok(reference)
 }
@@ -336,7 +392,11 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     });
     let device = device::cosine_device(a.device, a.estimator.env_cosine && samples_tables)?;
     for spec in &specs {
-        any_on_gpu |= device::method_on_gpu(device, spec.method, "evaluating it")?;
+        any_on_gpu |= if spec.overrides.is_some() {
+            own_options_on_cpu(device, spec.label)?
+        } else {
+            device::method_on_gpu(device, spec.method, "evaluating it")?
+        };
     }
     let scene = Scene::load(
         &a.scene,
@@ -355,6 +415,15 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         device::gpu_context(device, "evaluating")?
     } else {
         None
+    };
+    let error_map_frame = match a.error_map_frame {
+        None => frames.len() / 2,
+        Some(k) => frames.iter().position(|f| f.number == k).ok_or_else(|| {
+            Error::config(
+                "--error-map-frame",
+                format!("{k} is not one of --frames {}", a.frames.as_str()),
+            )
+        })?,
     };
     let reference = load_or_render_reference(&a, &points, &scene, &frames, &distributions)?;
     let gpu = ctx.map(|ctx| GpuRuns::new(ctx, &scene, &points, &frames));
@@ -378,6 +447,13 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
         base: a.estimator.apply(EstimatorConfig::default()),
         clock: a.clock,
         gpu,
+        display: DisplayTransform {
+            exposure: a.exposure,
+            curve: a.tonemap,
+        },
+        flip_frames: evaluation::flip_frames(frames.len()),
+        error_map_frame: Some(error_map_frame),
+        extra_distributions: Vec::new(),
     };
 
     // The budgets: MIS at --spp sets the rays and the time per frame to match.
@@ -399,7 +475,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     let mut rows = Vec::new();
     for spec in &specs {
         let start = spec.knob(Budget::EqualRays, a.spp, a.spp);
-        let row = if spec.method == mis.method {
+        let row = if *spec == mis {
             mis_row.clone()
         } else {
             eval.calibrate(spec, Budget::EqualRays, start, a.spp, target_rays, |r| {
@@ -425,7 +501,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
                 },
                 scale,
             );
-            let row = if spec.method == mis.method {
+            let row = if *spec == mis {
                 Row {
                     budget: Budget::EqualTime,
                     ..mis_row.clone()
@@ -457,6 +533,7 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     for r in &mut rows {
         r.time_ratio = r.ms_per_frame / target_ms;
     }
+    evaluation::set_ratios(&mut rows, &mis_row);
 
     std::fs::create_dir_all(&a.output).map_err(|e| Error::io(&a.output, e))?;
     let stem = output_stem(&a.sequence);
@@ -473,14 +550,113 @@ pub fn run(a: EvaluateArgs) -> Result<(), CliError> {
     print_table(&title, &rows)?;
     write_csv(&a.output.join(format!("{stem}.csv")), &rows)?;
     let json = a.output.join(format!("{stem}.json"));
-    let text = serde_json::to_string_pretty(&serde_json::json!({ "title": title, "rows": rows }))
-        .map_err(|e| Error::invalid(&json, e.to_string()))?;
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "title": title,
+        "reference": {
+            "spp": a.reference_spp,
+            "noise_rmse": reference.noise_rmse(),
+            "noise_trmse": reference.flicker_noise().sqrt(),
+        },
+        "flip": {
+            "pixels_per_degree": flip::PIXELS_PER_DEGREE,
+            "exposure": a.exposure,
+            "frames": eval.flip_frames.iter().map(|&k| frames[k].number).collect::<Vec<_>>(),
+        },
+        "error_map_frame": frames[error_map_frame].number,
+        "rows": rows,
+    }))
+    .map_err(|e| Error::invalid(&json, e.to_string()))?;
     dynibl::io::write_atomically(&json, |w| {
         w.write_all(text.as_bytes())
             .map_err(|e| Error::io(&json, e))
     })?;
     super::plot::error_per_frame(&a.output.join(format!("{stem}.png")), &title, &rows)?;
-    eprintln!("wrote {}/{stem}.csv, .json and .png", a.output.display());
+    write_error_maps(
+        &a.output,
+        &stem,
+        &rows,
+        &reference.images()[error_map_frame],
+        &eval.display,
+        a.size,
+    )?;
+    eprintln!(
+        "wrote {}/{stem}.csv, .json and .png, and the error maps of frame {} ({stem}-*-flip.png)",
+        a.output.display(),
+        frames[error_map_frame].number
+    );
+    Ok(())
+}
+
+/// Whether a row with sampling options of its own (`mis-best`: the cosine tables, sampled on
+/// the CPU only) runs on the GPU: never; `gpu` is an error naming it, `auto` says so.
+///
+/// # Errors
+/// [`Error::Config`] under `--device gpu`.
+fn own_options_on_cpu(device: Device, label: &str) -> Result<bool, Error> {
+    match device {
+        Device::Cpu => Ok(false),
+        Device::Gpu => Err(Error::config(
+            "--methods",
+            format!(
+                "{label} samples the cosine tables on the CPU only; use --device cpu or auto, or leave it out"
+            ),
+        )),
+        Device::Auto => {
+            eprintln!(
+                "--device auto: {label} samples the cosine tables on the CPU; evaluating it there"
+            );
+            Ok(false)
+        }
+    }
+}
+
+/// Writes, per method, the LDR-FLIP map of its snapshot frame in magma colours and the
+/// tonemapped render (the equal-time row's, or the equal-rays row's where there is none), and
+/// the tonemapped reference `reference` of that frame.
+fn write_error_maps(
+    dir: &Path,
+    stem: &str,
+    rows: &[Row],
+    reference: &[Vec3],
+    display: &DisplayTransform,
+    (width, height): (u32, u32),
+) -> Result<(), CliError> {
+    let png = |name: String, bytes: &[u8]| -> Result<(), CliError> {
+        let path = dir.join(name);
+        Ok(dynibl::io::write_atomically(&path, |w| {
+            use image::ImageEncoder;
+            image::codecs::png::PngEncoder::new(w)
+                .write_image(bytes, width, height, image::ExtendedColorType::Rgb8)
+                .map_err(|e| Error::invalid(&path, format!("cannot encode PNG: {e}")))
+        })?)
+    };
+    let frame = |pixels: &[Vec3]| RenderedFrame {
+        number: 0,
+        time: 0.0,
+        width,
+        height,
+        pixels: pixels.to_vec(),
+    };
+    let has_time = rows.iter().any(|r| r.budget == Budget::EqualTime);
+    for r in rows {
+        let wanted = if has_time {
+            Budget::EqualTime
+        } else {
+            Budget::EqualRays
+        };
+        let Some(snap) = r.snapshot.as_ref().filter(|_| r.budget == wanted) else {
+            continue;
+        };
+        let name = format!("{stem}-{}-{}", r.method, r.budget.name());
+        png(
+            format!("{name}-flip.png"),
+            &flip::magma(&snap.flip, width, height),
+        )?;
+        let path = dir.join(format!("{name}-render.png"));
+        dynibl::output::png::write_png(&path, &frame(&snap.pixels), display)?;
+    }
+    let path = dir.join(format!("{stem}-reference.png"));
+    dynibl::output::png::write_png(&path, &frame(reference), display)?;
     Ok(())
 }
 
@@ -527,7 +703,7 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
     writeln!(out, "{title}")?;
     writeln!(
         out,
-        "{:<16} {:<10} {:>5} {:>5} {:>9} {:>9} {:>7} {:>11} {:>11} {:>11} {:>20}",
+        "{:<16} {:<10} {:>5} {:>5} {:>9} {:>9} {:>7} {:>11} {:>11} {:>11} {:>20} {:>8} {:>8} {:>7} {:>7} {:>11} {:>11} {:<10}",
         "method",
         "budget",
         "spp",
@@ -538,13 +714,20 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
         "RMSE",
         "relMSE",
         "tRMSE",
-        "bias ± stderr"
+        "bias ± stderr",
+        "outliers",
+        "p99 rel",
+        "LDR-ꟻ",
+        "HDR-ꟻ",
+        "×mis R/t",
+        "×best R/t",
+        "best"
     )?;
     for r in rows {
         let budget = r.budget.name();
         writeln!(
             out,
-            "{:<16} {:<10} {:>5} {:>5} {:>9.2} {:>9.1} {:>7.2} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e}",
+            "{:<16} {:<10} {:>5} {:>5} {:>9.2} {:>9.1} {:>7.2} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e} {:>7.3}% {:>8.3} {:>7.4} {:>7.4} {:>5.2}/{:<5.2} {:>5.2}/{:<5.2} {:<10}",
             r.method,
             budget,
             r.spp,
@@ -556,20 +739,67 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
             r.rel_mse,
             r.trmse,
             r.bias,
-            r.bias_stderr
+            r.bias_stderr,
+            100.0 * r.outlier_share,
+            r.p99_rel_error,
+            r.ldr_flip,
+            r.hdr_flip,
+            r.vs_mis.rmse,
+            r.vs_mis.trmse,
+            r.vs_best.rmse,
+            r.vs_best.trmse,
+            r.best
         )?;
+    }
+    writeln!(
+        out,
+        "(RMSE and tRMSE noise-corrected: the reference's own noise removed; R/t: their ratios)"
+    )?;
+    writeln!(
+        out,
+        "relative bias by shadowing (± stderr, the seeds' and the reference's; share of the reference's light)"
+    )?;
+    write!(out, "{:<16} {:<10}", "method", "budget")?;
+    for b in ShadowBin::ALL {
+        write!(out, " {:>28}", b.name())?;
+    }
+    writeln!(out)?;
+    for r in rows {
+        write!(out, "{:<16} {:<10}", r.method, r.budget.name())?;
+        for b in ShadowBin::ALL {
+            let x = r.shadow.get(b);
+            write!(
+                out,
+                " {:>+9.2e} ± {:<7.1e} ({:>5.1}%)",
+                x.bias,
+                x.total_stderr(),
+                100.0 * x.light
+            )?;
+        }
+        writeln!(out)?;
     }
     Ok(())
 }
 
+/// The CSV's columns after `bias_stderr`, in order (the first twelve are kept as they were, so
+/// that scripts reading columns by position still find them).
+const CSV_EXTRA: &str = "rmse_raw,trmse_raw,outlier_share,p99_rel_error,ldr_flip,hdr_flip,\
+umbra_bias,umbra_bias_stderr,umbra_bias_reference_stderr,umbra_light,\
+penumbra_bias,penumbra_bias_stderr,penumbra_bias_reference_stderr,penumbra_light,\
+open_bias,open_bias_stderr,open_bias_reference_stderr,open_light,\
+rmse_vs_mis,trmse_vs_mis,ldr_flip_vs_mis,hdr_flip_vs_mis,\
+rmse_vs_best,trmse_vs_best,ldr_flip_vs_best,hdr_flip_vs_best,best";
+
 fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
     let mut text = String::from(
-        "method,budget,spp,candidates,rays_per_point,ms_per_frame,time_ratio,rmse,rel_mse,trmse,bias,bias_stderr\n",
+        "method,budget,spp,candidates,rays_per_point,ms_per_frame,time_ratio,rmse,rel_mse,trmse,bias,bias_stderr,",
     );
+    text += CSV_EXTRA;
+    text.push('\n');
     for r in rows {
         let budget = r.budget.name();
         text += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             r.method,
             budget,
             r.spp,
@@ -583,6 +813,25 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
             r.bias,
             r.bias_stderr
         );
+        let mut extra = vec![
+            r.rmse_raw,
+            r.trmse_raw,
+            r.outlier_share,
+            r.p99_rel_error,
+            r.ldr_flip,
+            r.hdr_flip,
+        ];
+        for b in ShadowBin::ALL {
+            let x = r.shadow.get(b);
+            extra.extend([x.bias, x.stderr, x.reference_stderr, x.light]);
+        }
+        for q in [&r.vs_mis, &r.vs_best] {
+            extra.extend([q.rmse, q.trmse, q.ldr_flip, q.hdr_flip]);
+        }
+        for v in extra {
+            text += &format!(",{v}");
+        }
+        text += &format!(",{}\n", r.best);
     }
     Ok(dynibl::io::write_atomically(path, |w| {
         w.write_all(text.as_bytes()).map_err(|e| Error::io(path, e))

@@ -6,8 +6,9 @@ use dynibl::evaluation::{Budget, Row};
 use plotters::prelude::*;
 use std::path::Path;
 
-/// Plots RMSE per frame, one panel per budget (equal shadow rays, equal time) and one line per
-/// method, log scale, with headroom above the curves for the legend.
+/// Plots RMSE per frame (noise-corrected: the reference's own noise removed), one panel per
+/// budget (equal shadow rays, equal time) and one line per method, log scale, with headroom
+/// above the curves for the legend.
 pub fn error_per_frame(path: &Path, title: &str, rows: &[Row]) -> Result<(), CliError> {
     let budgets: Vec<Budget> = [Budget::EqualRays, Budget::EqualTime]
         .into_iter()
@@ -67,7 +68,7 @@ fn draw_panel(
     chart
         .configure_mesh()
         .x_desc(format!("frame — {title}"))
-        .y_desc("RMSE")
+        .y_desc("RMSE (noise-corrected)")
         .y_label_formatter(&|v| tick_label(*v))
         .draw()
         .map_err(|e| e.to_string())?;
