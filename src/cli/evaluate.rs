@@ -761,7 +761,7 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
     )?;
     write!(out, "{:<16} {:<10}", "method", "budget")?;
     for b in ShadowBin::ALL {
-        write!(out, " {:>28}", b.name())?;
+        write!(out, " {:>29}", b.name())?;
     }
     writeln!(out)?;
     for r in rows {
@@ -770,7 +770,7 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
             let x = r.shadow.get(b);
             write!(
                 out,
-                " {:>+9.2e} ± {:<7.1e} ({:>5.1}%)",
+                " {:>+9.2e} ± {:<7.1e} ({:>6.2}%)",
                 x.bias,
                 x.total_stderr(),
                 100.0 * x.light
