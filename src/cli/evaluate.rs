@@ -39,12 +39,12 @@ use std::path::{Path, PathBuf};
 ///
 /// The table gives the budget, rays/pt/frame, ms/frame and its ratio to MIS, RMSE and tRMSE
 /// (flicker) — noise-corrected: the reference's own noise, estimated from its two halves, is
-/// removed from their mean squares; the CSV and JSON keep the raw values too — relMSE, the bias (mean
-/// signed error of the seed-averaged renders, with its standard error), the share of outlier
-/// pixels on the geometry (luminance below half or above twice the reference's) and the 99th
-/// percentile of the relative luminance error, mean LDR-FLIP (the frames tonemapped as --png
+/// removed from their mean squares; the CSV and JSON keep the raw values too — relMSE, the
+/// bias (mean signed error of the seed-averaged renders, with its standard error), the share of
+/// outlier pixels on the geometry (luminance below half or above twice the reference's) and the
+/// 99th percentile of the relative luminance error, mean LDR-FLIP (the frames tonemapped as --png
 /// writes them, with --exposure and --tonemap) and HDR-FLIP (linear frames), on every frame up
-/// to 32 frames, else 32 evenly strided, and the RMSE and tRMSE ratios against mis and against
+/// to 32 frames, else every ⌈frames/32⌉-th, and the RMSE and tRMSE ratios against mis and against
 /// the best per-frame row of the budget (least RMSE among env, brdf, mis, mis-best, bir*). A
 /// second table gives the relative bias by shadowing (umbra, penumbra, open, binned by the
 /// reference's visibility fraction) with its standard error and the bin's share of the light.
