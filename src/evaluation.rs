@@ -222,15 +222,18 @@ pub const PER_FRAME_METHODS: [&str; 9] = [
 ];
 
 /// Every method `evaluate` runs by default, in table order.
-pub const ALL_METHODS: [&str; 9] = [
+pub const ALL_METHODS: [&str; 12] = [
     "env",
     "brdf",
     "mis",
     MIS_BEST,
+    "mis-cv",
+    "ratio",
     "bir",
     "restir",
     "restir-unbiased",
     "pf",
+    "pf-fresh",
     "bir-env",
 ];
 
@@ -374,6 +377,8 @@ impl Budget {
 pub struct Row {
     /// The method's label.
     pub method: String,
+    /// Whether the method is biased by design ([`Method::is_biased`]).
+    pub biased: bool,
     /// The comparison.
     pub budget: Budget,
     /// The `spp` the method ran with.
@@ -1086,6 +1091,7 @@ impl Evaluation<'_> {
         let per = |x: f64, n: usize| if n == 0 { 0.0 } else { x / n as f64 };
         Ok(Row {
             method: spec.label.to_string(),
+            biased: spec.method.is_biased(),
             budget,
             spp: knob.spp,
             candidates: knob.candidates,

@@ -725,10 +725,15 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
     )?;
     for r in rows {
         let budget = r.budget.name();
+        let method = if r.biased {
+            format!("{} (biased)", r.method)
+        } else {
+            r.method.clone()
+        };
         writeln!(
             out,
             "{:<16} {:<10} {:>5} {:>5} {:>9.2} {:>9.1} {:>7.2} {:>11.4e} {:>11.4e} {:>11.4e} {:>+10.2e} ± {:.1e} {:>7.3}% {:>8.3} {:>7.4} {:>7.4} {:>5.2}/{:<5.2} {:>5.2}/{:<5.2} {:<10}",
-            r.method,
+            method,
             budget,
             r.spp,
             r.candidates,
@@ -788,7 +793,7 @@ umbra_bias,umbra_bias_stderr,umbra_bias_reference_stderr,umbra_light,\
 penumbra_bias,penumbra_bias_stderr,penumbra_bias_reference_stderr,penumbra_light,\
 open_bias,open_bias_stderr,open_bias_reference_stderr,open_light,\
 rmse_vs_mis,trmse_vs_mis,ldr_flip_vs_mis,hdr_flip_vs_mis,\
-rmse_vs_best,trmse_vs_best,ldr_flip_vs_best,hdr_flip_vs_best,best";
+rmse_vs_best,trmse_vs_best,ldr_flip_vs_best,hdr_flip_vs_best,best,biased";
 
 fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
     let mut text = String::from(
@@ -831,7 +836,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
         for v in extra {
             text += &format!(",{v}");
         }
-        text += &format!(",{}\n", r.best);
+        text += &format!(",{},{}\n", r.best, r.biased);
     }
     Ok(dynibl::io::write_atomically(path, |w| {
         w.write_all(text.as_bytes()).map_err(|e| Error::io(path, e))

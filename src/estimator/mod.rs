@@ -90,6 +90,14 @@ impl Method {
     }
 }
 
+impl Method {
+    /// Whether the method's estimate is biased by design (the ratio estimator, reservoirs
+    /// without the unbiased variant's visibility checks); tables mark such rows.
+    pub fn is_biased(self) -> bool {
+        matches!(self, Method::Ratio | Method::Restir { unbiased: false })
+    }
+}
+
 impl std::str::FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
