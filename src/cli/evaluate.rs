@@ -773,13 +773,18 @@ fn print_table(title: &str, rows: &[Row]) -> Result<(), CliError> {
         write!(out, "{:<16} {:<10}", r.method, r.budget.name())?;
         for b in ShadowBin::ALL {
             let x = r.shadow.get(b);
-            write!(
-                out,
-                " {:>+9.2e} ± {:<7.1e} ({:>6.2}%)",
-                x.bias,
-                x.total_stderr(),
-                100.0 * x.light
-            )?;
+            if x.bias.is_finite() {
+                write!(
+                    out,
+                    " {:>+9.2e} ± {:<7.1e} ({:>6.2}%)",
+                    x.bias,
+                    x.total_stderr(),
+                    100.0 * x.light
+                )?;
+            } else {
+                // No geometry pixel falls in the bin.
+                write!(out, " {:>19} ({:>6.2}%)", "-", 100.0 * x.light)?;
+            }
         }
         writeln!(out)?;
     }
