@@ -63,6 +63,17 @@ fn render_sequence(
         .collect()
 }
 
+/// The indices of the surface (geometry) points.
+fn surface_points(points: &ShadingPoints) -> Vec<usize> {
+    points
+        .points()
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| matches!(p, ShadingPoint::Surface(_)))
+        .map(|(i, _)| i)
+        .collect()
+}
+
 fn bits(image: &[Vec3]) -> Vec<[u32; 3]> {
     image
         .iter()
@@ -74,13 +85,7 @@ fn bits(image: &[Vec3]) -> Vec<[u32; 3]> {
 fn where_nothing_is_blocked_both_are_the_unshadowed_integral_and_the_furnace_holds() {
     let (scene, points) = load("builtin:furnace-sphere", 32);
     let frames = vec![EnvFrame::constant(64, 32, Vec3::ONE); 2];
-    let surface: Vec<usize> = points
-        .points()
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| matches!(p, ShadingPoint::Surface(_)))
-        .map(|(i, _)| i)
-        .collect();
+    let surface = surface_points(&points);
     assert!(surface.len() > 200, "the sphere covers the image");
     let seeds = 16u32;
     let means: Vec<f64> = (0..seeds)
@@ -165,13 +170,7 @@ fn ratio_is_never_negative_and_the_error_of_its_mean_falls_as_samples_grow() {
     // Consistency: the seed-averaged relative error over the geometry falls with the samples
     // against a high-budget MIS reference.
     let reference = render_sequence(Method::Mis, config(2048, 77), &scene, &points, &frames, 0);
-    let geometry: Vec<usize> = points
-        .points()
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| matches!(p, ShadingPoint::Surface(_)))
-        .map(|(i, _)| i)
-        .collect();
+    let geometry = surface_points(&points);
     let rel_bias = |spp: u32| {
         let seeds = 24u32;
         let mut mean = vec![Vec3::ZERO; points.points().len()];
