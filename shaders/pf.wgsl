@@ -49,9 +49,9 @@ struct PfParams {
     bright_count: u32,
     // 1: the rest of the map carries no light.
     rest_empty: u32,
-    // Offsets in `tables`: the rest distribution's marginal CDF (height + 1), its conditional
-    // CDFs (height × (width + 1)), its density per texel, per-row `1 / (W H Ω_j)`, and the
-    // bright texels' masses.
+    // Offsets in `tables`: the rest distribution's marginal CDF (H/b + 1), its conditional
+    // CDFs (H/b × (W/b + 1)) over its blocks of `rest_block` texels a side, its density per
+    // texel, per-row `1 / (W H Ω_j)`, and the bright texels' masses.
     rest_marginal: u32,
     rest_conditional: u32,
     rest_pdf: u32,
@@ -81,6 +81,11 @@ struct PfParams {
     point_offset: u32,
     // The shared directions that stand for the bright texels (the first ones).
     bright_directions: u32,
+    // The side in texels of the rest distribution's blocks (the texels of a W/b × H/b map).
+    rest_block: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 struct Particle {
@@ -223,6 +228,7 @@ fn texel_radiance(t: u32) -> vec3<f32> {
     return env_texels[t].xyz;
 }
 
+// `SharedDirections::rest_pdf`, per texel (0 on a bright texel).
 fn rest_pdf(t: u32) -> f32 {
     return env_tables[params.rest_pdf + t];
 }
@@ -247,11 +253,15 @@ struct TexelSample {
 
 // The direction at `frac` inside texel (i, j), uniform in solid angle (`normaliser::in_texel`).
 fn in_texel(i: u32, j: u32, frac: vec2<f32>) -> vec3<f32> {
-    let h = f32(env.env_height);
-    let c0 = sin_cos(PI * f32(j) / h).c;
-    let c1 = sin_cos(PI * f32(j + 1u) / h).c;
+    return in_texel_of(i, j, frac, env.env_width, env.env_height);
+}
+
+// The same inside texel (i, j) of a `w × h` map (the rest distribution's blocks).
+fn in_texel_of(i: u32, j: u32, frac: vec2<f32>, w: u32, h: u32) -> vec3<f32> {
+    let c0 = sin_cos(PI * f32(j) / f32(h)).c;
+    let c1 = sin_cos(PI * f32(j + 1u) / f32(h)).c;
     let cos_theta = c0 + (c1 - c0) * frac.y;
-    return direction_at(cos_theta, TAU * (f32(i) + frac.x) / f32(env.env_width));
+    return direction_at(cos_theta, TAU * (f32(i) + frac.x) / f32(w));
 }
 
 // `SharedDirections::sample_rest`.
@@ -260,10 +270,11 @@ fn sample_rest(u: vec2<f32>) -> TexelSample {
     if params.rest_empty != 0u {
         return s;
     }
-    let w = env.env_width;
-    let row = sample_cdf(params.rest_marginal, env.env_height, u.y);
+    let w = env.env_width / params.rest_block;
+    let h = env.env_height / params.rest_block;
+    let row = sample_cdf(params.rest_marginal, h, u.y);
     let col = sample_cdf(params.rest_conditional + row.index * (w + 1u), w, u.x);
-    let d = in_texel(col.index, row.index, vec2<f32>(col.frac, row.frac));
+    let d = in_texel_of(col.index, row.index, vec2<f32>(col.frac, row.frac), w, h);
     let t = texel_index(d);
     let pdf = rest_pdf(t);
     if pdf > 0.0 {

@@ -1,6 +1,7 @@
 //! Environment frames: one lat-long HDR image of the environment at one instant.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use glam::Vec3;
 
@@ -53,6 +54,11 @@ pub fn luminance(c: Vec3) -> f32 {
 
 /// One frame of an environment stream: a W×H equirectangular (lat-long) map of linear RGB
 /// radiance, rows top (+Y) to bottom, with the frame's number and timestamp.
+///
+/// The texels are shared between clones (a 4096×2048 map is 96 MB): cloning a frame costs a
+/// reference count, and [`Self::texels_mut`] copies them first only while another clone holds
+/// them, so a clone never sees another's writes. The temporal estimators keep the last frame
+/// this way.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EnvFrame {
     /// The frame number (as in the sequence's file names; it need not start at 0).
@@ -61,7 +67,7 @@ pub struct EnvFrame {
     pub time: f64,
     width: u32,
     height: u32,
-    texels: Vec<Vec3>,
+    texels: Arc<Vec<Vec3>>,
 }
 
 impl EnvFrame {
@@ -84,7 +90,7 @@ impl EnvFrame {
             time,
             width,
             height,
-            texels,
+            texels: Arc::new(texels),
         }
     }
 
@@ -116,7 +122,13 @@ impl EnvFrame {
 
     /// All texels, mutable.
     pub fn texels_mut(&mut self) -> &mut [Vec3] {
-        &mut self.texels
+        Arc::make_mut(&mut self.texels).as_mut_slice()
+    }
+
+    /// Whether `self` and `other` share their texels (one is a clone of the other, neither
+    /// written since).
+    pub fn shares_texels(&self, other: &EnvFrame) -> bool {
+        Arc::ptr_eq(&self.texels, &other.texels)
     }
 
     /// One row of texels (`j = 0` is the top row, around +Y).
@@ -141,7 +153,7 @@ impl EnvFrame {
 
     /// Consumes the frame, returning its texels.
     pub fn into_texels(self) -> Vec<Vec3> {
-        self.texels
+        Arc::unwrap_or_clone(self.texels)
     }
 }
 

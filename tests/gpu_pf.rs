@@ -113,14 +113,21 @@ fn pf_matches_the_cpu_point_by_point_for_the_same_random_numbers() {
     // (measured on lavapipe): sphere-plane frame 0 (BIR and the normaliser) 98% (99.1%), later
     // frames 95% (97.9–99.2%); the glTF scene 93% (95.2%) and 92% (95.1–96.9%). The image means
     // agree within 0.1% on both.
+    // Last, sphere-plane under the map upsampled to 2048×1024 for 4 frames: the rest
+    // distribution over blocks of 2×2 texels, on both sides.
     let frames = sunset(30.0, 8, None);
+    let wide: Vec<EnvFrame> = frames[..4]
+        .iter()
+        .map(|f| common::upsampled(f, 2))
+        .collect();
     let gltf = format!(
         "{}/fixtures/scenes/three-materials.gltf",
         env!("CARGO_MANIFEST_DIR")
     );
-    for (name, first, later) in [
-        ("builtin:sphere-plane", 0.98, 0.95),
-        (gltf.as_str(), 0.93, 0.92),
+    for (name, frames, first, later) in [
+        ("builtin:sphere-plane", &frames, 0.98, 0.95),
+        (gltf.as_str(), &frames, 0.93, 0.92),
+        ("builtin:sphere-plane", &wide, 0.98, 0.95),
     ] {
         let (scene, points) = scene_named(name, 32);
         let mut cpu = estimator::estimator(Method::ParticleFilter, config(8, 5));
@@ -151,7 +158,9 @@ fn pf_matches_the_cpu_point_by_point_for_the_same_random_numbers() {
                 .count();
             let share = matching as f64 / surface.len() as f64;
             eprintln!(
-                "{name} frame {t}: {:.2}% of {} points match, means {ma:.5} (CPU) {mb:.5} (GPU)",
+                "{name} {}x{} frame {t}: {:.2}% of {} points match, means {ma:.5} (CPU) {mb:.5} (GPU)",
+                env.width(),
+                env.height(),
                 100.0 * share,
                 surface.len()
             );

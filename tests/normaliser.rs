@@ -140,9 +140,7 @@ fn carried_residual_is_unbiased_and_quieter_than_a_fresh_one() {
                         std::mem::swap(&mut shared, &mut previous);
                         shared.rebuild(env, s, &options, SamplerKind::BinarySearch);
                         let carry = (t > 0)
-                            .then(|| {
-                                Carry::between(&shared, env, &previous, &frames[t - 1], memory)
-                            })
+                            .then(|| Carry::between(&shared, &previous, &frames[t - 1], memory))
                             .flatten();
                         let input = FrameInput {
                             env,
@@ -226,12 +224,25 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         dielectric,
         metal,
     ];
-    for name in ["sunset.exr", "city.exr", "sunset.exr with a wide sun"] {
+    // The last at 2048×1024: its rest distribution is built over blocks of 2×2 texels.
+    for name in [
+        "sunset.exr",
+        "city.exr",
+        "sunset.exr with a wide sun",
+        "city.exr at 2048x1024",
+    ] {
         let env = if name.ends_with("wide sun") {
             wide_sun(&hdri("sunset.exr"))
+        } else if name.ends_with("2048x1024") {
+            common::upsampled(&hdri("city.exr"), 2)
         } else {
             hdri(name)
         };
+        if name.ends_with("2048x1024") {
+            let mut shared = SharedDirections::default();
+            shared.rebuild(&env, 0, &NormaliserOptions::default(), SamplerKind::Alias);
+            assert_eq!(shared.rest_block(), 2, "{name}: blocks of 2×2 texels");
+        }
         let dist = EnvDistribution::with_options(
             &env,
             EnvDistributionOptions {
@@ -317,42 +328,70 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
 
 /// The rest of the map's independent draws ([`SharedDirections::sample_rest`]) follow the
 /// density `rest_pdf` reports, through the CDFs and through the alias tables alike: a
-/// chi-square test over cells of 16 × 16 texels of a real HDRI with its sun taken apart
-/// (Šidák over the two samplers, family level 0.01), and never on a bright texel.
+/// chi-square test over cells of 16 × 16 texels of a real HDRI with its sun taken apart, at
+/// 1024×512 and upsampled to 2048×1024 (where the distribution is over blocks of 2×2 texels
+/// and a draw on a bright texel's share of its block is refused: one more cell), Šidák over
+/// the two samplers and two sizes (family level 0.01); never on a bright texel.
 #[test]
 fn rest_draws_follow_their_density_with_either_sampler() {
     use statrs::distribution::{ChiSquared, ContinuousCDF};
-    let env = hdri("city.exr");
-    let (w, h) = (env.width(), env.height());
-    let cell = 16u32;
-    let (cw, ch) = (w / cell, h / cell);
-    let per = 1.0 - (1.0 - 0.01f64).powf(0.5);
-    for sampler in [SamplerKind::BinarySearch, SamplerKind::Alias] {
+    let per = 1.0 - (1.0 - 0.01f64).powf(0.25);
+    // At 1024×512 a texel a cell of the distribution; at 2048×1024 a block of 2×2 texels.
+    let envs = [
+        (hdri("city.exr"), 1u32),
+        (common::upsampled(&hdri("city.exr"), 2), 2),
+    ];
+    let cases = envs.iter().flat_map(|(env, block)| {
+        [SamplerKind::BinarySearch, SamplerKind::Alias].map(move |s| (env, *block, s))
+    });
+    for (env, block, sampler) in cases {
+        let (w, h) = (env.width(), env.height());
+        let cell = 16u32;
+        let (cw, ch) = (w / cell, h / cell);
         let mut shared = SharedDirections::default();
-        shared.rebuild(&env, 7, &NormaliserOptions::default(), sampler);
+        shared.rebuild(env, 7, &NormaliserOptions::default(), sampler);
+        assert_eq!(shared.rest_block(), block, "{w}x{h}: the rest's blocks");
         assert!(shared.bright_count() > 0, "city.exr's sun is taken apart");
-        // Expected mass per cell: Σ rest_pdf · Ω over its texels.
-        let mut expected = vec![0.0f64; (cw * ch) as usize];
+        // Expected mass per cell: Σ rest_pdf · Ω over its texels; and, last, the mass of the
+        // bright texels' share of their blocks, where a draw is refused (`None`: the rest's
+        // radiance is 0 there, so a refused draw counts 0, as it must).
+        let cells = (cw * ch) as usize;
+        let mut expected = vec![0.0f64; cells + 1];
         for j in 0..h {
             let omega = latlong::row_solid_angle(j, h) as f64 / w as f64;
             for i in 0..w {
-                expected[((j / cell) * cw + i / cell) as usize] +=
-                    shared.rest_pdf(j * w + i) as f64 * omega;
+                let t = j * w + i;
+                let pdf = if shared.is_bright(t) {
+                    let bw = w / block;
+                    expected[cells] +=
+                        shared.rest_densities()[((j / block) * bw + i / block) as usize] as f64
+                            * omega;
+                    0.0
+                } else {
+                    shared.rest_pdf(t) as f64
+                };
+                expected[((j / cell) * cw + i / cell) as usize] += pdf * omega;
             }
         }
         let total: f64 = expected.iter().sum();
         assert!(
             (total - 1.0).abs() < 1e-3,
-            "{sampler:?}: the density integrates to {total}"
+            "{w}x{h} {sampler:?}: the density integrates to {total}"
         );
+        if block == 1 {
+            assert_eq!(expected[cells], 0.0, "a texel a block: no draw is refused");
+        }
         let n = 400_000u32;
         let counts = (0..n)
             .into_par_iter()
             .fold(
-                || vec![0.0f64; (cw * ch) as usize],
+                || vec![0.0f64; cells + 1],
                 |mut c, k| {
                     let u = dynibl::sampling::rng::SampleRng::new(11, 0, k, 0).next_vec2();
-                    let (d, t, pdf) = shared.sample_rest(u).expect("the rest carries light");
+                    let Some((d, t, pdf)) = shared.sample_rest(u) else {
+                        c[cells] += 1.0;
+                        return c;
+                    };
                     assert!(!shared.is_bright(t), "a draw on a bright texel");
                     assert_eq!(pdf, shared.rest_pdf(t));
                     let (i, j) = latlong::direction_to_texel(d, w, h);
@@ -362,7 +401,7 @@ fn rest_draws_follow_their_density_with_either_sampler() {
                 },
             )
             .reduce(
-                || vec![0.0f64; (cw * ch) as usize],
+                || vec![0.0f64; cells + 1],
                 |mut a, b| {
                     for (x, y) in a.iter_mut().zip(b) {
                         *x += y;
@@ -373,10 +412,13 @@ fn rest_draws_follow_their_density_with_either_sampler() {
         let expected: Vec<f64> = expected.iter().map(|e| e / total * n as f64).collect();
         let (stat, dof) = common::chi_square(&counts, &expected);
         let p = 1.0 - ChiSquared::new(dof as f64).unwrap().cdf(stat);
-        eprintln!("{sampler:?}: chi-square {stat:.1} on {dof} dof, p = {p:.3}");
+        eprintln!(
+            "{w}x{h} {sampler:?}: chi-square {stat:.1} on {dof} dof, p = {p:.3}; refused {}",
+            counts[cells]
+        );
         assert!(
             p > per,
-            "{sampler:?}: rest draws do not follow rest_pdf (p = {p})"
+            "{w}x{h} {sampler:?}: rest draws do not follow rest_pdf (p = {p})"
         );
     }
 }

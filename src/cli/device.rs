@@ -104,8 +104,6 @@ pub struct GpuRenderer {
     ctx: GpuContext,
     estimator: GpuEstimator,
     in_flight: std::collections::VecDeque<EnvFrame>,
-    /// Environments of frames already collected, whose memory the next frames reuse.
-    spare: Vec<EnvFrame>,
     /// A frame's failure, held back until the frames before it, still in flight when it
     /// failed, have been handed on.
     failed: Option<Error>,
@@ -117,9 +115,7 @@ impl GpuRenderer {
         let Some(env) = self.in_flight.pop_front() else {
             return Ok(None);
         };
-        let done = self.estimator.collect_frame(&self.ctx, &env);
-        self.spare.push(env);
-        done
+        self.estimator.collect_frame(&self.ctx, &env)
     }
 
     /// Collects every frame in flight, in order.
@@ -129,22 +125,6 @@ impl GpuRenderer {
             done.extend(self.collect()?);
         }
         Ok(done)
-    }
-
-    /// A copy of `env` to keep while its frame is in flight, in a spare one's memory when
-    /// there is one of its size.
-    fn keep(&mut self, env: &EnvFrame) -> EnvFrame {
-        let same = |s: &EnvFrame| (s.width(), s.height()) == (env.width(), env.height());
-        match self.spare.iter().position(same) {
-            Some(k) => {
-                let mut kept = self.spare.swap_remove(k);
-                kept.texels_mut().copy_from_slice(env.texels());
-                kept.number = env.number;
-                kept.time = env.time;
-                kept
-            }
-            None => env.clone(),
-        }
     }
 }
 
@@ -175,7 +155,6 @@ impl Renderer {
             ctx,
             estimator: gpu,
             in_flight: std::collections::VecDeque::new(),
-            spare: Vec::new(),
             failed: None,
         })))
     }
@@ -242,8 +221,8 @@ impl FrameRenderer for Renderer {
                     g.failed = Some(e);
                     return Ok(done);
                 }
-                let kept = g.keep(input.env);
-                g.in_flight.push_back(kept);
+                // A clone shares the frame's texels: no copy while it is in flight.
+                g.in_flight.push_back(input.env.clone());
                 let mut done = Vec::new();
                 while g.in_flight.len() > 1 {
                     done.extend(g.collect()?);

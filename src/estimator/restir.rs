@@ -377,15 +377,8 @@ impl Restir {
         self.reservoirs = state;
         self.last_position = Some(input.position);
         if self.unbiased {
-            let env = input.env;
-            match &mut self.previous_env {
-                Some(prev) if prev.width() == env.width() && prev.height() == env.height() => {
-                    prev.texels_mut().copy_from_slice(env.texels());
-                    prev.number = env.number;
-                    prev.time = env.time;
-                }
-                slot => *slot = Some(env.clone()),
-            }
+            // A clone shares the frame's texels: no copy.
+            self.previous_env = Some(input.env.clone());
         }
     }
 

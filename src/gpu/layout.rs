@@ -491,13 +491,19 @@ pub struct PfParams {
     /// The shared directions that stand for the bright texels (the first of the shared
     /// directions; `bright_count` or fewer).
     pub bright_directions: u32,
+    /// The side in texels of the rest distribution's blocks
+    /// ([`crate::estimator::particle_filter::normaliser::rest_block`]).
+    pub rest_block: u32,
+    /// Padding to WGSL's 16-byte struct alignment.
+    pub _pad: [u32; 3],
 }
-const _: () = assert!(size_of::<PfParams>() == 208);
+const _: () = assert!(size_of::<PfParams>() == 224);
 const _: () = assert!(offset_of!(PfParams, point_count) == 48);
 const _: () = assert!(offset_of!(PfParams, carry) == 156);
 const _: () = assert!(offset_of!(PfParams, move_fraction) == 160);
 const _: () = assert!(offset_of!(PfParams, bright_mass) == 192);
 const _: () = assert!(offset_of!(PfParams, bright_directions) == 204);
+const _: () = assert!(offset_of!(PfParams, rest_block) == 208);
 
 /// [`GpuParticle::texel_visibility`]'s top two bits: visibility not traced yet.
 pub const VISIBILITY_UNKNOWN: u32 = 0;

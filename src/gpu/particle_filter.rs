@@ -376,13 +376,7 @@ impl GpuParticleFilter {
         };
         let same_size = previous_env.is_some_and(|p| (p.width(), p.height()) == (w, h));
         let carry = previous_env.and_then(|prev| {
-            Carry::between(
-                &self.shared,
-                env,
-                &self.previous_shared,
-                prev,
-                normaliser.memory,
-            )
+            Carry::between(&self.shared, &self.previous_shared, prev, normaliser.memory)
         });
         let carry_alpha = carry.map_or(0.0, |c| c.alpha);
         let residual_samples = normaliser.residual_samples(carry.is_some());
@@ -393,13 +387,15 @@ impl GpuParticleFilter {
         let shared = &self.shared;
         let tables = &mut set.host.tables;
         let rest = shared.rest_distribution();
+        // Its blocks are the texels of a `w/b × h/b` map.
+        let rest_block = shared.rest_block();
         let rest_marginal = tables.len() as u32;
         if let Some(rest) = rest {
             tables.extend_from_slice(rest.marginal().cdf());
         }
         let rest_conditional = tables.len() as u32;
         if let Some(rest) = rest {
-            for j in 0..h {
+            for j in 0..h / rest_block {
                 tables.extend_from_slice(rest.conditional_cdf(j));
             }
         }
@@ -489,6 +485,8 @@ impl GpuParticleFilter {
             first_point: 0,
             point_offset: 0,
             bright_directions: shared.bright_direction_count() as u32,
+            rest_block,
+            _pad: [0; 3],
         };
 
         // Into this frame's set of buffers; the other set holds the previous frame's texels.
@@ -587,17 +585,8 @@ impl GpuParticleFilter {
         self.in_flight.push(index, in_flight);
 
         // This frame becomes the previous one.
-        match &mut self.previous_env {
-            Some(prev) if (prev.width(), prev.height()) == (w, h) => {
-                prev.texels_mut()
-                    .par_chunks_mut(1 << 14)
-                    .zip(env.texels().par_chunks(1 << 14))
-                    .for_each(|(to, from)| to.copy_from_slice(from));
-                prev.number = env.number;
-                prev.time = env.time;
-            }
-            _ => self.previous_env = Some(env.clone()),
-        }
+        // A clone shares the frame's texels: no copy.
+        self.previous_env = Some(env.clone());
         self.last_position = Some(input.position);
         Ok(())
     }

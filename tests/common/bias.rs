@@ -219,3 +219,234 @@ pub fn switching(name: &str, before: f32, after: f32) -> Vec<EnvFrame> {
         })
         .collect()
 }
+
+/// The per-bin bias harness of `tests/pf_bin_bias.rs`: the bias a bin of shading points may
+/// show, relative ([`check_bin_bias`]).
+pub const BIN_LIMIT: f64 = 0.005;
+/// The bias each bin's check must see: a true bias of this size exceeds [`BIN_LIMIT`] with
+/// probability at least [`BIN_POWER`].
+pub const BIN_DETECT: f64 = 0.01;
+/// The power each bin's check asserts it has against a bias of [`BIN_DETECT`].
+pub const BIN_POWER: f64 = 0.95;
+/// The least share of the image's light a bin must hold to be checked.
+pub const BIN_MIN_LIGHT: f64 = 0.05;
+
+/// A checked frame's bins and its reference parts' luminance sums per bin.
+type BinnedReference = (Vec<Option<dynibl::metrics::ShadowBin>>, Vec<[f64; 3]>);
+
+/// One bin's measurement.
+#[derive(Clone, Copy, Debug)]
+pub struct BinBias {
+    pub particles: u32,
+    pub frame: u32,
+    pub bin: dynibl::metrics::ShadowBin,
+    pub share: f64,
+    pub bias: f64,
+    pub se: f64,
+    pub checked: bool,
+}
+
+/// Checks `method`'s relative bias per bin of shading points by shadowing
+/// ([`dynibl::metrics::ShadowBin`]: umbra, penumbra, open, from the reference's visibility
+/// fraction) at each particle count of `particles` (`8 N` candidates), at frames `checks`
+/// of `frames`, over `seeds` seeds on the built-in sphere-plane scene at `size`².
+///
+/// The reference is per-frame MIS on Sobol' nets at [`REFERENCE_SPP`] × 4 samples per point in
+/// 16 independent parts (its own standard error known); the bins come from a 17th part and its
+/// unshadowed twin, so that their noise is not the reference's. A bin holding at least
+/// [`BIN_MIN_LIGHT`] of the light fails when `|b| > BIN_LIMIT`, with no allowance for its
+/// standard error; the harness first asserts that each such check has the power to see a true
+/// bias of [`BIN_DETECT`]: `Φ((BIN_DETECT − BIN_LIMIT) / se) ≥ BIN_POWER`, i.e. `se ≤ 0.30%`.
+pub fn check_bin_bias(
+    label: &str,
+    frames: &[EnvFrame],
+    checks: &[u32],
+    method: Method,
+    particles: &[u32],
+    seeds: u32,
+    size: u32,
+) -> Vec<BinBias> {
+    use dynibl::metrics::{ShadowBin, shadow_bins};
+    use dynibl::scene::Bvh;
+    use dynibl::scene::mesh::TriangleMesh;
+    let scene = Scene::load(
+        "builtin:sphere-plane",
+        &LoadOptions {
+            size: Some((size, size)),
+            ..Default::default()
+        },
+    )
+    .expect("built-in scene");
+    let points = ShadingPoints::build(&scene, 1);
+    let mask: Vec<bool> = points
+        .points()
+        .iter()
+        .map(|p| matches!(p, ShadingPoint::Surface(_)))
+        .collect();
+    let dists: Vec<EnvDistribution> = frames.iter().map(distribution).collect();
+    let open = Bvh::new(TriangleMesh::new());
+    let parts = 16u32;
+    let reference_spp = 4 * REFERENCE_SPP;
+    let sobol = |seed: u32| {
+        estimator::estimator(
+            Method::Mis,
+            EstimatorConfig {
+                spp: reference_spp / parts,
+                seed,
+                sampler: dynibl::estimator::LightSampler::Sobol,
+                ..EstimatorConfig::default()
+            },
+        )
+    };
+    let bin_sums = |image: &[Vec3], bins: &[Option<ShadowBin>]| {
+        let mut s = [0.0f64; 3];
+        for (v, b) in image.iter().zip(bins) {
+            if let Some(b) = b {
+                s[b.index()] += luminance(*v) as f64;
+            }
+        }
+        s
+    };
+    // Per checked frame: the bins, and the reference parts' sums per bin.
+    let references: Vec<BinnedReference> = checks
+        .iter()
+        .map(|&t| {
+            let env = &frames[t as usize];
+            let dist = EnvDistribution::with_options(
+                env,
+                EnvDistributionOptions {
+                    sampler: SamplerKind::BinarySearch,
+                    compensated: false,
+                    cosine: false,
+                },
+            );
+            let frame_input = input(env, &dist, t);
+            let binning = sobol(0xb1_0000 + t);
+            let unshadowed = sobol(0xb1_0000 + t);
+            let (shadowed, open_image) = rayon::join(
+                || {
+                    let mut e = binning;
+                    e.render(&points, scene.bvh(), &frame_input).0.pixels
+                },
+                || {
+                    let mut e = unshadowed;
+                    e.render(&points, &open, &frame_input).0.pixels
+                },
+            );
+            let bins = shadow_bins(&shadowed, &open_image, &mask);
+            let sums: Vec<[f64; 3]> = (0..parts)
+                .into_par_iter()
+                .map(|k| {
+                    let mut e = sobol(0xfeed_0000 + 64 * t + k);
+                    bin_sums(
+                        &e.render(&points, scene.bvh(), &frame_input).0.pixels,
+                        &bins,
+                    )
+                })
+                .collect();
+            (bins, sums)
+        })
+        .collect();
+    let last = *checks.iter().max().expect("a checked frame") as usize;
+    let mean_se = |xs: &[f64]| {
+        let n = xs.len() as f64;
+        let m = xs.iter().sum::<f64>() / n;
+        let v = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+        (m, (v / n).sqrt())
+    };
+    let normal = Normal::new(0.0, 1.0).unwrap();
+    let mut out = Vec::new();
+    let mut failures = Vec::new();
+    for &n in particles {
+        let per_seed: Vec<Vec<[f64; 3]>> = (0..seeds)
+            .into_par_iter()
+            .map(|s| {
+                let mut e = estimator::estimator(
+                    method,
+                    EstimatorConfig {
+                        spp: n,
+                        candidates: 8 * n,
+                        seed: 9000 + s,
+                        ..EstimatorConfig::default()
+                    },
+                );
+                let mut images = Vec::new();
+                for (t, (env, dist)) in frames[..=last].iter().zip(&dists).enumerate() {
+                    images.extend(e.submit(&points, scene.bvh(), &input(env, dist, t as u32)));
+                }
+                images.extend(e.drain(&points, scene.bvh()));
+                assert_eq!(images.len(), last + 1, "{label}: one image per frame");
+                checks
+                    .iter()
+                    .zip(&references)
+                    .map(|(&t, (bins, _))| bin_sums(&images[t as usize].0.pixels, bins))
+                    .collect()
+            })
+            .collect();
+        for (c, &t) in checks.iter().enumerate() {
+            let ref_sums = &references[c].1;
+            let light: f64 = (0..3)
+                .map(|b| mean_se(&ref_sums.iter().map(|s| s[b]).collect::<Vec<_>>()).0)
+                .sum();
+            for bin in ShadowBin::ALL {
+                let b = bin.index();
+                let est: Vec<f64> = per_seed.iter().map(|s| s[c][b]).collect();
+                let rf: Vec<f64> = ref_sums.iter().map(|s| s[b]).collect();
+                let (m_ref, se_ref) = mean_se(&rf);
+                if m_ref <= 0.0 {
+                    continue;
+                }
+                let (m_est, se_est) = mean_se(&est);
+                let bias = m_est / m_ref - 1.0;
+                let se =
+                    ((se_est / m_ref).powi(2) + (se_ref * m_est / (m_ref * m_ref)).powi(2)).sqrt();
+                let share = m_ref / light;
+                let checked = share >= BIN_MIN_LIGHT;
+                let power = normal.cdf((BIN_DETECT - BIN_LIMIT) / se);
+                eprintln!(
+                    "{label}: N {n:>2} frame {t:>2} {:<8} light {:>5.1}%  bias {:+.3}% ± {:.3}% \
+                     (estimate {:.3}%, reference {:.3}%){}",
+                    bin.name(),
+                    100.0 * share,
+                    100.0 * bias,
+                    100.0 * se,
+                    100.0 * se_est / m_ref,
+                    100.0 * se_ref / m_ref,
+                    if checked {
+                        format!("  power vs 1%: {:.3}", power)
+                    } else {
+                        "  (not checked)".to_string()
+                    }
+                );
+                if checked {
+                    if power < BIN_POWER {
+                        failures.push(format!(
+                            "N {n} frame {t} {}: se {:.3}% cannot see a 1% bias",
+                            bin.name(),
+                            100.0 * se
+                        ));
+                    }
+                    if bias.abs() > BIN_LIMIT {
+                        failures.push(format!(
+                            "N {n} frame {t} {}: {:+.3}% ± {:.3}%",
+                            bin.name(),
+                            100.0 * bias,
+                            100.0 * se
+                        ));
+                    }
+                }
+                out.push(BinBias {
+                    particles: n,
+                    frame: t,
+                    bin,
+                    share,
+                    bias,
+                    se,
+                    checked,
+                });
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{label}: {failures:?}");
+    out
+}

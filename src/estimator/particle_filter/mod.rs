@@ -730,9 +730,8 @@ impl FrameTables {
             previous_env.is_some_and(|prev| (prev.width(), prev.height()) == texels.size());
         // The normaliser's carried residual, weighted down as the map changes.
         let normaliser = &options.normaliser;
-        let carry = previous_env.and_then(|prev| {
-            Carry::between(shared, input.env, previous_shared, prev, normaliser.memory)
-        });
+        let carry = previous_env
+            .and_then(|prev| Carry::between(shared, previous_shared, prev, normaliser.memory));
         FramePlan {
             shared,
             split,
@@ -746,21 +745,10 @@ impl FrameTables {
         }
     }
 
-    /// Keeps a copy of `env`, the frame just rendered, as the next frame's previous map
-    /// (reusing the last copy's buffer when the sizes agree).
+    /// Keeps `env`, the frame just rendered, as the next frame's previous map: a clone that
+    /// shares its texels (no copy, whatever the map's size).
     pub fn commit(&mut self, env: &EnvFrame) {
-        match &mut self.previous_env {
-            Some(prev) if (prev.width(), prev.height()) == (env.width(), env.height()) => {
-                // In parallel: a 1024×512 frame is 6 MB, a serial millisecond per frame.
-                prev.texels_mut()
-                    .par_chunks_mut(1 << 14)
-                    .zip(env.texels().par_chunks(1 << 14))
-                    .for_each(|(to, from)| to.copy_from_slice(from));
-                prev.number = env.number;
-                prev.time = env.time;
-            }
-            _ => self.previous_env = Some(env.clone()),
-        }
+        self.previous_env = Some(env.clone());
     }
 }
 

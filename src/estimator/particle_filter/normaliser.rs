@@ -22,7 +22,9 @@
 //!     across it, where a lattice would resolve a sun only to about one point in `K_e`;
 //!   * the rest of the map by `K = K_e + K_u` directions: `K_e` from the distribution `p'_e` of
 //!     the map without its bright texels (texel probability ∝ `lum(L) Ω`, a direction uniform in
-//!     solid angle inside its texel), and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
+//!     solid angle inside its texel; on maps over [`REST_MAX_WIDTH`] texels across, over blocks
+//!     of `b × b` texels, [`rest_block`], so that a 4K map's tables cost what a 1K map's do,
+//!     while the radiance is still looked up per texel), and `K_u` uniform on the sphere (`p_u = 1/4π`), each a
 //!     randomly shifted rank-1 lattice (stratified in the sampler's `[0,1)²`), combined by the
 //!     balance heuristic, `w_j = L'(ω_j) / (K_e p'_e(ω_j) + K_u p_u)` with `L'` the radiance
 //!     without the bright texels.
@@ -213,7 +215,17 @@ pub struct SharedDirections {
     /// The luminance mass of each cell of [`CELL`]² texels (row-major): where to look for bright
     /// texels.
     cell_mass: Vec<f32>,
-    /// The distribution of the map without its bright texels, texel probability ∝ `lum(L) Ω`.
+    /// The side in texels of the blocks the rest distribution is built over
+    /// ([`rest_block`]): 1 up to [`REST_MAX_WIDTH`] texels across, so that a 4K map costs
+    /// about what a 1K one does.
+    block: u32,
+    /// The luminance mass `Σ lum(L) Ω` of the rest of the map (bright texels left out) in each
+    /// block, row-major over the `W/b × H/b` blocks.
+    block_mass: Vec<f32>,
+    /// The rest distribution's density in solid angle in each block, row-major.
+    rest_density: Vec<f32>,
+    /// The distribution of the map without its bright texels over the blocks, block
+    /// probability ∝ their `lum(L) Ω` (a direction uniform in solid angle inside its block).
     rest: Option<Distribution2D>,
     /// The same distribution as alias tables, for O(1) independent draws, when the frame's
     /// own distribution samples by alias tables (the lattice always inverts `rest`'s CDFs).
@@ -235,6 +247,25 @@ pub struct SharedDirections {
 
 /// The side of the cells, in texels, over which the bright texels are searched.
 const CELL: u32 = 4;
+const _: () = assert!(CELL.is_power_of_two());
+
+/// The widest grid the rest distribution is built over: wider maps are summarised by blocks.
+pub const REST_MAX_WIDTH: u32 = 1024;
+
+/// The side `b` of the blocks of a `w × h` map's rest distribution: the least power of two
+/// with `w / b ≤` [`REST_MAX_WIDTH`], halved until it divides both sides (1 for maps up to
+/// 1024 texels across, 4 for 4096×2048 and 3840×1920, 8 for 8192×4096). A block of `b × b`
+/// texels spans whole rows of the map, so the blocks are the texels of a `w/b × h/b` map.
+pub fn rest_block(w: u32, h: u32) -> u32 {
+    let mut b = 1u32;
+    while w / b > REST_MAX_WIDTH && b < 1 << 16 {
+        b *= 2;
+    }
+    while b > 1 && !(w.is_multiple_of(b) && h.is_multiple_of(b)) {
+        b /= 2;
+    }
+    b
+}
 
 /// Directions and their weights, structure-of-arrays.
 #[derive(Clone, Debug, Default)]
@@ -300,28 +331,45 @@ impl SharedDirections {
         let mass = |c: Vec3, omega: f32| crate::frame::luminance(c).max(0.0) * omega;
         let in_texel = |i: u32, j: u32, frac: Vec2| in_texel(i, j, frac, w, h);
 
-        // One pass: the cells' masses and the total; then the bright texels, found among the
-        // cells heavy enough to hold one, taken out of their cells.
+        // The rest distribution's blocks (texels of a `w/b × h/b` map).
+        let b = rest_block(w, h);
+        let (bw, bh) = (w / b, h / b);
+        // One pass: the cells' and the blocks' masses and the total (bands of whole cells and
+        // whole blocks); then the bright texels, found among the cells heavy enough to hold
+        // one, taken out of their cells and blocks.
+        let band_rows = CELL.max(b);
         self.cell_mass.clear();
         self.cell_mass.resize((cw * ch) as usize, 0.0);
+        self.block_mass.clear();
+        self.block_mass.resize((bw * bh) as usize, 0.0);
         let total: f64 = self
             .cell_mass
-            .par_chunks_mut(cw as usize)
+            .par_chunks_mut((cw * (band_rows / CELL)) as usize)
+            .zip(
+                self.block_mass
+                    .par_chunks_mut((bw * (band_rows / b)) as usize),
+            )
             .enumerate()
-            .map(|(cj, cells)| {
-                let mut band = 0.0f64;
-                for j in (cj as u32 * CELL)..((cj as u32 + 1) * CELL).min(h) {
+            .map(|(band, (cells, blocks))| {
+                let mut sum = 0.0f64;
+                let first = band as u32 * band_rows;
+                for j in first..(first + band_rows).min(h) {
                     let omega = texel_solid_angle(j);
                     let row = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
+                    let cell_row = &mut cells[(((j - first) / CELL) * cw) as usize..];
+                    let block_row = &mut blocks[(((j - first) / b) * bw) as usize..];
                     let mut row_total = 0.0f64;
+                    // Both sides are powers of two: shifts, not divisions, per texel.
+                    let (cell_shift, block_shift) = (CELL.trailing_zeros(), b.trailing_zeros());
                     for (i, &c) in row.iter().enumerate() {
                         let m = mass(c, omega);
-                        cells[i / CELL as usize] += m;
+                        cell_row[i >> cell_shift] += m;
+                        block_row[i >> block_shift] += m;
                         row_total += m as f64;
                     }
-                    band += row_total;
+                    sum += row_total;
                 }
-                band
+                sum
             })
             .collect::<Vec<f64>>()
             .iter()
@@ -358,6 +406,7 @@ impl SharedDirections {
         }
         self.width = w;
         self.height = h;
+        self.block = b;
         let bright_mass: f64 = self.bright.iter().map(|&(_, m)| m as f64).sum();
         self.bright_cumulative.clear();
         let mut running = 0.0f32;
@@ -378,48 +427,70 @@ impl SharedDirections {
         for &(t, _) in &self.bright {
             self.mask[(t / 64) as usize] |= 1 << (t % 64);
         }
+        // The blocks that hold a bright texel: their rest mass summed again without them (a
+        // sun's mass taken off a block's sum would leave its rounding error behind).
+        let mut last_block = None;
+        for &(t, _) in &self.bright {
+            let (bi, bj) = ((t % w) / b, (t / w) / b);
+            let block = (bj * bw + bi) as usize;
+            if last_block == Some(block) {
+                continue;
+            }
+            last_block = Some(block);
+            let mut m = 0.0f32;
+            for j in bj * b..(bj + 1) * b {
+                let omega = texel_solid_angle(j);
+                for i in bi * b..(bi + 1) * b {
+                    if !self.is_bright(j * w + i) {
+                        m += mass(env.texel(i, j), omega);
+                    }
+                }
+            }
+            self.block_mass[block] = m;
+        }
         self.pdf_scale.clear();
         self.pdf_scale
             .extend((0..h).map(|j| 1.0 / ((w * h) as f32 * texel_solid_angle(j))));
-        // The rest of the map, texel weights lum(L) Ω with the bright texels zeroed.
-        let bright = &self.bright;
+        // The rest of the map over the blocks, block weights their lum(L) Ω.
+        let block_mass = &self.block_mass;
         let fill = |j: u32, row: &mut [f32]| {
-            let omega = texel_solid_angle(j);
-            let texels = &env.texels()[(j * w) as usize..((j + 1) * w) as usize];
-            for (f, &c) in row.iter_mut().zip(texels) {
-                *f = mass(c, omega);
-            }
-            let first = bright.partition_point(|&(t, _)| t < j * w);
-            for &(t, _) in bright[first..]
-                .iter()
-                .take_while(|&&(t, _)| t < (j + 1) * w)
-            {
-                row[(t - j * w) as usize] = 0.0;
-            }
+            row.copy_from_slice(&block_mass[(j * bw) as usize..((j + 1) * bw) as usize]);
         };
         match &mut self.rest {
-            Some(d) => d.rebuild_from_row_fn(w, h, fill),
-            None => self.rest = Some(Distribution2D::from_row_fn(w, h, fill)),
+            Some(d) => d.rebuild_from_row_fn(bw, bh, fill),
+            None => self.rest = Some(Distribution2D::from_row_fn(bw, bh, fill)),
         }
         match (sampler, &mut self.rest_alias) {
-            (SamplerKind::Alias, Some(a)) => a.rebuild_from_row_fn(w, h, fill),
+            (SamplerKind::Alias, Some(a)) => a.rebuild_from_row_fn(bw, bh, fill),
             (SamplerKind::Alias, None) => {
-                self.rest_alias = Some(AliasTable2D::from_row_fn(w, h, fill));
+                self.rest_alias = Some(AliasTable2D::from_row_fn(bw, bh, fill));
             }
             (SamplerKind::BinarySearch, _) => self.rest_alias = None,
         }
         let rest = self.rest.as_ref().expect("built above");
         let rest_empty = rest.integral().is_nan() || rest.integral() <= 0.0;
         self.rest_empty = rest_empty;
-        let texel_count = (w * h) as f32;
-        // p'_e of a direction in texel (i, j): the texel's probability over its solid angle.
-        let pdf_rest = |i: u32, j: u32| {
-            if rest_empty {
-                return 0.0;
-            }
-            let uv = Vec2::new((i as f32 + 0.5) / w as f32, (j as f32 + 0.5) / h as f32);
-            rest.pdf(uv) / texel_count / texel_solid_angle(j)
-        };
+        // p'_e in solid angle per block: the block's probability over its solid angle
+        // `Ω_block = Ω_row(j; h/b) / (w/b)`.
+        self.rest_density.clear();
+        self.rest_density.resize((bw * bh) as usize, 0.0);
+        if !rest_empty {
+            let block_count = (bw * bh) as f32;
+            self.rest_density
+                .par_chunks_mut(bw as usize)
+                .enumerate()
+                .for_each(|(j, row)| {
+                    let j = j as u32;
+                    let scale = 1.0 / (block_count * (latlong::row_solid_angle(j, bh) / bw as f32));
+                    for (i, d) in row.iter_mut().enumerate() {
+                        *d = rest.cell_pdf(i as u32, j) * scale;
+                    }
+                });
+        }
+        let rest_density = &self.rest_density;
+        // p'_e of a direction in texel (i, j): its block's density.
+        let pdf_rest = |i: u32, j: u32| rest_density[((j / b) * bw + i / b) as usize];
+        let bright = &self.bright;
         let rest_radiance = |i: u32, j: u32| {
             if contains_texel(bright, j * w + i) {
                 Vec3::ZERO
@@ -492,7 +563,7 @@ impl SharedDirections {
             // The texel from the lattice point (rows from u.y, its regular coordinate), the
             // direction uniform in solid angle inside it.
             let t = rest.sample(lattice(n, ke, shift_e));
-            push_rest(in_texel(t.texel.0, t.texel.1, t.frac));
+            push_rest(self::in_texel(t.texel.0, t.texel.1, t.frac, bw, bh));
         }
         for n in 0..ku {
             let u = lattice(n, ku, shift_u);
@@ -504,48 +575,31 @@ impl SharedDirections {
     }
 
     /// How much the rest of the map (without the bright texels) changed since the last
-    /// frame: `Σ |lum L'_t − lum L'_{t−1}| Ω / max(Σ lum L'_t Ω, Σ lum L'_{t−1} Ω)` over the
-    /// texels, with `self` built from `env` and `previous` from `previous_env` (of the same
-    /// size; 1 otherwise). A function of the two maps alone, so that a weight chosen from it
-    /// keeps an estimate unbiased.
-    pub fn rest_change(
-        &self,
-        env: &EnvFrame,
-        previous: &SharedDirections,
-        previous_env: &EnvFrame,
-    ) -> f32 {
-        let (w, h) = (env.width(), env.height());
-        if (previous_env.width(), previous_env.height()) != (w, h)
-            || previous.size() != (w, h)
-            || self.size() != (w, h)
+    /// frame: `Σ |m_t − m_{t−1}| / max(Σ m_t, Σ m_{t−1})` over the rest distribution's blocks,
+    /// `m` a block's luminance mass `Σ lum(L') Ω` without the bright texels, with `previous`
+    /// built from the last frame's map (1 when the sizes differ). A function of the two maps
+    /// alone, so that a weight chosen from it keeps an estimate unbiased; at 1 texel a block,
+    /// the texels' L1 change.
+    pub fn rest_change(&self, previous: &SharedDirections) -> f32 {
+        if previous.size() != self.size()
+            || previous.block != self.block
+            || previous.block_mass.len() != self.block_mass.len()
         {
             return 1.0;
         }
-        let (change, now, before) = (0..h)
-            .into_par_iter()
-            .map(|j| {
-                let omega = latlong::row_solid_angle(j, h) as f64 / w as f64;
-                let start = (j * w) as usize;
-                let a = &env.texels()[start..start + w as usize];
-                let b = &previous_env.texels()[start..start + w as usize];
+        let (change, now, before) = self
+            .block_mass
+            .par_chunks(1 << 12)
+            .zip(previous.block_mass.par_chunks(1 << 12))
+            .map(|(a, b)| {
                 let (mut d, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
-                for (i, (&ca, &cb)) in a.iter().zip(b).enumerate() {
-                    let t = j * w + i as u32;
-                    let la = if self.is_bright(t) {
-                        0.0
-                    } else {
-                        crate::frame::luminance(ca).max(0.0) as f64
-                    };
-                    let lb = if previous.is_bright(t) {
-                        0.0
-                    } else {
-                        crate::frame::luminance(cb).max(0.0) as f64
-                    };
-                    d += (la - lb).abs();
-                    sa += la;
-                    sb += lb;
+                for (&ma, &mb) in a.iter().zip(b) {
+                    let (ma, mb) = (ma as f64, mb as f64);
+                    d += (ma - mb).abs();
+                    sa += ma;
+                    sb += mb;
                 }
-                (d * omega, sa * omega, sb * omega)
+                (d, sa, sb)
             })
             .reduce(|| (0.0, 0.0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1, x.2 + y.2));
         let mass = now.max(before);
@@ -556,6 +610,17 @@ impl SharedDirections {
         } else {
             1.0
         }
+    }
+
+    /// The side in texels of the blocks the rest distribution is built over ([`rest_block`]).
+    pub fn rest_block(&self) -> u32 {
+        self.block
+    }
+
+    /// The rest distribution's density in solid angle per block (row-major over the
+    /// `W/b × H/b` blocks; 0 where the rest carries no light).
+    pub fn rest_densities(&self) -> &[f32] {
+        &self.rest_density
     }
 
     /// Every shared direction with its weight `w_j,c`, the bright texels' first (one each), in
@@ -637,18 +702,16 @@ impl SharedDirections {
     }
 
     /// The density in solid angle of the rest distribution `p'_e` (the map without its bright
-    /// texels, texel probability ∝ `lum(L) Ω`, uniform in solid angle inside a texel) at a
+    /// texels, block probability ∝ `lum(L) Ω`, uniform in solid angle inside a block) at a
     /// direction in linear texel `t`; 0 on a bright texel or where the rest carries no light.
     #[inline]
     pub fn rest_pdf(&self, t: u32) -> f32 {
-        let Some(rest) = &self.rest else {
-            return 0.0;
-        };
-        if self.rest_empty || self.is_bright(t) {
+        if self.rest.is_none() || self.rest_empty || self.is_bright(t) {
             return 0.0;
         }
         let (i, j) = (t % self.width, t / self.width);
-        rest.cell_pdf(i, j) * self.pdf_scale[j as usize]
+        let b = self.block;
+        self.rest_density[((j / b) * (self.width / b) + i / b) as usize]
     }
 
     /// A direction from `p'_e` for `u ∈ [0,1)²`, with its linear texel and density in solid
@@ -665,7 +728,7 @@ impl SharedDirections {
         };
         let (i, j) = s.texel;
         let (w, h) = (self.width, self.height);
-        let d = in_texel(i, j, s.frac, w, h);
+        let d = in_texel(i, j, s.frac, w / self.block, h / self.block);
         // The texel the direction maps back to (rounding can move a direction on a texel's
         // edge into its neighbour; the density is that texel's, so the pair stays consistent).
         let (ti, tj) = latlong::direction_to_texel(d, w, h);
@@ -891,7 +954,6 @@ impl<'a> Carry<'a> {
     /// [`RESIDUAL_CHANGE_SCALE`]). `None` when that weight is 0 or the sizes differ.
     pub fn between(
         shared: &SharedDirections,
-        env: &EnvFrame,
         previous: &'a SharedDirections,
         previous_env: &'a EnvFrame,
         memory: f32,
@@ -899,7 +961,7 @@ impl<'a> Carry<'a> {
         if memory.is_nan() || memory <= 0.0 {
             return None;
         }
-        let change = shared.rest_change(env, previous, previous_env);
+        let change = shared.rest_change(previous);
         let alpha = memory.min(NormaliserOptions::MAX_MEMORY)
             * (1.0 - change / RESIDUAL_CHANGE_SCALE).max(0.0);
         (alpha > 0.0).then(|| Carry {
@@ -1056,5 +1118,29 @@ impl FrameNormaliser<'_> {
             _ => now,
         };
         (bright, rest)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rest_block;
+
+    #[test]
+    fn rest_blocks_keep_the_rest_distribution_at_most_1024_across() {
+        for (w, h, b) in [
+            (1024, 512, 1),
+            (512, 256, 1),
+            (2048, 1024, 2),
+            (4096, 2048, 4),
+            (3840, 1920, 4),
+            (8192, 4096, 8),
+            // Sides the power of two does not divide: the largest one that does.
+            (4098, 2049, 1),
+            (4100, 2050, 2),
+            (1025, 512, 1),
+        ] {
+            assert_eq!(rest_block(w, h), b, "{w}x{h}");
+            assert!(w.is_multiple_of(b) && h.is_multiple_of(b));
+        }
     }
 }
