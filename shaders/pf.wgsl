@@ -83,6 +83,12 @@ struct PfParams {
     bright_directions: u32,
     // The side in texels of the rest distribution's blocks (the texels of a W/b × H/b map).
     rest_block: u32,
+    // 1: births are drawn also from where the map gained light (`normaliser::Appearing`), by
+    // the CDFs at these offsets in `tables` (over the rest's blocks) and its density per block.
+    appearing: u32,
+    appearing_marginal: u32,
+    appearing_conditional: u32,
+    appearing_density: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
@@ -585,6 +591,31 @@ fn draw_bright(s: Surface, with_brdf_pdf: bool, rng: ptr<function, SampleRng>) -
     return drawn_at(s, b.direction, b.texel, texel_pdf(b.texel, b.direction), with_brdf_pdf);
 }
 
+// `Appearing::pdf`: the density of the texel's block.
+fn appearing_pdf(t: u32) -> f32 {
+    if params.appearing == 0u {
+        return 0.0;
+    }
+    let w = env.env_width;
+    let b = params.rest_block;
+    return env_tables[params.appearing_density + ((t / w) / b) * (w / b) + (t % w) / b];
+}
+
+// `FrameContext::draw_appearing`: a direction from where the map gained light.
+fn draw_appearing(s: Surface, with_brdf_pdf: bool, rng: ptr<function, SampleRng>) -> Drawn {
+    let u = next_vec2(rng);
+    if params.appearing == 0u {
+        return no_draw();
+    }
+    let w = env.env_width / params.rest_block;
+    let h = env.env_height / params.rest_block;
+    let row = sample_cdf(params.appearing_marginal, h, u.y);
+    let col = sample_cdf(params.appearing_conditional + row.index * (w + 1u), w, u.x);
+    let d = in_texel_of(col.index, row.index, vec2<f32>(col.frac, row.frac), w, h);
+    let t = texel_index(d);
+    return drawn_at(s, d, t, texel_pdf(t, d), with_brdf_pdf);
+}
+
 fn particle_from(wi: vec3<f32>, f: vec3<f32>, radiance: vec3<f32>, texel: u32) -> Particle {
     let unshadowed = f * radiance;
     return Particle(wi, 0.0, f, luminance(unshadowed), unshadowed, with_visibility(texel, VIS_UNKNOWN));
@@ -1001,15 +1032,24 @@ fn advance(s: Surface, base: u32, n: u32, state: ptr<function, PointState>, grow
     if params.split == 0u && params.compensated != 0u {
         fresh_env = (others + 1u) / 2u;
     }
-    let own = vec3<f32>(f32(fresh_env), f32(others - fresh_env), f32(fresh_bright));
+    // As many more from where the map gained light as from the environment, at least one, at
+    // most min(2N, MAX_N) births in all.
+    var fresh_appearing = 0u;
+    if params.appearing != 0u && fresh > 0u {
+        let room = min(2u * n, MAX_N) - min(fresh, min(2u * n, MAX_N));
+        fresh_appearing = min(max((fresh_env + 1u) / 2u, 1u), room);
+    }
+    let own = vec4<f32>(f32(fresh_env), f32(others - fresh_env), f32(fresh_bright), f32(fresh_appearing));
     var birth_count = 0u;
     var birth_total = 0.0;
-    for (var j = 0u; j < fresh; j++) {
+    for (var j = 0u; j < fresh + fresh_appearing; j++) {
         var rng = sample_rng(params.seed, params.position, s.index, SAMPLE_FRESH + j);
         out.samples++;
         var d: Drawn;
         if j < fresh_bright {
             d = draw_bright(s, own.y > 0.0, &rng);
+        } else if j >= fresh {
+            d = draw_appearing(s, own.y > 0.0, &rng);
         } else {
             let from_env = j < fresh_bright + fresh_env;
             d = draw(s, from_env, own.y > 0.0, &rng);
@@ -1026,7 +1066,8 @@ fn advance(s: Surface, base: u32, n: u32, state: ptr<function, PointState>, grow
         if own.z > 0.0 {
             pdf_bright = bright_pdf(d.texel);
         }
-        let denom_own = own.x * d.pdf_env + own.y * d.pdf_brdf + own.z * pdf_bright;
+        let denom_own = own.x * d.pdf_env + own.y * d.pdf_brdf + own.z * pdf_bright
+            + own.w * appearing_pdf(d.texel);
         if !(denom_own > 0.0) {
             continue;
         }

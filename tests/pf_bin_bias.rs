@@ -4,17 +4,16 @@
 //! the checked bins' standard errors are 0.05–0.25%, so a true 1% bias fails with
 //! probability ≥ 0.976 against the 0.5% limit).
 //!
-//! These are measurements that are not yet met, run with `cargo test --release --test
-//! pf_bin_bias -- --ignored --nocapture`, not part of the suite:
-//! * as `lights`' first area light switches on (frame 19), the penumbra bin reads +0.90%,
-//!   +1.18% and +0.53% (± 0.13, 0.09, 0.07%) at 2, 4 and 16 particles in frames 19 and 20, back
-//!   within 0.5% at frame 21: births weighted by a noisy appearing mass `D_t` in a
-//!   self-normalised mixture under-represent the new light's blocked part;
-//! * the switching real HDRIs pass, but at 2 particles their penumbra bins read −0.25% to
-//!   −0.44% with standard errors of 0.14–0.25%: within the limit, but close enough to it that
-//!   a strict `|b| ≤ 0.5%` check at this power fails often by chance. A check both powerful and
-//!   stable (`|b| > 0.5% + z σ` with `z` over the family and `σ ≤ 0.1%`) needs about 5× these
-//!   seeds × pixels.
+//! Measured (64 seeds × 48², the checked bins' standard errors 0.06–0.25%):
+//! * as `lights`' first area light switches on (frame 19), the penumbra bin reads +0.10%,
+//!   +0.22% and +0.19% at 2, 4 and 16 particles (frames 19–21: at most +0.22 ± 0.08%). Before
+//!   the births drew from where the map gained light (`normaliser::Appearing`) it read +0.90%,
+//!   +1.18% and +0.53% in frames 19 and 20: a noisy share of the appearing mass in the
+//!   self-normalised mixture of particles and births under-represented the new light's shadow;
+//! * on the switching real HDRIs, the penumbra bins at 2–4 particles read −0.25% to −0.44%
+//!   (± 0.12–0.25%): a small negative bias at low particle counts, within the limit. The
+//!   seeds are fixed, so a run is deterministic; a change to the filter's random numbers can
+//!   move these bins by about their standard error, and at 2 particles that can cross 0.5%.
 
 mod common;
 
@@ -40,14 +39,12 @@ fn check(label: &str, frames: &[dynibl::frame::EnvFrame], checks: &[u32]) {
 }
 
 #[test]
-#[ignore = "a measurement of a known bias (module documentation); run with --ignored"]
 fn pf_per_bin_bias_as_the_sun_switches_on() {
     let frames = switching("sunset.exr", 0.01, 1.0);
     check("sunset, sun on at 15", &frames, &[15, 16, 17]);
 }
 
 #[test]
-#[ignore = "a measurement of a known bias (module documentation); run with --ignored"]
 fn pf_per_bin_bias_as_the_area_lights_switch() {
     let sky = dynibl::evaluation::named_sky("lights").expect("a named sequence");
     let source = SyntheticSource::new(SyntheticConfig {
@@ -79,7 +76,6 @@ fn pf_per_bin_bias_as_the_area_lights_switch() {
 }
 
 #[test]
-#[ignore = "a measurement of a known bias (module documentation); run with --ignored"]
 fn pf_per_bin_bias_as_the_bright_texels_come_apart() {
     // city.exr's sun dimmed to 1% is below the filter's share for taking bright texels apart,
     // restored at frame 15 it is above: the particles' target changes with the light.
@@ -88,7 +84,6 @@ fn pf_per_bin_bias_as_the_bright_texels_come_apart() {
 }
 
 #[test]
-#[ignore = "a measurement of a known bias (module documentation); run with --ignored"]
 fn pf_per_bin_bias_as_the_sun_switches_off() {
     let frames = switching("city.exr", 1.0, 0.01);
     check("city, sun off at 15", &frames, &[15, 16, 17]);

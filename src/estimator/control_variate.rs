@@ -132,7 +132,7 @@ impl Estimator for ControlVariate {
         }
         let plan = self
             .tables
-            .advance(input, self.config.seed, &self.options, fresh);
+            .advance(input, self.config.seed, &self.options, fresh, false);
         let frame = PointContext {
             combination: self.combination,
             config: &self.config,

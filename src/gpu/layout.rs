@@ -494,16 +494,26 @@ pub struct PfParams {
     /// The side in texels of the rest distribution's blocks
     /// ([`crate::estimator::particle_filter::normaliser::rest_block`]).
     pub rest_block: u32,
+    /// 1: births are drawn also from where the map gained light
+    /// ([`crate::estimator::particle_filter::normaliser::Appearing`]).
+    pub appearing: u32,
+    /// Offset in `tables` of that distribution's marginal CDF (over the rest's block rows).
+    pub appearing_marginal: u32,
+    /// Offset in `tables` of its conditional CDFs (one per block row).
+    pub appearing_conditional: u32,
+    /// Offset in `tables` of its density in solid angle per block.
+    pub appearing_density: u32,
     /// Padding to WGSL's 16-byte struct alignment.
     pub _pad: [u32; 3],
 }
-const _: () = assert!(size_of::<PfParams>() == 224);
+const _: () = assert!(size_of::<PfParams>() == 240);
 const _: () = assert!(offset_of!(PfParams, point_count) == 48);
 const _: () = assert!(offset_of!(PfParams, carry) == 156);
 const _: () = assert!(offset_of!(PfParams, move_fraction) == 160);
 const _: () = assert!(offset_of!(PfParams, bright_mass) == 192);
 const _: () = assert!(offset_of!(PfParams, bright_directions) == 204);
 const _: () = assert!(offset_of!(PfParams, rest_block) == 208);
+const _: () = assert!(offset_of!(PfParams, appearing_density) == 224);
 
 /// [`GpuParticle::texel_visibility`]'s top two bits: visibility not traced yet.
 pub const VISIBILITY_UNKNOWN: u32 = 0;

@@ -30,7 +30,7 @@ use super::layout::{GpuParticle, GpuPointState, PfParams, PointResult};
 use super::scene::{GpuPoints, GpuScene};
 use super::shaders::PF;
 use crate::error::{Error, Result};
-use crate::estimator::particle_filter::normaliser::{Carry, SharedDirections};
+use crate::estimator::particle_filter::normaliser::{Appearing, Carry, SharedDirections};
 use crate::estimator::particle_filter::{PfOptions, ResamplingScheme, SPLIT_MIN_SHARE, sanitised};
 use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
 use crate::frame::{EnvFrame, RenderedFrame};
@@ -99,6 +99,8 @@ pub struct GpuParticleFilter {
     shared: SharedDirections,
     previous_shared: SharedDirections,
     previous_split: bool,
+    /// Where the map gained light since the last frame (the births' own technique).
+    appearing: Appearing,
     last_position: Option<u32>,
     last_stats: GpuPfStats,
     results: Vec<PointResult>,
@@ -220,6 +222,7 @@ impl GpuParticleFilter {
             shared: SharedDirections::default(),
             previous_shared: SharedDirections::default(),
             previous_split: false,
+            appearing: Appearing::default(),
             last_position: None,
             last_stats: GpuPfStats::default(),
             results: Vec::new(),
@@ -379,6 +382,11 @@ impl GpuParticleFilter {
             Carry::between(&self.shared, &self.previous_shared, prev, normaliser.memory)
         });
         let carry_alpha = carry.map_or(0.0, |c| c.alpha);
+        if previous_env.is_some() {
+            self.appearing.rebuild(&self.shared, &self.previous_shared);
+        } else {
+            self.appearing.clear();
+        }
         let residual_samples = normaliser.residual_samples(carry.is_some());
         let residual_frame = normaliser.residual_frame(input.position);
 
@@ -407,6 +415,22 @@ impl GpuParticleFilter {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(t, d)| *d = shared.rest_pdf(t as u32));
+        }
+        // Where the map gained light: its CDFs over the rest's blocks and density per block.
+        let appearing = self.appearing.distribution();
+        let appearing_marginal = tables.len() as u32;
+        if let Some(d) = appearing {
+            tables.extend_from_slice(d.marginal().cdf());
+        }
+        let appearing_conditional = tables.len() as u32;
+        if let Some(d) = appearing {
+            for j in 0..h / rest_block {
+                tables.extend_from_slice(d.conditional_cdf(j));
+            }
+        }
+        let appearing_density = tables.len() as u32;
+        if appearing.is_some() {
+            tables.extend_from_slice(self.appearing.densities());
         }
         let pdf_scale = tables.len() as u32;
         tables.extend_from_slice(shared.pdf_scale());
@@ -486,6 +510,10 @@ impl GpuParticleFilter {
             point_offset: 0,
             bright_directions: shared.bright_direction_count() as u32,
             rest_block,
+            appearing: u32::from(appearing.is_some()),
+            appearing_marginal,
+            appearing_conditional,
+            appearing_density,
             _pad: [0; 3],
         };
 

@@ -74,9 +74,15 @@
 //!      not) and, while the bright texels are in the target, half from the bright texels alone
 //!      (`p_B ∝ lum(L) Ω` over them: an appearing sun holds most of the appearing mass but may hold
 //!      2% of the map's, where a few environment births rarely find it and the noisy `D_t` biased
-//!      the glossy sphere by −0.65% under `sunset.exr`), weighted for the part that appeared,
-//!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env + n_b p_brdf + n_B p_B)(y_j)`; their sum `D_t` is an
-//!      unbiased estimate of `∫ (γ_t − γ_{t−1})⁺`. Particles and births together are weighted
+//!      the glossy sphere by −0.65% under `sunset.exr`); and, when at least 1% of the rest of
+//!      the map's mass appeared since the last frame, `⌈n_e / 2⌉` more (at least one, at most
+//!      `min(2N, 64)` births in all) from where it appeared ([`normaliser::Appearing`], `p_Δ`
+//!      over the rest's blocks ∝ their gain: without it, the share of the appearing mass that
+//!      the few environment births found was noisy, and in the self-normalised mixture of
+//!      particles and births that under-weighted a new light, +0.5% to +1.2% in its shadow as an
+//!      area light switched on). All are weighted for the part that appeared,
+//!      `(γ_t − γ_{t−1})⁺(y_j) / (n_e p_env + n_b p_brdf + n_B p_B + n_Δ p_Δ)(y_j)`; their sum
+//!      `D_t` is an unbiased estimate of `∫ (γ_t − γ_{t−1})⁺` (`p_env` alone covers it). Particles and births together are weighted
 //!      for `γ_t` = persisting + appearing part. Without births the particles miss new light
 //!      until a move finds it.
 //!   3. *Resampling* ([`ResamplingScheme`]) of `N` offspring from particles ∪ births when births
@@ -161,7 +167,7 @@ use crate::sampling::rng::SampleRng;
 use crate::scene::bvh::Bvh;
 use glam::{Vec2, Vec3};
 use kernel::{MoveContext, Texels, brdf_sample_f_cos, f_cos, mh_move};
-use normaliser::{Carry, CosineCache, FrameNormaliser, SharedDirections};
+use normaliser::{Appearing, Carry, CosineCache, FrameNormaliser, SharedDirections};
 use rayon::prelude::*;
 
 /// The probabilities with which a move uses each Metropolis-Hastings kernel. Negative values
@@ -408,6 +414,11 @@ const MAX_MOVES: u32 = 64;
 /// take them apart: below it, one shadow ray per point buys less than the particles it costs
 /// (`sunset.exr`, whose sun holds 2% of the mass).
 pub(crate) const SPLIT_MIN_SHARE: f32 = 0.1;
+
+/// The most births a point makes in one frame (the GPU kernel's bound, `MAX_N` in
+/// `shaders/pf.wgsl`).
+pub const MAX_BIRTHS: usize = 64;
+
 /// The `frame` key of the bright texels' selection: outside any frame position, so that a
 /// point picks the same place on a still sun in every frame (common random numbers).
 const CRN_FRAME: u32 = u32::MAX;
@@ -597,9 +608,9 @@ impl ParticleFilter {
                 ..Counters::default()
             }
         } else {
-            let plan = self
-                .tables
-                .advance(input, self.config.seed, &self.options, fresh);
+            let plan =
+                self.tables
+                    .advance(input, self.config.seed, &self.options, fresh, !self.redraw);
             let ctx = FrameContext {
                 shared: plan.shared,
                 split: plan.split,
@@ -617,6 +628,7 @@ impl ParticleFilter {
                 carry: plan.carry,
                 residual_frame: plan.residual_frame,
                 residual_samples: plan.residual_samples,
+                appearing: plan.appearing,
             };
             points
                 .par_chunks(CHUNK)
@@ -667,6 +679,9 @@ pub(crate) struct FrameTables {
     previous_shared: SharedDirections,
     previous_split: bool,
     previous_env: Option<EnvFrame>,
+    /// Where the rest of the map gained light since the last frame (the births' own
+    /// technique), for the estimators that make births.
+    appearing: Appearing,
 }
 
 /// What one frame's [`FrameTables::advance`] decided, borrowed from the tables.
@@ -689,6 +704,8 @@ pub(crate) struct FramePlan<'a> {
     pub residual_samples: u32,
     /// The `frame` key of the residual's random numbers.
     pub residual_frame: u32,
+    /// Where the rest of the map gained light, when enough did and births were asked for.
+    pub appearing: Option<&'a Appearing>,
 }
 
 impl FrameTables {
@@ -705,6 +722,7 @@ impl FrameTables {
         seed: u32,
         options: &PfOptions,
         fresh: bool,
+        births: bool,
     ) -> FramePlan<'a> {
         std::mem::swap(&mut self.shared, &mut self.previous_shared);
         self.shared.rebuild(
@@ -720,6 +738,12 @@ impl FrameTables {
         } else {
             self.previous_env.as_ref()
         };
+        if births && previous_env.is_some() {
+            self.appearing.rebuild(&self.shared, &self.previous_shared);
+        } else {
+            self.appearing.clear();
+        }
+        let appearing = self.appearing.is_active().then_some(&self.appearing);
         let (shared, previous_shared) = (&self.shared, &self.previous_shared);
         let texels = if split {
             Texels::rest(input.env, shared)
@@ -742,6 +766,7 @@ impl FrameTables {
             residual_samples: normaliser.residual_samples(carry.is_some()),
             residual_frame: normaliser.residual_frame(input.position),
             carry,
+            appearing,
         }
     }
 
@@ -821,6 +846,8 @@ struct FrameContext<'a> {
     residual_frame: u32,
     /// The normaliser's residual samples per glossy point in this frame.
     residual_samples: u32,
+    /// Where the rest of the map gained light since the last frame, when enough did.
+    appearing: Option<&'a Appearing>,
 }
 
 impl FrameContext<'_> {
@@ -1068,6 +1095,18 @@ impl FrameContext<'_> {
         })
     }
 
+    /// Draws one direction from where the map gained light ([`Appearing::sample`]); `None`
+    /// when it is not in use.
+    fn draw_appearing(
+        &self,
+        p: &SurfacePoint,
+        brdf_pdf: bool,
+        rng: &mut SampleRng,
+    ) -> Option<Drawn> {
+        let (wi, texel) = self.appearing?.sample(rng.next_vec2())?;
+        Some(self.drawn_at(p, wi, texel, self.texels.pdf(texel, wi), brdf_pdf))
+    }
+
     /// Draws one direction from the bright texels alone ([`SharedDirections::sample_bright`]);
     /// `None` without bright texels. Evaluates the BRDF's pdf only when `brdf_pdf` asks for it.
     fn draw_bright(&self, p: &SurfacePoint, brdf_pdf: bool, rng: &mut SampleRng) -> Option<Drawn> {
@@ -1309,18 +1348,32 @@ impl FrameContext<'_> {
         } else {
             others
         };
+        // Where the rest of the map gained light (a light switching on), as many more as from
+        // the environment, at least one: the appearing mass then comes mostly from births
+        // that land on it, not from the rare environment birth that does.
+        // At most `min(2N, MAX_BIRTHS)` births in all (the GPU kernel's bound).
+        let fresh_appearing = match self.appearing {
+            Some(_) if fresh > 0 => fresh_env
+                .div_ceil(2)
+                .max(1)
+                .min(((2 * n).min(MAX_BIRTHS) as u32).saturating_sub(fresh)),
+            _ => 0,
+        };
         let own = (
             fresh_env as f32,
             (others - fresh_env) as f32,
             fresh_bright as f32,
+            fresh_appearing as f32,
         );
         scratch.births.clear();
         let mut birth_total = 0.0f64;
-        for j in 0..fresh {
+        for j in 0..fresh + fresh_appearing {
             let mut rng = sample_rng(config, input, index, SAMPLE_FRESH + j);
             acc.render.shading_samples += 1;
             let drawn = if j < fresh_bright {
                 self.draw_bright(p, own.1 > 0.0, &mut rng)
+            } else if j >= fresh {
+                self.draw_appearing(p, own.1 > 0.0, &mut rng)
             } else {
                 self.draw(p, j < fresh_bright + fresh_env, own.1 > 0.0, &mut rng)
             };
@@ -1337,7 +1390,9 @@ impl FrameContext<'_> {
             } else {
                 0.0
             };
-            let denom_own = own.0 * c.pdf_env + own.1 * c.pdf_brdf + own.2 * pdf_bright;
+            let pdf_appearing = self.appearing.map_or(0.0, |a| a.pdf(c.texel));
+            let denom_own =
+                own.0 * c.pdf_env + own.1 * c.pdf_brdf + own.2 * pdf_bright + own.3 * pdf_appearing;
             let appearing = ((x.target - before).max(0.0) / denom_own) as f64;
             if appearing > 0.0 && appearing.is_finite() {
                 birth_total += appearing;

@@ -937,6 +937,131 @@ impl CosineCache {
     }
 }
 
+/// Where the rest of the map gained light since the last frame: a distribution over the rest
+/// distribution's blocks with probability `∝ (m_t − m_{t−1})⁺` (`m` a block's luminance mass
+/// without the bright texels), a direction uniform in solid angle inside its block. The
+/// particle filter draws some of its births from it, so that a light switching on is found in
+/// the frame it appears instead of by the few births the whole map's distribution sends its
+/// way (whose noisy share of the appearing mass biased the new light's shadow, +0.5% to +1.2%
+/// at 2–16 particles as an area light switched on). It is one more technique of the births'
+/// balance heuristic, never the only one: the whole map's distribution covers every direction
+/// lit now, so the births stay unbiased whatever this one misses.
+#[derive(Clone, Debug, Default)]
+pub struct Appearing {
+    distribution: Option<Distribution2D>,
+    /// Density in solid angle per block, row-major.
+    density: Vec<f32>,
+    gained: Vec<f32>,
+    block: u32,
+    width: u32,
+    height: u32,
+    active: bool,
+}
+
+impl Appearing {
+    /// The least share of this frame's rest mass that must have appeared for the distribution
+    /// to be used: below it the whole map's distribution finds the new light well enough.
+    pub const MIN_SHARE: f64 = 0.01;
+
+    /// Rebuilds the distribution from this frame's and the last frame's shared directions
+    /// (their blocks' masses); inactive when the sizes or blocks differ or too little appeared.
+    /// A function of the two maps alone.
+    pub fn rebuild(&mut self, now: &SharedDirections, previous: &SharedDirections) {
+        self.active = false;
+        if now.size() != previous.size()
+            || now.block != previous.block
+            || now.block_mass.len() != previous.block_mass.len()
+            || now.block == 0
+        {
+            return;
+        }
+        let (w, h, b) = (now.width, now.height, now.block);
+        let (bw, bh) = (w / b, h / b);
+        self.gained.clear();
+        self.gained.extend(
+            now.block_mass
+                .iter()
+                .zip(&previous.block_mass)
+                .map(|(&a, &p)| (a - p).max(0.0)),
+        );
+        let gained: f64 = self.gained.iter().map(|&g| g as f64).sum();
+        let mass: f64 = now.block_mass.iter().map(|&m| m as f64).sum();
+        if !(gained > 0.0 && gained.is_finite() && gained >= Self::MIN_SHARE * mass) {
+            return;
+        }
+        let g = &self.gained;
+        let fill = |j: u32, row: &mut [f32]| {
+            row.copy_from_slice(&g[(j * bw) as usize..((j + 1) * bw) as usize]);
+        };
+        match &mut self.distribution {
+            Some(d) => d.rebuild_from_row_fn(bw, bh, fill),
+            None => self.distribution = Some(Distribution2D::from_row_fn(bw, bh, fill)),
+        }
+        let dist = self.distribution.as_ref().expect("built above");
+        if dist.integral().is_nan() || dist.integral() <= 0.0 {
+            return;
+        }
+        let count = (bw * bh) as f32;
+        self.density.clear();
+        self.density.resize((bw * bh) as usize, 0.0);
+        self.density
+            .par_chunks_mut(bw as usize)
+            .enumerate()
+            .for_each(|(j, row)| {
+                let j = j as u32;
+                let scale = 1.0 / (count * (latlong::row_solid_angle(j, bh) / bw as f32));
+                for (i, d) in row.iter_mut().enumerate() {
+                    *d = dist.cell_pdf(i as u32, j) * scale;
+                }
+            });
+        (self.block, self.width, self.height) = (b, w, h);
+        self.active = true;
+    }
+
+    /// Marks the distribution unused for this frame.
+    pub fn clear(&mut self) {
+        self.active = false;
+    }
+
+    /// Whether this frame uses the distribution.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// The density in solid angle at a direction in linear texel `t` (0 when inactive).
+    #[inline]
+    pub fn pdf(&self, t: u32) -> f32 {
+        if !self.active {
+            return 0.0;
+        }
+        let (i, j, b) = (t % self.width, t / self.width, self.block);
+        self.density[((j / b) * (self.width / b) + i / b) as usize]
+    }
+
+    /// A direction for `u ∈ [0,1)²` with its linear texel; `None` when inactive.
+    pub fn sample(&self, u: Vec2) -> Option<(Vec3, u32)> {
+        if !self.active {
+            return None;
+        }
+        let dist = self.distribution.as_ref()?;
+        let s = dist.sample(u);
+        let (w, h, b) = (self.width, self.height, self.block);
+        let d = in_texel(s.texel.0, s.texel.1, s.frac, w / b, h / b);
+        let (ti, tj) = latlong::direction_to_texel(d, w, h);
+        Some((d, tj * w + ti))
+    }
+
+    /// The distribution over the blocks (for the GPU's tables), when active.
+    pub fn distribution(&self) -> Option<&Distribution2D> {
+        self.distribution.as_ref().filter(|_| self.active)
+    }
+
+    /// The density in solid angle per block (for the GPU's tables).
+    pub fn densities(&self) -> &[f32] {
+        &self.density
+    }
+}
+
 /// The last frame's part in this frame's residual ("Carried residual" in the module
 /// documentation).
 #[derive(Clone, Copy)]
