@@ -34,6 +34,7 @@ use crate::estimator::particle_filter::normaliser::{Appearing, Carry, SharedDire
 use crate::estimator::particle_filter::{PfOptions, ResamplingScheme, SPLIT_MIN_SHARE, sanitised};
 use crate::estimator::{EstimatorConfig, FrameInput, KernelClock, Method, RenderStats};
 use crate::frame::{EnvFrame, RenderedFrame};
+use crate::sampling::distribution::Distribution2D;
 use crate::scene::Scene;
 use rayon::prelude::*;
 use std::mem::size_of;
@@ -397,16 +398,22 @@ impl GpuParticleFilter {
         let rest = shared.rest_distribution();
         // Its blocks are the texels of a `w/b × h/b` map.
         let rest_block = shared.rest_block();
-        let rest_marginal = tables.len() as u32;
-        if let Some(rest) = rest {
-            tables.extend_from_slice(rest.marginal().cdf());
-        }
-        let rest_conditional = tables.len() as u32;
-        if let Some(rest) = rest {
-            for j in 0..h / rest_block {
-                tables.extend_from_slice(rest.conditional_cdf(j));
+        // A distribution's marginal CDF, then its conditional CDFs (one per block row); returns
+        // their offsets (nothing appended without it).
+        let push_cdfs = |tables: &mut Vec<f32>, dist: Option<&Distribution2D>| {
+            let marginal = tables.len() as u32;
+            if let Some(d) = dist {
+                tables.extend_from_slice(d.marginal().cdf());
             }
-        }
+            let conditional = tables.len() as u32;
+            if let Some(d) = dist {
+                for j in 0..h / rest_block {
+                    tables.extend_from_slice(d.conditional_cdf(j));
+                }
+            }
+            (marginal, conditional)
+        };
+        let (rest_marginal, rest_conditional) = push_cdfs(tables, rest);
         let rest_pdf = tables.len() as u32;
         let start = tables.len();
         tables.resize(start + (w * h) as usize, 0.0);
@@ -418,16 +425,7 @@ impl GpuParticleFilter {
         }
         // Where the map gained light: its CDFs over the rest's blocks and density per block.
         let appearing = self.appearing.distribution();
-        let appearing_marginal = tables.len() as u32;
-        if let Some(d) = appearing {
-            tables.extend_from_slice(d.marginal().cdf());
-        }
-        let appearing_conditional = tables.len() as u32;
-        if let Some(d) = appearing {
-            for j in 0..h / rest_block {
-                tables.extend_from_slice(d.conditional_cdf(j));
-            }
-        }
+        let (appearing_marginal, appearing_conditional) = push_cdfs(tables, appearing);
         let appearing_density = tables.len() as u32;
         if appearing.is_some() {
             tables.extend_from_slice(self.appearing.densities());

@@ -472,21 +472,12 @@ impl SharedDirections {
         self.rest_empty = rest_empty;
         // p'_e in solid angle per block: the block's probability over its solid angle
         // `Ω_block = Ω_row(j; h/b) / (w/b)`.
-        self.rest_density.clear();
-        self.rest_density.resize((bw * bh) as usize, 0.0);
-        if !rest_empty {
-            let block_count = (bw * bh) as f32;
-            self.rest_density
-                .par_chunks_mut(bw as usize)
-                .enumerate()
-                .for_each(|(j, row)| {
-                    let j = j as u32;
-                    let scale = 1.0 / (block_count * (latlong::row_solid_angle(j, bh) / bw as f32));
-                    for (i, d) in row.iter_mut().enumerate() {
-                        *d = rest.cell_pdf(i as u32, j) * scale;
-                    }
-                });
-        }
+        block_densities(
+            (!rest_empty).then_some(rest),
+            bw,
+            bh,
+            &mut self.rest_density,
+        );
         let rest_density = &self.rest_density;
         // p'_e of a direction in texel (i, j): its block's density.
         let pdf_rest = |i: u32, j: u32| rest_density[((j / b) * bw + i / b) as usize];
@@ -895,6 +886,27 @@ fn in_texel(i: u32, j: u32, frac: Vec2, w: u32, h: u32) -> Vec3 {
     )
 }
 
+/// The density in solid angle of `dist` (over the `bw × bh` blocks of a lat-long map, a
+/// direction uniform in solid angle inside its block) per block, row-major, into `out`: the
+/// block's probability over its solid angle `Ω_row(j; bh) / bw`. All 0 without `dist`.
+fn block_densities(dist: Option<&Distribution2D>, bw: u32, bh: u32, out: &mut Vec<f32>) {
+    out.clear();
+    out.resize((bw * bh) as usize, 0.0);
+    let Some(dist) = dist else {
+        return;
+    };
+    let count = (bw * bh) as f32;
+    out.par_chunks_mut(bw as usize)
+        .enumerate()
+        .for_each(|(j, row)| {
+            let j = j as u32;
+            let scale = 1.0 / (count * (latlong::row_solid_angle(j, bh) / bw as f32));
+            for (i, d) in row.iter_mut().enumerate() {
+                *d = dist.cell_pdf(i as u32, j) * scale;
+            }
+        });
+}
+
 /// Whether linear texel `t` is among `bright` (sorted by texel).
 fn contains_texel(bright: &[(u32, f32)], t: u32) -> bool {
     bright.binary_search_by_key(&t, |&(texel, _)| texel).is_ok()
@@ -1001,19 +1013,7 @@ impl Appearing {
         if dist.integral().is_nan() || dist.integral() <= 0.0 {
             return;
         }
-        let count = (bw * bh) as f32;
-        self.density.clear();
-        self.density.resize((bw * bh) as usize, 0.0);
-        self.density
-            .par_chunks_mut(bw as usize)
-            .enumerate()
-            .for_each(|(j, row)| {
-                let j = j as u32;
-                let scale = 1.0 / (count * (latlong::row_solid_angle(j, bh) / bw as f32));
-                for (i, d) in row.iter_mut().enumerate() {
-                    *d = dist.cell_pdf(i as u32, j) * scale;
-                }
-            });
+        block_densities(Some(dist), bw, bh, &mut self.density);
         (self.block, self.width, self.height) = (b, w, h);
         self.active = true;
     }
