@@ -13,6 +13,8 @@
 //! time to its 1024×512 time.
 //!
 //! Run with `cargo bench --bench pf_cost` (set `DYNIBL_BENCH_QUICK=1` for 128×128 and 2 runs).
+//! Arguments after `--` keep only the methods so named (`cargo bench --bench pf_cost -- pf`);
+//! MIS at 8 spp always runs, as the ratios' base.
 
 use dynibl::estimator::{self, EstimatorConfig, FrameInput, Method, ShadingPoints};
 use dynibl::frame::EnvFrame;
@@ -121,6 +123,16 @@ fn main() {
     let benching = std::env::args().any(|a| a == "--bench");
     let quick = !benching || std::env::var_os("DYNIBL_BENCH_QUICK").is_some();
     let full = std::env::var_os("DYNIBL_BENCH_FULL").is_some();
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let runs_kept: Vec<(Method, u32)> = RUNS
+        .iter()
+        .enumerate()
+        .filter(|&(i, (m, _))| i == 0 || only.is_empty() || only.iter().any(|o| o == m.name()))
+        .map(|(_, &r)| r)
+        .collect();
     let (size, runs) = match (quick, full) {
         (true, _) => ((128, 128), 2),
         (false, true) => ((1920, 1080), 3),
@@ -166,17 +178,17 @@ fn main() {
                 "{:<10} {:>4} {:>10} {:>8}",
                 "method", "spp", "ms/frame", "× mis 8"
             );
-            let times: Vec<f64> = RUNS
+            let times: Vec<f64> = runs_kept
                 .iter()
                 .map(|&(m, spp)| time(m, spp, &points, &scene, &frames, &dists, runs))
                 .collect();
-            for (&(m, spp), &t) in RUNS.iter().zip(&times) {
+            for (&(m, spp), &t) in runs_kept.iter().zip(&times) {
                 println!("{:<10} {spp:>4} {t:>10.1} {:>8.2}", m.name(), t / times[0]);
             }
             by_map.push(times);
         }
         println!("{name}: ms/frame at 4096x2048 over 1024x512");
-        for (i, &(m, spp)) in RUNS.iter().enumerate() {
+        for (i, &(m, spp)) in runs_kept.iter().enumerate() {
             println!(
                 "  {:<10} {spp:>4} {:>6.2}",
                 m.name(),

@@ -440,3 +440,37 @@ fn wide_sun(env: &EnvFrame) -> EnvFrame {
     }
     out
 }
+
+/// The same radiance is bright at every resolution: a real HDRI's sun upsampled 4× (every texel
+/// repeated 4×4, so each holds 1/16 of its mass) keeps its share of the map apart, in 16× the
+/// texels, and so the filter takes it apart at 4096×2048 as at 1024×512. Per texel, a sun of
+/// 4096×2048 never reached the bright texels' threshold of 1/(2 K_e) of the map's mass, and
+/// the particles and the lattice took it as part of the sky.
+#[test]
+fn bright_texels_are_the_same_radiance_at_every_resolution() {
+    for name in ["city.exr", "sunset.exr"] {
+        let env = hdri(name);
+        let options = NormaliserOptions::default();
+        let mut at_1k = SharedDirections::default();
+        at_1k.rebuild(&env, 7, &options, SamplerKind::Alias);
+        let mut at_4k = SharedDirections::default();
+        at_4k.rebuild(&common::upsampled(&env, 4), 7, &options, SamplerKind::Alias);
+        assert!(
+            at_1k.bright_count() > 0 && at_1k.bright_share() > 0.01,
+            "{name}: the test needs a sun taken apart at 1K (share {})",
+            at_1k.bright_share()
+        );
+        assert_eq!(
+            at_4k.bright_count(),
+            16 * at_1k.bright_count(),
+            "{name}: bright texels at 4096x2048 against 1024x512"
+        );
+        let (s1, s4) = (at_1k.bright_share(), at_4k.bright_share());
+        assert!(
+            (s4 - s1).abs() <= 1e-4 * s1,
+            "{name}: bright share {s4} at 4096x2048 against {s1} at 1024x512"
+        );
+        // The shared directions standing for the sun stay capped, whatever the map's size.
+        assert!(at_4k.bright_direction_count() <= SharedDirections::MAX_BRIGHT_DIRECTIONS);
+    }
+}

@@ -16,10 +16,13 @@
 //! * **Shared part** `k_d,c · E_c(n_s, n_g)`, `E_c = ∫ L_c(ω) max(0, n_s·ω) [n_g·ω > 0] dω`, from
 //!   one set of directions per frame shared by every shading point, `Ê_c = Σ_j c_j w_j,c` with
 //!   `c_j = max(0, n_s·ω_j) [n_g·ω_j > 0]`:
-//!   * the *bright texels* — those holding at least `1/(2 K_e)` of the map's luminance mass
-//!     `lum(L) Ω` (a sun), at most [`SharedDirections::MAX_BRIGHT`] — one direction uniform in
-//!     each texel, weight `L Ω`: the texel's integral to within the variation of the cosine
-//!     across it, where a lattice would resolve a sun only to about one point in `K_e`;
+//!   * the *bright texels* — those holding at least `1/(2 K_e b²)` of the map's luminance mass
+//!     `lum(L) Ω` (a sun; `b` the side of the rest distribution's blocks below, 1 up to 1024
+//!     texels across, so that the same radiance is bright at every resolution), at most
+//!     [`SharedDirections::MAX_BRIGHT`]` · b²` — one direction uniform in each texel, weight
+//!     `L Ω` (or, past [`SharedDirections::MAX_BRIGHT_DIRECTIONS`], that many picked among
+//!     them): the texel's integral to within the variation of the cosine across it, where a
+//!     lattice would resolve a sun only to about one point in `K_e`;
 //!   * the rest of the map by `K = K_e + K_u` directions: `K_e` from the distribution `p'_e` of
 //!     the map without its bright texels (texel probability ∝ `lum(L) Ω`, a direction uniform in
 //!     solid angle inside its texel; on maps over [`REST_MAX_WIDTH`] texels across, over blocks
@@ -305,7 +308,8 @@ impl Directions {
 }
 
 impl SharedDirections {
-    /// The most bright texels taken apart.
+    /// The most bright texels taken apart on maps up to [`REST_MAX_WIDTH`] across (`b²` times
+    /// as many on maps of rest blocks of side `b`).
     pub const MAX_BRIGHT: usize = 256;
     /// The most shared directions that stand for the bright texels (see
     /// [`Self::bright_direction_count`]): what a point's bright terms cost, whatever the map's
@@ -376,7 +380,11 @@ impl SharedDirections {
             .sum();
         self.bright.clear();
         if ke > 0 && total > 0.0 && total.is_finite() {
-            let threshold = (total / (2.0 * ke as f64)) as f32;
+            // A texel is bright when a block of b × b such texels would hold 1/(2 K_e) of the
+            // mass: the same radiance whatever the map's resolution (a sun upsampled 4× keeps
+            // its bright texels, 16× as many, each of 1/16 the mass), as is the cap.
+            let threshold = (total / (2.0 * ke as f64 * (b * b) as f64)) as f32;
+            let max_bright = Self::MAX_BRIGHT * (b * b) as usize;
             for (k, &cell) in self.cell_mass.iter().enumerate() {
                 if cell < threshold {
                     continue;
@@ -392,10 +400,10 @@ impl SharedDirections {
                     }
                 }
             }
-            if self.bright.len() > Self::MAX_BRIGHT {
+            if self.bright.len() > max_bright {
                 self.bright
-                    .select_nth_unstable_by(Self::MAX_BRIGHT, |a, b| b.1.total_cmp(&a.1));
-                self.bright.truncate(Self::MAX_BRIGHT);
+                    .select_nth_unstable_by(max_bright, |a, b| b.1.total_cmp(&a.1));
+                self.bright.truncate(max_bright);
             }
             // A fixed order (by texel), so that the sums do not depend on the selection's order.
             self.bright.sort_unstable_by_key(|&(t, _)| t);
