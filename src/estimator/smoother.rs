@@ -65,7 +65,10 @@
 //!   whose bright texels are not taken apart, `S_t` is their unshadowed sum `G_t` and their
 //!   shadow is in `B̂_t`.
 //!
-//! Each channel is clamped at 0 after the sum, as the filter does.
+//! The sum is not clamped: a channel can fall below 0 at a point deep in shadow, where the
+//! pooled blocked light overshoots the unshadowed integral, and the mean stays exact (as for
+//! `mis-cv`). A clamp at 0 had biased the penumbra of `lights` by +5.5% at 1 ray, where
+//! overshoots are frequent (`tests/smoother_bin_bias.rs`).
 //!
 //! ## Why the result is unbiased
 //! `k_d Ê_t` is unbiased (the normaliser). For the pooled parts: the frames in the window, their
@@ -521,8 +524,8 @@ impl Smoother {
                         &mut residual,
                     );
                 }
-                // Radiance is not negative; the clamp moves the mean only at near-black points.
-                (target.local[j] + residual - blocked).max(Vec3::ZERO)
+                // Not clamped at 0: an unbiased estimate of radiance may fall below it.
+                target.local[j] + residual - blocked
             })
             .collect();
         let input = FrameInput {

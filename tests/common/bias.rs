@@ -249,7 +249,9 @@ pub struct BinBias {
 /// Checks `method`'s relative bias per bin of shading points by shadowing
 /// ([`dynibl::metrics::ShadowBin`]: umbra, penumbra, open, from the reference's visibility
 /// fraction) at each particle count of `particles` (`8 N` candidates), at frames `checks`
-/// of `frames`, over `seeds` seeds on the built-in sphere-plane scene at `size`².
+/// of `frames`, over `seeds` seeds on the built-in sphere-plane scene at `size`². The frames
+/// are rendered up to the last checked one, or all of them for [`Method::Smoother`], whose
+/// window reaches past it.
 ///
 /// The reference is per-frame MIS on Sobol' nets at [`REFERENCE_SPP`] × 4 samples per point in
 /// 16 independent parts (its own standard error known); the bins come from a 17th part and its
@@ -347,7 +349,13 @@ pub fn check_bin_bias(
             (bins, sums)
         })
         .collect();
+    // Frames after the last checked one matter only to a smoother, whose window reaches them.
     let last = *checks.iter().max().expect("a checked frame") as usize;
+    let last = if method == Method::Smoother {
+        frames.len() - 1
+    } else {
+        last
+    };
     let mean_se = |xs: &[f64]| {
         let n = xs.len() as f64;
         let m = xs.iter().sum::<f64>() / n;
