@@ -44,7 +44,7 @@ struct PfParams {
     residual_frame: u32,
     // 1: the distribution is MIS-compensated.
     compensated: u32,
-    // The normaliser's shared directions (the bright texels' first).
+    // The normaliser's shared directions per lattice set (the bright texels' first).
     shared_count: u32,
     bright_count: u32,
     // 1: the rest of the map carries no light.
@@ -89,9 +89,11 @@ struct PfParams {
     appearing_marginal: u32,
     appearing_conditional: u32,
     appearing_density: u32,
+    // The normaliser's lattice sets, each of `shared_count` directions, and the seed that picks
+    // a point's (`lattice_set`).
+    lattice_sets: u32,
+    lattice_seed: u32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 struct Particle {
@@ -352,10 +354,25 @@ fn shared_weight(j: u32) -> vec3<f32> {
     return shared_dirs[2u * j + 1u].xyz;
 }
 
-// `SharedDirections::cosine_sum_from(start, …)`.
-fn cosine_sum(start: u32, n_s: vec3<f32>, n_g: vec3<f32>) -> vec3<f32> {
+// `normaliser::lattice_set`: the lattice set of point `point`.
+fn lattice_set(point: u32) -> u32 {
+    if params.lattice_sets <= 1u {
+        return 0u;
+    }
+    var x = point ^ (params.lattice_seed * 0x9e3779b9u);
+    x ^= x >> 16u;
+    x *= 0x7feb352du;
+    x ^= x >> 15u;
+    x *= 0x846ca68bu;
+    x ^= x >> 16u;
+    return x % params.lattice_sets;
+}
+
+// `SharedDirections::cosine_sum_from(set, start, …)`.
+fn cosine_sum(lattice: u32, start: u32, n_s: vec3<f32>, n_g: vec3<f32>) -> vec3<f32> {
     var sum = vec3<f32>(0.0);
-    for (var j = start; j < params.shared_count; j++) {
+    let first = lattice * params.shared_count;
+    for (var j = first + start; j < first + params.shared_count; j++) {
         let d = shared_direction(j);
         let cos_s = dot_ordered(n_s, d);
         let cos_g = dot_ordered(n_g, d);
@@ -458,7 +475,7 @@ fn normalise(s: Surface, carried: vec3<f32>) -> Normalised {
         if include_bright {
             start = 0u;
         }
-        base = kd * cosine_sum(start, s.p.normal, s.p.geometric_normal);
+        base = kd * cosine_sum(lattice_set(s.index), start, s.p.normal, s.p.geometric_normal);
     }
     let n = params.residual_samples;
     if !s.m.has_specular || n == 0u {

@@ -276,6 +276,11 @@ pub struct EstimatorArgs {
     /// [0, 0.99] (less as the map changes; 0: a fresh estimate each frame).
     #[arg(long, value_name = "ALPHA", default_value_t = NormaliserOptions::default().memory)]
     pub pf_residual_memory: f32,
+    /// Normaliser: lattice shifts per frame; each shading point sums over one, picked by a hash
+    /// of the point and kept from frame to frame, so that the lattice's error is not shared by
+    /// the whole image (1: one lattice for every point).
+    #[arg(long, value_name = "S", default_value_t = NormaliserOptions::default().lattice_sets)]
+    pub pf_lattice_sets: u32,
     /// Shadow rays per point and frame towards the bright texels (a sun), which then leave the
     /// particles' target (0: the particles cover the whole map).
     #[arg(long, value_name = "N", default_value_t = PfOptions::default().bright_rays)]
@@ -402,6 +407,16 @@ impl EstimatorArgs {
                 ));
             }
         }
+        if !(1..=NormaliserOptions::MAX_LATTICE_SETS).contains(&self.pf_lattice_sets) {
+            return Err(dynibl::Error::config(
+                "--pf-lattice-sets",
+                format!(
+                    "{} is not in [1, {}]",
+                    self.pf_lattice_sets,
+                    NormaliserOptions::MAX_LATTICE_SETS
+                ),
+            ));
+        }
         if !(0.0..=NormaliserOptions::MAX_MEMORY).contains(&self.pf_residual_memory) {
             return Err(dynibl::Error::config(
                 "--pf-residual-memory",
@@ -456,6 +471,7 @@ impl EstimatorArgs {
                     shared_uniform: self.pf_shared_uniform,
                     residual: self.pf_residual,
                     memory: self.pf_residual_memory,
+                    lattice_sets: self.pf_lattice_sets,
                 },
                 bright_rays: self.pf_bright_rays,
             },

@@ -438,7 +438,7 @@ pub struct PfParams {
     pub residual_frame: u32,
     /// 1 when the distribution is MIS-compensated.
     pub compensated: u32,
-    /// The normaliser's shared directions, bright texels' first.
+    /// The normaliser's shared directions in each lattice set, bright texels' first.
     pub shared_count: u32,
     /// The bright texels.
     pub bright_count: u32,
@@ -503,8 +503,13 @@ pub struct PfParams {
     pub appearing_conditional: u32,
     /// Offset in `tables` of its density in solid angle per block.
     pub appearing_density: u32,
+    /// The normaliser's lattice sets `S` (each of `shared_count` directions).
+    pub lattice_sets: u32,
+    /// The seed, which picks a point's lattice set
+    /// ([`crate::estimator::particle_filter::normaliser::lattice_set`]).
+    pub lattice_seed: u32,
     /// Padding to WGSL's 16-byte struct alignment.
-    pub _pad: [u32; 3],
+    pub _pad: u32,
 }
 const _: () = assert!(size_of::<PfParams>() == 240);
 const _: () = assert!(offset_of!(PfParams, point_count) == 48);

@@ -481,7 +481,7 @@ impl GpuParticleFilter {
             residual_samples,
             residual_frame,
             compensated: u32::from(input.distribution.is_compensated()),
-            shared_count: shared.len() as u32,
+            shared_count: shared.set_len() as u32,
             bright_count: shared.bright_count() as u32,
             rest_empty: u32::from(rest.is_none()),
             rest_marginal,
@@ -512,7 +512,9 @@ impl GpuParticleFilter {
             appearing_marginal,
             appearing_conditional,
             appearing_density,
-            _pad: [0; 3],
+            lattice_sets: shared.sets(),
+            lattice_seed: self.config.seed,
+            _pad: 0,
         };
 
         // Into this frame's set of buffers; the other set holds the previous frame's texels.

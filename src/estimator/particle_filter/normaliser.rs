@@ -44,8 +44,16 @@
 //!   sample in a bright texel counts 0 there, since that texel is already counted). It is small where the diffuse layer
 //!   dominates, so few samples suffice.
 //!
-//! ## Common random numbers
-//! The lattice shift and the bright texels' jitter depend on the seed but not on the frame.
+//! ## Common random numbers, and one lattice of `S` per point
+//! The lattice shifts and the bright texels' jitter depend on the seed but not on the frame.
+//! There are `S` lattices ([`NormaliserOptions::lattice_sets`], default 16), each with its own
+//! random shifts and the same bright texels' directions, and each point sums over the one a
+//! hash of the point and the seed picks ([`lattice_set`]), in every frame the same. One
+//! lattice for every point made the lattice's error the same across the whole image, which an
+//! image's mean and a viewer see as a whole-frame offset (on `sun-slow` at 96², 4 seeds, the
+//! spread of the image mean over seeds halves with 16 sets: 1.1e-3 against 2.1e-3 at 1
+//! particle); with 16, two neighbouring points share their lattice one time in 16. Each set
+//! costs the frame 256 directions and a point nothing more.
 //! Each frame's estimate is still unbiased on its own, while consecutive frames of a slowly
 //! changing environment make nearly the same error: the shared part adds little flicker. The
 //! environment lattice is mapped through the inverse CDFs (monotone), so a lattice point moves
@@ -107,6 +115,12 @@ pub struct NormaliserOptions {
     /// `[0, 0.99]` ("Carried residual" in the module documentation; default 0.9, 0 gives a
     /// fresh estimate with common random numbers in every frame).
     pub memory: f32,
+    /// `S`: lattice shifts per frame (default 16). Each shading point sums over one of `S`
+    /// lattices, all with the same bright texels' directions, picked by a hash of the point
+    /// ([`lattice_set`]) and kept from frame to frame: the lattice's error is then
+    /// independent between most neighbouring points instead of shared by the whole image.
+    /// 1 gives every point the same lattice.
+    pub lattice_sets: u32,
 }
 
 impl Default for NormaliserOptions {
@@ -116,6 +130,7 @@ impl Default for NormaliserOptions {
             shared_uniform: 64,
             residual: 8,
             memory: 0.9,
+            lattice_sets: 16,
         }
     }
 }
@@ -127,6 +142,8 @@ impl NormaliserOptions {
     pub const MAX_RESIDUAL: u32 = 1024;
     /// The largest residual memory `α`.
     pub const MAX_MEMORY: f32 = 0.99;
+    /// The most lattice shifts per frame.
+    pub const MAX_LATTICE_SETS: u32 = 256;
 
     /// The residual samples per glossy point of a frame that carries the last frame's residual
     /// over (`carried`) or not: a frame that carries nothing over, while the others do, draws
@@ -167,6 +184,7 @@ impl NormaliserOptions {
             } else {
                 0.0
             },
+            lattice_sets: self.lattice_sets.clamp(1, Self::MAX_LATTICE_SETS),
         }
     }
 }
@@ -203,11 +221,32 @@ fn lattice(i: u32, n: u32, shift: Vec2) -> Vec2 {
     Vec2::new(a as f32, b as f32).min(Vec2::splat(1.0 - f32::EPSILON / 2.0))
 }
 
+/// The lattice (of `sets`) that shading point `point` sums over under `seed`: an integer hash
+/// of the two (Wellons' `lowbias32` finaliser), the same in every frame and on the GPU
+/// (`lattice_set` in `shaders/pf.wgsl`).
+#[inline]
+pub fn lattice_set(seed: u32, point: u32, sets: u32) -> u32 {
+    if sets <= 1 {
+        return 0;
+    }
+    let mut x = point ^ seed.wrapping_mul(0x9e37_79b9);
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^= x >> 16;
+    x % sets
+}
+
 /// One frame's shared directions and their weights, structure-of-arrays so that a point's sum
-/// vectorises.
+/// vectorises: `S` sets of directions one after the other, each the bright texels' directions
+/// (the same in every set) then its own lattice.
 #[derive(Clone, Debug, Default)]
 pub struct SharedDirections {
     dirs: Directions,
+    /// The number of sets `S` in `dirs`, and the directions in each.
+    sets: u32,
+    set_len: usize,
     /// The bright texels of the frame (linear indices, ascending) and their masses.
     bright: Vec<(u32, f32)>,
     /// The texel of each shared direction that stands for the bright texels (the first
@@ -544,33 +583,50 @@ impl SharedDirections {
             }
         }
 
-        // The rest of the map: the lattice over its distribution and the lattice on the sphere.
-        let mut shifts = SampleRng::new(seed, CRN_FRAME, LATTICE_POINT, 0);
-        let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
+        // The rest of the map: the lattice over its distribution and the lattice on the sphere,
+        // one per set, each after its own copy of the bright texels' directions (set 0's shifts
+        // are those of a single set).
+        let sets = options
+            .lattice_sets
+            .clamp(1, NormaliserOptions::MAX_LATTICE_SETS);
+        let nb = dirs.x.len();
         let uniform_pdf = 1.0 / (4.0 * std::f32::consts::PI);
-        let mut push_rest = |d: Vec3| {
-            let (i, j) = latlong::direction_to_texel(d, w, h);
-            let denom = ke as f32 * pdf_rest(i, j) + ku as f32 * uniform_pdf;
-            let weight = if denom > 0.0 {
-                rest_radiance(i, j) / denom
-            } else {
-                Vec3::ZERO
+        for set in 0..sets {
+            if set > 0 {
+                for j in 0..nb {
+                    let d = Vec3::new(dirs.x[j], dirs.y[j], dirs.z[j]);
+                    let weight = Vec3::new(dirs.r[j], dirs.g[j], dirs.b[j]);
+                    dirs.push(d, weight);
+                }
+            }
+            let mut shifts = SampleRng::new(seed, CRN_FRAME, LATTICE_POINT, set);
+            let (shift_e, shift_u) = (shifts.next_vec2(), shifts.next_vec2());
+            let mut push_rest = |d: Vec3| {
+                let (i, j) = latlong::direction_to_texel(d, w, h);
+                let denom = ke as f32 * pdf_rest(i, j) + ku as f32 * uniform_pdf;
+                let weight = if denom > 0.0 {
+                    rest_radiance(i, j) / denom
+                } else {
+                    Vec3::ZERO
+                };
+                dirs.push(d, weight);
             };
-            dirs.push(d, weight);
-        };
-        for n in 0..ke {
-            // The texel from the lattice point (rows from u.y, its regular coordinate), the
-            // direction uniform in solid angle inside it.
-            let t = rest.sample(lattice(n, ke, shift_e));
-            push_rest(self::in_texel(t.texel.0, t.texel.1, t.frac, bw, bh));
+            for n in 0..ke {
+                // The texel from the lattice point (rows from u.y, its regular coordinate), the
+                // direction uniform in solid angle inside it.
+                let t = rest.sample(lattice(n, ke, shift_e));
+                push_rest(self::in_texel(t.texel.0, t.texel.1, t.frac, bw, bh));
+            }
+            for n in 0..ku {
+                let u = lattice(n, ku, shift_u);
+                push_rest(latlong::direction_at(
+                    1.0 - 2.0 * u.y,
+                    std::f32::consts::TAU * u.x,
+                ));
+            }
         }
-        for n in 0..ku {
-            let u = lattice(n, ku, shift_u);
-            push_rest(latlong::direction_at(
-                1.0 - 2.0 * u.y,
-                std::f32::consts::TAU * u.x,
-            ));
-        }
+        self.sets = sets;
+        self.set_len = dirs.x.len() / sets as usize;
     }
 
     /// How much the rest of the map (without the bright texels) changed since the last
@@ -622,8 +678,8 @@ impl SharedDirections {
         &self.rest_density
     }
 
-    /// Every shared direction with its weight `w_j,c`, the bright texels' first (one each), in
-    /// the order the cosine sums add them.
+    /// Every shared direction with its weight `w_j,c`, set after set ([`Self::set_len`] each),
+    /// in each the bright texels' first (one each), in the order the cosine sums add them.
     pub fn directions(&self) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
         let d = &self.dirs;
         (0..d.x.len()).map(move |j| {
@@ -818,9 +874,19 @@ impl SharedDirections {
             .filter(|&(_, _, g)| g != Vec3::ZERO)
     }
 
-    /// The number of shared directions.
+    /// The number of shared directions, over all sets.
     pub fn len(&self) -> usize {
         self.dirs.x.len()
+    }
+
+    /// The lattice sets `S` of the frame.
+    pub fn sets(&self) -> u32 {
+        self.sets.max(1)
+    }
+
+    /// The directions in each set: the bright texels' then the set's lattice.
+    pub fn set_len(&self) -> usize {
+        self.set_len
     }
 
     /// Whether the set is empty.
@@ -828,28 +894,38 @@ impl SharedDirections {
         self.dirs.x.is_empty()
     }
 
-    /// `Ê_c(n_s, n_g) = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] w_j,c` (module documentation).
-    pub fn cosine_sum(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
-        self.cosine_sum_from(0, shading_normal, geometric_normal)
+    /// `Ê_c(n_s, n_g) = Σ_j max(0, n_s·ω_j) [n_g·ω_j > 0] w_j,c` over the directions of set
+    /// `set` (module documentation).
+    pub fn cosine_sum(&self, set: u32, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
+        self.cosine_sum_from(set, 0, shading_normal, geometric_normal)
     }
 
     /// `Ê_c` without the bright texels' directions: the rest of the map alone.
-    pub fn cosine_sum_rest(&self, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
+    pub fn cosine_sum_rest(&self, set: u32, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
         self.cosine_sum_from(
+            set,
             self.bright_dir_texels.len(),
             shading_normal,
             geometric_normal,
         )
     }
 
-    /// The cosine-weighted sum over the directions from index `start` on.
-    fn cosine_sum_from(&self, start: usize, shading_normal: Vec3, geometric_normal: Vec3) -> Vec3 {
+    /// The cosine-weighted sum over the directions of set `set` from its index `start` on.
+    fn cosine_sum_from(
+        &self,
+        set: u32,
+        start: usize,
+        shading_normal: Vec3,
+        geometric_normal: Vec3,
+    ) -> Vec3 {
         // LANES independent partial sums, so that the loop vectorises (a single running sum
         // would fix the order of the additions); the lanes are added in a fixed order.
         const LANES: usize = 8;
         let (n, m) = (shading_normal, geometric_normal);
         let d = &self.dirs;
-        let len = d.x.len() - start;
+        let first = (set.min(self.sets() - 1) as usize) * self.set_len;
+        let len = self.set_len.saturating_sub(start);
+        let start = first + start;
         let (mut r, mut g, mut b) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
         let term = |j: usize| {
             let (x, y, z) = (d.x[j], d.y[j], d.z[j]);
@@ -920,40 +996,49 @@ fn contains_texel(bright: &[(u32, f32)], t: u32) -> bool {
     bright.binary_search_by_key(&t, |&(texel, _)| texel).is_ok()
 }
 
-/// A per-worker cache of the shared part for the last normals seen: points of one flat
-/// surface share it exactly.
-#[derive(Clone, Copy, Debug, Default)]
+/// A per-worker cache of the shared part for the last normals seen in each lattice set: points
+/// of one flat surface share it exactly.
+#[derive(Clone, Debug, Default)]
 pub struct CosineCache {
-    key: Option<(Vec3, Vec3, bool)>,
-    value: Vec3,
+    /// Per lattice set, the normals and the sum last computed.
+    entries: Vec<Option<((Vec3, Vec3, bool), Vec3)>>,
 }
 
 impl CosineCache {
-    /// `shared.cosine_sum(n_s, n_g)` (`include_bright`) or `shared.cosine_sum_rest(n_s, n_g)`,
-    /// from the cache when the normals are bit-for-bit the last ones.
+    /// `shared.cosine_sum(set, n_s, n_g)` (`include_bright`) or
+    /// `shared.cosine_sum_rest(set, n_s, n_g)`, from the cache when the normals are bit-for-bit
+    /// the last ones of the same set.
     #[inline]
     pub fn get(
         &mut self,
         shared: &SharedDirections,
+        set: u32,
         n_s: Vec3,
         n_g: Vec3,
         include_bright: bool,
     ) -> Vec3 {
-        let key = Some((n_s, n_g, include_bright));
-        if self.key != key {
-            self.value = if include_bright {
-                shared.cosine_sum(n_s, n_g)
-            } else {
-                shared.cosine_sum_rest(n_s, n_g)
-            };
-            self.key = key;
+        let key = (n_s, n_g, include_bright);
+        let k = set as usize;
+        if self.entries.len() <= k {
+            self.entries.resize(k + 1, None);
         }
-        self.value
+        match self.entries[k] {
+            Some((cached, value)) if cached == key => value,
+            _ => {
+                let value = if include_bright {
+                    shared.cosine_sum(set, n_s, n_g)
+                } else {
+                    shared.cosine_sum_rest(set, n_s, n_g)
+                };
+                self.entries[k] = Some((key, value));
+                value
+            }
+        }
     }
 
-    /// Forgets the cached value (a new frame).
+    /// Forgets the cached values (a new frame).
     pub fn clear(&mut self) {
-        self.key = None;
+        self.entries.clear();
     }
 }
 
@@ -1160,6 +1245,7 @@ impl FrameNormaliser<'_> {
         } else {
             kd * cache.get(
                 self.shared,
+                lattice_set(self.seed, point, self.shared.sets()),
                 p.basis.normal,
                 p.geometric_normal,
                 self.include_bright,
