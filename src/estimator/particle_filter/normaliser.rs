@@ -1001,8 +1001,12 @@ fn contains_texel(bright: &[(u32, f32)], t: u32) -> bool {
 #[derive(Clone, Debug, Default)]
 pub struct CosineCache {
     /// Per lattice set, the normals and the sum last computed.
-    entries: Vec<Option<((Vec3, Vec3, bool), Vec3)>>,
+    entries: Vec<Option<(CosineKey, Vec3)>>,
 }
+
+/// What a cached sum was computed for: the shading and geometric normals, and whether the
+/// bright texels were included.
+type CosineKey = (Vec3, Vec3, bool);
 
 impl CosineCache {
     /// `shared.cosine_sum(set, n_s, n_g)` (`include_bright`) or
