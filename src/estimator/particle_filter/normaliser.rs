@@ -14,7 +14,7 @@
 //! material, whose residual is 0):
 //!
 //! * **Shared part** `k_d,c · E_c(n_s, n_g)`, `E_c = ∫ L_c(ω) max(0, n_s·ω) [n_g·ω > 0] dω`, from
-//!   one set of directions per frame shared by every shading point, `Ê_c = Σ_j c_j w_j,c` with
+//!   directions per frame shared by the shading points (one of `S` lattices each, below), `Ê_c = Σ_j c_j w_j,c` with
 //!   `c_j = max(0, n_s·ω_j) [n_g·ω_j > 0]`:
 //!   * the *bright texels* — those holding at least `1/(2 K_e b²)` of the map's luminance mass
 //!     `lum(L) Ω` (a sun; `b` the side of the rest distribution's blocks below, 1 up to 1024
