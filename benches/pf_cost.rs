@@ -13,6 +13,7 @@
 //! time to its 1024×512 time.
 //!
 //! Run with `cargo bench --bench pf_cost` (set `DYNIBL_BENCH_QUICK=1` for 128×128 and 2 runs).
+//! `DYNIBL_BENCH_RUNS=N` sets the runs whose least is taken.
 //! Arguments after `--` keep only the methods so named (`cargo bench --bench pf_cost -- pf`);
 //! MIS at 8 spp always runs, as the ratios' base.
 
@@ -138,6 +139,11 @@ fn main() {
         (false, true) => ((1920, 1080), 3),
         (false, false) => ((256, 256), 3),
     };
+    let runs = std::env::var("DYNIBL_BENCH_RUNS")
+        .ok()
+        .and_then(|r| r.parse::<usize>().ok())
+        .filter(|&r| r > 0)
+        .unwrap_or(runs);
     let scene = Scene::load(
         "builtin:sphere-plane",
         &LoadOptions {
