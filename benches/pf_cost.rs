@@ -37,17 +37,6 @@ const RUNS: [(Method, u32); 6] = [
 /// Frames timed after the first.
 const FRAMES: usize = 6;
 
-fn upsampled(frame: &EnvFrame, k: u32) -> EnvFrame {
-    let (w, h) = (frame.width(), frame.height());
-    let mut texels = Vec::with_capacity((w * h * k * k) as usize);
-    for j in 0..h * k {
-        for i in 0..w * k {
-            texels.push(frame.texel(i / k, j / k));
-        }
-    }
-    EnvFrame::new(frame.number, frame.time, w * k, h * k, texels)
-}
-
 fn city(frames: usize) -> Vec<EnvFrame> {
     let path = format!("{}/fixtures/hdri/city.exr", env!("CARGO_MANIFEST_DIR"));
     let mut source = dynibl::source::open(
@@ -164,7 +153,7 @@ fn main() {
     ] {
         let mut by_map: Vec<Vec<f64>> = Vec::new();
         for k in [1u32, 4] {
-            let frames: Vec<EnvFrame> = frames.iter().map(|f| upsampled(f, k)).collect();
+            let frames: Vec<EnvFrame> = frames.iter().map(|f| f.upsampled(k)).collect();
             let start = Instant::now();
             let dists: Vec<EnvDistribution> = frames
                 .iter()

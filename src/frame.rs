@@ -137,6 +137,20 @@ impl EnvFrame {
         &self.texels[j as usize * w..(j as usize + 1) * w]
     }
 
+    /// The frame with every texel repeated `k × k` times: the same radiance function on a map
+    /// `k` times as wide (a 1024×512 map at 4096×2048, as 4K maps are), for measuring how
+    /// work grows with the map's resolution.
+    pub fn upsampled(&self, k: u32) -> EnvFrame {
+        let (w, h) = (self.width(), self.height());
+        let mut texels = Vec::with_capacity((w * h * k * k) as usize);
+        for j in 0..h * k {
+            for i in 0..w * k {
+                texels.push(self.texel(i / k, j / k));
+            }
+        }
+        EnvFrame::new(self.number, self.time, w * k, h * k, texels)
+    }
+
     /// The texel at column `i`, row `j`.
     #[inline]
     pub fn texel(&self, i: u32, j: u32) -> Vec3 {

@@ -116,10 +116,7 @@ fn pf_matches_the_cpu_point_by_point_for_the_same_random_numbers() {
     // Last, sphere-plane under the map upsampled to 2048×1024 for 4 frames: the rest
     // distribution over blocks of 2×2 texels, on both sides.
     let frames = sunset(30.0, 8, None);
-    let wide: Vec<EnvFrame> = frames[..4]
-        .iter()
-        .map(|f| common::upsampled(f, 2))
-        .collect();
+    let wide: Vec<EnvFrame> = frames[..4].iter().map(|f| f.upsampled(2)).collect();
     let gltf = format!(
         "{}/fixtures/scenes/three-materials.gltf",
         env!("CARGO_MANIFEST_DIR")

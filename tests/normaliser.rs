@@ -234,7 +234,7 @@ fn normaliser_is_unbiased_per_channel_on_real_hdris() {
         let env = if name.ends_with("wide sun") {
             wide_sun(&hdri("sunset.exr"))
         } else if name.ends_with("2048x1024") {
-            common::upsampled(&hdri("city.exr"), 2)
+            hdri("city.exr").upsampled(2)
         } else {
             hdri(name)
         };
@@ -337,10 +337,7 @@ fn rest_draws_follow_their_density_with_either_sampler() {
     use statrs::distribution::{ChiSquared, ContinuousCDF};
     let per = 1.0 - (1.0 - 0.01f64).powf(0.25);
     // At 1024×512 a texel a cell of the distribution; at 2048×1024 a block of 2×2 texels.
-    let envs = [
-        (hdri("city.exr"), 1u32),
-        (common::upsampled(&hdri("city.exr"), 2), 2),
-    ];
+    let envs = [(hdri("city.exr"), 1u32), (hdri("city.exr").upsampled(2), 2)];
     let cases = envs.iter().flat_map(|(env, block)| {
         [SamplerKind::BinarySearch, SamplerKind::Alias].map(move |s| (env, *block, s))
     });
@@ -454,7 +451,7 @@ fn bright_texels_are_the_same_radiance_at_every_resolution() {
         let mut at_1k = SharedDirections::default();
         at_1k.rebuild(&env, 7, &options, SamplerKind::Alias);
         let mut at_4k = SharedDirections::default();
-        at_4k.rebuild(&common::upsampled(&env, 4), 7, &options, SamplerKind::Alias);
+        at_4k.rebuild(&env.upsampled(4), 7, &options, SamplerKind::Alias);
         assert!(
             at_1k.bright_count() > 0 && at_1k.bright_share() > 0.01,
             "{name}: the test needs a sun taken apart at 1K (share {})",

@@ -17,9 +17,8 @@
 
 mod common;
 
-use common::bias::{check_bin_bias, switching};
+use common::bias::{check_bin_bias, lights_switch, switching};
 use dynibl::estimator::Method;
-use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 
 /// Seeds and image side of every case.
 const SEEDS: u32 = 64;
@@ -46,30 +45,9 @@ fn pf_per_bin_bias_as_the_sun_switches_on() {
 
 #[test]
 fn pf_per_bin_bias_as_the_area_lights_switch() {
-    let sky = dynibl::evaluation::named_sky("lights").expect("a named sequence");
-    let source = SyntheticSource::new(SyntheticConfig {
-        width: 512,
-        height: 256,
-        frames: 40,
-        ..sky
-    })
-    .expect("synthetic sky");
-    // The first switch after at least 12 frames of history (as the filter runs in a stream).
-    let on = |t: usize| source.lights_on(t as f64 / sky.frame_rate);
-    let switch = (12..40)
-        .find(|&t| on(t) != on(t - 1))
-        .expect("a light switches in frames 12-39");
-    eprintln!(
-        "lights on before and at the switch: {:?} {:?}",
-        on(switch - 1),
-        on(switch)
-    );
-    let frames: Vec<_> = (0..=switch as i64 + 2)
-        .map(|t| source.frame_at(t))
-        .collect();
-    let t = switch as u32;
+    let (frames, t) = lights_switch(2);
     check(
-        &format!("lights, switch at {switch}"),
+        &format!("lights, switch at {t}"),
         &frames,
         &[t, t + 1, t + 2],
     );

@@ -13,30 +13,14 @@
 
 mod common;
 
-use common::bias::check_bin_bias;
+use common::bias::{check_bin_bias, lights_switch};
 use dynibl::estimator::Method;
-use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
 
 #[test]
 fn smoother_per_bin_bias_down_to_one_ray_as_the_area_lights_switch() {
-    let sky = dynibl::evaluation::named_sky("lights").expect("a named sequence");
-    let source = SyntheticSource::new(SyntheticConfig {
-        width: 512,
-        height: 256,
-        frames: 40,
-        ..sky
-    })
-    .expect("synthetic sky");
-    let on = |t: usize| source.lights_on(t as f64 / sky.frame_rate);
-    let switch = (12..40)
-        .find(|&t| on(t) != on(t - 1))
-        .expect("a light switches in frames 12-39");
     // Frames past the checked ones, so that the smoother's window reaches beyond them.
-    let frames: Vec<_> = (0..=switch as i64 + 6)
-        .map(|t| source.frame_at(t))
-        .collect();
-    let t = switch as u32;
-    let label = format!("smoother on lights, switch at {switch}");
+    let (frames, t) = lights_switch(6);
+    let label = format!("smoother on lights, switch at {t}");
     // At 1 ray the penumbra's standard error is about 0.40% at 64 seeds (the unclamped
     // estimate's heavy tail at points deep in shadow): 160 seeds bring it to about 0.25%, which
     // the power check needs (≤ 0.30%).

@@ -220,6 +220,34 @@ pub fn switching(name: &str, before: f32, after: f32) -> Vec<EnvFrame> {
         .collect()
 }
 
+/// `lights` at 512×256 from frame 0 through `after` frames past its first area light
+/// switching after at least 12 frames of history (as the filter runs in a stream), with the
+/// switch frame.
+pub fn lights_switch(after: usize) -> (Vec<EnvFrame>, u32) {
+    use dynibl::source::synthetic::{SyntheticConfig, SyntheticSource};
+    let sky = dynibl::evaluation::named_sky("lights").expect("a named sequence");
+    let source = SyntheticSource::new(SyntheticConfig {
+        width: 512,
+        height: 256,
+        frames: 40,
+        ..sky
+    })
+    .expect("synthetic sky");
+    let on = |t: usize| source.lights_on(t as f64 / sky.frame_rate);
+    let switch = (12..40)
+        .find(|&t| on(t) != on(t - 1))
+        .expect("a light switches in frames 12-39");
+    eprintln!(
+        "lights on before and at the switch: {:?} {:?}",
+        on(switch - 1),
+        on(switch)
+    );
+    let frames = (0..=(switch + after) as i64)
+        .map(|t| source.frame_at(t))
+        .collect();
+    (frames, switch as u32)
+}
+
 /// The per-bin bias harness of `tests/pf_bin_bias.rs`: the bias a bin of shading points may
 /// show, relative ([`check_bin_bias`]).
 pub const BIN_LIMIT: f64 = 0.005;

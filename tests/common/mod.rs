@@ -13,19 +13,6 @@ use dynibl::sampling::latlong;
 use dynibl::scene::mesh::TriangleMesh;
 use glam::{Vec2, Vec3};
 
-/// `frame` with every texel repeated `k × k` times: the same radiance function on a map `k`
-/// times as wide (a 1024×512 fixture at 2048×1024 or 4096×2048, as 4K maps are).
-pub fn upsampled(frame: &EnvFrame, k: u32) -> EnvFrame {
-    let (w, h) = (frame.width(), frame.height());
-    let mut texels = Vec::with_capacity((w * h * k * k) as usize);
-    for j in 0..h * k {
-        for i in 0..w * k {
-            texels.push(frame.texel(i / k, j / k));
-        }
-    }
-    EnvFrame::new(frame.number, frame.time, w * k, h * k, texels)
-}
-
 /// The estimator parameters; other fields (options of other methods) keep their defaults.
 #[allow(clippy::needless_update)] // EstimatorConfig is meant to grow per-method options.
 pub fn config(spp: u32, candidates: u32, seed: u32) -> EstimatorConfig {
